@@ -1,0 +1,53 @@
+"""The ``dgaps`` command line: one subcommand per module, registered below.
+
+Core objects: ``COMMANDS`` (subcommand name -> module path; each module has
+``add_arguments(parser)`` and ``main(args) -> int``), ``build_parser`` and
+``main``. Bad input is one clear line on stderr and exit status 2.
+"""
+
+import argparse
+import importlib
+import sys
+
+from scenarios.loader import ScenarioError
+
+COMMANDS = {
+    "run": ("coordinator.run_cmd", "run learning: the in-process engine or N module processes over zenoh"),
+    "bench": ("coordinator.bench_cmd", "print the engine's module-steps per second"),
+}
+
+
+class UserError(Exception):
+    """Bad input from the person at the keyboard: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="dgaps", description="Distributed GAPS learning for lattice modular robots.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        mod = importlib.import_module(module)
+        mod.add_arguments(p)
+        p.set_defaults(_main=mod.main)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._main(args) or 0)
+    except (ScenarioError, UserError) as exc:
+        print(f"dgaps {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dgaps {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,263 @@
+"""The fast in-process engine: whole learning runs inside compiled kernels.
+
+Core objects: ``CONDITION_CODES`` (condition name -> kernel code),
+``RunResult`` (what a run produces), ``run_local`` (one learning run) and the
+kernels ``run_chunk`` / ``play_episode``. The engine draws its random numbers
+with numpy from the streams of ``coordinator.streams`` a chunk of episodes at
+a time and hands them to the kernel, so every driver that consumes the same
+streams in the same order (the zenoh runtime does) computes the same run.
+
+Every condition is expressed the same way at an episode's end: a reward per
+module ``R`` and a counter-mixing matrix ``M`` (module i learns from
+sum_j M[i, j] C_j). Own counters are M = I; central is one shared theta with
+M = ones. The agreement conditions fill R and M in ``coordinator.exchange``.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from coordinator import exchange_math as xm
+from coordinator import rules
+from coordinator.lattice import initial_cells
+from coordinator.streams import coordinator_stream, module_streams
+from module_node.gaps import Schedule, policy_row, sample_row, update_row
+from scenarios.loader import Scenario
+
+CONDITION_CODES = {name: code for code, name in enumerate(xm.CONDITION_NAMES)}
+CHUNK = 500
+"""Episodes per kernel call: bounds memory for the random draws and progress granularity."""
+
+
+@dataclass(slots=True)
+class RunResult:
+    """One learning run: per-episode metrics and the final parameters."""
+
+    dx: np.ndarray
+    """Centre-of-mass displacement per episode."""
+    alpha: np.ndarray
+    """Learning rate per episode (before any alpha_scale)."""
+    beta: np.ndarray
+    """Inverse temperature per episode."""
+    moves: np.ndarray
+    """Successful module moves per episode."""
+    rounds: np.ndarray
+    """Exchange rounds used at each episode's end (0 where there is none)."""
+    theta: np.ndarray
+    """256 x 9 for central, N x 256 x 9 otherwise."""
+    actions: np.ndarray | None = None
+    """episodes x T x N chosen actions, when recorded."""
+
+
+# ---------------------------------------------------------------------------
+# Geometry: a grid big enough that no module reaches its border in T steps.
+
+
+def initial_state(modules: int, width: int, steps: int, ground: bool = True):
+    """The start grid and positions, with a margin of steps + 2 cells all round."""
+    cells = np.array(initial_cells(modules, width), dtype=np.int64)
+    margin = steps + 2
+    height = modules + 2 * margin if not ground else modules + margin + 1
+    grid = np.zeros((width + 2 * margin, height), dtype=np.int32)
+    origin = np.array([margin, 1 if ground else margin], dtype=np.int64)
+    if ground:
+        grid[:, 0] = rules.GROUND
+    pos = cells + origin
+    grid[pos[:, 0], pos[:, 1]] = np.arange(1, modules + 1, dtype=np.int32)
+    return grid, pos
+
+
+# ---------------------------------------------------------------------------
+# Kernels
+
+
+@njit(cache=True)
+def play_episode(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live):
+    """Run T steps in place; fill hist_o/hist_a (N x T); return the moves made.
+
+    theta is indexed by module (theta[0] when shared). u_dec is N x T (the
+    modules' decision uniforms), u_perm is T x N (the coordinator's order keys:
+    each step the live modules act in ascending key order).
+    """
+    n = pos.shape[0]
+    steps = u_dec.shape[1]
+    probs = np.empty(rules.N_ACTIONS)
+    chosen = np.empty(n, dtype=np.int64)
+    moves = 0
+    for t in range(steps):
+        order = np.argsort(u_perm[t], kind="mergesort")
+        if synchronous:
+            for i in range(n):
+                if live[i]:
+                    o = rules.observe(grid, pos, i)
+                    policy_row(theta[0 if shared else i, o], beta, probs)
+                    chosen[i] = sample_row(probs, u_dec[i, t])
+                    hist_o[i, t] = o
+                    hist_a[i, t] = chosen[i]
+            for k in range(n):
+                i = order[k]
+                if live[i] and rules.apply_move(grid, pos, i, chosen[i]):
+                    moves += 1
+        else:
+            for k in range(n):
+                i = order[k]
+                if not live[i]:
+                    continue
+                o = rules.observe(grid, pos, i)
+                policy_row(theta[0 if shared else i, o], beta, probs)
+                a = sample_row(probs, u_dec[i, t])
+                hist_o[i, t] = o
+                hist_a[i, t] = a
+                if rules.apply_move(grid, pos, i, a):
+                    moves += 1
+    return moves
+
+
+@njit(cache=True)
+def learn(theta_i, hist_o, hist_a, weights, live, step, beta, counts, rows, seen, scratch):
+    """theta_i += step * (C - C_o pi) with C = sum_j weights[j] C_j from the histories.
+
+    counts (256 x 9), rows (256) and seen (256) are scratch, left clean.
+    """
+    n, steps = hist_o.shape
+    nrows = 0
+    for j in range(n):
+        w = weights[j]
+        if w == 0.0 or not live[j]:
+            continue
+        for t in range(steps):
+            o = hist_o[j, t]
+            counts[o, hist_a[j, t]] += w
+            if not seen[o]:
+                seen[o] = True
+                rows[nrows] = o
+                nrows += 1
+    for r in range(nrows):
+        o = rows[r]
+        if step != 0.0:
+            update_row(theta_i[o], counts[o], step, beta, scratch)
+        counts[o, :] = 0.0
+        seen[o] = False
+
+
+@njit(cache=True)
+def run_chunk(
+    cond, theta, init_grid, init_pos, synchronous, u_dec, u_perm, alphas, betas,
+    alpha_scale, params, dx_out, moves_out, rounds_out, actions_out, record,
+):
+    """Play and learn len(alphas) episodes; theta is updated in place."""
+    n = init_pos.shape[0]
+    steps = u_dec.shape[2]
+    shared = cond == xm.CENTRAL
+    live = np.ones(n, dtype=np.bool_)
+    hist_o = np.zeros((n, steps), dtype=np.int64)
+    hist_a = np.zeros((n, steps), dtype=np.int64)
+    rewards = np.empty(n)
+    agreed = np.empty(n)
+    mix = np.empty((n, n))
+    counts = np.zeros((rules.N_OBSERVATIONS, rules.N_ACTIONS))
+    rows = np.empty(rules.N_OBSERVATIONS, dtype=np.int64)
+    seen = np.zeros(rules.N_OBSERVATIONS, dtype=np.bool_)
+    scratch = np.empty(rules.N_ACTIONS)
+    for e in range(alphas.shape[0]):
+        grid = init_grid.copy()
+        pos = init_pos.copy()
+        beta = betas[e]
+        moves = play_episode(grid, pos, theta, shared, beta, synchronous, u_dec[e], u_perm[e], hist_o, hist_a, live)
+        for i in range(n):
+            rewards[i] = float(pos[i, 0] - init_pos[i, 0])
+        dx = rewards.mean()
+        dx_out[e] = dx
+        moves_out[e] = moves
+        if record:
+            for i in range(n):
+                for t in range(steps):
+                    actions_out[e, t, i] = hist_a[i, t]
+        # Each condition gives per-module rewards and counter weights.
+        own_counters, scaled, rounds_out[e] = xm.end_of_episode(cond, grid, pos, rewards, dx, live, params, agreed, mix)
+        alpha = alphas[e] * (alpha_scale if scaled else 1.0)
+        if shared:
+            learn(theta[0], hist_o, hist_a, np.ones(n), live, alpha * dx, beta, counts, rows, seen, scratch)
+            continue
+        eye = np.zeros(n)
+        for i in range(n):
+            if not live[i]:
+                continue
+            if own_counters:
+                eye[i] = 1.0
+                learn(theta[i], hist_o, hist_a, eye, live, alpha * agreed[i], beta, counts, rows, seen, scratch)
+                eye[i] = 0.0
+            else:
+                learn(theta[i], hist_o, hist_a, mix[i], live, alpha * agreed[i], beta, counts, rows, seen, scratch)
+
+
+# ---------------------------------------------------------------------------
+# Driver
+
+
+def condition_params(scenario: Scenario) -> np.ndarray:
+    """The agreement section as the kernel's float parameter vector (see exchange_math)."""
+    a = scenario.agreement
+    return xm.pack_params(
+        pairwise=a.update == "pairwise",
+        tolerance=a.tolerance,
+        max_rounds=a.max_rounds,
+        step_exchanges=a.step_exchanges,
+        flood_timeout=a.flood_timeout,
+        gossip_rounds=a.gossip_rounds,
+    )
+
+
+def run_local(
+    scenario: Scenario,
+    condition: str,
+    *,
+    seed: int = 0,
+    run: int = 0,
+    episodes: int | None = None,
+    record_actions: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> RunResult:
+    """One learning run of scenario under condition; progress(k) after every k episodes."""
+    if condition not in CONDITION_CODES:
+        raise ValueError(f"unknown condition {condition!r} (known: {', '.join(CONDITION_CODES)})")
+    cond = CONDITION_CODES[condition]
+    n, width = scenario.robot.modules, scenario.robot.width
+    steps = scenario.episode.steps
+    total = scenario.episode.episodes if episodes is None else episodes
+    lr = scenario.learning
+    alpha_s = Schedule(lr.alpha_start, lr.alpha_end, lr.alpha_decay)
+    beta_s = Schedule(lr.beta_start, lr.beta_end, lr.beta_decay)
+    grid, pos = initial_state(n, width, steps, scenario.robot.ground)
+    theta = np.zeros((1 if condition == "central" else n, rules.N_OBSERVATIONS, rules.N_ACTIONS))
+    mod_rngs = module_streams(seed, run, n)
+    coord_rng = coordinator_stream(seed, run)
+    params = condition_params(scenario)
+    synchronous = scenario.episode.schedule == "synchronous"
+    dx = np.empty(total)
+    moves = np.empty(total, dtype=np.int64)
+    rounds = np.zeros(total, dtype=np.int64)
+    actions = np.zeros((total, steps, n), dtype=np.int8) if record_actions else np.zeros((1, 1, 1), dtype=np.int8)
+    alphas = alpha_s.values(0, total)
+    betas = beta_s.values(0, total)
+    for first in range(0, total, CHUNK):
+        k = min(CHUNK, total - first)
+        # Decisions: module i's stream, one double per decision, in time order.
+        u_dec = np.stack([r.random(k * steps).reshape(k, steps) for r in mod_rngs], axis=1)
+        # Order keys: N doubles per step from the coordinator's stream.
+        u_perm = coord_rng.random(k * steps * n).reshape(k, steps, n)
+        sl = slice(first, first + k)
+        run_chunk(
+            cond, theta, grid, pos, synchronous, u_dec, u_perm, alphas[sl], betas[sl],
+            lr.alpha_scale, params, dx[sl], moves[sl], rounds[sl],
+            actions[sl] if record_actions else actions, record_actions,
+        )
+        if progress is not None:
+            progress(k)
+    return RunResult(
+        dx=dx, alpha=alphas, beta=betas, moves=moves, rounds=rounds,
+        theta=theta[0] if condition == "central" else theta,
+        actions=actions if record_actions else None,
+    )

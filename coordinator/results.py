@@ -1,0 +1,118 @@
+"""A run directory on disk: per-run metrics and parameters, the combined table, the summary.
+
+Core objects: ``METRIC_COLUMNS``, ``write_run`` (one run's files, written
+atomically), ``finished_runs``, ``assemble`` (DIR/metrics.csv from the runs)
+and ``write_summary`` / ``smoothed``.
+
+Layout of DIR:
+- ``run-<r>/metrics.csv``: that run's rows; ``run-<r>/theta.npy``: its final
+  parameters (256 x 9 for central, N x 256 x 9 otherwise);
+- ``metrics.csv``: every run's rows, ordered by run then episode;
+- ``summary.json``: scenario, condition, seed, versions, wall time, and the
+  final 100-episode smoothed dx per run.
+A file is written to a temporary name and renamed, so a crash never leaves a
+torn file; ``run-<r>/metrics.csv`` existing means run r is complete.
+"""
+
+import csv
+import io
+import json
+import os
+import platform
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+METRIC_COLUMNS = ("run", "episode", "alpha", "beta", "dx", "moves", "rounds")
+WINDOW = 100
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def save_array(path: Path, array: np.ndarray) -> None:
+    buf = io.BytesIO()
+    np.save(buf, array)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def run_dir(out: Path, run: int) -> Path:
+    return out / f"run-{run}"
+
+
+def metric_rows(run: int, result) -> list[list]:
+    return [
+        [run, e, repr(float(result.alpha[e])), repr(float(result.beta[e])), repr(float(result.dx[e])),
+         int(result.moves[e]), int(result.rounds[e])]
+        for e in range(len(result.dx))
+    ]
+
+
+def _csv_text(rows: list[list], header: bool) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    if header:
+        w.writerow(METRIC_COLUMNS)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def write_run(out: Path, run: int, result) -> None:
+    """Write run r's theta, then its metrics (the completion mark), atomically."""
+    d = run_dir(out, run)
+    d.mkdir(parents=True, exist_ok=True)
+    save_array(d / "theta.npy", result.theta)
+    atomic_write_bytes(d / "metrics.csv", _csv_text(metric_rows(run, result), header=True).encode())
+
+
+def finished_runs(out: Path) -> set[int]:
+    return {int(p.parent.name.split("-")[1]) for p in out.glob("run-*/metrics.csv")}
+
+
+def assemble(out: Path, runs: list[int]) -> Path:
+    """DIR/metrics.csv: the runs' tables, in run order, one header."""
+    parts = []
+    for i, r in enumerate(sorted(runs)):
+        lines = (run_dir(out, r) / "metrics.csv").read_text().splitlines(keepends=True)
+        parts.extend(lines if i == 0 else lines[1:])
+    path = out / "metrics.csv"
+    atomic_write_bytes(path, "".join(parts).encode())
+    return path
+
+
+def read_metrics(path: Path) -> dict[str, np.ndarray]:
+    """A metrics.csv as columns of numbers."""
+    table = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding=None)
+    table = np.atleast_1d(table)
+    return {name: np.asarray(table[name]) for name in table.dtype.names}
+
+
+def smoothed(dx: np.ndarray, window: int = WINDOW) -> np.ndarray:
+    """Moving average over the last `window` episodes (shorter at the start)."""
+    c = np.cumsum(np.insert(np.asarray(dx, dtype=np.float64), 0, 0.0))
+    idx = np.arange(1, len(dx) + 1)
+    lo = np.maximum(0, idx - window)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for dist in ("dgaps", "numpy", "numba", "eclipse-zenoh", "msgpack", "scipy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def write_summary(out: Path, summary: dict) -> Path:
+    path = out / "summary.json"
+    atomic_write_bytes(path, (json.dumps(summary, indent=2) + "\n").encode())
+    return path

@@ -1,0 +1,149 @@
+"""``dgaps run``: learning runs of a scenario, written to a run directory.
+
+Core objects: ``add_arguments`` (the flags), ``scenario_from_args`` (the
+scenario file with --modules and --set applied), ``run_local_runs`` (R runs of
+the in-process engine over the cores, with a progress bar) and ``main``.
+"""
+
+import argparse
+import multiprocessing as mp
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from coordinator import results
+from coordinator.engine import run_local
+from scenarios.loader import CONDITIONS, Scenario, load, replace, with_overrides
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file (or the name of a shipped one, e.g. locomotion-15)")
+    p.add_argument("--engine", choices=("local", "zenoh"), default="local",
+                   help="local: the fast in-process engine; zenoh: one OS process per module (default: local)")
+    p.add_argument("--condition", choices=CONDITIONS, help="learning condition (default: the scenario's)")
+    p.add_argument("--modules", type=int, metavar="N", help="resize the robot to N modules, keeping the width")
+    p.add_argument("--episodes", type=int, metavar="N", help="episodes per run (default: the scenario's)")
+    p.add_argument("--runs", type=int, default=1, metavar="R", help="independent runs, spread over the cores (default: 1)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed of every random stream (default: 0)")
+    p.add_argument("--out", type=Path, default=Path("runs/latest"), metavar="DIR", help="output directory (default: runs/latest)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", dest="overrides",
+                   help="override one scenario value, TOML syntax; repeatable")
+    p.add_argument("--workers", type=int, metavar="W", help="worker processes for --runs (default: the number of cores)")
+
+
+def scenario_from_args(args) -> Scenario:
+    from coordinator.cli import UserError
+
+    scenario = with_overrides(load(args.scenario), args.overrides)
+    if args.modules is not None:
+        if args.modules < 1:
+            raise UserError(f"--modules must be at least 1, got {args.modules}")
+        scenario = replace(scenario, "robot", modules=args.modules, width=min(scenario.robot.width, args.modules))
+    if args.episodes is not None:
+        if args.episodes < 1:
+            raise UserError(f"--episodes must be at least 1, got {args.episodes}")
+        scenario = replace(scenario, "episode", episodes=args.episodes)
+    if args.runs < 1:
+        raise UserError(f"--runs must be at least 1, got {args.runs}")
+    if args.seed < 0:
+        raise UserError(f"--seed must be non-negative, got {args.seed}")
+    return scenario
+
+
+# ---------------------------------------------------------------------------
+# Parallel runs: each worker runs whole learning runs and reports progress on a
+# queue, so one bar in the parent shows all of them.
+
+_progress_queue = None
+
+
+def _init_worker(queue) -> None:
+    global _progress_queue
+    _progress_queue = queue
+
+
+def _one_run(scenario: Scenario, condition: str, seed: int, run: int, out: Path) -> int:
+    result = run_local(scenario, condition, seed=seed, run=run,
+                       progress=lambda k: _progress_queue.put(k) if _progress_queue is not None else None)
+    results.write_run(out, run, result)
+    return run
+
+
+def run_local_runs(scenario: Scenario, condition: str, seed: int, runs: list[int], out: Path,
+                   workers: int | None = None, label: str | None = None) -> None:
+    """Run the given run indices of the local engine into out, with one progress bar."""
+    total = scenario.episode.episodes * len(runs)
+    workers = max(1, min(workers or mp.cpu_count(), len(runs)))
+    bar = tqdm(total=total, unit="ep", desc=label or condition, disable=None, smoothing=0.1)
+    try:
+        if workers == 1:
+            for r in runs:
+                result = run_local(scenario, condition, seed=seed, run=r, progress=bar.update)
+                results.write_run(out, r, result)
+            return
+        ctx = mp.get_context("spawn")
+        queue = ctx.Queue()
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool:
+            futures = [pool.submit(_one_run, scenario, condition, seed, r, out) for r in runs]
+            pending = set(futures)
+            while pending:
+                while not queue.empty():
+                    bar.update(queue.get())
+                pending = {f for f in pending if not f.done()}
+                time.sleep(0.1)
+            for f in futures:
+                f.result()
+            while not queue.empty():
+                bar.update(queue.get())
+    finally:
+        bar.close()
+
+
+def summarize(out: Path, scenario: Scenario, condition: str, seed: int, runs: list[int],
+              wall: float, engine: str, extra: dict | None = None) -> dict:
+    final = {}
+    for r in runs:
+        dx = results.read_metrics(results.run_dir(out, r) / "metrics.csv")["dx"]
+        final[str(r)] = float(results.smoothed(dx)[-1])
+    summary = {
+        "scenario": scenario.scenario.name,
+        "scenario_file": scenario.source,
+        "settings": scenario.to_dict(),
+        "condition": condition,
+        "engine": engine,
+        "seed": seed,
+        "runs": len(runs),
+        "episodes": scenario.episode.episodes,
+        "versions": results.versions(),
+        "wall_time_s": round(wall, 3),
+        "final_smoothed_dx": final,
+        "final_smoothed_dx_mean": float(np.mean(list(final.values()))),
+        **(extra or {}),
+    }
+    results.write_summary(out, summary)
+    return summary
+
+
+def main(args) -> int:
+    scenario = scenario_from_args(args)
+    condition = args.condition or scenario.scenario.condition
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    runs = list(range(args.runs))
+    start = time.perf_counter()
+    extra = None
+    if args.engine == "zenoh":
+        from coordinator.cli import UserError
+
+        raise UserError("--engine zenoh is not built yet; use --engine local")
+    run_local_runs(scenario, condition, args.seed, runs, out, args.workers)
+    wall = time.perf_counter() - start
+    results.assemble(out, runs)
+    summary = summarize(out, scenario, condition, args.seed, runs, wall, args.engine, extra)
+    finals = ", ".join(f"{v:.2f}" for v in summary["final_smoothed_dx"].values())
+    print(f"{scenario.scenario.name} {condition}: {len(runs)} run(s) x {scenario.episode.episodes} episodes "
+          f"in {wall:.1f} s; final smoothed dx per run: {finals}; written to {out}")
+    return 0

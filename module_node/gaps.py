@@ -1,0 +1,100 @@
+"""GAPS: policy-gradient learning with a Boltzmann table policy (DESIGN.md 2).
+
+Core objects: ``policy`` (the Boltzmann table), ``sample`` (the one-uniform
+sampling rule), ``gaps_update`` (the once-per-episode update from counters)
+and ``Schedule`` (the linear alpha/beta schedules). The compiled kernels
+``policy_row``, ``sample_row`` and ``update_row`` are the single copies used
+by the fast engine and by every module process.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def policy_row(theta_row, beta, out):
+    """pi(o, .) into out: exp(beta * theta) normalised, row maximum subtracted."""
+    m = theta_row[0]
+    for a in range(1, theta_row.shape[0]):
+        if theta_row[a] > m:
+            m = theta_row[a]
+    total = 0.0
+    for a in range(theta_row.shape[0]):
+        out[a] = np.exp(beta * (theta_row[a] - m))
+        total += out[a]
+    for a in range(theta_row.shape[0]):
+        out[a] /= total
+
+
+@njit(cache=True)
+def sample_row(probs, u):
+    """The first a with u < cumsum(probs)[a]; the last action if rounding leaves none."""
+    c = 0.0
+    for a in range(probs.shape[0]):
+        c += probs[a]
+        if u < c:
+            return a
+    return probs.shape[0] - 1
+
+
+@njit(cache=True)
+def update_row(theta_row, counts_row, step, beta, scratch):
+    """theta[o,a] += step * (C[o,a] - C[o] pi(o,a)) for one row; step = alpha * R."""
+    c_o = 0.0
+    for a in range(counts_row.shape[0]):
+        c_o += counts_row[a]
+    if c_o == 0.0:
+        return
+    policy_row(theta_row, beta, scratch)
+    for a in range(counts_row.shape[0]):
+        theta_row[a] += step * (counts_row[a] - c_o * scratch[a])
+
+
+def policy(theta: np.ndarray, beta: float) -> np.ndarray:
+    """The Boltzmann policy table pi (same shape as theta, rows sum to 1)."""
+    z = beta * (theta - theta.max(axis=-1, keepdims=True))
+    e = np.exp(z)
+    return e / e.sum(axis=-1, keepdims=True)
+
+
+def sample(probs_row: np.ndarray, u: float) -> int:
+    """The action for uniform u in [0, 1) from one policy row (DESIGN.md 2)."""
+    return int(sample_row(np.ascontiguousarray(probs_row, dtype=np.float64), float(u)))
+
+
+def gaps_update(theta: np.ndarray, counts: np.ndarray, reward: float, alpha: float, beta: float) -> np.ndarray:
+    """A new theta after one GAPS update; C[o] is derived from counts (row sums)."""
+    if theta.shape != counts.shape:
+        raise ValueError(f"theta {theta.shape} and counts {counts.shape} differ in shape")
+    new = np.array(theta, dtype=np.float64)
+    step = alpha * reward
+    if step == 0.0:
+        return new
+    scratch = np.empty(new.shape[-1])
+    c = np.asarray(counts, dtype=np.float64)
+    for o in np.flatnonzero(c.sum(axis=-1)):
+        update_row(new[o], c[o], step, beta, scratch)
+    return new
+
+
+@dataclass(frozen=True, slots=True)
+class Schedule:
+    """A linear schedule: start at episode 0, end from episode ``decay`` on."""
+
+    start: float
+    end: float
+    decay: int
+
+    def __call__(self, episode: int) -> float:
+        if self.decay <= 0:
+            return self.end
+        return self.start + (self.end - self.start) * min(1.0, episode / self.decay)
+
+    def values(self, first: int, count: int) -> np.ndarray:
+        """The schedule for episodes first .. first + count - 1, as an array."""
+        e = np.arange(first, first + count, dtype=np.float64)
+        if self.decay <= 0:
+            return np.full(count, float(self.end))
+        return self.start + (self.end - self.start) * np.minimum(1.0, e / self.decay)

@@ -1,0 +1,244 @@
+"""Scenario files: TOML in, a validated, frozen ``Scenario`` out.
+
+Core objects: the section dataclasses (``ScenarioInfo``, ``Robot``,
+``Episode``, ``Learning``, ``Agreement``), ``Scenario`` (one of each),
+``load`` / ``load_text`` (parse and validate), ``with_overrides`` (the CLI's
+``--set section.key=value``) and ``ScenarioError``, whose one-line message
+names the file and the key at fault.
+
+Every field is typed and range-checked from the dataclass annotations and the
+``_RANGES`` table, so adding a field is one line in a dataclass.
+"""
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+CONDITIONS = (
+    "dgaps",
+    "dgaps-mean",
+    "agree-step",
+    "agree-end",
+    "agree-rc",
+    "flood-id",
+    "gossip",
+    "central",
+)
+SCHEDULES = ("sequential", "synchronous")
+UPDATES = ("neighbors", "pairwise")
+
+SCENARIO_DIR = Path(__file__).parent
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override that is wrong; the message names file and key."""
+
+
+# ---------------------------------------------------------------------------
+# Sections. One dataclass per TOML table; defaults are the seed's chapter 5.
+
+
+@dataclass(frozen=True, slots=True)
+class ScenarioInfo:
+    name: str = "unnamed"
+    """Short name, used in output files."""
+    description: str = ""
+    """One line for people."""
+    condition: str = "agree-rc"
+    """Default condition (DESIGN.md 3) when the command line names none."""
+
+
+@dataclass(frozen=True, slots=True)
+class Robot:
+    modules: int = 15
+    """Number of modules N."""
+    width: int = 3
+    """Columns of the initial rectangle, filled row by row from the bottom-left."""
+    ground: bool = True
+    """Solid ground at y < 0."""
+
+
+@dataclass(frozen=True, slots=True)
+class Episode:
+    steps: int = 50
+    """Time steps per episode, T."""
+    episodes: int = 100000
+    """Episodes per learning run."""
+    schedule: str = "sequential"
+    """'sequential' (random order, moves applied at once) or 'synchronous'."""
+
+
+@dataclass(frozen=True, slots=True)
+class Learning:
+    alpha_start: float = 0.01
+    """Learning rate at episode 0."""
+    alpha_end: float = 0.001
+    """Learning rate from alpha_decay on."""
+    alpha_decay: int = 7000
+    """Episodes over which alpha moves linearly from start to end."""
+    beta_start: float = 1.0
+    """Inverse temperature at episode 0."""
+    beta_end: float = 3.0
+    """Inverse temperature from beta_decay on."""
+    beta_decay: int = 7000
+    """Episodes over which beta moves linearly from start to end."""
+    alpha_scale: float = 10.0
+    """Multiplies alpha where counters are averaged (agree-rc, gossip)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Agreement:
+    update: str = "neighbors"
+    """'neighbors' (all face neighbours each round) or 'pairwise' (disjoint matchings)."""
+    tolerance: float = 1e-6
+    """A module has converged when its reward estimate changed by less than this in a round."""
+    max_rounds: int = 1000
+    """Exchange rounds at most, at an episode's end."""
+    step_exchanges: int = 2
+    """Exchanges per time step for agree-step (the seed's k = 2)."""
+    flood_timeout: int = 3
+    """flood-id ends after this many rounds in which no module saw a new id."""
+    gossip_rounds: int = 200
+    """Gossip sends per module at an episode's end (asynchronous push-sum)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    scenario: ScenarioInfo = field(default_factory=ScenarioInfo)
+    robot: Robot = field(default_factory=Robot)
+    episode: Episode = field(default_factory=Episode)
+    learning: Learning = field(default_factory=Learning)
+    agreement: Agreement = field(default_factory=Agreement)
+    source: str = "<defaults>"
+    """Where the scenario came from (file path), for messages."""
+
+    def to_dict(self) -> dict:
+        return {s: dataclasses.asdict(getattr(self, s)) for s in SECTIONS}
+
+
+SECTIONS = {
+    "scenario": ScenarioInfo,
+    "robot": Robot,
+    "episode": Episode,
+    "learning": Learning,
+    "agreement": Agreement,
+}
+
+# (low, high) inclusive bounds; None = unbounded on that side.
+_RANGES = {
+    ("robot", "modules"): (1, 400),
+    ("robot", "width"): (1, 400),
+    ("episode", "steps"): (1, 100000),
+    ("episode", "episodes"): (1, 100_000_000),
+    ("learning", "alpha_start"): (0.0, None),
+    ("learning", "alpha_end"): (0.0, None),
+    ("learning", "alpha_decay"): (0, None),
+    ("learning", "beta_start"): (0.0, None),
+    ("learning", "beta_end"): (0.0, None),
+    ("learning", "beta_decay"): (0, None),
+    ("learning", "alpha_scale"): (0.0, None),
+    ("agreement", "tolerance"): (0.0, None),
+    ("agreement", "max_rounds"): (1, 1_000_000),
+    ("agreement", "step_exchanges"): (0, 1000),
+    ("agreement", "flood_timeout"): (1, 10000),
+    ("agreement", "gossip_rounds"): (1, 1_000_000),
+}
+_CHOICES = {
+    ("scenario", "condition"): CONDITIONS,
+    ("episode", "schedule"): SCHEDULES,
+    ("agreement", "update"): UPDATES,
+}
+
+
+def _check_value(where: str, section: str, key: str, value, kind):
+    name = f"{section}.{key}"
+    if kind is bool:
+        ok = isinstance(value, bool)
+    elif kind is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif kind is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if ok:
+            value = float(value)
+            if not math.isfinite(value):
+                raise ScenarioError(f"{where}: {name} must be finite, got {value}")
+    else:
+        ok = isinstance(value, str)
+    if not ok:
+        raise ScenarioError(f"{where}: {name} must be {kind.__name__}, got {type(value).__name__} {value!r}")
+    lo, hi = _RANGES.get((section, key), (None, None))
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        span = f"{lo if lo is not None else '-inf'}..{hi if hi is not None else 'inf'}"
+        raise ScenarioError(f"{where}: {name} = {value} outside {span}")
+    choices = _CHOICES.get((section, key))
+    if choices is not None and value not in choices:
+        raise ScenarioError(f"{where}: {name} = {value!r} is not one of {', '.join(choices)}")
+    return value
+
+
+def _build(where: str, data: dict) -> Scenario:
+    parts = {}
+    for section, value in data.items():
+        if section not in SECTIONS:
+            raise ScenarioError(f"{where}: unknown section [{section}] (known: {', '.join(SECTIONS)})")
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: {section} must be a table")
+        cls = SECTIONS[section]
+        known = {f.name: f for f in fields(cls)}
+        kwargs = {}
+        for key, v in value.items():
+            if key not in known:
+                raise ScenarioError(f"{where}: unknown key {section}.{key} (known: {', '.join(known)})")
+            kwargs[key] = _check_value(where, section, key, v, known[key].type)
+        parts[section] = cls(**kwargs)
+    scenario = Scenario(**parts, source=where)
+    if scenario.robot.width > scenario.robot.modules:
+        raise ScenarioError(f"{where}: robot.width = {scenario.robot.width} exceeds robot.modules = {scenario.robot.modules}")
+    return scenario
+
+
+def load_text(text: str, where: str = "<string>") -> Scenario:
+    """Parse and validate scenario TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
+    return _build(where, data)
+
+
+def load(path: str | Path) -> Scenario:
+    """Load a scenario file; a bare name like 'locomotion-15' finds the shipped one."""
+    p = Path(path)
+    if not p.exists() and not p.suffix and (SCENARIO_DIR / f"{p.name}.toml").exists():
+        p = SCENARIO_DIR / f"{p.name}.toml"
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read scenario: {exc.strerror}") from None
+    return load_text(text, str(p))
+
+
+def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:
+    """Apply 'section.key=value' strings (value in TOML syntax, bare words as strings)."""
+    data = scenario.to_dict()
+    for item in assignments:
+        where = f"--set {item}"
+        target, sep, raw = item.partition("=")
+        section, dot, key = target.strip().partition(".")
+        if not sep or not dot or not key:
+            raise ScenarioError(f"{where}: expected section.key=value")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        data.setdefault(section, {})[key] = value
+    return _build(scenario.source, data)
+
+
+def replace(scenario: Scenario, section: str, **changes) -> Scenario:
+    """A copy of scenario with fields of one section changed (validated)."""
+    data = scenario.to_dict()
+    data[section].update(changes)
+    return _build(scenario.source, data)
