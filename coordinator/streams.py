@@ -11,12 +11,16 @@ spawn_key=key)))`` with these keys:
   live modules act in ascending order of their key (a random permutation);
 - faults of run r: ``(r, 2)``, kept apart so that injecting faults does not
   change the order keys of the steps;
-- gossip partner choices of module i in run r: ``(r, 3, i)``.
+- gossip partner choices of module i in run r: ``(r, 3, i)``;
+- test trial k of run r's learned policy (``dgaps evaluate`` / ``dgaps
+  render``): module i's decisions ``(r, 4, k, 1, i)`` and the coordinator's
+  order keys ``(r, 4, k, 0)``, consumed as in learning (one double per
+  decision; N doubles per step), so a trial never reuses a learning draw.
 """
 
 import numpy as np
 
-COORDINATOR, MODULE, FAULTS, GOSSIP = 0, 1, 2, 3
+COORDINATOR, MODULE, FAULTS, GOSSIP, EVALUATION = 0, 1, 2, 3, 4
 
 
 def _stream(seed: int, key: tuple[int, ...]) -> np.random.Generator:
@@ -41,3 +45,9 @@ def fault_stream(seed: int, run: int) -> np.random.Generator:
 
 def gossip_stream(seed: int, run: int, module: int) -> np.random.Generator:
     return _stream(seed, (run, GOSSIP, module))
+
+
+def evaluation_streams(seed: int, run: int, trial: int, n: int) -> tuple[list[np.random.Generator], np.random.Generator]:
+    """Test trial `trial` of run `run`'s policy: the n modules' decision streams and the coordinator's."""
+    modules = [_stream(seed, (run, EVALUATION, trial, MODULE, i)) for i in range(n)]
+    return modules, _stream(seed, (run, EVALUATION, trial, COORDINATOR))
