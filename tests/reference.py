@@ -1,0 +1,68 @@
+"""A slow, plain reference driver: Lattice + the learner + the streams, step by step.
+
+It reads like DESIGN.md sections 1 and 2 and is what the fast engine (and the
+zenoh runtime) must reproduce exactly, for the conditions without exchanges.
+"""
+
+import numpy as np
+
+from coordinator.lattice import Lattice, initial_cells
+from coordinator.streams import coordinator_stream, module_streams
+from module_node.gaps import Schedule, policy_row, sample_row, update_row
+from scenarios.loader import Scenario
+
+
+def reference_run(scenario: Scenario, condition: str, seed: int, run: int, episodes: int):
+    n, width, steps = scenario.robot.modules, scenario.robot.width, scenario.episode.steps
+    lr = scenario.learning
+    alpha_s = Schedule(lr.alpha_start, lr.alpha_end, lr.alpha_decay)
+    beta_s = Schedule(lr.beta_start, lr.beta_end, lr.beta_decay)
+    shared = condition == "central"
+    theta = np.zeros((1 if shared else n, 256, 9))
+    mods = module_streams(seed, run, n)
+    coord = coordinator_stream(seed, run)
+    sync = scenario.episode.schedule == "synchronous"
+    probs = np.empty(9)
+    scratch = np.empty(9)
+    all_dx, all_actions = [], []
+    for e in range(episodes):
+        lat = Lattice(initial_cells(n, width), ground=scenario.robot.ground)
+        start = lat.positions
+        beta = beta_s(e)
+        counts = np.zeros((n, 256, 9))
+        actions = np.zeros((steps, n), dtype=np.int64)
+
+        def decide(i):
+            o = lat.observe(i)
+            policy_row(theta[0 if shared else i, o], beta, probs)
+            a = sample_row(probs, mods[i].random())
+            counts[i, o, a] += 1
+            actions[t, i] = a
+            return a
+
+        for t in range(steps):
+            order = np.argsort(coord.random(n), kind="mergesort")
+            if sync:
+                chosen = [decide(i) for i in range(n)]
+                for i in order:
+                    lat.apply(int(i), chosen[i])
+            else:
+                for i in order:
+                    lat.apply(int(i), decide(int(i)))
+        rewards = (lat.positions - start)[:, 0].astype(float)
+        dx = rewards.mean()
+        alpha = alpha_s(e)
+        if shared:
+            total = counts.sum(axis=0)
+            for o in np.flatnonzero(total.sum(axis=1)):
+                update_row(theta[0, o], total[o], alpha * dx, beta, scratch)
+        else:
+            for i in range(n):
+                r = rewards[i] if condition == "dgaps" else dx
+                if r == 0.0:
+                    continue
+                for o in np.flatnonzero(counts[i].sum(axis=1)):
+                    update_row(theta[i, o], counts[i, o], alpha * r, beta, scratch)
+        all_dx.append(dx)
+        all_actions.append(actions)
+    return np.array(all_dx), np.array(all_actions), theta[0] if shared else theta

@@ -1,0 +1,103 @@
+"""`dgaps run`: a smoke run, same-seed determinism, bad scenarios and bad flags."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from coordinator.cli import main
+from coordinator.results import METRIC_COLUMNS, read_metrics
+
+
+def run(tmp_path, name, *extra):
+    out = tmp_path / name
+    code = main(["run", "locomotion-15", "--episodes", "40", "--out", str(out), *extra])
+    assert code == 0
+    return out
+
+
+@pytest.mark.parametrize("condition, shape", [("dgaps", (15, 256, 9)), ("central", (256, 9))])
+def test_smoke_run_writes_its_files(tmp_path, condition, shape):
+    out = run(tmp_path, condition, "--condition", condition, "--runs", "2", "--workers", "1")
+    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert tuple(header) == METRIC_COLUMNS
+    m = read_metrics(out / "metrics.csv")
+    assert m["run"].tolist() == [0] * 40 + [1] * 40
+    assert m["episode"].tolist() == list(range(40)) * 2
+    assert m["alpha"][0] == 0.01 and m["beta"][0] == 1.0
+    for r in (0, 1):
+        assert np.load(out / f"run-{r}" / "theta.npy").shape == shape
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["condition"] == condition and summary["seed"] == 0
+    assert set(summary["final_smoothed_dx"]) == {"0", "1"}
+    assert summary["versions"]["numba"] != "not installed"
+    assert summary["wall_time_s"] > 0
+
+
+@pytest.mark.parametrize("schedule", ["sequential", "synchronous"])
+def test_same_seed_same_metrics_other_seed_other_metrics(tmp_path, schedule):
+    flags = ["--condition", "dgaps", "--set", f"episode.schedule={schedule}"]
+    a = run(tmp_path, "a", *flags, "--seed", "7")
+    b = run(tmp_path, "b", *flags, "--seed", "7")
+    c = run(tmp_path, "c", *flags, "--seed", "8")
+    text = (a / "metrics.csv").read_bytes()
+    assert text == (b / "metrics.csv").read_bytes()
+    assert text != (c / "metrics.csv").read_bytes()
+
+
+def test_modules_flag_resizes_the_robot(tmp_path):
+    out = run(tmp_path, "m", "--condition", "dgaps", "--modules", "7")
+    assert np.load(out / "run-0" / "theta.npy").shape == (7, 256, 9)
+
+
+@pytest.mark.parametrize(
+    "text, names",
+    [
+        ("[robot]\nmodules = 'ten'\n", "robot.modules"),
+        ("[robot]\nlegs = 4\n", "robot.legs"),
+        ("[episode]\nsteps = 0\n", "episode.steps"),
+        ("[scenario]\ncondition = 'telepathy'\n", "scenario.condition"),
+        ("[moon]\n", "[moon]"),
+        ("[robot\n", "not valid TOML"),
+    ],
+)
+def test_bad_scenario_is_one_line_naming_file_and_key(tmp_path, capsys, text, names):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert str(bad) in err and names in err
+
+
+def exit_code(argv) -> int:
+    """main's status, whether it returns it or argparse exits with it."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+@pytest.mark.parametrize(
+    "flags, names",
+    [
+        (["--episodes", "0"], "--episodes"),
+        (["--set", "robot.modules"], "section.key=value"),
+        (["--set", "learning.alpha_start=-1"], "learning.alpha_start"),
+        (["--condition", "nope"], "--condition"),
+        (["--bogus"], "--bogus"),
+    ],
+)
+def test_bad_flag_is_one_clear_line(tmp_path, capsys, flags, names):
+    assert exit_code(["run", "locomotion-15", "--out", str(tmp_path / "o"), *flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and names in err
+
+
+def test_console_script_help_documents_every_flag():
+    out = subprocess.run([sys.executable, "-m", "coordinator.cli", "run", "--help"],
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    for flag in ("--engine", "--condition", "--modules", "--episodes", "--runs", "--seed", "--out", "--set"):
+        assert flag in out
