@@ -104,6 +104,39 @@ class Agreement:
     """Gossip sends per module at an episode's end (asynchronous push-sum)."""
 
 
+FAULT_KINDS = ("kill", "hang", "partition", "kill-coordinator")
+
+
+@dataclass(frozen=True, slots=True)
+class FaultEvent:
+    kind: str = "kill"
+    """'kill' (SIGKILL a module), 'hang' (SIGSTOP it), 'partition' (cut the group off), 'kill-coordinator'."""
+    module: int = -1
+    """Module id to kill or hang; -1 draws one from the run's fault stream."""
+    episode: int = -1
+    """Episode at which it happens; -1 draws one from the run's fault stream."""
+    step: int = -1
+    """Time step within the episode; -1 draws one."""
+    duration: int = 0
+    """Episodes until the module restarts (kill), resumes (hang) or the partition heals; 0 = never."""
+    group: tuple = ()
+    """partition: module ids that can only talk among themselves while it lasts."""
+
+
+@dataclass(frozen=True, slots=True)
+class Faults:
+    loss: float = 0.0
+    """Probability that a module-to-module exchange message is dropped."""
+    duplicate: float = 0.0
+    """Probability that such a message is delivered twice."""
+    delay_ms: float = 0.0
+    """Each such message is held back a uniform 0..delay_ms milliseconds."""
+    reorder: float = 0.0
+    """Probability that such a message is held back until after the next one."""
+    events: tuple = ()
+    """Scheduled faults, a [[faults.events]] table each (FaultEvent)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Scenario:
     scenario: ScenarioInfo = field(default_factory=ScenarioInfo)
@@ -111,6 +144,7 @@ class Scenario:
     episode: Episode = field(default_factory=Episode)
     learning: Learning = field(default_factory=Learning)
     agreement: Agreement = field(default_factory=Agreement)
+    faults: Faults = field(default_factory=Faults)
     source: str = "<defaults>"
     """Where the scenario came from (file path), for messages."""
 
@@ -124,6 +158,7 @@ SECTIONS = {
     "episode": Episode,
     "learning": Learning,
     "agreement": Agreement,
+    "faults": Faults,
 }
 
 # (low, high) inclusive bounds; None = unbounded on that side.
@@ -144,16 +179,25 @@ _RANGES = {
     ("agreement", "step_exchanges"): (0, 1000),
     ("agreement", "flood_timeout"): (1, 10000),
     ("agreement", "gossip_rounds"): (1, 1_000_000),
+    ("faults", "loss"): (0.0, 1.0),
+    ("faults", "duplicate"): (0.0, 1.0),
+    ("faults", "delay_ms"): (0.0, 10000.0),
+    ("faults", "reorder"): (0.0, 1.0),
+    ("event", "module"): (-1, None),
+    ("event", "episode"): (-1, None),
+    ("event", "step"): (-1, None),
+    ("event", "duration"): (0, None),
 }
 _CHOICES = {
     ("scenario", "condition"): CONDITIONS,
     ("episode", "schedule"): SCHEDULES,
     ("agreement", "update"): UPDATES,
+    ("event", "kind"): FAULT_KINDS,
 }
 
 
-def _check_value(where: str, section: str, key: str, value, kind):
-    name = f"{section}.{key}"
+def _check_value(where: str, section: str, key: str, value, kind, name: str | None = None):
+    name = name or f"{section}.{key}"
     if kind is bool:
         ok = isinstance(value, bool)
     elif kind is int:
@@ -164,6 +208,10 @@ def _check_value(where: str, section: str, key: str, value, kind):
             value = float(value)
             if not math.isfinite(value):
                 raise ScenarioError(f"{where}: {name} must be finite, got {value}")
+    elif kind is tuple:
+        ok = isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value)
+        if ok:
+            value = tuple(value)
     else:
         ok = isinstance(value, str)
     if not ok:
@@ -176,6 +224,24 @@ def _check_value(where: str, section: str, key: str, value, kind):
     if choices is not None and value not in choices:
         raise ScenarioError(f"{where}: {name} = {value!r} is not one of {', '.join(choices)}")
     return value
+
+
+def _fault_events(where: str, value) -> tuple:
+    if not isinstance(value, (list, tuple)) or not all(isinstance(e, dict) for e in value):
+        raise ScenarioError(f"{where}: faults.events must be an array of tables ([[faults.events]])")
+    known = {f.name: f for f in fields(FaultEvent)}
+    events = []
+    for k, table in enumerate(value):
+        kwargs = {}
+        for key, v in table.items():
+            if key not in known:
+                raise ScenarioError(f"{where}: unknown key faults.events[{k}].{key} (known: {', '.join(known)})")
+            kwargs[key] = _check_value(where, "event", key, v, known[key].type, f"faults.events[{k}].{key}")
+        event = FaultEvent(**kwargs)
+        if event.kind == "partition" and not event.group:
+            raise ScenarioError(f"{where}: faults.events[{k}].group must list the module ids cut off by the partition")
+        events.append(event)
+    return tuple(events)
 
 
 def _build(where: str, data: dict) -> Scenario:
@@ -191,7 +257,10 @@ def _build(where: str, data: dict) -> Scenario:
         for key, v in value.items():
             if key not in known:
                 raise ScenarioError(f"{where}: unknown key {section}.{key} (known: {', '.join(known)})")
-            kwargs[key] = _check_value(where, section, key, v, known[key].type)
+            if (section, key) == ("faults", "events"):
+                kwargs[key] = _fault_events(where, v)
+            else:
+                kwargs[key] = _check_value(where, section, key, v, known[key].type)
         parts[section] = cls(**kwargs)
     scenario = Scenario(**parts, source=where)
     if scenario.robot.width > scenario.robot.modules:
