@@ -16,11 +16,13 @@ spawn_key=key)))`` with these keys:
   render``): module i's decisions ``(r, 4, k, 1, i)`` and the coordinator's
   order keys ``(r, 4, k, 0)``, consumed as in learning (one double per
   decision; N doubles per step), so a trial never reuses a learning draw.
+- injected message impairment on module i's outgoing exchanges in run r:
+  ``(r, 5, i)``.
 """
 
 import numpy as np
 
-COORDINATOR, MODULE, FAULTS, GOSSIP, EVALUATION = 0, 1, 2, 3, 4
+COORDINATOR, MODULE, FAULTS, GOSSIP, EVALUATION, IMPAIRMENT = 0, 1, 2, 3, 4, 5
 
 
 def _stream(seed: int, key: tuple[int, ...]) -> np.random.Generator:
@@ -51,3 +53,8 @@ def evaluation_streams(seed: int, run: int, trial: int, n: int) -> tuple[list[np
     """Test trial `trial` of run `run`'s policy: the n modules' decision streams and the coordinator's."""
     modules = [_stream(seed, (run, EVALUATION, trial, MODULE, i)) for i in range(n)]
     return modules, _stream(seed, (run, EVALUATION, trial, COORDINATOR))
+
+
+def impairment_stream(seed: int, run: int, module: int) -> np.random.Generator:
+    """Message loss, duplication, delay and reordering on module `module`'s outgoing exchanges."""
+    return _stream(seed, (run, IMPAIRMENT, module))
