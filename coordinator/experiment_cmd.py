@@ -1,0 +1,160 @@
+"""``dgaps experiment``: a named experiment's learning runs, test trials and report.
+
+Core objects: ``add_arguments``, ``plan`` (the (scenario, condition) cells of
+an experiment with their run directories and resolved scenarios),
+``check_manifest`` (refuses to resume into runs made with other settings),
+``run_experiment`` and ``main``.
+
+Layout of DIR: ``<scenario>/<label>/`` is a normal run directory (``dgaps
+run``'s files, plus evaluation.json); ``experiment.json`` records every
+cell's condition, seed and settings; the report's files sit at the top (see
+``coordinator.report``). Resuming: a run whose run-<r>/metrics.csv exists is
+not run again.
+"""
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from coordinator import results
+from coordinator.cli import UserError
+from coordinator.evaluation import evaluate_dir
+from coordinator.exchange_math import IMPLEMENTED
+from coordinator.report import write_report
+from coordinator.run_cmd import run_local_runs, summarize
+from coordinator.statistics import mean_se
+from scenarios.experiment import Condition, Experiment, load_experiment, shipped_experiments
+from scenarios.loader import Scenario
+
+MANIFEST = "experiment.json"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("name", metavar="NAME",
+                   help=f"experiment: a shipped name ({', '.join(shipped_experiments())}) or a TOML file")
+    p.add_argument("--runs", type=int, metavar="R", help="runs per condition (default: the experiment's)")
+    p.add_argument("--episodes", type=int, metavar="N", help="episodes per run (default: the experiment's)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default: runs/<name>)")
+    p.add_argument("--workers", type=int, metavar="W", help="worker processes (default: the number of cores)")
+    p.add_argument("--seed", type=int, metavar="S", help="root seed (default: the experiment's)")
+    p.add_argument("--trials", type=int, metavar="K", help="test trials per learned policy (default: the experiment's)")
+
+
+@dataclass(frozen=True, slots=True)
+class Cell:
+    """One (scenario, condition) of an experiment."""
+
+    scenario: Scenario
+    """The scenario with the condition's overrides and the episode budget applied."""
+    condition: Condition
+    """The labelled condition."""
+    path: Path
+    """Its run directory, DIR/<scenario>/<label>."""
+
+    @property
+    def key(self) -> str:
+        return f"{self.scenario.scenario.name}/{self.condition.label}"
+
+
+def plan(exp: Experiment, out: Path, episodes: int | None) -> list[Cell]:
+    return [
+        Cell(exp.scenario_for(s, c, episodes), c, out / s.scenario.name / c.label)
+        for s in exp.scenarios
+        for c in exp.conditions
+    ]
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def check_manifest(out: Path, cells: list[Cell], seed: int) -> dict:
+    """The manifest for these cells; UserError when DIR already holds a cell made differently."""
+    # Through JSON, so that tuples compare equal to the lists read back.
+    manifest = json.loads(json.dumps({c.key: {"condition": c.condition.condition, "seed": seed,
+                                              "settings": c.scenario.to_dict()} for c in cells}))
+    path = out / MANIFEST
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())["cells"]
+        except (json.JSONDecodeError, KeyError, TypeError):
+            raise UserError(f"{path}: not a dgaps experiment manifest; use another --out") from None
+        for key, new in manifest.items():
+            if key not in old:
+                continue
+            was, now = _flat(old[key]), _flat(new)
+            for k in sorted(set(was) | set(now)):
+                if was.get(k) != now.get(k):
+                    raise UserError(f"{out / key} holds runs made with {k} = {was.get(k)!r}, now {now.get(k)!r}; "
+                                    f"use another --out or remove that folder")
+        manifest = {**old, **manifest}
+    return manifest
+
+
+def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | None, seed: int, trials: int,
+                   workers: int | None) -> Path:
+    """Run what is missing, evaluate every cell, write the report; return report.md's path."""
+    missing = sorted({c.condition for c in exp.conditions} - set(IMPLEMENTED))
+    if missing:
+        raise UserError(f"{exp.source}: condition {missing[0]} is not in the engine yet "
+                        f"(it has: {', '.join(IMPLEMENTED)})")
+    cells = plan(exp, out, episodes)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = check_manifest(out, cells, seed)
+    results.atomic_write_bytes(out / MANIFEST, (json.dumps(
+        {"experiment": exp.name, "source": exp.source, "cells": manifest}, indent=2) + "\n").encode())
+    wanted = list(range(runs))
+    start = time.perf_counter()
+    for i, cell in enumerate(cells, start=1):
+        todo = [r for r in wanted if r not in results.finished_runs(cell.path)]
+        print(f"[{i}/{len(cells)}] {cell.key} ({cell.condition.condition}): "
+              f"{len(todo)} run(s) to do, {runs - len(todo)} done", flush=True)
+        if todo or not (cell.path / "summary.json").is_file():
+            t = time.perf_counter()
+            cell.path.mkdir(parents=True, exist_ok=True)
+            if todo:
+                run_local_runs(cell.scenario, cell.condition.condition, seed, todo, cell.path, workers, label=cell.key)
+            results.assemble(cell.path, wanted)
+            summarize(cell.path, cell.scenario, cell.condition.condition, seed, wanted, time.perf_counter() - t,
+                      "local", {"experiment": exp.name, "label": cell.condition.label,
+                                "overrides": cell.condition.overrides, "runs_this_time": todo})
+        ev = evaluate_dir(cell.path, trials=trials, seed=seed, runs=wanted)
+        finals = [float(results.smoothed(results.read_metrics(results.run_dir(cell.path, r) / "metrics.csv")["dx"])[-1])
+                  for r in wanted]
+        fm, fs = mean_se(finals)
+        print(f"    final smoothed dx {fm:.2f} ± {fs:.2f}; non-gait {ev['stuck_mean']:.1f} ± {ev['stuck_se']:.1f} "
+              f"of {trials} trials", flush=True)
+    wall = time.perf_counter() - start
+    report = write_report(out, exp, {(c.scenario.scenario.name, c.condition.label): c.path for c in cells},
+                          wanted, wall)
+    stats = json.loads((out / "statistics.json").read_text())
+    for name, s in stats.items():
+        if "kruskal_speed" in s:
+            print(f"{name}: speed of learning, Kruskal-Wallis {s['kruskal_speed']['text']}")
+    print(f"{exp.name}: {len(cells)} condition(s) x {runs} run(s) in {wall:.1f} s; report: {report}")
+    return report
+
+
+def main(args) -> int:
+    exp = load_experiment(args.name)
+    for flag in ("runs", "episodes", "trials", "workers"):
+        v = getattr(args, flag)
+        if v is not None and v < 1:
+            raise UserError(f"--{flag} must be at least 1, got {v}")
+    if args.seed is not None and args.seed < 0:
+        raise UserError(f"--seed must be non-negative, got {args.seed}")
+    run_experiment(
+        exp,
+        args.out or Path("runs") / exp.name,
+        runs=args.runs or exp.runs,
+        episodes=args.episodes,
+        seed=exp.seed if args.seed is None else args.seed,
+        trials=args.trials or exp.trials,
+        workers=args.workers,
+    )
+    return 0

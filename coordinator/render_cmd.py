@@ -1,0 +1,109 @@
+"""``dgaps render``: a learned policy's gait as a PNG strip of frames and an animated GIF.
+
+Core objects: ``add_arguments``, ``draw_frame`` (one configuration: modules as
+squares coloured by id, the ground as a grey band), ``render`` and ``main``.
+The frames are a test trial of ``coordinator.evaluation.play_trial`` (the
+engine's compiled rules, final beta, the trial's own seeded streams), so
+``--trial k`` shows exactly what ``dgaps evaluate`` scored as trial k.
+"""
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.animation import PillowWriter
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+
+from coordinator.cli import UserError
+from coordinator.evaluation import open_run_dir, play_trial
+
+PER_ROW = 8
+"""Frames per row of the PNG strip."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dir", type=Path, metavar="DIR", help="run directory")
+    p.add_argument("--run", type=int, metavar="R", help="which run's policy (default: the first finished run)")
+    p.add_argument("--steps", type=int, metavar="N", help="steps to play (default: 2T)")
+    p.add_argument("--every", type=int, default=5, metavar="K", help="one frame every K steps (default: 5)")
+    p.add_argument("--trial", type=int, default=0, metavar="K", help="which test trial's random streams (default: 0)")
+    p.add_argument("--seed", type=int, metavar="S", help="root seed of the trial's streams (default: the runs' seed)")
+    p.add_argument("--out", type=Path, metavar="FILE",
+                   help="the PNG strip; the GIF goes beside it with .gif (default: DIR/render-run-<r>.png)")
+
+
+def draw_frame(ax, cells: np.ndarray, t: int, xlim: tuple[int, int], ylim: tuple[int, int], ground: bool) -> None:
+    n = len(cells)
+    cmap = colormaps["tab20" if n <= 20 else "viridis"]
+    ax.clear()
+    if ground:
+        ax.add_patch(Rectangle((xlim[0], ylim[0]), xlim[1] - xlim[0], -ylim[0], color="0.55", lw=0))
+    for i, (x, y) in enumerate(cells):
+        colour = cmap(i % 20) if n <= 20 else cmap(i / max(1, n - 1))
+        ax.add_patch(Rectangle((x, y), 1, 1, facecolor=colour, edgecolor="k", lw=0.6))
+        if n <= 30:
+            ax.text(x + 0.5, y + 0.5, str(i), ha="center", va="center", fontsize=5)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(f"t = {t}", fontsize=7)
+
+
+def render(path: Path, *, run: int | None = None, steps: int | None = None, every: int = 5, trial: int = 0,
+           seed: int | None = None, out: Path | None = None) -> tuple[Path, Path]:
+    """Write the strip and the GIF of one policy's test trial; return their paths."""
+    rd = open_run_dir(path)
+    run = rd.runs[0] if run is None else run
+    if run not in rd.runs:
+        raise UserError(f"{path}: no finished run {run} (have: {', '.join(map(str, rd.runs))})")
+    for name, v in (("--steps", steps), ("--every", every)):
+        if v is not None and v < 1:
+            raise UserError(f"{name} must be at least 1, got {v}")
+    if trial < 0 or (seed is not None and seed < 0):
+        raise UserError("--trial and --seed must be non-negative")
+    times, frames = play_trial(rd.scenario, rd.theta(run), seed=rd.seed if seed is None else seed,
+                               run=run, trial=trial, steps=steps, every=every)
+    ground = rd.scenario.robot.ground
+    xlim = (int(frames[..., 0].min()) - 1, int(frames[..., 0].max()) + 2)
+    ylim = (-1 if ground else int(frames[..., 1].min()) - 1, int(frames[..., 1].max()) + 2)
+    png = out if out is not None else Path(path) / f"render-run-{run}.png"
+    png = png if png.suffix == ".png" else png.with_name(png.name + ".png")
+    gif = png.with_suffix(".gif")
+    png.parent.mkdir(parents=True, exist_ok=True)
+
+    k = len(frames)
+    cols = min(PER_ROW, k)
+    rows = -(-k // cols)
+    w = (xlim[1] - xlim[0]) / (ylim[1] - ylim[0])
+    strip = Figure(figsize=(cols * 1.6 * max(w, 0.5), rows * 1.6 + 0.4), layout="constrained")
+    FigureCanvasAgg(strip)
+    axes = np.atleast_1d(strip.subplots(rows, cols, squeeze=False)).ravel()
+    for ax, t, cells in zip(axes, times, frames):
+        draw_frame(ax, cells, int(t), xlim, ylim, ground)
+    for ax in axes[k:]:
+        ax.set_axis_off()
+    strip.suptitle(f"{rd.scenario.scenario.name} {rd.condition}, run {run}, trial {trial}: "
+                   f"dx = {frames[-1, :, 0].mean() - frames[0, :, 0].mean():.2f} in {int(times[-1])} steps", fontsize=9)
+    strip.savefig(png, dpi=110)
+
+    anim = Figure(figsize=(max(3.0, 4.0 * w), 4.0), layout="constrained")
+    FigureCanvasAgg(anim)
+    ax = anim.subplots()
+    writer = PillowWriter(fps=4)
+    with writer.saving(anim, str(gif), dpi=90):
+        for t, cells in zip(times, frames):
+            draw_frame(ax, cells, int(t), xlim, ylim, ground)
+            writer.grab_frame()
+    return png, gif
+
+
+def main(args) -> int:
+    png, gif = render(args.dir, run=args.run, steps=args.steps, every=args.every, trial=args.trial,
+                      seed=args.seed, out=args.out)
+    print(f"written {png} and {gif}")
+    return 0
