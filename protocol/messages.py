@@ -1,0 +1,454 @@
+"""Messages between the coordinator and the modules, and their wire form.
+
+Core objects: one frozen dataclass per message kind (``Hello``,
+``EpisodeStart``, ``Observe``, ``ObserveAll``, ``Act``, ``Neighbours``,
+``EpisodeEnd``, ``RoundTick``, ``RewardShare``, ``ExperienceShare``,
+``Flood``, ``Gossip``, ``RoundDone``, ``UpdateDone``, ``Bye``, ``Shutdown``),
+``Message`` (their union), ``KINDS`` (wire kind -> class), ``encode``,
+``decode`` and ``expect``.
+
+Wire form: a msgpack map with str keys, ``"kind"`` (the class's ``kind``,
+e.g. ``"act"``), ``"version"`` (``PROTOCOL_VERSION``) and every field by
+name; lists are msgpack arrays, experience is msgpack bin holding an
+``protocol.experience`` payload. ``decode`` accepts exactly these maps and
+raises ``ProtocolError`` for anything else, naming the problem
+(``"Act.action: 9 outside 0..8"``); ``encode`` applies the same checks to our
+own messages and raises ``MisuseError``. A field's annotation carries its
+check, so the class definitions below are the specification.
+
+Conventions: modules have ids 0..N-1; a ``sender`` is the sending module's id,
+-1 for the coordinator. ``round`` counts exchange rounds from 0 within an
+episode (for per-step agreement, round = step * k + j for exchange j of k).
+Field types: bool is not an int, an int is accepted (and stored as float)
+where a float is expected, floats are finite, counters and ids are never
+negative. On encode, numpy scalars and arrays are accepted for ints, floats,
+bools and int lists and stored as plain Python values, so that equality with
+a decoded message holds. Experience fields are validated by decoding them.
+No fields were added to the base list of the design brief.
+"""
+
+import math
+import numbers
+from dataclasses import dataclass, fields
+from typing import Annotated, ClassVar, get_type_hints
+
+import msgpack
+import numpy as np
+
+from protocol import experience
+from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
+
+PROTOCOL_VERSION = 1
+MAX_MODULES = 1 << 16  # bounds ids and list lengths
+MAX_TEXT = 4096  # UTF-8 bytes in a reason string
+INT_MAX = 2**63 - 1  # msgpack's signed range; larger ints are rejected
+
+_UNPACK_LIMITS = dict(
+    max_str_len=MAX_PAYLOAD,
+    max_bin_len=MAX_PAYLOAD,
+    max_array_len=MAX_PAYLOAD,
+    max_map_len=64,
+    max_ext_len=0,  # no extension types at all
+)
+# What msgpack raises on bad input (FormatError, StackError and ExtraData are
+# ValueErrors, so is UnicodeDecodeError); the rest guard exotic inputs.
+_UNPACK_ERRORS = (ValueError, TypeError, OverflowError, RecursionError, MemoryError)
+
+
+class _Invalid(Exception):
+    """A field check failed; the caller turns it into Protocol- or MisuseError."""
+
+
+# --------------------------------------------------------------------------
+# Field checks: each returns the value normalised to plain Python types.
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
+
+
+@dataclass(frozen=True, slots=True)
+class _Int:
+    lo: int
+    hi: int = INT_MAX
+
+    def describe(self) -> str:
+        return f"{self.lo}..{'2**63-1' if self.hi == INT_MAX else self.hi}"
+
+    def check(self, v):
+        if not _is_int(v):
+            raise _Invalid(f"expected int, got {type(v).__name__}")
+        v = int(v)
+        if not self.lo <= v <= self.hi:
+            raise _Invalid(f"{v} outside {self.describe()}")
+        return v
+
+
+@dataclass(frozen=True, slots=True)
+class _Float:
+    lo: float = -math.inf
+
+    def check(self, v):
+        if not isinstance(v, numbers.Real) or isinstance(v, (bool, np.bool_)):
+            raise _Invalid(f"expected float, got {type(v).__name__}")
+        try:
+            v = float(v)
+        except OverflowError:
+            raise _Invalid("int too large for a float") from None
+        if not math.isfinite(v):
+            raise _Invalid(f"{v} is not finite")
+        if v < self.lo:
+            raise _Invalid(f"{v} below {self.lo}")
+        return v
+
+
+@dataclass(frozen=True, slots=True)
+class _Bool:
+    def check(self, v):
+        if not isinstance(v, (bool, np.bool_)):
+            raise _Invalid(f"expected bool, got {type(v).__name__}")
+        return bool(v)
+
+
+@dataclass(frozen=True, slots=True)
+class _Text:
+    def check(self, v):
+        if not isinstance(v, str):
+            raise _Invalid(f"expected str, got {type(v).__name__}")
+        try:
+            size = len(v.encode("utf-8"))
+        except UnicodeEncodeError:
+            raise _Invalid("not encodable as UTF-8") from None
+        if size > MAX_TEXT:
+            raise _Invalid(f"{size} bytes, at most {MAX_TEXT}")
+        return v
+
+
+@dataclass(frozen=True, slots=True)
+class _Experience:
+    def check(self, v):
+        if not isinstance(v, (bytes, bytearray, memoryview)):
+            raise _Invalid(f"expected bytes, got {type(v).__name__}")
+        v = bytes(v)
+        try:
+            experience.decode(v)
+        except ProtocolError as exc:
+            raise _Invalid(str(exc)) from None
+        return v
+
+
+@dataclass(frozen=True, slots=True)
+class _IntList:
+    item: _Int
+    min_len: int = 0
+    unique: bool = False
+
+    def check(self, v):
+        if isinstance(v, np.ndarray) and v.ndim == 1:
+            v = v.tolist()
+        if not isinstance(v, (list, tuple)):
+            raise _Invalid(f"expected list of int, got {type(v).__name__}")
+        if not self.min_len <= len(v) <= MAX_MODULES:
+            raise _Invalid(f"length {len(v)} outside {self.min_len}..{MAX_MODULES}")
+        out = []
+        for i, x in enumerate(v):
+            try:
+                out.append(self.item.check(x))
+            except _Invalid as exc:
+                raise _Invalid(f"[{i}]: {exc}") from None
+        if self.unique and len(set(out)) != len(out):
+            raise _Invalid("duplicate ids")
+        return out
+
+
+# Field types: the annotation names the Python type, the metadata its check.
+NonNegInt = Annotated[int, _Int(0)]
+PositiveInt = Annotated[int, _Int(1)]
+ModuleId = Annotated[int, _Int(0, MAX_MODULES - 1)]
+SenderId = Annotated[int, _Int(-1, MAX_MODULES - 1)]
+Observation = Annotated[int, _Int(0, 255)]
+ActionIndex = Annotated[int, _Int(0, 8)]
+Real = Annotated[float, _Float()]
+NonNegReal = Annotated[float, _Float(0.0)]
+Flag = Annotated[bool, _Bool()]
+Text = Annotated[str, _Text()]
+ExperienceBytes = Annotated[bytes, _Experience()]
+ObservationList = Annotated[list[int], _IntList(_Int(-1, 255), min_len=1)]
+IdList = Annotated[list[int], _IntList(_Int(0, MAX_MODULES - 1), unique=True)]
+
+KINDS: dict[str, type] = {}
+_SPECS: dict[type, tuple[tuple[str, object], ...]] = {}
+
+
+def _message(cls):
+    """Register a message class: its kind and the checks of its fields."""
+    hints = get_type_hints(cls, include_extras=True)
+    _SPECS[cls] = tuple((f.name, hints[f.name].__metadata__[0]) for f in fields(cls))
+    KINDS[cls.kind] = cls
+    return cls
+
+
+# --------------------------------------------------------------------------
+# Message kinds
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class Hello:
+    """Module -> coordinator at start-up: module id and OS process id."""
+
+    kind: ClassVar[str] = "hello"
+    module: ModuleId
+    pid: PositiveInt
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class EpisodeStart:
+    """Coordinator -> modules: the episode's learning rate, temperature, length T."""
+
+    kind: ClassVar[str] = "episode_start"
+    episode: NonNegInt
+    alpha: NonNegReal
+    beta: NonNegReal
+    steps: PositiveInt
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class Observe:
+    """Coordinator -> one module: decide an action for this observation."""
+
+    kind: ClassVar[str] = "observe"
+    episode: NonNegInt
+    step: NonNegInt
+    module: ModuleId
+    observation: Observation
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class ObserveAll:
+    """Coordinator -> all modules: every module's observation (index = id, -1 dead)."""
+
+    kind: ClassVar[str] = "observe_all"
+    episode: NonNegInt
+    step: NonNegInt
+    observations: ObservationList
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class Act:
+    """Module -> coordinator: the action chosen for an Observe(All)."""
+
+    kind: ClassVar[str] = "act"
+    episode: NonNegInt
+    step: NonNegInt
+    module: ModuleId
+    action: ActionIndex
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class Neighbours:
+    """Coordinator -> module: its face neighbours as they stand at ``round``."""
+
+    kind: ClassVar[str] = "neighbours"
+    episode: NonNegInt
+    module: ModuleId
+    neighbours: IdList
+    round: NonNegInt
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class EpisodeEnd:
+    """Coordinator -> module: its own displacement R_i, and mean dx (oracle)."""
+
+    kind: ClassVar[str] = "episode_end"
+    episode: NonNegInt
+    module: ModuleId
+    reward: Real
+    mean_reward: Real
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class RoundTick:
+    """Coordinator clock -> modules: start exchange round ``round``."""
+
+    kind: ClassVar[str] = "round_tick"
+    episode: NonNegInt
+    round: NonNegInt
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class RewardShare:
+    """Module -> neighbour: its current reward estimate, for reward averaging."""
+
+    kind: ClassVar[str] = "reward_share"
+    episode: NonNegInt
+    round: NonNegInt
+    sender: SenderId
+    value: Real
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class ExperienceShare:
+    """Module -> neighbour: reward estimate and counters together (Algorithm 5)."""
+
+    kind: ClassVar[str] = "experience_share"
+    episode: NonNegInt
+    round: NonNegInt
+    sender: SenderId
+    reward: Real
+    experience: ExperienceBytes
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class Flood:
+    """Module -> neighbours: module ``origin``'s R and counters (Algorithm 3)."""
+
+    kind: ClassVar[str] = "flood"
+    episode: NonNegInt
+    sender: SenderId
+    origin: ModuleId
+    reward: Real
+    experience: ExperienceBytes
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class Gossip:
+    """Module -> one neighbour: push-sum mass (Algorithm 4).
+
+    The receiver adds ``s_reward``, ``weight`` and the experience counts to its
+    own sums; its estimates are sum / weight. ``seq`` numbers a sender's pushes.
+    """
+
+    kind: ClassVar[str] = "gossip"
+    episode: NonNegInt
+    seq: NonNegInt
+    sender: SenderId
+    s_reward: Real
+    weight: NonNegReal
+    experience: ExperienceBytes
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class RoundDone:
+    """Module -> coordinator: finished ``round``; ``converged`` as it sees it."""
+
+    kind: ClassVar[str] = "round_done"
+    episode: NonNegInt
+    round: NonNegInt
+    module: ModuleId
+    converged: Flag
+    value: Real
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class UpdateDone:
+    """Module -> coordinator: its learning update for the episode is applied."""
+
+    kind: ClassVar[str] = "update_done"
+    episode: NonNegInt
+    module: ModuleId
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class Bye:
+    """Module -> coordinator: the module is leaving, and why."""
+
+    kind: ClassVar[str] = "bye"
+    module: ModuleId
+    reason: Text
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class Shutdown:
+    """Coordinator -> modules: stop, and why."""
+
+    kind: ClassVar[str] = "shutdown"
+    reason: Text
+
+
+Message = (
+    Hello | EpisodeStart | Observe | ObserveAll | Act | Neighbours | EpisodeEnd | RoundTick
+    | RewardShare | ExperienceShare | Flood | Gossip | RoundDone | UpdateDone | Bye | Shutdown
+)
+
+
+# --------------------------------------------------------------------------
+# Codec
+
+
+def _check_fields(cls, values, error: type[ValueError]) -> dict:
+    out = {}
+    for name, check in _SPECS[cls]:
+        try:
+            out[name] = check.check(values[name])
+        except _Invalid as exc:
+            sep = "" if str(exc).startswith("[") else ": "
+            raise error(f"{cls.__name__}.{name}{sep}{exc}") from None
+    return out
+
+
+def encode(msg: Message) -> bytes:
+    """msgpack bytes of ``msg``; raises MisuseError if a field is invalid."""
+    cls = type(msg)
+    if cls not in _SPECS:
+        raise MisuseError(f"not a protocol message: {cls.__name__}")
+    values = _check_fields(cls, {name: getattr(msg, name) for name, _ in _SPECS[cls]}, MisuseError)
+    data = msgpack.packb({"kind": cls.kind, "version": PROTOCOL_VERSION, **values}, use_bin_type=True)
+    if len(data) > MAX_PAYLOAD:
+        raise MisuseError(f"{cls.__name__}: {len(data)} bytes exceeds MAX_PAYLOAD")
+    return data
+
+
+def decode(data: bytes) -> Message:
+    """The message in ``data``; raises ProtocolError (only) if it is not valid."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise MisuseError(f"decode expects bytes, got {type(data).__name__}")
+    if len(data) > MAX_PAYLOAD:
+        raise ProtocolError(f"message of {len(data)} bytes exceeds MAX_PAYLOAD")
+    try:
+        obj = msgpack.unpackb(data, raw=False, use_list=True, strict_map_key=True, **_UNPACK_LIMITS)
+    except _UNPACK_ERRORS as exc:
+        raise ProtocolError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"not a map: {type(obj).__name__}")
+    kind = obj.get("kind")
+    if not isinstance(kind, str):
+        raise ProtocolError("missing or non-string 'kind'")
+    cls = KINDS.get(kind)
+    if cls is None:
+        raise ProtocolError(f"unknown kind {kind[:64]!r}")
+    version = obj.get("version")
+    if not _is_int(version) or version != PROTOCOL_VERSION:
+        raise ProtocolError(f"{cls.__name__}: version {version!r:.32}, expected {PROTOCOL_VERSION}")
+    names = [name for name, _ in _SPECS[cls]]
+    extra = set(obj) - {"kind", "version", *names}
+    if extra:
+        raise ProtocolError(f"{cls.__name__}: unexpected field {sorted(map(repr, extra))[0]:.64}")
+    missing = [name for name in names if name not in obj]
+    if missing:
+        raise ProtocolError(f"{cls.__name__}: missing field {missing[0]!r}")
+    return cls(**_check_fields(cls, obj, ProtocolError))
+
+
+def expect(msg: Message, cls: type):
+    """``msg`` if it is a ``cls``, else ProtocolError (a peer sent the wrong kind)."""
+    if cls not in _SPECS:
+        raise MisuseError(f"not a protocol message class: {cls!r}")
+    if not isinstance(msg, cls):
+        raise ProtocolError(f"expected {cls.kind}, got {getattr(msg, 'kind', type(msg).__name__)}")
+    return msg
