@@ -307,9 +307,9 @@ def _groups(obs: list[int]) -> list[tuple[int, int, int]]:
 def _checked_payload(data) -> bytes:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise MisuseError(f"experience payload must be bytes, got {type(data).__name__}")
-    data = bytes(data)
     if len(data) > MAX_PAYLOAD:
         raise ProtocolError(f"experience payload of {len(data)} bytes exceeds MAX_PAYLOAD")
+    data = bytes(data)
     if not data:
         raise ProtocolError("experience payload is empty")
     return data

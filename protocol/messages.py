@@ -9,7 +9,7 @@ Core objects: one frozen dataclass per message kind (``Hello``,
 
 Wire form: a msgpack map with str keys, ``"kind"`` (the class's ``kind``,
 e.g. ``"act"``), ``"version"`` (``PROTOCOL_VERSION``) and every field by
-name; lists are msgpack arrays, experience is msgpack bin holding an
+name; lists are msgpack arrays, experience is msgpack bin holding a
 ``protocol.experience`` payload. ``decode`` accepts exactly these maps and
 raises ``ProtocolError`` for anything else, naming the problem
 (``"Act.action: 9 outside 0..8"``); ``encode`` applies the same checks to our

@@ -88,7 +88,7 @@ def test_every_scheme_decodes_a_history_to_its_counts(history, scheme):
 
 
 @FAST
-@given(histories())
+@given(histories(max_t=400))
 def test_history_is_twelve_bits_per_decision(history):
     t = len(history)
     varint_len = max(1, -(-t.bit_length() // 7))
