@@ -51,7 +51,7 @@ def draw_frame(ax, cells: np.ndarray, t: int, xlim: tuple[int, int], ylim: tuple
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    ax.set_title(f"t = {t}", fontsize=7)
+    ax.set_title(f"t = {t}, x {xlim[0]}..{xlim[1]}", fontsize=7)
 
 
 def render(path: Path, *, run: int | None = None, steps: int | None = None, every: int = 5, trial: int = 0,
@@ -71,6 +71,10 @@ def render(path: Path, *, run: int | None = None, steps: int | None = None, ever
     ground = rd.scenario.robot.ground
     xlim = (int(frames[..., 0].min()) - 1, int(frames[..., 0].max()) + 2)
     ylim = (-1 if ground else int(frames[..., 1].min()) - 1, int(frames[..., 1].max()) + 2)
+    # The strip's panels follow the robot with one window width, so a long walk stays legible.
+    lo, hi = frames[..., 0].min(axis=1), frames[..., 0].max(axis=1) + 1
+    span = int((hi - lo).max()) + 2
+    follow = [(int(a) - (span - int(b - a)) // 2, int(a) - (span - int(b - a)) // 2 + span) for a, b in zip(lo, hi)]
     png = out if out is not None else Path(path) / f"render-run-{run}.png"
     png = png if png.suffix == ".png" else png.with_name(png.name + ".png")
     gif = png.with_suffix(".gif")
@@ -79,19 +83,21 @@ def render(path: Path, *, run: int | None = None, steps: int | None = None, ever
     k = len(frames)
     cols = min(PER_ROW, k)
     rows = -(-k // cols)
-    w = (xlim[1] - xlim[0]) / (ylim[1] - ylim[0])
+    w = span / (ylim[1] - ylim[0])
     strip = Figure(figsize=(cols * 1.6 * max(w, 0.5), rows * 1.6 + 0.4), layout="constrained")
     FigureCanvasAgg(strip)
-    axes = np.atleast_1d(strip.subplots(rows, cols, squeeze=False)).ravel()
-    for ax, t, cells in zip(axes, times, frames):
-        draw_frame(ax, cells, int(t), xlim, ylim, ground)
+    axes = strip.subplots(rows, cols, squeeze=False).ravel()
+    for ax, t, cells, window in zip(axes, times, frames, follow):
+        draw_frame(ax, cells, int(t), window, ylim, ground)
     for ax in axes[k:]:
         ax.set_axis_off()
     strip.suptitle(f"{rd.scenario.scenario.name} {rd.condition}, run {run}, trial {trial}: "
                    f"dx = {frames[-1, :, 0].mean() - frames[0, :, 0].mean():.2f} in {int(times[-1])} steps", fontsize=9)
     strip.savefig(png, dpi=110)
 
-    anim = Figure(figsize=(max(3.0, 4.0 * w), 4.0), layout="constrained")
+    # The animation keeps one fixed view, so the walk itself shows.
+    aspect = (xlim[1] - xlim[0]) / (ylim[1] - ylim[0])
+    anim = Figure(figsize=(min(12.0, max(3.0, 3.0 * aspect)), 3.0 if aspect > 1 else 4.0), layout="constrained")
     FigureCanvasAgg(anim)
     ax = anim.subplots()
     writer = PillowWriter(fps=4)
