@@ -1,0 +1,79 @@
+"""One module's GAPS learner as a module process holds it.
+
+Core object: ``Learner`` — theta (256 x 9), the episode's decision uniforms
+and its (observation, action) record, the counters, and the once-per-episode
+update. It calls the compiled kernels of ``module_node.gaps`` exactly as the
+fast engine does, so the same stream, observations and rewards give bitwise
+the same actions and theta.
+
+Random numbers: at the start of an episode of T steps the learner draws T
+doubles from its stream (the engine's order: one per decision, in time
+order), and step t's decision uses the t-th. Being asked again for the same
+step (the coordinator re-asks when the observation changed before the
+module's turn) uses the same uniform and replaces that step's record.
+"""
+
+import numpy as np
+
+from module_node.gaps import policy_row, sample_row, update_row
+
+N_OBSERVATIONS = 256
+N_ACTIONS = 9
+
+
+class Learner:
+    """theta, this episode's record and the GAPS update, for one module."""
+
+    def __init__(self, rng: np.random.Generator, theta: np.ndarray | None = None):
+        self.theta = np.zeros((N_OBSERVATIONS, N_ACTIONS)) if theta is None else np.array(theta, dtype=np.float64)
+        if self.theta.shape != (N_OBSERVATIONS, N_ACTIONS):
+            raise ValueError(f"theta must be {N_OBSERVATIONS} x {N_ACTIONS}, got {self.theta.shape}")
+        self._rng = rng
+        self._probs = np.empty(N_ACTIONS)
+        self._scratch = np.empty(N_ACTIONS)
+        self.episode = -1
+        self.alpha = 0.0
+        self.beta = 0.0
+        self._u = np.empty(0)
+        self.observations = np.empty(0, dtype=np.int64)
+        self.actions = np.empty(0, dtype=np.int64)
+
+    def begin(self, episode: int, alpha: float, beta: float, steps: int) -> None:
+        """Start an episode of `steps` steps with this alpha and beta."""
+        self.episode = episode
+        self.alpha = float(alpha)
+        self.beta = float(beta)
+        self._u = self._rng.random(steps)
+        self.observations = np.full(steps, -1, dtype=np.int64)
+        self.actions = np.full(steps, -1, dtype=np.int64)
+
+    def decide(self, step: int, observation: int) -> int:
+        """The action for this step's observation (and record it)."""
+        if not 0 <= step < len(self._u):
+            raise ValueError(f"step {step} outside 0..{len(self._u) - 1} of episode {self.episode}")
+        policy_row(self.theta[observation], self.beta, self._probs)
+        a = int(sample_row(self._probs, self._u[step]))
+        self.observations[step] = observation
+        self.actions[step] = a
+        return a
+
+    def history(self) -> np.ndarray:
+        """The episode's decided (o, a) rows in time order, T' x 2."""
+        done = self.observations >= 0
+        return np.stack([self.observations[done], self.actions[done]], axis=1)
+
+    def counts(self) -> np.ndarray:
+        """C[o, a] of this episode."""
+        c = np.zeros((N_OBSERVATIONS, N_ACTIONS))
+        done = self.observations >= 0
+        np.add.at(c, (self.observations[done], self.actions[done]), 1.0)
+        return c
+
+    def update(self, reward: float, counts: np.ndarray | None = None) -> None:
+        """theta += alpha * reward * (C - C_o pi), with this episode's own counters unless given."""
+        step = self.alpha * reward
+        if step == 0.0:
+            return
+        c = self.counts() if counts is None else np.asarray(counts, dtype=np.float64)
+        for o in np.flatnonzero(c.sum(axis=1)):
+            update_row(self.theta[o], c[o], step, self.beta, self._scratch)

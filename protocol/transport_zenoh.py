@@ -1,0 +1,199 @@
+"""The zenoh adapter: the only module of the project that imports zenoh.
+
+Core objects: ``ZenohOptions`` (how a process joins the zenoh network),
+``zenoh_config`` (options -> ``zenoh.Config``), ``Delivery`` / ``Presence``
+(what ``recv`` returns) and ``ZenohTransport`` (one session: one
+subscription, an optional liveliness watch and token, express publishers).
+
+Receiving: the subscription and the liveliness watch use zenoh channel
+handlers (FIFO); one pump thread per handler pulls from it and feeds a single
+Python queue, so the process's main loop waits on one queue with a timeout
+and never runs inside a zenoh callback. ``close`` closes the session, which
+closes the channels and ends the pump threads.
+
+Sending: one express publisher per destination key (no batching: every
+message here is small and on a latency path), reliable, with congestion
+control BLOCK, because a dropped message would change the learning run.
+
+Embedded default (no config file): peer mode, multicast scouting off, listen
+and connect exactly on the endpoints given. With a config file, the file is
+the base and the endpoints given here replace its listen / connect lists.
+"""
+
+import queue
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+
+
+def free_loopback_endpoint() -> str:
+    """A tcp endpoint on 127.0.0.1 with a port that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohOptions:
+    """How a process joins the zenoh network."""
+
+    config_file: str | None = None
+    """A zenoh JSON5 config file to start from (mode, endpoints, ...); None: the embedded default."""
+    connect: tuple[str, ...] = ()
+    """Endpoints to connect to, e.g. tcp/127.0.0.1:7447; replace the file's connect list when given."""
+    listen: tuple[str, ...] = ()
+    """Endpoints to listen on; replace the file's listen list when given."""
+
+
+def _json_list(items) -> str:
+    return "[" + ", ".join(f'"{e}"' for e in items) + "]"
+
+
+def zenoh_config(options: ZenohOptions) -> zenoh.Config:
+    """The zenoh.Config for options (see the module docstring for the rules)."""
+    for e in (*options.connect, *options.listen):
+        if not isinstance(e, str) or "/" not in e or '"' in e:
+            raise ValueError(f"endpoint {e!r} is not of the form PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    if options.config_file is not None:
+        path = Path(options.config_file)
+        if not path.is_file():
+            raise ValueError(f"zenoh config file {path} does not exist")
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except zenoh.ZError as exc:
+            raise ValueError(f"zenoh config file {path}: {exc}") from None
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    # Without an explicit list a peer listens on every interface: the embedded
+    # default always sets it, so that a run stays on the endpoints it was given.
+    if options.config_file is None or options.listen:
+        conf.insert_json5("listen/endpoints", _json_list(options.listen))
+    if options.connect:
+        conf.insert_json5("connect/endpoints", _json_list(options.connect))
+    return conf
+
+
+@dataclass(frozen=True, slots=True)
+class Delivery:
+    """A message received on the subscription."""
+
+    key: str
+    """The key it was published on."""
+    payload: bytes
+    """Its bytes."""
+
+
+@dataclass(frozen=True, slots=True)
+class Presence:
+    """A liveliness token of the watched expression appeared or disappeared."""
+
+    key: str
+    """The token's key."""
+    alive: bool
+    """True when it appeared, False when it went away."""
+
+
+class TransportClosed(Exception):
+    """recv on a transport whose session has closed."""
+
+
+_CLOSED = object()
+
+
+class ZenohTransport:
+    """One zenoh session of one process: subscribe to one key expression, publish to any."""
+
+    def __init__(self, options: ZenohOptions, subscribe: str, *, watch: str | None = None,
+                 token: str | None = None, queue_size: int = 4096):
+        try:
+            self._session = zenoh.open(zenoh_config(options))
+        except zenoh.ZError as exc:
+            raise ConnectionError(f"cannot open a zenoh session ({options}): {exc}") from None
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._closed = False
+        self._threads = []
+        try:
+            sub = self._session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
+            self._pump(sub, lambda s: Delivery(str(s.key_expr), s.payload.to_bytes()))
+            if watch is not None:
+                live = self._session.liveliness().declare_subscriber(
+                    watch, zenoh.handlers.FifoChannel(256), history=True)
+                self._pump(live, lambda s: Presence(str(s.key_expr), s.kind == zenoh.SampleKind.PUT))
+            self._token = self._session.liveliness().declare_token(token) if token is not None else None
+        except BaseException:
+            self._session.close()
+            raise
+
+    def _pump(self, handler, convert) -> None:
+        def run():
+            try:
+                for sample in handler:
+                    self._queue.put(convert(sample))
+            except zenoh.ZError:
+                pass  # the channel closed with the session
+            finally:
+                self._queue.put(_CLOSED)
+
+        t = threading.Thread(target=run, name="zenoh-pump", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    # -- sending ---------------------------------------------------------------
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._session.declare_publisher(
+                key, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._publishers[key] = pub
+        return pub
+
+    def send(self, key: str, data: bytes) -> None:
+        """Publish data on key (declares an express publisher on first use)."""
+        self._publisher(key).put(data)
+
+    def wait_matching(self, key: str, timeout: float) -> bool:
+        """Wait until some subscriber matches key; False on timeout."""
+        pub = self._publisher(key)
+        deadline = time.monotonic() + timeout
+        while not pub.matching_status.matching:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.002)
+        return True
+
+    # -- receiving -------------------------------------------------------------
+    def recv(self, timeout: float | None) -> Delivery | Presence | None:
+        """The next delivery or presence change; None after timeout seconds; TransportClosed once closed."""
+        try:
+            item = self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+        if item is _CLOSED:
+            self._queue.put(_CLOSED)  # keep telling every later caller
+            raise TransportClosed("the zenoh session is closed")
+        return item
+
+    # -- lifetime --------------------------------------------------------------
+    def close(self) -> None:
+        """Close the session (and so the channels, the token and the pump threads)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._session.close()
+        for t in self._threads:
+            t.join(timeout=2.0)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
