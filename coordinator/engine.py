@@ -10,7 +10,9 @@ streams in the same order (the zenoh runtime does) computes the same run.
 Every condition is expressed the same way at an episode's end: a reward per
 module ``R`` and a counter-mixing matrix ``M`` (module i learns from
 sum_j M[i, j] C_j). Own counters are M = I; central is one shared theta with
-M = ones. The agreement conditions fill R and M in ``coordinator.exchange``.
+M = ones. The agreement conditions fill R and M in
+``coordinator.exchange_math``; agree-step's estimate is averaged after every
+time step inside ``play_steps`` (docs/agreement.md).
 """
 
 from collections.abc import Callable
@@ -22,7 +24,7 @@ from numba import njit
 from coordinator import exchange_math as xm
 from coordinator import rules
 from coordinator.lattice import initial_cells
-from coordinator.streams import coordinator_stream, module_streams
+from coordinator.streams import coordinator_stream, gossip_stream, module_streams
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.loader import Scenario
 
@@ -44,15 +46,23 @@ class RunResult:
     moves: np.ndarray
     """Successful module moves per episode."""
     rounds: np.ndarray
-    """Exchange rounds used at each episode's end (0 where there is none)."""
+    """Exchange rounds used per episode: at its end, or T * k per-step rounds for agree-step (0: none)."""
     theta: np.ndarray
     """256 x 9 for central, N x 256 x 9 otherwise."""
     actions: np.ndarray | None = None
     """episodes x T x N chosen actions, when recorded."""
+    agreed: np.ndarray | None = None
+    """episodes x N: the reward each module learned from, when recorded (with the actions)."""
 
 
 # ---------------------------------------------------------------------------
 # Geometry: a grid big enough that no module reaches its border in T steps.
+
+
+def grid_origin(steps: int, ground: bool = True) -> np.ndarray:
+    """The grid cell of lattice (0, 0) in ``initial_state``'s grid."""
+    margin = steps + 2
+    return np.array([margin, 1 if ground else margin], dtype=np.int64)
 
 
 def initial_state(modules: int, width: int, steps: int, ground: bool = True):
@@ -61,7 +71,7 @@ def initial_state(modules: int, width: int, steps: int, ground: bool = True):
     margin = steps + 2
     height = modules + 2 * margin if not ground else modules + margin + 1
     grid = np.zeros((width + 2 * margin, height), dtype=np.int32)
-    origin = np.array([margin, 1 if ground else margin], dtype=np.int64)
+    origin = grid_origin(steps, ground)
     if ground:
         grid[:, 0] = rules.GROUND
     pos = cells + origin
@@ -82,10 +92,26 @@ def play_episode(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, his
     each step the live modules act in ascending key order).
     """
     n = pos.shape[0]
+    no_x = np.zeros((n, 1))
+    return play_steps(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live,
+                      0, False, np.zeros(2, dtype=np.int64), no_x)
+
+
+@njit(cache=True)
+def play_steps(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live,
+               step_k, pairwise, origin, step_x):
+    """play_episode, plus agree-step when step_k > 0: step_x (N x 1) starts at 0,
+    gains each module's x-displacement of a step, then step_k exchanges."""
+    n = pos.shape[0]
     steps = u_dec.shape[1]
     probs = np.empty(rules.N_ACTIONS)
     chosen = np.empty(n, dtype=np.int64)
     moves = 0
+    before = pos[:, 0].copy()
+    faces = np.empty((n, 4), dtype=np.int64)
+    new_x = np.empty((n, 1))
+    if step_k > 0:
+        step_x[:, :] = 0.0
     for t in range(steps):
         order = np.argsort(u_perm[t], kind="mergesort")
         if synchronous:
@@ -112,6 +138,12 @@ def play_episode(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, his
                 hist_a[i, t] = a
                 if rules.apply_move(grid, pos, i, a):
                     moves += 1
+        if step_k > 0:
+            for i in range(n):
+                if live[i]:
+                    step_x[i, 0] += pos[i, 0] - before[i]
+                    before[i] = pos[i, 0]
+            xm.step_exchange(grid, pos, origin, live, pairwise, t * step_k, step_k, step_x, faces, new_x)
     return moves
 
 
@@ -144,13 +176,19 @@ def learn(theta_i, hist_o, hist_a, weights, live, step, beta, counts, rows, seen
 
 @njit(cache=True)
 def run_chunk(
-    cond, theta, init_grid, init_pos, synchronous, u_dec, u_perm, alphas, betas,
-    alpha_scale, params, dx_out, moves_out, rounds_out, actions_out, record,
+    cond, theta, init_grid, init_pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas, betas,
+    alpha_scale, params, dx_out, moves_out, rounds_out, actions_out, agreed_out, record,
 ):
-    """Play and learn len(alphas) episodes; theta is updated in place."""
+    """Play and learn len(alphas) episodes; theta is updated in place.
+
+    u_gossip is episodes x N x 2 x G (gossip only; G = 0 otherwise).
+    """
     n = init_pos.shape[0]
     steps = u_dec.shape[2]
     shared = cond == xm.CENTRAL
+    step_k = int(params[xm.P_STEP_EXCHANGES]) if cond == xm.AGREE_STEP else 0
+    pairwise = params[xm.P_PAIRWISE] != 0.0
+    step_x = np.zeros((n, 1))
     live = np.ones(n, dtype=np.bool_)
     hist_o = np.zeros((n, steps), dtype=np.int64)
     hist_a = np.zeros((n, steps), dtype=np.int64)
@@ -165,18 +203,22 @@ def run_chunk(
         grid = init_grid.copy()
         pos = init_pos.copy()
         beta = betas[e]
-        moves = play_episode(grid, pos, theta, shared, beta, synchronous, u_dec[e], u_perm[e], hist_o, hist_a, live)
+        moves = play_steps(grid, pos, theta, shared, beta, synchronous, u_dec[e], u_perm[e], hist_o, hist_a, live,
+                           step_k, pairwise, origin, step_x)
         for i in range(n):
             rewards[i] = float(pos[i, 0] - init_pos[i, 0])
         dx = rewards.mean()
         dx_out[e] = dx
         moves_out[e] = moves
+        # Each condition gives per-module rewards and counter weights.
+        own_counters, scaled, rounds = xm.end_of_episode(
+            cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip[e], agreed, mix)
+        rounds_out[e] = rounds + steps * step_k
         if record:
             for i in range(n):
+                agreed_out[e, i] = agreed[i]
                 for t in range(steps):
                     actions_out[e, t, i] = hist_a[i, t]
-        # Each condition gives per-module rewards and counter weights.
-        own_counters, scaled, rounds_out[e] = xm.end_of_episode(cond, grid, pos, rewards, dx, live, params, agreed, mix)
         alpha = alphas[e] * (alpha_scale if scaled else 1.0)
         if shared:
             learn(theta[0], hist_o, hist_a, np.ones(n), live, alpha * dx, beta, counts, rows, seen, scratch)
@@ -231,15 +273,19 @@ def run_local(
     alpha_s = Schedule(lr.alpha_start, lr.alpha_end, lr.alpha_decay)
     beta_s = Schedule(lr.beta_start, lr.beta_end, lr.beta_decay)
     grid, pos = initial_state(n, width, steps, scenario.robot.ground)
+    origin = grid_origin(steps, scenario.robot.ground)
     theta = np.zeros((1 if condition == "central" else n, rules.N_OBSERVATIONS, rules.N_ACTIONS))
     mod_rngs = module_streams(seed, run, n)
     coord_rng = coordinator_stream(seed, run)
+    gossip_rounds = scenario.agreement.gossip_rounds if condition == "gossip" else 0
+    gossip_rngs = [gossip_stream(seed, run, i) for i in range(n)] if gossip_rounds else []
     params = condition_params(scenario)
     synchronous = scenario.episode.schedule == "synchronous"
     dx = np.empty(total)
     moves = np.empty(total, dtype=np.int64)
     rounds = np.zeros(total, dtype=np.int64)
     actions = np.zeros((total, steps, n), dtype=np.int8) if record_actions else np.zeros((1, 1, 1), dtype=np.int8)
+    agreed = np.zeros((total, n)) if record_actions else np.zeros((1, 1))
     alphas = alpha_s.values(0, total)
     betas = beta_s.values(0, total)
     for first in range(0, total, CHUNK):
@@ -248,11 +294,15 @@ def run_local(
         u_dec = np.stack([r.random(k * steps).reshape(k, steps) for r in mod_rngs], axis=1)
         # Order keys: N doubles per step from the coordinator's stream.
         u_perm = coord_rng.random(k * steps * n).reshape(k, steps, n)
+        # Gossip: module i's stream, per episode G delays then G partner choices.
+        u_gossip = np.zeros((k, n, 2, 0))
+        if gossip_rounds:
+            u_gossip = np.stack([r.random(k * 2 * gossip_rounds).reshape(k, 2, gossip_rounds) for r in gossip_rngs], axis=1)
         sl = slice(first, first + k)
         run_chunk(
-            cond, theta, grid, pos, synchronous, u_dec, u_perm, alphas[sl], betas[sl],
+            cond, theta, grid, pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas[sl], betas[sl],
             lr.alpha_scale, params, dx[sl], moves[sl], rounds[sl],
-            actions[sl] if record_actions else actions, record_actions,
+            actions[sl] if record_actions else actions, agreed[sl] if record_actions else agreed, record_actions,
         )
         if progress is not None:
             progress(k)
@@ -260,4 +310,5 @@ def run_local(
         dx=dx, alpha=alphas, beta=betas, moves=moves, rounds=rounds,
         theta=theta[0] if condition == "central" else theta,
         actions=actions if record_actions else None,
+        agreed=agreed if record_actions else None,
     )
