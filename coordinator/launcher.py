@@ -19,6 +19,7 @@ connect endpoints, and they meet on that network (e.g. a router per host).
 """
 
 import json
+import os
 import queue
 import subprocess
 import sys
@@ -31,6 +32,7 @@ from pathlib import Path
 from coordinator import results
 from coordinator.zenoh_coordinator import TIMING_FILE
 from protocol.keys import new_run_id
+from protocol.transport_zenoh import SMALL_RUNTIME
 from scenarios.loader import SECTIONS, Scenario
 
 LOG_TAIL_LINES = 15
@@ -127,11 +129,13 @@ class _Children:
     def __init__(self, stop_timeout: float):
         self.stop_timeout = stop_timeout
         self.procs: list[tuple[str, subprocess.Popen, Path]] = []
+        # The person's own zenoh runtime setting wins over ours.
+        self.env = {**SMALL_RUNTIME, **os.environ}
 
     def start(self, name: str, argv: list[str], log_path: Path, stdout=subprocess.DEVNULL) -> subprocess.Popen:
         with open(log_path, "wb") as log_file:
             proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=stdout, stderr=log_file,
-                                    start_new_session=True)
+                                    start_new_session=True, env=self.env)
         self.procs.append((name, proc, log_path))
         return proc
 

@@ -2,11 +2,14 @@
 
 Core objects: ``add_arguments`` (the flags), ``scenario_from_args`` (the
 scenario file with --modules and --set applied), ``run_local_runs`` (R runs of
-the in-process engine over the cores, with a progress bar) and ``main``.
+the in-process engine over the cores, with a progress bar),
+``run_zenoh_runs`` (R runs over zenoh, one after the other, each N module
+processes plus a coordinator; ``coordinator.launcher``) and ``main``.
 """
 
 import argparse
 import multiprocessing as mp
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -16,7 +19,9 @@ from tqdm import tqdm
 
 from coordinator import results
 from coordinator.engine import run_local
-from scenarios.loader import CONDITIONS, Scenario, load, replace, with_overrides
+from coordinator.launcher import LaunchError, LaunchOptions, LaunchResult, launch_run
+from module_node.node import CONDITIONS as ZENOH_CONDITIONS
+from scenarios.loader import CONDITIONS, Faults, Scenario, load, replace, with_overrides
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,6 +37,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", dest="overrides",
                    help="override one scenario value, TOML syntax; repeatable")
     p.add_argument("--workers", type=int, metavar="W", help="worker processes for --runs (default: the number of cores)")
+    z = p.add_argument_group("--engine zenoh")
+    z.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file for every process (default: peer mode on loopback)")
+    z.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="zenoh endpoint every process connects to, e.g. tcp/10.0.0.1:7447 (a router); repeatable")
+    z.add_argument("--checkpoint-every", type=int, default=0, metavar="K",
+                   help="modules save theta every K episodes (default: only at the end)")
+    z.add_argument("--record-actions", action="store_true", help="write run-<r>/actions.npy (episodes x T x N)")
 
 
 def scenario_from_args(args) -> Scenario:
@@ -48,6 +60,15 @@ def scenario_from_args(args) -> Scenario:
         scenario = replace(scenario, "episode", episodes=args.episodes)
     if args.runs < 1:
         raise UserError(f"--runs must be at least 1, got {args.runs}")
+    zenoh_flags = [flag for flag, given in (("--zenoh-config", args.zenoh_config is not None), ("--connect", args.connect),
+                                            ("--checkpoint-every", args.checkpoint_every),
+                                            ("--record-actions", args.record_actions)) if given]
+    if args.engine != "zenoh" and zenoh_flags:
+        raise UserError(f"{zenoh_flags[0]} needs --engine zenoh")
+    if args.checkpoint_every < 0:
+        raise UserError(f"--checkpoint-every must be non-negative, got {args.checkpoint_every}")
+    if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
+        raise UserError(f"--zenoh-config {args.zenoh_config}: no such file")
     if args.seed < 0:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
     return scenario
@@ -102,6 +123,18 @@ def run_local_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
         bar.close()
 
 
+def run_zenoh_runs(scenario: Scenario, condition: str, seed: int, runs: list[int], out: Path,
+                   options: LaunchOptions, label: str | None = None) -> list[LaunchResult]:
+    """Run the given run indices over zenoh, one after the other, with one progress bar."""
+    bar = tqdm(total=scenario.episode.episodes * len(runs), unit="ep", desc=label or condition, disable=None,
+               smoothing=0.1)
+    try:
+        return [launch_run(scenario, condition, seed=seed, run=r, out=out, options=options, progress=bar.update)
+                for r in runs]
+    finally:
+        bar.close()
+
+
 def summarize(out: Path, scenario: Scenario, condition: str, seed: int, runs: list[int],
               wall: float, engine: str, extra: dict | None = None) -> dict:
     final = {}
@@ -138,8 +171,21 @@ def main(args) -> int:
     if args.engine == "zenoh":
         from coordinator.cli import UserError
 
-        raise UserError("--engine zenoh is not built yet; use --engine local")
-    run_local_runs(scenario, condition, args.seed, runs, out, args.workers)
+        if condition not in ZENOH_CONDITIONS:
+            raise UserError(f"--engine zenoh runs {', '.join(ZENOH_CONDITIONS)}; not {condition}")
+        if scenario.faults != Faults():
+            raise UserError("--engine zenoh does not inject [faults] yet; remove the section or use --engine local")
+        options = LaunchOptions(zenoh_config=args.zenoh_config, connect=tuple(args.connect),
+                                checkpoint_every=args.checkpoint_every, record_actions=args.record_actions)
+        try:
+            launched = run_zenoh_runs(scenario, condition, args.seed, runs, out, options)
+        except LaunchError as exc:
+            print(f"dgaps run: error: {exc}", file=sys.stderr)
+            return 1
+        extra = {"zenoh": [{"run": r, "run_id": res.run_id, "wall_s": round(res.wall_s, 3), "timing": res.timing}
+                           for r, res in zip(runs, launched)]}
+    else:
+        run_local_runs(scenario, condition, args.seed, runs, out, args.workers)
     wall = time.perf_counter() - start
     results.assemble(out, runs)
     summary = summarize(out, scenario, condition, args.seed, runs, wall, args.engine, extra)

@@ -179,6 +179,9 @@ class Coordinator:
         """Wait for every module's Hello; answer each with its Neighbours."""
         t0 = time.perf_counter()
         lattice = Lattice(self.cells, self.cfg.scenario.robot.ground)
+        # Load the compiled rules now rather than in the first step.
+        lattice.observe(0)
+        lattice.apply(0, 0)
         seen: set[int] = set()
         deadline = time.monotonic() + self.cfg.start_timeout
         while len(seen) < self.n:

@@ -21,6 +21,14 @@ N_OBSERVATIONS = 256
 N_ACTIONS = 9
 
 
+def warm_kernels() -> None:
+    """Load the compiled kernels now (from numba's cache), not at the first decision."""
+    theta, probs, scratch = np.zeros(N_ACTIONS), np.empty(N_ACTIONS), np.empty(N_ACTIONS)
+    policy_row(theta, 1.0, probs)
+    sample_row(probs, 0.5)
+    update_row(theta, np.ones(N_ACTIONS), 0.0, 1.0, scratch)
+
+
 class Learner:
     """theta, this episode's record and the GAPS update, for one module."""
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from coordinator import results
 from coordinator.streams import module_stream
-from module_node.learner import Learner
+from module_node.learner import Learner, warm_kernels
 from module_node.node import CONDITIONS, COORDINATOR, ModuleNode
 from protocol import messages as m
 from protocol.errors import ProtocolError
@@ -126,6 +126,7 @@ class ModuleFailed(Exception):
 def run_module(cfg: ModuleConfig) -> int:
     """The module process's life; returns its exit status."""
     keys = Keys(cfg.run_id)
+    warm_kernels()
     node = ModuleNode(cfg.module, cfg.condition, Learner(module_stream(cfg.seed, cfg.run, cfg.module)))
     transport = ZenohTransport(cfg.zenoh, keys.module_subscription(cfg.module),
                                watch=keys.coordinator_token, token=keys.module_token(cfg.module))

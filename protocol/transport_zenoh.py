@@ -30,6 +30,16 @@ from pathlib import Path
 import zenoh
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+SMALL_RUNTIME = {
+    "ZENOH_RUNTIME": "(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (worker_threads: 1), "
+                     "rx: (worker_threads: 1), net: (worker_threads: 1))",
+}
+"""Environment for a child process: one worker thread per zenoh runtime pool.
+
+With N + 1 processes on a few cores, zenoh's default pools (sized by the
+core count) only add thread hand-offs; measured here, one worker each cut a
+6-module step's CPU time by about 15 %. Read by zenoh when the first session
+opens, so it must be in the environment the process starts with."""
 
 
 def free_loopback_endpoint() -> str:
