@@ -279,10 +279,12 @@ def launch_run(
             pump(0.05)
         connect = ["--connect", state["listening"][0]] if embedded else network
         module_cmd = list(options.module_command or (options.python, "-m", "module_node"))
+        agreement = [arg for key, value in scenario.to_dict()["agreement"].items()
+                     for arg in ("--agreement", f"{key}={_toml_value(value)}")]
         for i in range(n):
             argv = [*module_cmd, "--run-id", run_id, "--module", str(i), "--seed", str(seed), "--run", str(run),
                     "--condition", condition, "--run-dir", str(run_dir), "--start-timeout", repr(options.start_timeout),
-                    "--checkpoint-every", str(options.checkpoint_every), *connect]
+                    "--checkpoint-every", str(options.checkpoint_every), *agreement, *connect]
             children.start(f"module {i}", argv, logs / f"module-{i}.log")
         while not state["done"]:
             check("during the run" if state["ready"] else "before every module said Hello")

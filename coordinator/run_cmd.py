@@ -20,7 +20,6 @@ from tqdm import tqdm
 from coordinator import results
 from coordinator.engine import run_local
 from coordinator.launcher import LaunchError, LaunchOptions, LaunchResult, launch_run
-from module_node.node import CONDITIONS as ZENOH_CONDITIONS
 from scenarios.loader import CONDITIONS, Faults, Scenario, load, replace, with_overrides
 
 
@@ -171,8 +170,6 @@ def main(args) -> int:
     if args.engine == "zenoh":
         from coordinator.cli import UserError
 
-        if condition not in ZENOH_CONDITIONS:
-            raise UserError(f"--engine zenoh runs {', '.join(ZENOH_CONDITIONS)}; not {condition}")
         if scenario.faults != Faults():
             raise UserError("--engine zenoh does not inject [faults] yet; remove the section or use --engine local")
         options = LaunchOptions(zenoh_config=args.zenoh_config, connect=tuple(args.connect),

@@ -20,10 +20,19 @@ schedules and rewards. Per step:
   sequential schedule exactly, with one round trip per step plus one per
   changed observation (docs/runtime.md).
 
-Per episode: ``EpisodeStart`` (alpha, beta, T), the steps, ``EpisodeEnd`` to
-every module (its R_i = x_i(T) - x_i(0) and dx), the condition's end of
-episode (``central``: sum the modules' counters and send the total back),
-then every module's ``UpdateDone``. At the end: ``Shutdown``, every module's
+Per episode: ``EpisodeStart`` (alpha, beta, T; alpha already multiplied by
+alpha_scale for agree-rc and gossip), the steps, ``EpisodeEnd`` to every
+module (its R_i = x_i(T) - x_i(0) and dx), the condition's end of episode,
+then every module's ``UpdateDone``. Ends of episode: ``central`` sums the
+modules' counters and sends the total back; the exchange conditions get a
+``protocol.placement.Placement`` per module (faces, cell parity) before the
+``EpisodeEnd`` and then the exchange clock
+(``coordinator.exchange_clock``) runs: ``RoundTick``s (one broadcast when
+every live module gets the same tick) against the modules' ``RoundDone``s
+and the clock's deadlines. The modules exchange among themselves, module to
+module; the coordinator sees only RoundDone. agree-step instead runs the
+clock for k rounds after every time step, after a per-step Placement that
+carries each module's displacement in the step. At the end: ``Shutdown``, every module's
 ``Bye``, and the run's files (``coordinator.results`` layout, plus
 ``timing.json`` and, on request, ``actions.npy``).
 
@@ -46,18 +55,21 @@ import numpy as np
 
 from coordinator import results
 from coordinator.engine import RunResult
+from coordinator.exchange_clock import ClockTiming, clock_for
 from coordinator.lattice import Lattice, initial_cells
 from coordinator.streams import coordinator_stream
+from module_node.exchange import SCALED_CONDITIONS
 from module_node.gaps import Schedule
-from module_node.node import CONDITIONS, COORDINATOR
+from module_node.node import COORDINATOR
 from module_node.process import theta_path
 from protocol import experience
 from protocol import messages as m
+from protocol import placement
 from protocol.errors import ProtocolError
 from protocol.keys import Keys, check_run_id
 from protocol.transport_zenoh import (
     LOOPBACK_ANY_PORT, Delivery, Presence, ZenohOptions, ZenohTransport, free_loopback_endpoint)
-from scenarios.loader import Scenario, load
+from scenarios.loader import CONDITIONS, Scenario, load
 
 log = logging.getLogger("dgaps.coordinator")
 
@@ -95,6 +107,24 @@ class CoordinatorConfig:
     """Seconds to wait for every module's Hello."""
     reply_timeout: float = 30.0
     """Seconds to wait for any expected reply during the run."""
+    clock: ClockTiming = ClockTiming(round_timeout=5.0)
+    """The exchange clock's timeouts (a round times out only when a module fails to report)."""
+
+
+_FACES = ((0, 1), (1, 0), (0, -1), (-1, 0))  # N, E, S, W
+
+
+def placements(lattice: Lattice, episode: int, step: int, displacement) -> list[placement.Placement]:
+    """Every module's Placement: live face neighbours N, E, S, W and cell parity."""
+    pos = [(int(x), int(y)) for x, y in lattice.positions]
+    at = {p: i for i, p in enumerate(pos)}
+    return [
+        placement.Placement(
+            episode=episode, step=step, module=i,
+            faces=tuple(at.get((x + dx, y + dy), placement.NO_FACE) for dx, dy in _FACES),
+            parity=(x & 1, y & 1), displacement=int(displacement[i]))
+        for i, (x, y) in enumerate(pos)
+    ]
 
 
 class Coordinator:
@@ -102,7 +132,7 @@ class Coordinator:
 
     def __init__(self, cfg: CoordinatorConfig, transport):
         if cfg.condition not in CONDITIONS:
-            raise ValueError(f"--engine zenoh runs {', '.join(CONDITIONS)}; not {cfg.condition!r}")
+            raise ValueError(f"unknown condition {cfg.condition!r}")
         self.cfg = cfg
         self.t = transport
         self.keys = Keys(cfg.run_id)
@@ -116,17 +146,23 @@ class Coordinator:
         self.alphas = Schedule(lr.alpha_start, lr.alpha_end, lr.alpha_decay).values(0, self.episodes)
         self.betas = Schedule(lr.beta_start, lr.beta_end, lr.beta_decay).values(0, self.episodes)
         self.rng = coordinator_stream(cfg.seed, cfg.run)
+        self.scale = lr.alpha_scale if cfg.condition in SCALED_CONDITIONS else 1.0
+        self.clock = clock_for(cfg.condition, sc.agreement, cfg.clock)
+        self.per_step = cfg.condition == "agree-step"
+        self.k = sc.agreement.step_exchanges
         self.dx = np.zeros(self.episodes)
         self.moves = np.zeros(self.episodes, dtype=np.int64)
         self.rounds = np.zeros(self.episodes, dtype=np.int64)
         self.actions = np.zeros((self.episodes, self.steps, self.n), dtype=np.int8) if cfg.record_actions else None
         self.rejected = 0
+        self.late = 0
         self.reasks = 0
         self.step_seconds: list[float] = []
         self.episode_seconds: list[float] = []
         self.startup_seconds = 0.0
         self._parent = os.getppid()
         self._control = [self.keys.module_control(i) for i in range(self.n)]
+        self._placement = [self.keys.module_placement(i) for i in range(self.n)]
 
     # -- receiving -------------------------------------------------------------
     def _next(self, deadline: float, what: str, missing) -> m.Message:
@@ -163,6 +199,8 @@ class Coordinator:
             if (type(msg) is cls and msg.episode == episode and sender in want and sender not in got
                     and (step is None or msg.step == step)):
                 got[sender] = msg
+            elif isinstance(msg, m.RoundDone) and msg.episode == episode:
+                self.late += 1  # a report for a round the clock already closed
             else:
                 self._reject(f"unexpected {msg.kind} while waiting for {what}")
         return got
@@ -173,6 +211,54 @@ class Coordinator:
 
     def _to(self, module: int, msg: m.Message) -> None:
         self.t.send(self._control[module], m.encode(msg))
+
+    def _place(self, lattice: Lattice, e: int, step: int, displacement) -> None:
+        for p in placements(lattice, e, step, displacement):
+            self.t.send(self._placement[p.module], placement.encode(p))
+
+    def _ticks(self, outbox) -> None:
+        """Send the clock's ticks: one broadcast when every module gets the same one."""
+        if not outbox:
+            return
+        ticks = {msg for _, msg in outbox}
+        if len(ticks) == 1 and len(outbox) == self.n:
+            self._broadcast(outbox[0][1])
+            return
+        for i, msg in outbox:
+            self._to(i, msg)
+
+    def _exchange(self, e: int, first_round: int = 0) -> int:
+        """Run the exchange clock among the modules to its end; the rounds it used."""
+        clock = self.clock
+        self._ticks(clock.start(e, range(self.n), time.monotonic(), first_round))
+        quiet_until = time.monotonic() + self.cfg.reply_timeout
+        while not clock.done:
+            now = time.monotonic()
+            if clock.deadline is not None and now >= clock.deadline:
+                self._ticks(clock.poll(now))
+                continue
+            wait = quiet_until - now if clock.deadline is None else min(clock.deadline, quiet_until) - now
+            event = self.t.recv(max(0.0, wait))
+            if event is None:
+                if time.monotonic() >= quiet_until:
+                    raise RunAborted(f"exchange of episode {e}: no RoundDone for {self.cfg.reply_timeout:g} s")
+                continue
+            if isinstance(event, Presence):
+                i = self.keys.module_of_token(event.key)
+                if i is not None and not event.alive and 0 <= i < self.n:
+                    raise RunAborted(f"module {i} went away (during the exchange of episode {e})")
+                continue
+            try:
+                msg = m.decode(event.payload)
+            except ProtocolError as exc:
+                self._reject(f"undecodable message: {exc}")
+                continue
+            if not isinstance(msg, m.RoundDone):
+                self._reject(f"unexpected {msg.kind} during the exchange")
+                continue
+            quiet_until = time.monotonic() + self.cfg.reply_timeout
+            self._ticks(clock.handle(msg, time.monotonic()))
+        return clock.rounds
 
     # -- phases ----------------------------------------------------------------
     def start(self) -> None:
@@ -212,9 +298,11 @@ class Coordinator:
         everyone = range(self.n)
         lattice = Lattice(self.cells, self.cfg.scenario.robot.ground)
         x0 = lattice.positions[:, 0]
-        self._broadcast(m.EpisodeStart(episode=e, alpha=float(self.alphas[e]), beta=float(self.betas[e]),
-                                       steps=self.steps))
+        self._broadcast(m.EpisodeStart(episode=e, alpha=float(self.alphas[e] * self.scale),
+                                       beta=float(self.betas[e]), steps=self.steps))
         moves = 0
+        rounds = 0
+        x_before = x0
         for t in range(self.steps):
             ts = time.perf_counter()
             order = np.argsort(self.rng.random(self.n), kind="mergesort")
@@ -235,14 +323,24 @@ class Coordinator:
                 if self.actions is not None:
                     self.actions[e, t, i] = a
             self.step_seconds.append(time.perf_counter() - ts)
+            if self.per_step:
+                x_now = lattice.positions[:, 0]
+                self._place(lattice, e, t, x_now - x_before)
+                x_before = x_now
+                rounds += self._exchange(e, first_round=t * self.k)
         rewards = (lattice.positions[:, 0] - x0).astype(np.float64)
         dx = rewards.mean()
         self.dx[e] = dx
         self.moves[e] = moves
+        if self.clock is not None:
+            self._place(lattice, e, self.steps, np.zeros(self.n, dtype=np.int64))
         for i in everyone:
             self._to(i, m.EpisodeEnd(episode=e, module=i, reward=float(rewards[i]), mean_reward=float(dx)))
         if self.cfg.condition == "central":
             self._central(e, float(dx))
+        elif self.clock is not None and not self.per_step:
+            rounds = self._exchange(e)
+        self.rounds[e] = rounds
         self._collect("UpdateDone", m.UpdateDone, e, everyone)
         self.episode_seconds.append(time.perf_counter() - t0)
 
@@ -318,6 +416,7 @@ class Coordinator:
             "episode_ms_mean": float(eps.mean()) if len(eps) else None,
             "reasks_per_step": self.reasks / len(steps) if len(steps) else 0.0,
             "rejected_messages": self.rejected,
+            "late_round_reports": self.late,
         }
 
 
@@ -340,6 +439,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record-actions", action="store_true", help="write run-<r>/actions.npy")
     p.add_argument("--start-timeout", type=float, default=120.0, metavar="SECONDS", help="wait this long for every Hello (default: 120)")
     p.add_argument("--reply-timeout", type=float, default=30.0, metavar="SECONDS", help="wait this long for any reply (default: 30)")
+    p.add_argument("--round-timeout", type=float, default=5.0, metavar="SECONDS",
+                   help="an exchange round closes after this long without every report (default: 5)")
+    p.add_argument("--flood-period", type=float, default=ClockTiming().flood_period, metavar="SECONDS",
+                   help=f"flood-id: length of one flooding round (default: {ClockTiming().flood_period})")
 
 
 def _open(args, keys: Keys) -> tuple[ZenohTransport, list[str]]:
@@ -373,7 +476,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = CoordinatorConfig(
             run_id=args.run_id, scenario=load(args.scenario), condition=args.condition, seed=args.seed,
             run=args.run, out=args.out, record_actions=args.record_actions,
-            start_timeout=args.start_timeout, reply_timeout=args.reply_timeout)
+            start_timeout=args.start_timeout, reply_timeout=args.reply_timeout,
+            clock=ClockTiming(round_timeout=args.round_timeout, flood_period=args.flood_period))
         keys = Keys(args.run_id)
         transport, listening = _open(args, keys)
     except (ValueError, ConnectionError) as exc:

@@ -1,12 +1,14 @@
 """One robot module's side of the run, sans-IO: messages in, messages out.
 
-Core objects: ``ModuleNode`` (``handle(message, now) -> list[Outgoing]``),
+Core objects: ``ModuleNode`` (``handle(message, now)``, ``place(placement,
+now)`` and ``poll(now)``, each returning a list of ``Outgoing``),
 ``Outgoing`` (a message and where it goes) and ``COORDINATOR`` (the
 coordinator's address; a module's address is its id). The process
 (``module_node.process``) moves the bytes; this class decides.
 
-What a module knows: its id, its condition, its own decision stream, its
-face neighbours (from ``Neighbours``) and what it is told; nothing global.
+What a module knows: its id, its condition, its own streams, its face
+neighbours and cell parity (``Neighbours``, ``Placement``) and what it is
+told; nothing global.
 
 Per episode: ``EpisodeStart`` begins the learner's episode; every ``Observe``
 / ``ObserveAll`` is answered with an ``Act`` (a repeated question for the
@@ -16,29 +18,38 @@ own displacement R_i and the oracle mean dx, and then, by condition:
 - ``dgaps``: update with R_i; ``dgaps-mean``: update with dx;
 - ``central``: send the episode's history to the coordinator
   (``ExperienceShare``), which answers with the summed counters of every
-  module and dx (``ExperienceShare`` from sender -1); update the shared theta
-  with them (every module holds the same copy);
+  module and dx (``ExperienceShare`` from sender -1); update the shared
+  theta with them (every module holds the same copy);
+- every other condition: its exchange core (``module_node.exchange``) starts
+  with R_i, the counters and the faces of the episode-end ``Placement``;
+  neighbours' exchange messages and the coordinator's ``RoundTick``s go to
+  the core, what it returns is sent, and once the core is done the module
+  updates with the core's (reward, counters). agree-step's core also gets a
+  ``Placement`` after every time step (the step's displacement and faces).
 
-and report ``UpdateDone``. ``Shutdown`` ends the node (``stopped``).
+and then reports ``UpdateDone``. ``Shutdown`` ends the node (``stopped``).
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 
+from module_node.exchange import ExchangeCore
 from module_node.learner import Learner
+from module_node.step_agreement import StepAgreementCore
 from protocol import experience
 from protocol import messages as m
 from protocol.errors import ProtocolError
+from protocol.placement import NO_FACE, Placement
+from scenarios.loader import CONDITIONS
 
 COORDINATOR = -1
 """The coordinator's address in an Outgoing (a module's address is its id)."""
 
-CONDITIONS = ("dgaps", "dgaps-mean", "central")
-"""The conditions this node runs (the ones without module-to-module exchanges)."""
-
 UPLOAD_SCHEME = "history"
 """Experience sent to the coordinator for central: the raw (o, a) sequence, the cheapest to code."""
+
+_EXCHANGE_KINDS = (m.RewardShare, m.ExperienceShare, m.Flood, m.Gossip)
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,29 +63,52 @@ class Outgoing:
 
 
 class ModuleNode:
-    """Module `module`'s protocol state under `condition`, learning with `learner`."""
+    """Module `module`'s protocol state under `condition`, learning with `learner` (and `core`)."""
 
-    def __init__(self, module: int, condition: str, learner: Learner):
+    def __init__(self, module: int, condition: str, learner: Learner, core: ExchangeCore | None = None):
         if condition not in CONDITIONS:
             raise ValueError(f"condition {condition!r} is not one of {', '.join(CONDITIONS)}")
+        needs_core = condition not in ("dgaps", "dgaps-mean", "central")
+        if needs_core != (core is not None):
+            raise ValueError(f"condition {condition} {'needs' if needs_core else 'has no'} exchange core")
         self.module = module
         self.condition = condition
         self.learner = learner
+        self.core = core
         self.neighbours: tuple[int, ...] = ()
         self.registered = False
         self.stopped: str | None = None
         self.episodes_done = 0
         self._episode = -1
         self._ended = False
+        self._placement: Placement | None = None
 
     def hello(self, pid: int) -> Outgoing:
         """The Hello to send (again, until the coordinator's Neighbours arrives)."""
         return Outgoing(COORDINATOR, m.Hello(module=self.module, pid=pid))
 
+    @property
+    def wakeup(self) -> float | None:
+        """When ``poll`` wants to be called (the core's own timer; None: never)."""
+        return None if self.core is None else self.core.wakeup
+
+    def poll(self, now: float) -> list[Outgoing]:
+        if self.core is None:
+            return []
+        return self._after_core(self.core.poll(now))
+
     def handle(self, msg: m.Message, now: float) -> list[Outgoing]:
         """React to one message; ProtocolError for a message that does not fit the state."""
         if isinstance(msg, m.Observe | m.ObserveAll):
             return self._observe(msg)
+        if isinstance(msg, _EXCHANGE_KINDS) and msg.sender != COORDINATOR:
+            if self.core is None:
+                raise ProtocolError(f"{msg.kind} from module {msg.sender}: {self.condition} exchanges nothing")
+            return self._after_core(self.core.handle(msg, now))
+        if isinstance(msg, m.RoundTick):
+            if self.core is None:
+                raise ProtocolError(f"RoundTick: {self.condition} has no exchange rounds")
+            return self._after_core(self.core.tick(msg, now))
         if isinstance(msg, m.EpisodeStart):
             if msg.episode <= self._episode:
                 raise ProtocolError(f"EpisodeStart {msg.episode} after episode {self._episode}")
@@ -88,8 +122,8 @@ class ModuleNode:
             if self._ended:
                 raise ProtocolError(f"second EpisodeEnd for episode {msg.episode}")
             self._ended = True
-            return self._episode_end(msg)
-        if isinstance(msg, m.ExperienceShare) and msg.sender == COORDINATOR:
+            return self._episode_end(msg, now)
+        if isinstance(msg, m.ExperienceShare):
             return self._central_update(msg)
         if isinstance(msg, m.Neighbours):
             self._check_mine(msg.module, msg)
@@ -100,6 +134,21 @@ class ModuleNode:
             self.stopped = msg.reason
             return []
         raise ProtocolError(f"module {self.module} does not expect {msg.kind} here")
+
+    def place(self, msg: Placement, now: float) -> list[Outgoing]:
+        """Where this module stands: after a step (agree-step) or at the episode's end."""
+        self._check_mine(msg.module, msg)
+        self._check_episode(msg.episode, msg)
+        if self.core is None:
+            raise ProtocolError(f"Placement: {self.condition} exchanges nothing")
+        self._placement = msg
+        self.neighbours = tuple(j for j in msg.faces if j != NO_FACE)
+        if msg.step < len(self.learner.actions):
+            if not isinstance(self.core, StepAgreementCore):
+                raise ProtocolError(f"Placement after step {msg.step}: only agree-step agrees per step")
+            faces, parity = self._faces()
+            return self._after_core(self.core.step(msg.episode, msg.step, msg.displacement, faces, parity, now))
+        return []
 
     # -- steps -----------------------------------------------------------------
     def _observe(self, msg) -> list[Outgoing]:
@@ -119,21 +168,38 @@ class ModuleNode:
         return [Outgoing(COORDINATOR, m.Act(episode=msg.episode, step=msg.step, module=self.module, action=a))]
 
     # -- episode end -----------------------------------------------------------
-    def _episode_end(self, msg: m.EpisodeEnd) -> list[Outgoing]:
+    def _episode_end(self, msg: m.EpisodeEnd, now: float) -> list[Outgoing]:
         if self.condition == "central":
             share = m.ExperienceShare(
                 episode=msg.episode, round=0, sender=self.module, reward=msg.reward,
                 experience=experience.encode(self.learner.history(), UPLOAD_SCHEME))
             return [Outgoing(COORDINATOR, share)]
-        self.learner.update(msg.reward if self.condition == "dgaps" else msg.mean_reward)
-        return self._done(msg.episode)
+        if self.core is None:
+            self.learner.update(msg.reward if self.condition == "dgaps" else msg.mean_reward)
+            return self._done(msg.episode)
+        if self._placement is None or self._placement.episode != msg.episode:
+            raise ProtocolError(f"EpisodeEnd of episode {msg.episode} before its Placement")
+        faces, parity = self._faces()
+        out = self.core.start(msg.episode, msg.reward, self.learner.counts(), faces, parity, now)
+        return self._after_core(out)
+
+    def _faces(self):
+        p = self._placement
+        return tuple(None if j == NO_FACE else j for j in p.faces), p.parity
+
+    def _after_core(self, outbox) -> list[Outgoing]:
+        out = [Outgoing(to, msg) for to, msg in outbox]
+        if self.core.done and self._ended and self.core.episode == self._episode and self.episodes_done <= self._episode:
+            reward, counts = self.core.result()
+            self.learner.update(reward, counts)
+            out += self._done(self._episode)
+        return out
 
     def _central_update(self, msg: m.ExperienceShare) -> list[Outgoing]:
         self._check_episode(msg.episode, msg)
-        if self.condition != "central" or not self._ended:
+        if self.condition != "central" or not self._ended or self.episodes_done > msg.episode:
             raise ProtocolError(f"summed counters for episode {msg.episode} were not asked for")
-        counts = experience.decode(msg.experience)
-        self.learner.update(msg.reward, counts)
+        self.learner.update(msg.reward, experience.decode(msg.experience))
         return self._done(msg.episode)
 
     def _done(self, episode: int) -> list[Outgoing]:
@@ -143,8 +209,8 @@ class ModuleNode:
     # -- checks ----------------------------------------------------------------
     def _check_mine(self, module: int, msg) -> None:
         if module != self.module:
-            raise ProtocolError(f"{msg.kind} for module {module} reached module {self.module}")
+            raise ProtocolError(f"{type(msg).__name__} for module {module} reached module {self.module}")
 
     def _check_episode(self, episode: int, msg) -> None:
         if episode != self._episode:
-            raise ProtocolError(f"{msg.kind} for episode {episode} during episode {self._episode}")
+            raise ProtocolError(f"{type(msg).__name__} for episode {episode} during episode {self._episode}")

@@ -27,13 +27,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coordinator import results
-from coordinator.streams import module_stream
+from coordinator.streams import gossip_stream, module_stream
+from module_node.exchange import make_core
 from module_node.learner import Learner, warm_kernels
-from module_node.node import CONDITIONS, COORDINATOR, ModuleNode
+from module_node.node import COORDINATOR, ModuleNode
 from protocol import messages as m
+from protocol import placement
 from protocol.errors import ProtocolError
 from protocol.keys import Keys, check_run_id
 from protocol.transport_zenoh import LOOPBACK_ANY_PORT, Delivery, Presence, ZenohOptions, ZenohTransport
+from scenarios.loader import CONDITIONS, Agreement, ScenarioError, load_text, with_overrides
 
 log = logging.getLogger("dgaps.module")
 
@@ -60,6 +63,10 @@ class ModuleConfig:
     """The run's directory; theta goes to RUN_DIR/modules/."""
     zenoh: ZenohOptions
     """How to join the zenoh network."""
+    agreement: Agreement = Agreement()
+    """The exchange settings (the scenario's [agreement] section)."""
+    gossip_interval: float = 0.001
+    """gossip: seconds one unit of activation delay lasts."""
     checkpoint_every: int = 0
     """Save theta every K episodes (0: only at the end)."""
     hello_interval: float = 0.2
@@ -82,6 +89,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help=f"zenoh endpoint to listen on; repeatable (default without --zenoh-config: {LOOPBACK_ANY_PORT})")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file to start from")
+    p.add_argument("--agreement", action="append", default=[], metavar="KEY=VALUE",
+                   help="one [agreement] setting, TOML syntax, e.g. tolerance=1e-6; repeatable (default: the defaults)")
+    p.add_argument("--gossip-interval", type=float, default=0.001, metavar="SECONDS",
+                   help="gossip: seconds per unit of activation delay (default: 0.001)")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="K", help="save theta every K episodes (default: only at the end)")
     p.add_argument("--start-timeout", type=float, default=120.0, metavar="SECONDS", help="wait this long for the coordinator (default: 120)")
     p.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
@@ -96,10 +107,17 @@ def config_from_args(args) -> ModuleConfig:
     for name in ("start_timeout", "idle_timeout"):
         if not getattr(args, name) > 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    if not args.gossip_interval > 0:
+        raise ValueError(f"--gossip-interval must be positive, got {args.gossip_interval}")
+    try:
+        agreement = with_overrides(load_text(""), [f"agreement.{a}" for a in args.agreement]).agreement
+    except ScenarioError as exc:
+        raise ValueError(f"--agreement: {exc}") from None
     listen = args.listen if args.listen is not None else ([] if args.zenoh_config else [LOOPBACK_ANY_PORT])
     return ModuleConfig(
         run_id=args.run_id, module=args.module, seed=args.seed, run=args.run, condition=args.condition,
-        run_dir=args.run_dir, checkpoint_every=args.checkpoint_every,
+        run_dir=args.run_dir, checkpoint_every=args.checkpoint_every, agreement=agreement,
+        gossip_interval=args.gossip_interval,
         zenoh=ZenohOptions(config_file=args.zenoh_config, connect=tuple(args.connect), listen=tuple(listen)),
         start_timeout=args.start_timeout, idle_timeout=args.idle_timeout,
     )
@@ -127,7 +145,10 @@ def run_module(cfg: ModuleConfig) -> int:
     """The module process's life; returns its exit status."""
     keys = Keys(cfg.run_id)
     warm_kernels()
-    node = ModuleNode(cfg.module, cfg.condition, Learner(module_stream(cfg.seed, cfg.run, cfg.module)))
+    core = make_core(cfg.condition, cfg.module, cfg.agreement, gossip_rng=gossip_stream(cfg.seed, cfg.run, cfg.module),
+                     gossip_interval=cfg.gossip_interval)
+    node = ModuleNode(cfg.module, cfg.condition, Learner(module_stream(cfg.seed, cfg.run, cfg.module)), core)
+    place_key = keys.module_placement(cfg.module)
     transport = ZenohTransport(cfg.zenoh, keys.module_subscription(cfg.module),
                                watch=keys.coordinator_token, token=keys.module_token(cfg.module))
     rejected = 0
@@ -145,6 +166,9 @@ def run_module(cfg: ModuleConfig) -> int:
         last_heard = start
         while node.stopped is None:
             now = time.monotonic()
+            if node.wakeup is not None and node.wakeup <= now:
+                for out in node.poll(now):  # gossip's own activations
+                    send(out)
             if not node.registered:
                 if now - start > cfg.start_timeout:
                     raise ModuleFailed(f"no answer from the coordinator in {cfg.start_timeout:g} s")
@@ -156,6 +180,8 @@ def run_module(cfg: ModuleConfig) -> int:
                 if now - last_heard > cfg.idle_timeout:
                     raise ModuleFailed(f"nothing from the coordinator for {cfg.idle_timeout:g} s")
                 wait = cfg.idle_timeout - (now - last_heard)
+                if node.wakeup is not None:
+                    wait = min(wait, max(0.0, node.wakeup - now))
             event = transport.recv(wait)
             if event is None:
                 continue
@@ -166,7 +192,10 @@ def run_module(cfg: ModuleConfig) -> int:
             assert isinstance(event, Delivery)
             last_heard = time.monotonic()
             try:
-                outgoing = node.handle(m.decode(event.payload), last_heard)
+                if event.key == place_key:
+                    outgoing = node.place(placement.decode(event.payload), last_heard)
+                else:
+                    outgoing = node.handle(m.decode(event.payload), last_heard)
             except ProtocolError as exc:
                 rejected += 1
                 if rejected <= LOGGED_REJECTS:
