@@ -1,0 +1,235 @@
+"""The zenoh runtime with real processes on loopback: same run as the local engine, isolation, clean stops.
+
+Every test starts real module and coordinator processes through
+``coordinator.launcher`` and checks, afterwards, that none of them is left
+(by pid, and by scanning /proc for the test's own output directory on any
+command line).
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coordinator.engine import run_local
+from coordinator.launcher import LaunchError, LaunchOptions, launch_run, scenario_toml
+from coordinator.results import read_metrics
+from scenarios.loader import load, load_text, replace, with_overrides
+
+pytestmark = pytest.mark.timeout(240)
+
+N = 6
+EPISODES = 20
+STEPS = 25
+OPTIONS = LaunchOptions(record_actions=True, start_timeout=60.0, reply_timeout=30.0)
+
+
+def small(schedule: str, episodes: int = EPISODES, steps: int = STEPS):
+    s = replace(load("locomotion-15"), "robot", modules=N, width=3)
+    s = replace(s, "episode", episodes=episodes, steps=steps, schedule=schedule)
+    # Fewer averaging rounds keep the exchange conditions quick; both engines use the same limit.
+    return with_overrides(s, ["agreement.max_rounds=25"])
+
+
+def processes_mentioning(text: str) -> list[int]:
+    """Live pids whose command line contains text (zombies excluded)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmd and state != "Z":
+            found.append(int(entry))
+    return found
+
+
+def assert_gone(pids, marker: str) -> None:
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert processes_mentioning(marker) == []
+
+
+def assert_same_run(out: Path, scenario, condition: str, seed: int) -> None:
+    local = run_local(scenario, condition, seed=seed, record_actions=True)
+    actions = np.load(out / "run-0" / "actions.npy")
+    metrics = read_metrics(out / "run-0" / "metrics.csv")
+    theta = np.load(out / "run-0" / "theta.npy")
+    assert actions.shape == local.actions.shape
+    assert np.array_equal(actions, local.actions)
+    assert np.array_equal(metrics["dx"], local.dx)
+    assert np.array_equal(metrics["moves"], local.moves)
+    assert theta.shape == local.theta.shape
+    np.testing.assert_allclose(theta, local.theta, rtol=0, atol=1e-9)
+
+
+CONDITIONS = ["dgaps", "central", "dgaps-mean", "agree-end", "agree-rc", "flood-id", "agree-step"]
+
+
+@pytest.mark.parametrize("schedule", ["sequential", "synchronous"])
+@pytest.mark.parametrize("condition", CONDITIONS)
+def test_zenoh_run_is_the_local_run(tmp_path, condition, schedule):
+    scenario = small(schedule)
+    result = launch_run(scenario, condition, seed=11, run=0, out=tmp_path, options=OPTIONS)
+    assert_same_run(tmp_path, scenario, condition, seed=11)
+    assert result.timing["episodes"] == EPISODES
+    if schedule == "synchronous":
+        assert result.timing["reasks_per_step"] == 0
+    assert_gone(result.pids, str(tmp_path))
+
+
+HUB = textwrap.dedent("""
+    import sys
+    from protocol.transport_zenoh import Delivery, ZenohOptions, ZenohTransport, free_loopback_endpoint
+    endpoint = free_loopback_endpoint()
+    hub = ZenohTransport(ZenohOptions(listen=(endpoint,)), "dgaps/**")
+    print(endpoint, flush=True)
+    seen = set()
+    stop = sys.stdin.readline
+    import threading
+    done = threading.Event()
+    threading.Thread(target=lambda: (stop(), done.set()), daemon=True).start()
+    while not done.is_set():
+        event = hub.recv(0.1)
+        if isinstance(event, Delivery):
+            seen.add(event.key.split("/")[1])
+    print(" ".join(sorted(seen)), flush=True)
+    hub.close()
+""")
+
+
+def test_two_runs_on_one_zenoh_network_do_not_hear_each_other(tmp_path):
+    # Both runs join one network through a hub peer that hears every dgaps key:
+    # only the run ids in the keys keep them apart.
+    hub = subprocess.Popen([sys.executable, "-c", HUB], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        endpoint = hub.stdout.readline().strip()
+        assert endpoint.startswith("tcp/127.0.0.1:")
+        options = LaunchOptions(record_actions=True, connect=(endpoint,), start_timeout=60.0)
+        scenario = small("sequential", episodes=6)
+        outcome = {}
+
+        def go(name, seed):
+            try:
+                outcome[name] = launch_run(scenario, "dgaps", seed=seed, run=0, out=tmp_path / name, options=options)
+            except Exception as exc:  # reported below
+                outcome[name] = exc
+
+        threads = [threading.Thread(target=go, args=(name, seed)) for name, seed in (("a", 1), ("b", 2))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(200)
+        hub.stdin.write("stop\n")
+        hub.stdin.flush()
+        seen = set(hub.stdout.readline().split())
+    finally:
+        hub.kill()
+        hub.wait(10)
+    a, b = outcome["a"], outcome["b"]
+    assert not isinstance(a, Exception), a
+    assert not isinstance(b, Exception), b
+    assert {a.run_id, b.run_id} <= seen  # they really shared the network
+    assert a.run_id != b.run_id
+    assert_same_run(tmp_path / "a", scenario, "dgaps", seed=1)
+    assert_same_run(tmp_path / "b", scenario, "dgaps", seed=2)
+    assert_gone(a.pids + b.pids, str(tmp_path))
+
+
+FAILING_MODULE = textwrap.dedent("""
+    import os, sys
+    args = sys.argv[1:]
+    if args[args.index("--module") + 1] == "3":
+        sys.exit("module 3 refuses to start")
+    os.execv(sys.executable, [sys.executable, "-m", "module_node", *args])
+""")
+
+
+def test_a_module_that_fails_to_start_stops_the_whole_run(tmp_path):
+    wrapper = tmp_path / "wrapper.py"
+    wrapper.write_text(FAILING_MODULE)
+    options = LaunchOptions(module_command=(sys.executable, str(wrapper)), start_timeout=60.0)
+    with pytest.raises(LaunchError, match=r"module 3 exited with status 1") as info:
+        launch_run(small("sequential", episodes=5), "dgaps", seed=0, run=0, out=tmp_path / "out", options=options)
+    assert "module 3 refuses to start" in str(info.value)
+    assert len(info.value.pids) == 1 + N
+    assert_gone(info.value.pids, str(tmp_path))
+
+
+def test_a_module_killed_mid_run_stops_the_whole_run(tmp_path):
+    out = tmp_path / "out"
+    marker = f"--run-dir {out / 'run-0'}"
+
+    def kill_module_2():
+        deadline = time.monotonic() + 60
+        while len(processes_mentioning(marker)) < N and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(2.0)  # let the run get going
+        for pid in processes_mentioning(marker):
+            if "--module 2 " in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode():
+                os.kill(pid, signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_module_2)
+    killer.start()
+    with pytest.raises(LaunchError) as info:
+        launch_run(small("sequential", episodes=2000), "dgaps", seed=0, run=0, out=out, options=LaunchOptions())
+    killer.join(10)
+    message = str(info.value)
+    assert "module 2" in message
+    assert_gone(info.value.pids, str(tmp_path))
+
+
+def test_ctrl_c_on_dgaps_run_stops_every_child(tmp_path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "coordinator.cli", "run", "locomotion-15", "--engine", "zenoh",
+           "--modules", str(N), "--episodes", "5000", "--condition", "dgaps", "--out", str(out)]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(processes_mentioning(str(out))) < N + 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        children = [p for p in processes_mentioning(str(out)) if p != launcher.pid]
+        assert len(children) == N + 1
+        time.sleep(1.0)
+        launcher.send_signal(signal.SIGINT)
+        rc = launcher.wait(60)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait(10)
+    assert rc == 130, launcher.stderr.read()
+    assert_gone(children, str(out))
+
+
+def test_scenario_toml_loads_back_to_the_same_scenario():
+    text = textwrap.dedent("""
+        [robot]
+        modules = 7
+        width = 2
+        [agreement]
+        tolerance = 1e-07
+        update = "pairwise"
+        [faults]
+        loss = 0.25
+        [[faults.events]]
+        kind = "partition"
+        group = [1, 2]
+        episode = 3
+        [[faults.events]]
+        kind = "kill"
+        module = 4
+    """)
+    scenario = load_text(text, "x.toml")
+    again = load_text(scenario_toml(scenario), "x.toml")
+    assert again == scenario
