@@ -20,7 +20,8 @@ first, then the face neighbours in N, E, S, W order), so the agreed rewards
 are bit for bit the cores' ones and the counters agree to rounding.
 
 Faces: ``faces[i, f]`` is the live module on face f (0 N, 1 E, 2 S, 3 W) of
-live module i, or -1. Pairwise matchings use lattice-coordinate parity:
+live module i, or -1. Pairwise matchings use lattice-coordinate parity
+(``module_node.averaging.partner_face``, the one copy of the rule):
 ``origin`` is the grid cell of lattice (0, 0).
 """
 
@@ -28,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from coordinator import rules
+from module_node.averaging import PAIRWISE_STREAK, partner_face
 from scenarios.loader import CONDITIONS
 
 CONDITION_NAMES = CONDITIONS
@@ -38,9 +40,6 @@ assert CONDITION_NAMES[CENTRAL] == "central" and CONDITION_NAMES[GOSSIP] == "gos
 P_PAIRWISE, P_TOLERANCE, P_MAX_ROUNDS, P_STEP_EXCHANGES, P_FLOOD_TIMEOUT, P_GOSSIP_ROUNDS = range(6)
 
 IMPLEMENTED = CONDITION_NAMES
-
-PAIRWISE_STREAK = 4
-"""Pairwise averaging: a module has converged after this many passing rounds in a row (one cycle of matchings)."""
 
 _FACES = (rules.N, rules.E, rules.S, rules.W)
 
@@ -76,15 +75,6 @@ def live_faces(grid, pos, live, faces):
             c = grid[x + rules.DX[k], y + rules.DY[k]]
             if c > 0 and live[c - 1]:
                 faces[i, f] = c - 1
-
-
-@njit(cache=True)
-def partner_face(r, x_parity, y_parity):
-    """The face of a module's partner in pairwise round r (matching r mod 4)."""
-    m = r & 3
-    if m < 2:  # east-west pairs; the west cell's x parity is m
-        return 1 if x_parity == m else 3
-    return 0 if y_parity == m - 2 else 2  # north-south; the south cell's y parity is m - 2
 
 
 # ---------------------------------------------------------------------------

@@ -1,0 +1,193 @@
+"""Synchronous averaging rounds, one module's side (agree-end, agree-rc; DESIGN.md 3).
+
+Core objects: ``AveragingCore`` (the state machine), ``partner_face`` (the
+pairwise matching rule, compiled, shared with the fast engine) and
+``PAIRWISE_STREAK``. Interface: ``module_node.exchange``; semantics:
+docs/agreement.md.
+
+Round r (opened by ``RoundTick(episode, r)``): the module sends its value x
+(agree-rc: with its counters C) to its partners of the round, and when every
+partner's share of round r has arrived it updates and reports
+``RoundDone(r, converged, x)``:
+
+- ``update = "neighbors"``: the partners are all face neighbours, and
+  x <- (x + sum_j x_j) / (1 + |N|), summed in N, E, S, W order;
+- ``update = "pairwise"``: the partner is the one on face
+  ``partner_face(r, x mod 2, y mod 2)`` (matching r mod 4), if any, and
+  x <- (x + x_j) / 2; an unmatched module keeps x and is done at once.
+
+C is averaged with the same weights. ``converged`` is the module's own test:
+|x_new - x_old| < tolerance in this round (pairwise: in each of the last
+``PAIRWISE_STREAK`` rounds, a full cycle of matchings). A share for the next
+round may arrive before this module's tick and is kept; a tick that comes
+before every share did (the clock's round timeout) closes the open round
+with the shares that arrived.
+"""
+
+import numpy as np
+from numba import njit
+
+from module_node.exchange import COORDINATOR, END_ROUND, ExchangeCore, Outbox, encode_counts
+from protocol import experience
+from protocol import messages as m
+from protocol.errors import ProtocolError
+from scenarios.loader import Agreement
+
+PAIRWISE_STREAK = 4
+"""Pairwise averaging: passing rounds in a row before a module reports converged."""
+
+
+@njit(cache=True)
+def partner_face(r, x_parity, y_parity):
+    """The face (0 N, 1 E, 2 S, 3 W) of a module's partner in pairwise round r.
+
+    Matching r mod 4: 0, east-west pairs whose west cell has even x; 1, odd x;
+    2, north-south pairs whose south cell has even y; 3, odd y.
+    """
+    match = r & 3
+    if match < 2:
+        return 1 if x_parity == match else 3
+    return 0 if y_parity == match - 2 else 2
+
+
+class AveragingCore(ExchangeCore):
+    """Neighbour or pairwise averaging of the reward (and, with counters, of C)."""
+
+    def __init__(self, module: int, agreement: Agreement, *, counters: bool):
+        super().__init__(module, agreement)
+        self.counters = counters
+        self.pairwise = agreement.update == "pairwise"
+        self.tolerance = agreement.tolerance
+        self.accepts = (m.ExperienceShare,) if counters else (m.RewardShare,)
+        self._need = PAIRWISE_STREAK if self.pairwise else 1
+        self._reset(0.0, np.zeros((256, 9)))
+
+    @property
+    def value(self) -> float:
+        """The current reward estimate x."""
+        return self._x
+
+    def _reset(self, value: float, counts: np.ndarray) -> None:
+        self._x = value
+        self._counts = counts
+        self._payload: bytes | None = None
+        self._round = -1
+        self._finished = True
+        self._inbox: dict[int, dict[int, tuple[float, np.ndarray | None]]] = {}
+        self._streak = 0
+
+    def partners(self, r: int) -> tuple[int, ...]:
+        """The modules this one exchanges with in round r."""
+        if not self.pairwise:
+            return self.neighbours
+        j = self.faces[partner_face(r, self.position[0] & 1, self.position[1] & 1)]
+        return () if j is None else (j,)
+
+    # -- the algorithm ---------------------------------------------------------
+    def _begin(self, reward: float, counts: np.ndarray, now: float) -> Outbox:
+        self._reset(reward, counts)
+        return []
+
+    def _tick(self, r: int, now: float) -> Outbox:
+        if r == END_ROUND:
+            self._close()
+            self.done = True
+            return []
+        if r <= self._round:
+            return self._reject("stale round tick")
+        self._close()
+        return self._open(r)
+
+    def _open(self, r: int) -> Outbox:
+        self._round = r
+        self._finished = False
+        partners = self.partners(r)
+        # Shares of this round that came before the tick were kept unchecked.
+        early = self._inbox.pop(r, {})
+        self._inbox = {k: v for k, v in self._inbox.items() if k > r}
+        box = {}
+        for sender, share in early.items():
+            if sender in partners:
+                box[sender] = share
+            else:
+                self._reject("not a partner this round")
+        self._inbox[r] = box
+        if not partners:
+            return self._try_finish()
+        if self.counters:
+            if self._payload is None:  # unchanged counters (unmatched last round) keep their bytes
+                self._payload = encode_counts(self._counts)
+            share = m.ExperienceShare(episode=self.episode, round=r, sender=self.module, reward=self._x,
+                                      experience=self._payload)
+        else:
+            share = m.RewardShare(episode=self.episode, round=r, sender=self.module, value=self._x)
+        return [(j, share) for j in partners] + self._try_finish()
+
+    def _receive(self, msg, now: float) -> Outbox:
+        r = msg.round
+        if r < self._round or (r == self._round and self._finished):
+            return self._reject("stale round")
+        if r > self._round + 1:
+            return self._reject("round ahead of the clock")
+        if r == self._round and msg.sender not in self.partners(r):
+            return self._reject("not a partner this round")
+        box = self._inbox.setdefault(r, {})
+        if msg.sender in box:
+            return self._reject("duplicate")
+        if self.counters:
+            try:
+                box[msg.sender] = (msg.reward, experience.decode(msg.experience))
+            except ProtocolError:
+                return self._reject("bad experience")
+        else:
+            box[msg.sender] = (msg.value, None)
+        return self._try_finish() if r == self._round else []
+
+    def _try_finish(self) -> Outbox:
+        if self._finished:
+            return []
+        box = self._inbox[self._round]
+        partners = self.partners(self._round)
+        if any(j not in box for j in partners):
+            return []
+        self._finish(partners, box)
+        done = m.RoundDone(episode=self.episode, round=self._round, module=self.module,
+                           converged=self._streak >= self._need, value=self._x)
+        return [(COORDINATOR, done)]
+
+    def _close(self) -> None:
+        """Finish an open round with the shares that arrived (a partner's was lost)."""
+        if not self._finished and self._round >= 0:
+            box = self._inbox[self._round]
+            self._finish([j for j in self.partners(self._round) if j in box], box)
+
+    def _finish(self, got, box) -> None:
+        old = self._x
+        # Same operations in the same order as coordinator.exchange_math.mix_round.
+        if self.pairwise and got:
+            value, counts = box[got[0]]
+            new = (old + value) / 2.0
+            if self.counters:
+                self._counts = (self._counts + counts) / 2.0
+                self._payload = None
+        elif not self.pairwise:
+            total = old
+            for j in got:
+                total += box[j][0]
+            new = total / (1.0 + len(got))
+            if self.counters and got:
+                acc = self._counts.copy()
+                for j in got:
+                    acc += box[j][1]
+                self._counts = acc / (1.0 + len(got))
+                self._payload = None
+        else:
+            new = old
+        self._streak = self._streak + 1 if abs(new - old) < self.tolerance else 0
+        self._x = new
+        self.rounds += 1
+        self._finished = True
+        self._inbox.pop(self._round, None)
+
+    def _result(self) -> tuple[float, np.ndarray]:
+        return self._x, self._counts.copy()

@@ -1,0 +1,260 @@
+"""One module's side of an agreement exchange: the interface every core follows.
+
+Core objects: ``ExchangeCore`` (the base class: episode bookkeeping, the
+buffer for messages that arrive before their episode, rejection counting),
+``make_core`` (condition -> core), ``Outbox``, ``COORDINATOR``, ``END_ROUND``
+and ``SCALED_CONDITIONS``. The algorithms are in ``module_node.averaging``
+(agree-end, agree-rc), ``module_node.step_agreement`` (agree-step),
+``module_node.flooding`` (flood-id) and ``module_node.gossip`` (gossip); the
+coordinator's side is ``coordinator.exchange_clock.ExchangeClock``.
+docs/agreement.md fixes the semantics; the fast engine
+(``coordinator.exchange_math``) computes the same numbers.
+
+Cores are sans-IO: they take messages and times and return what to send,
+an ``Outbox`` = ``list[tuple[int, Message]]`` of (destination, message), the
+destination being a module id or ``COORDINATOR`` (-1). Times are seconds on
+any monotonic clock (the driver's), used only by gossip's activations.
+
+Driving a core (what a module process does; ``tests/bus.py`` does the same
+in memory):
+
+1. ``core.start(episode, reward, counts, neighbours, position, now)`` when
+   the episode's moves are over (the module got its ``EpisodeEnd``):
+   ``reward`` is the module's own R_i, ``counts`` its 256 x 9 counters C
+   (copied), ``neighbours`` the ids of the live modules on its four faces in
+   the order N, E, S, W (``None`` where a face is free or the module there is
+   dead), ``position`` its lattice cell (x, y) (pairwise matchings use its
+   parity). Send what it returns.
+2. Deliver every exchange message addressed to this module to
+   ``core.handle(message, now)`` and every ``RoundTick`` from the
+   coordinator to ``core.tick(tick, now)``; send what they return. Messages
+   of a later episode than the core's are kept (at most ``EARLY_LIMIT``) and
+   replayed by the next ``start``; the rest are validated and a bad, stale,
+   duplicate or foreign one is counted in ``core.rejected`` (reason -> count)
+   and changes nothing. ``handle`` and ``tick`` never raise for a peer's
+   message.
+3. While ``core.wakeup`` is not None, call ``core.poll(now)`` once ``now``
+   reaches it (gossip's own activations; the other cores never wake up).
+4. When ``core.done``, ``core.result()`` is ``(reward, counts)``: the reward
+   and the 256 x 9 counters to learn from; multiply alpha by alpha_scale when
+   the condition is in ``SCALED_CONDITIONS``.
+
+agree-step differs in step 1: after every time step the module calls
+``core.step(episode, step, displacement, neighbours, position, now)`` (its
+x-displacement in that step and its faces then) and the coordinator's clock
+runs k rounds; ``start`` at the episode's end only closes the episode
+(its ``reward`` is not used: the estimate is).
+
+Messages per condition (``protocol.messages``):
+
+| condition | module -> neighbour | module -> coordinator | coordinator -> module |
+|---|---|---|---|
+| agree-end, agree-step | ``RewardShare`` per round and partner | ``RoundDone`` per round | ``RoundTick`` |
+| agree-rc | ``ExperienceShare`` (reward + rle counters) | ``RoundDone`` per round | ``RoundTick`` |
+| flood-id | ``Flood`` per (new origin, neighbour) | ``RoundDone`` for the previous round, at each tick | ``RoundTick`` |
+| gossip | ``Gossip`` per activation | one ``RoundDone`` after its last activation | the end tick |
+
+``RoundTick(episode, r)`` starts round r; ``RoundTick(episode, END_ROUND)``
+ends the exchange (the core closes any open round with what it has and is
+done); agree-step has no end tick (``start`` ends it). Counters travel as
+``protocol.experience`` rle payloads, exact for fractional counts.
+"""
+
+from collections import Counter
+from collections.abc import Sequence
+
+import numpy as np
+
+from protocol import experience
+from protocol import messages as m
+from protocol.errors import MisuseError
+from scenarios.loader import Agreement
+
+COORDINATOR = -1
+"""Destination of messages for the coordinator (module_node.node.COORDINATOR)."""
+END_ROUND = 2**63 - 1
+"""``RoundTick.round`` of the tick that ends an exchange (no round has this number)."""
+EARLY_LIMIT = 256
+"""Messages of a later episode a core keeps until its start; more are rejected."""
+SCALED_CONDITIONS = frozenset({"agree-rc", "gossip"})
+"""Conditions whose modules learn from averaged counters: alpha * alpha_scale."""
+EXPERIENCE_SCHEME = "rle"
+"""Counters on the wire."""
+GOSSIP_INTERVAL = 0.001
+"""Default seconds per unit of gossip activation delay (mean 0.5 ms between a module's pushes)."""
+N, E, S, W = range(4)
+"""Face indices of the ``neighbours`` argument."""
+
+Outbox = list[tuple[int, m.Message]]
+
+
+class ExchangeCore:
+    """The bookkeeping every core shares; subclasses implement the algorithm.
+
+    Subclasses set ``accepts`` (message classes for ``handle``) and implement
+    ``_begin`` (start of an exchange), ``_tick`` (a round tick of the current
+    episode), ``_receive`` (a message of the current episode, kind checked)
+    and ``_result``.
+    """
+
+    accepts: tuple[type, ...] = ()
+
+    def __init__(self, module: int, agreement: Agreement):
+        if not isinstance(module, (int, np.integer)) or module < 0:
+            raise MisuseError(f"module id must be a non-negative int, got {module!r}")
+        self.module = int(module)
+        self.agreement = agreement
+        self.episode = -1
+        self.done = False
+        self.rounds = 0
+        """Exchange rounds this core completed in the current episode."""
+        self.neighbours: tuple[int, ...] = ()
+        """The live face neighbours' ids, N, E, S, W order."""
+        self.faces: tuple[int | None, ...] = (None,) * 4
+        self.position = (0, 0)
+        self.rejected: Counter[str] = Counter()
+        self._early: list[m.Message] = []
+
+    @property
+    def wakeup(self) -> float | None:
+        """When ``poll`` wants to be called (None: never)."""
+        return None
+
+    def poll(self, now: float) -> Outbox:
+        return []
+
+    # -- the driver's calls -------------------------------------------------
+    def start(self, episode: int, reward: float, counts, neighbours: Sequence[int | None],
+              position: Sequence[int], now: float) -> Outbox:
+        """Begin episode ``episode``'s exchange with this module's own reward and counters."""
+        self._enter(episode, neighbours, position)
+        table = np.array(counts, dtype=np.float64)
+        if table.shape != (256, 9):
+            raise MisuseError(f"counts must be 256 x 9, got {table.shape}")
+        out = self._begin(float(reward), table, now)
+        return out + self._replay(now)
+
+    def tick(self, tick: m.RoundTick, now: float) -> Outbox:
+        """A ``RoundTick`` from the coordinator's clock."""
+        if not isinstance(tick, m.RoundTick):
+            return self._reject("not a round tick")
+        early = self._check_episode(tick)
+        if early is not None:
+            return early
+        return self._tick(tick.round, now)
+
+    def handle(self, msg: m.Message, now: float) -> Outbox:
+        """An exchange message from a neighbour."""
+        if not isinstance(msg, self.accepts):
+            return self._reject(f"unexpected {getattr(msg, 'kind', type(msg).__name__)}")
+        early = self._check_episode(msg)
+        if early is not None:
+            return early
+        return self._receive(msg, now)
+
+    def result(self) -> tuple[float, np.ndarray]:
+        """(reward, 256 x 9 counters) to learn from, once done."""
+        if not self.done:
+            raise MisuseError(f"module {self.module}: exchange of episode {self.episode} is not over")
+        return self._result()
+
+    # -- helpers for subclasses ----------------------------------------------
+    def _enter(self, episode: int, neighbours: Sequence[int | None], position: Sequence[int]) -> None:
+        """Validate and take the episode number, the faces and the position."""
+        if not isinstance(episode, (int, np.integer)) or episode < 0:
+            raise MisuseError(f"episode must be a non-negative int, got {episode!r}")
+        if episode <= self.episode:
+            raise MisuseError(f"module {self.module}: episode {episode} does not follow {self.episode}")
+        self.episode = int(episode)
+        self.done = False
+        self.rounds = 0
+        self._set_faces(neighbours, position)
+
+    def _set_faces(self, neighbours: Sequence[int | None], position: Sequence[int]) -> None:
+        faces = tuple(None if j is None else int(j) for j in neighbours)
+        if len(faces) != 4:
+            raise MisuseError(f"neighbours must give the 4 faces N, E, S, W, got {len(faces)}")
+        ids = [j for j in faces if j is not None]
+        if any(j < 0 or j == self.module for j in ids) or len(set(ids)) != len(ids):
+            raise MisuseError(f"module {self.module}: bad neighbours {faces}")
+        x, y = (int(v) for v in position)
+        self.faces = faces
+        self.neighbours = tuple(ids)
+        self.position = (x, y)
+
+    def _check_episode(self, msg) -> Outbox | None:
+        """None if msg is of the current episode and the exchange is open; else what to return."""
+        if msg.episode > self.episode:
+            if len(self._early) >= EARLY_LIMIT:
+                return self._reject("too many early messages")
+            self._early.append(msg)
+            return []
+        if msg.episode < self.episode:
+            return self._reject("stale episode")
+        if self.done:
+            return self._reject("after the end")
+        return None
+
+    def _replay(self, now: float) -> Outbox:
+        """Deliver the kept messages of the current episode; drop older ones."""
+        keep, due = [], []
+        for msg in self._early:
+            (keep if msg.episode > self.episode else due if msg.episode == self.episode else []).append(msg)
+        self._early = keep
+        out: Outbox = []
+        for msg in due:
+            out += self.tick(msg, now) if isinstance(msg, m.RoundTick) else self.handle(msg, now)
+        return out
+
+    def _reject(self, reason: str) -> Outbox:
+        self.rejected[reason] += 1
+        return []
+
+    # -- the algorithm ---------------------------------------------------------
+    def _begin(self, reward: float, counts: np.ndarray, now: float) -> Outbox:
+        raise NotImplementedError
+
+    def _tick(self, round_: int, now: float) -> Outbox:
+        raise NotImplementedError
+
+    def _receive(self, msg: m.Message, now: float) -> Outbox:
+        raise NotImplementedError
+
+    def _result(self) -> tuple[float, np.ndarray]:
+        raise NotImplementedError
+
+
+def encode_counts(counts: np.ndarray) -> bytes:
+    """Counters as the wire carries them."""
+    return experience.encode(counts, EXPERIENCE_SCHEME)
+
+
+def make_core(condition: str, module: int, agreement: Agreement, *,
+              gossip_rng: np.random.Generator | None = None, gossip_interval: float = GOSSIP_INTERVAL) -> ExchangeCore | None:
+    """The exchange core of ``module`` under ``condition`` (None: the condition exchanges nothing).
+
+    gossip needs ``gossip_rng``, the module's ``coordinator.streams.gossip_stream``
+    (it draws 2 * gossip_rounds doubles per episode), and ``gossip_interval``,
+    the seconds one unit of activation delay lasts.
+    """
+    # The algorithm modules import this one for the base class, so import them here.
+    from module_node.averaging import AveragingCore
+    from module_node.flooding import FloodingCore
+    from module_node.gossip import GossipCore
+    from module_node.step_agreement import StepAgreementCore
+
+    if condition in ("dgaps", "dgaps-mean", "central"):
+        return None
+    if condition == "agree-end":
+        return AveragingCore(module, agreement, counters=False)
+    if condition == "agree-rc":
+        return AveragingCore(module, agreement, counters=True)
+    if condition == "agree-step":
+        return StepAgreementCore(module, agreement)
+    if condition == "flood-id":
+        return FloodingCore(module, agreement)
+    if condition == "gossip":
+        if gossip_rng is None:
+            raise MisuseError("gossip needs the module's gossip stream (gossip_rng)")
+        return GossipCore(module, agreement, gossip_rng, interval=gossip_interval)
+    raise MisuseError(f"unknown condition {condition!r}")
