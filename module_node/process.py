@@ -154,26 +154,30 @@ def run_module(cfg: ModuleConfig) -> int:
     rejected = 0
     saved_at = 0
 
-    def send(out) -> None:
-        key = keys.coordinator_inbox if out.to == COORDINATOR else keys.module_exchange(out.to)
-        transport.send(key, m.encode(out.message))
+    def send(outgoing) -> None:
+        # A core sends one message object to several neighbours: encode it once.
+        encoded: dict[int, bytes] = {}
+        for out in outgoing:
+            data = encoded.get(id(out.message))
+            if data is None:
+                data = encoded[id(out.message)] = m.encode(out.message)
+            transport.send(keys.coordinator_inbox if out.to == COORDINATOR else keys.module_exchange(out.to), data)
 
     try:
         transport.wait_matching(keys.coordinator_inbox, cfg.start_timeout)
         start = time.monotonic()
-        send(node.hello(os.getpid()))
+        send([node.hello(os.getpid())])
         next_hello = start + cfg.hello_interval
         last_heard = start
         while node.stopped is None:
             now = time.monotonic()
             if node.wakeup is not None and node.wakeup <= now:
-                for out in node.poll(now):  # gossip's own activations
-                    send(out)
+                send(node.poll(now))  # gossip's own activations
             if not node.registered:
                 if now - start > cfg.start_timeout:
                     raise ModuleFailed(f"no answer from the coordinator in {cfg.start_timeout:g} s")
                 if now >= next_hello:
-                    send(node.hello(os.getpid()))
+                    send([node.hello(os.getpid())])
                     next_hello = now + cfg.hello_interval
                 wait = max(0.0, next_hello - now)
             else:
@@ -201,8 +205,7 @@ def run_module(cfg: ModuleConfig) -> int:
                 if rejected <= LOGGED_REJECTS:
                     log.warning("rejected a message on %s: %s (%d so far)", event.key, exc, rejected)
                 continue
-            for out in outgoing:
-                send(out)
+            send(outgoing)
             if cfg.checkpoint_every and node.episodes_done >= saved_at + cfg.checkpoint_every:
                 save_theta(cfg.run_dir, cfg.module, node.learner.theta, node.episodes_done)
                 saved_at = node.episodes_done
@@ -211,6 +214,8 @@ def run_module(cfg: ModuleConfig) -> int:
         transport.send(keys.coordinator_inbox, m.encode(send_bye))
         if rejected:
             log.warning("rejected %d message(s) in all", rejected)
+        if core is not None and core.rejected:
+            log.warning("exchange core rejected: %s", dict(core.rejected))
         return 0
     except ModuleFailed as exc:
         log.error("%s; stopping (theta after %d episodes kept)", exc, node.episodes_done)
