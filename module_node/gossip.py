@@ -38,11 +38,17 @@ class GossipCore(ExchangeCore):
         self.interval = float(interval)
         self._times = np.empty(0)
         self._next = 0
+        self._s, self._w = 0.0, 1.0
 
     @property
     def estimate(self) -> float:
         """The current reward estimate s_R / w."""
         return self._s / self._w
+
+    @property
+    def mass(self) -> tuple[float, float]:
+        """The push-sum reward sum and weight (s_R, w) this module holds."""
+        return self._s, self._w
 
     @property
     def wakeup(self) -> float | None:

@@ -1,0 +1,289 @@
+"""The agreement cores and the clock over the in-memory bus, messages on the full wire form."""
+
+import numpy as np
+import pytest
+
+from coordinator.engine import run_local
+from coordinator.exchange_clock import ClockTiming, ExchangeClock, clock_for
+from coordinator.lattice import Lattice
+from coordinator.streams import gossip_stream
+from module_node.averaging import partner_face
+from module_node.exchange import COORDINATOR, END_ROUND, make_core
+from module_node.gaps import gaps_update
+from protocol import messages as m
+from protocol.errors import MisuseError
+from scenarios.loader import Agreement, load, replace
+from tests.bus import Bus, exchange, faces
+
+TIMING = ClockTiming(gossip_limit=1e12)
+L_SHAPE = [(0, 0), (1, 0), (2, 0), (0, 1), (1, 1), (0, 2), (0, 3)]
+# A 2 x 5 block with a 5-long arm along the ground: the tip has one neighbour.
+PROTRUSION = [(x, y) for y in range(2) for x in range(5)] + [(5 + k, 0) for k in range(5)]
+
+
+def table(rng, entries=12):
+    c = np.zeros((256, 9))
+    for _ in range(entries):
+        c[rng.integers(256), rng.integers(9)] += 1
+    return c
+
+
+def setup(cells, condition, seed=0, **agreement):
+    lat = Lattice(cells)
+    ag = Agreement(**agreement)
+    cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=1.0)
+             for i in range(lat.n)}
+    return lat, cores, clock_for(condition, ag, TIMING)
+
+
+def degrees(lat):
+    return np.array([len(lat.neighbours(i)) for i in range(lat.n)])
+
+
+# ---------------------------------------------------------------------------
+# What the averaging converges to
+
+
+def test_neighbour_averaging_converges_to_the_degree_weighted_mean():
+    lat, cores, clock = setup(L_SHAPE, "agree-end", tolerance=1e-12, max_rounds=5000)
+    rewards = np.array([0.0, 1.0, 6.0, 2.0, 0.0, 0.0, 4.0])
+    counts = [table(np.random.default_rng(i)) for i in range(lat.n)]
+    got = exchange(Bus(1), cores, clock, 0, lat, rewards, counts)
+    w = 1 + degrees(lat)
+    weighted = (w * rewards).sum() / w.sum()
+    assert abs(weighted - rewards.mean()) > 0.2  # the two means differ here
+    for i, (r, c) in got.items():
+        assert abs(r - weighted) < 1e-9
+        assert np.array_equal(c, counts[i])  # agree-end: own counters
+    assert clock.ended_by == "converged" and 1 < clock.rounds < 5000
+
+
+def test_pairwise_averaging_converges_to_the_exact_mean():
+    lat, cores, clock = setup(L_SHAPE, "agree-rc", update="pairwise", tolerance=1e-12, max_rounds=5000)
+    rng = np.random.default_rng(5)
+    rewards = rng.integers(-3, 8, lat.n).astype(float)
+    counts = [table(rng) for _ in range(lat.n)]
+    got = exchange(Bus(2), cores, clock, 0, lat, rewards, counts)
+    mean_counts = np.mean(counts, axis=0)
+    for r, c in got.values():
+        assert abs(r - rewards.mean()) < 1e-9
+        assert np.abs(c - mean_counts).max() < 1e-9
+    # Each pairwise step keeps the sum: the total is the start's, to rounding.
+    assert abs(sum(r for r, _ in got.values()) - rewards.sum()) < 1e-9
+
+
+def test_protrusion_agrees_far_below_the_plain_mean():
+    """The seed's figure 5-4 effect: the arm's few links weigh little in neighbour averaging."""
+    lat, cores, clock = setup(PROTRUSION, "agree-end", tolerance=1e-10, max_rounds=20000)
+    rewards = np.zeros(lat.n)
+    rewards[-1] = 15.0  # only the tip moved; the plain mean is 1
+    got = exchange(Bus(3), cores, clock, 0, lat, rewards, [np.zeros((256, 9))] * lat.n)
+    agreed = np.array([got[i][0] for i in range(lat.n)])
+    w = 1 + degrees(lat)
+    assert degrees(lat)[-1] == 1
+    assert np.abs(agreed - 15.0 * w[-1] / w.sum()).max() < 1e-6
+    assert agreed.max() < 0.6 * rewards.mean()  # 30 / 51 = 0.59 against 1.0
+
+    # Pairwise averaging keeps the sum and agrees on the plain mean instead.
+    lat, cores, clock = setup(PROTRUSION, "agree-end", update="pairwise", tolerance=1e-10, max_rounds=20000)
+    got = exchange(Bus(3), cores, clock, 0, lat, rewards, [np.zeros((256, 9))] * lat.n)
+    assert max(abs(r - 1.0) for r, _ in got.values()) < 1e-6
+
+
+def test_pairwise_matchings_are_symmetric_and_cover_every_edge():
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        lat = Lattice([(0, 0)])
+        cells = {(0, 0)}
+        while len(cells) < 12:  # a random face-connected blob
+            x, y = list(cells)[rng.integers(len(cells))]
+            dx, dy = ((0, 1), (1, 0), (0, -1), (-1, 0))[rng.integers(4)]
+            if y + dy >= 0:
+                cells.add((x + dx, y + dy))
+        lat = Lattice(sorted(cells))
+        f, pos = faces(lat), lat.positions
+        covered = set()
+        for r in range(4):
+            for i in range(lat.n):
+                side = partner_face(r, pos[i][0] & 1, pos[i][1] & 1)
+                j = f[i][side]
+                if j is not None:
+                    assert f[j][partner_face(r, pos[j][0] & 1, pos[j][1] & 1)] == i
+                    covered.add(frozenset((i, j)))
+        edges = {frozenset((i, j)) for i in range(lat.n) for j in lat.neighbours(i)}
+        assert covered == edges
+
+
+# ---------------------------------------------------------------------------
+# Flooding (Algorithm 3)
+
+
+@pytest.mark.parametrize("clock_first", [True, False])
+def test_flooding_without_loss_is_the_central_update(clock_first):
+    lat, cores, clock = setup(PROTRUSION, "flood-id", flood_timeout=2)
+    rng = np.random.default_rng(4)
+    rewards = rng.integers(-2, 6, lat.n).astype(float)
+    counts = [table(rng, 30) for _ in range(lat.n)]
+    got = exchange(Bus(4, clock_first=clock_first), cores, clock, 0, lat, rewards, counts)
+    theta = rng.normal(size=(256, 9))
+    central = gaps_update(theta, np.sum(counts, axis=0), rewards.mean(), 0.01, 2.0)
+    for r, c in got.values():
+        assert np.abs(gaps_update(theta, c, r, 0.01, 2.0) - central).max() < 1e-12
+    assert clock.ended_by == "quiet"
+    if clock_first:  # every tick lands before the round's floods: the diameter's rounds, then the quiet ones
+        assert clock.rounds == 10 + 2
+
+
+def test_flood_id_learns_exactly_what_central_learns():
+    s = load("locomotion-15")
+    s = replace(s, "robot", modules=8, width=2)
+    s = replace(s, "episode", steps=12)
+    s = replace(s, "learning", alpha_start=0.5, alpha_end=0.2, alpha_decay=20)
+    flood = run_local(s, "flood-id", seed=2, episodes=40)
+    central = run_local(s, "central", seed=2, episodes=40)
+    assert np.array_equal(flood.dx, central.dx)  # the same policy in every episode
+    assert np.abs(flood.theta - central.theta[None]).max() < 1e-12
+    assert np.abs(central.theta).max() > 0.1
+
+
+def test_a_cut_off_module_floods_alone_and_the_flood_ends_by_timeout():
+    lat, cores, clock = setup(L_SHAPE, "flood-id", flood_timeout=3, max_rounds=50)
+    rng = np.random.default_rng(6)
+    rewards = rng.integers(0, 5, lat.n).astype(float)
+    counts = [table(rng) for _ in range(lat.n)]
+    cut = 6  # the top of the L's long arm: its one link is lost both ways
+    bus = Bus(5, drop=lambda src, dst, msg: COORDINATOR not in (src, dst) and cut in (src, dst))
+    got = exchange(bus, cores, clock, 0, lat, rewards, counts)
+    assert bus.dropped > 0
+    assert clock.ended_by == "quiet" and clock.rounds < 50
+    assert got[cut][0] == rewards[cut] and np.array_equal(got[cut][1], counts[cut])
+    rest = [i for i in range(lat.n) if i != cut]
+    for i in rest:
+        assert got[i][0] == pytest.approx(rewards[rest].mean())
+        assert np.array_equal(got[i][1], np.sum([counts[j] for j in rest], axis=0))
+
+
+# ---------------------------------------------------------------------------
+# Gossip (Algorithm 4)
+
+
+def test_gossip_conserves_mass_and_approaches_the_mean():
+    lat, cores, clock = setup(L_SHAPE, "gossip", gossip_rounds=150)
+    rng = np.random.default_rng(7)
+    rewards = rng.integers(-2, 9, lat.n).astype(float)
+    counts = [table(rng) for _ in range(lat.n)]
+    got = exchange(Bus(6), cores, clock, 0, lat, rewards, counts)
+    assert clock.ended_by == "reported" and clock.rounds == 150
+    sums, weights = zip(*(c.mass for c in cores.values()))
+    assert abs(sum(weights) - lat.n) < 1e-12 and abs(sum(sums) - rewards.sum()) < 1e-12
+    mean_counts = np.mean(counts, axis=0)
+    for r, c in got.values():
+        assert abs(r - rewards.mean()) < 1e-3
+        assert np.abs(c - mean_counts).max() < 1e-3
+
+
+# ---------------------------------------------------------------------------
+# Bad, stale and repeated messages change nothing
+
+
+@pytest.mark.parametrize("condition,update", [("agree-end", "neighbors"), ("agree-rc", "pairwise"),
+                                              ("flood-id", "neighbors"), ("gossip", "neighbors")])
+def test_duplicated_messages_change_nothing(condition, update):
+    rng = np.random.default_rng(9)
+    rewards = rng.integers(0, 6, len(L_SHAPE)).astype(float)
+    counts = [table(rng) for _ in L_SHAPE]
+    results = []
+    for dup in (None, lambda src, dst, msg: src != COORDINATOR and dst != COORDINATOR):
+        lat, cores, clock = setup(L_SHAPE, condition, update=update, tolerance=1e-6, gossip_rounds=40)
+        bus = Bus(7, duplicate=dup, clock_first=True)
+        results.append((exchange(bus, cores, clock, 0, lat, rewards, counts), clock.rounds, cores))
+    (plain, rounds, _), (doubled, rounds2, cores) = results
+    assert rounds == rounds2
+    for i in plain:
+        assert plain[i][0] == doubled[i][0] and np.array_equal(plain[i][1], doubled[i][1])
+    if condition == "flood-id":
+        assert sum(c.repeats for c in cores.values()) > 0
+    else:
+        assert sum(c.rejected["duplicate"] + c.rejected["stale round"] for c in cores.values()) > 0
+
+
+def test_stale_foreign_and_early_messages():
+    ag = Agreement(tolerance=1e-9)
+    a, b, c = (make_core("agree-end", i, ag) for i in range(3))
+    zero = np.zeros((256, 9))
+    # b's share of episode 4 reaches a before a's own episode has begun: kept, used once a starts.
+    b.start(4, 3.0, zero, (None, None, None, 0), (1, 0), 0.0)
+    b_share = b.tick(m.RoundTick(episode=4, round=0), 0.0)
+    assert a.handle(b_share[0][1], 0.0) == []
+    a.start(4, 1.0, zero, (None, 1, None, None), (0, 0), 0.0)
+    out = a.tick(m.RoundTick(episode=4, round=0), 0.0)
+    kinds = [msg.kind for _, msg in out]
+    assert kinds == ["reward_share", "round_done"] and a.value == 2.0
+    for bad in (
+        m.RewardShare(episode=4, round=0, sender=1, value=99.0),  # duplicate of round 0
+        m.RewardShare(episode=3, round=0, sender=1, value=99.0),  # an old episode
+        m.RewardShare(episode=4, round=5, sender=1, value=99.0),  # far ahead of the clock
+        m.Flood(episode=4, sender=1, origin=1, reward=1.0, experience=b''),  # wrong kind
+    ):
+        assert a.handle(bad, 0.0) == []
+    assert a.handle(m.RewardShare(episode=4, round=1, sender=2, value=99.0), 0.0) == []  # c is no neighbour
+    a.tick(m.RoundTick(episode=4, round=1), 0.0)
+    assert a.rejected["not a partner this round"] == 1
+    assert sum(a.rejected.values()) == 5
+    a.tick(m.RoundTick(episode=4, round=END_ROUND), 0.0)
+    assert a.done and a.handle(m.RewardShare(episode=4, round=2, sender=1, value=99.0), 0.0) == []
+    assert a.rejected["after the end"] == 1
+    assert a.result()[0] == 2.0  # round 1 closed at the end with no share: unchanged
+    with pytest.raises(MisuseError):
+        c.result()
+
+
+def test_a_lost_share_closes_the_round_by_the_clock_timeout():
+    timing = ClockTiming(round_timeout=0.5)
+    lat, cores, _ = setup(L_SHAPE, "agree-end", tolerance=1e-9, max_rounds=6)
+    clock = ExchangeClock("converge", max_rounds=6, timing=timing)
+    lost = lambda src, dst, msg: isinstance(msg, m.RewardShare) and (src, dst) == (6, 5)  # noqa: E731
+    rewards = np.arange(lat.n, dtype=float)
+    bus = Bus(8, drop=lost)
+    got = exchange(bus, cores, clock, 0, lat, rewards, [np.zeros((256, 9))] * lat.n)
+    assert clock.ended_by == "max_rounds" and clock.rounds == 6
+    assert bus.now == 6 * 0.5  # every round waited for its timeout
+    # Module 5 never hears 6, closes each round at the next tick with what it has.
+    assert all(c.done for c in cores.values()) and cores[5].rounds == 6
+    assert got[6][0] != got[5][0]
+
+
+def test_clock_flood_mode_counts_quiet_rounds_and_the_max():
+    clock = ExchangeClock("flood", max_rounds=4, flood_timeout=10, timing=ClockTiming(flood_period=1.0))
+    out = clock.start(0, [0, 1], 0.0)
+    assert [t.round for _, t in out] == [0, 0]
+    for now in (1.0, 2.0, 3.0):
+        ticks = clock.poll(now)
+        r = ticks[0][1].round
+        for i in (0, 1):
+            clock.handle(m.RoundDone(episode=0, round=r - 1, module=i, converged=False, value=0.0), now)
+    end = clock.poll(4.0)
+    assert clock.done and clock.ended_by == "max_rounds" and clock.rounds == 4
+    assert {t.round for _, t in end} == {END_ROUND}
+    assert clock.handle(m.RoundDone(episode=0, round=3, module=0, converged=True, value=0.0), 4.0) == []
+    assert clock.rejected["not the running exchange"] == 1
+
+
+def test_agree_step_waits_for_its_step_and_averages_k_rounds():
+    ag = Agreement(step_exchanges=2)
+    a, b = (make_core("agree-step", i, ag) for i in range(2))
+    zero = np.zeros((256, 9))
+    a.step(0, 0, 1.0, (None, 1, None, None), (0, 0), 0.0)
+    b.step(0, 0, 0.0, (None, None, None, 0), (1, 0), 0.0)
+    for r in (0, 1):  # two exchanges: (1 + 0) / 2, then unchanged
+        tick = m.RoundTick(episode=0, round=r)
+        share_a, share_b = a.tick(tick, 0.0)[0][1], b.tick(tick, 0.0)[0][1]
+        b.handle(share_a, 0.0)
+        a.handle(share_b, 0.0)
+    assert a.value == b.value == 0.5
+    # Step 1's first tick comes before a hears of step 1: it waits for the step.
+    assert a.tick(m.RoundTick(episode=0, round=2), 0.0) == []
+    out = a.step(0, 1, 2.0, (None, 1, None, None), (0, 0), 0.0)
+    assert [msg.value for _, msg in out] == [2.5]
+    a.start(0, 99.0, zero, (None, 1, None, None), (0, 0), 0.0)
+    assert a.done and a.result()[0] == 2.5  # the open round closed unheard; the reward argument is unused
