@@ -23,8 +23,8 @@ in memory):
    ``reward`` is the module's own R_i, ``counts`` its 256 x 9 counters C
    (copied), ``neighbours`` the ids of the live modules on its four faces in
    the order N, E, S, W (``None`` where a face is free or the module there is
-   dead), ``position`` its lattice cell (x, y) (pairwise matchings use its
-   parity). Send what it returns.
+   dead), ``position`` its lattice cell (x, y) (pairwise matchings use only
+   its parity, so (x mod 2, y mod 2) will do). Send what it returns.
 2. Deliver every exchange message addressed to this module to
    ``core.handle(message, now)`` and every ``RoundTick`` from the
    coordinator to ``core.tick(tick, now)``; send what they return. Messages
@@ -82,8 +82,6 @@ EXPERIENCE_SCHEME = "rle"
 """Counters on the wire."""
 GOSSIP_INTERVAL = 0.001
 """Default seconds per unit of gossip activation delay (mean 0.5 ms between a module's pushes)."""
-N, E, S, W = range(4)
-"""Face indices of the ``neighbours`` argument."""
 
 Outbox = list[tuple[int, m.Message]]
 
@@ -197,10 +195,8 @@ class ExchangeCore:
 
     def _replay(self, now: float) -> Outbox:
         """Deliver the kept messages of the current episode; drop older ones."""
-        keep, due = [], []
-        for msg in self._early:
-            (keep if msg.episode > self.episode else due if msg.episode == self.episode else []).append(msg)
-        self._early = keep
+        due = [msg for msg in self._early if msg.episode == self.episode]
+        self._early = [msg for msg in self._early if msg.episode > self.episode]
         out: Outbox = []
         for msg in due:
             out += self.tick(msg, now) if isinstance(msg, m.RoundTick) else self.handle(msg, now)
