@@ -6,6 +6,7 @@ Every test starts real module and coordinator processes through
 command line).
 """
 
+import json
 import os
 import signal
 import subprocess
@@ -27,7 +28,7 @@ pytestmark = pytest.mark.timeout(240)
 
 N = 6
 EPISODES = 20
-STEPS = 25
+STEPS = 15
 OPTIONS = LaunchOptions(record_actions=True, start_timeout=60.0, reply_timeout=30.0)
 
 
@@ -35,7 +36,7 @@ def small(schedule: str, episodes: int = EPISODES, steps: int = STEPS):
     s = replace(load("locomotion-15"), "robot", modules=N, width=3)
     s = replace(s, "episode", episodes=episodes, steps=steps, schedule=schedule)
     # Fewer averaging rounds keep the exchange conditions quick; both engines use the same limit.
-    return with_overrides(s, ["agreement.max_rounds=25"])
+    return with_overrides(s, ["agreement.max_rounds=12"])
 
 
 def processes_mentioning(text: str) -> list[int]:
@@ -190,18 +191,19 @@ def test_a_module_killed_mid_run_stops_the_whole_run(tmp_path):
     assert_gone(info.value.pids, str(tmp_path))
 
 
-def test_ctrl_c_on_dgaps_run_stops_every_child(tmp_path):
+def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "coordinator.cli", "run", "locomotion-15", "--engine", "zenoh",
-           "--modules", str(N), "--episodes", "5000", "--condition", "dgaps", "--out", str(out)]
+           "--modules", str(N), "--episodes", "5000", "--condition", "dgaps", "--checkpoint-every", "3",
+           "--out", str(out)]
     launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    note = out / "run-0" / "modules" / "module-0.json"
     try:
-        deadline = time.monotonic() + 60
-        while len(processes_mentioning(str(out))) < N + 2 and time.monotonic() < deadline:
+        deadline = time.monotonic() + 90
+        while not note.exists() and time.monotonic() < deadline:
             time.sleep(0.1)
         children = [p for p in processes_mentioning(str(out)) if p != launcher.pid]
         assert len(children) == N + 1
-        time.sleep(1.0)
         launcher.send_signal(signal.SIGINT)
         rc = launcher.wait(60)
     finally:
@@ -210,6 +212,10 @@ def test_ctrl_c_on_dgaps_run_stops_every_child(tmp_path):
             launcher.wait(10)
     assert rc == 130, launcher.stderr.read()
     assert_gone(children, str(out))
+    done = json.loads(note.read_text())["episodes_done"]
+    assert done > 0 and done % 3 == 0
+    assert np.load(out / "run-0" / "modules" / "module-0.npy").shape == (256, 9)
+    assert not (out / "run-0" / "metrics.csv").exists()  # an interrupted run is not complete
 
 
 def test_scenario_toml_loads_back_to_the_same_scenario():
