@@ -15,7 +15,7 @@ an ``Outbox`` = ``list[tuple[int, Message]]`` of (destination, message), the
 destination being a module id or ``COORDINATOR`` (-1). Times are seconds on
 any monotonic clock (the driver's), used only by gossip's activations.
 
-Driving a core (what a module process does; ``tests/bus.py`` does the same
+Driving a core (what a module process does; ``coordinator.memory_bus`` does the same
 in memory):
 
 1. ``core.start(episode, reward, counts, neighbours, position, now)`` when

@@ -13,7 +13,7 @@ from module_node.gaps import gaps_update
 from protocol import messages as m
 from protocol.errors import MisuseError
 from scenarios.loader import Agreement, load, replace
-from tests.bus import Bus, exchange, faces
+from coordinator.memory_bus import Bus, exchange, faces
 
 TIMING = ClockTiming(gossip_limit=1e12)
 L_SHAPE = [(0, 0), (1, 0), (2, 0), (0, 1), (1, 1), (0, 2), (0, 3)]

@@ -2,7 +2,7 @@
 
 A plain driver plays each episode on a ``Lattice`` with per-module learners
 and the run's streams (as ``tests/reference.py`` does), runs the condition's
-exchange through the cores and the clock on ``tests.bus.Bus`` (messages
+exchange through the cores and the clock on ``coordinator.memory_bus.Bus`` (messages
 encoded and decoded, delivery interleaved from a seed), and learns from the
 cores' results. Same seed, same scenario: the actions must be the engine's
 recorded ones, and the agreed rewards, the rounds, the agreed counters and
@@ -22,7 +22,7 @@ from coordinator.streams import coordinator_stream, gossip_stream, module_stream
 from module_node.exchange import COORDINATOR, SCALED_CONDITIONS, make_core
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.loader import load, replace
-from tests.bus import Bus, exchange, faces
+from coordinator.memory_bus import Bus, exchange, faces
 
 EPISODES = 50
 TIMING = ClockTiming(gossip_limit=1e12)  # virtual time: the bus decides when rounds end

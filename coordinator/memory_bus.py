@@ -3,14 +3,16 @@
 Core objects: ``Bus`` (links, virtual time, delivery), ``faces`` (every
 module's N, E, S, W neighbours on a ``Lattice``) and ``exchange`` (one
 end-of-episode exchange: start every core and the clock, run to the end,
-collect the results).
+collect the results). It is the deterministic transport of DESIGN.md
+section 5: the agreement tests drive the cores over it, and ``dgaps
+bandwidth`` (``coordinator.bandwidth``) counts the bytes it carries.
 
 Every message is encoded to bytes when sent and decoded when delivered
 (``protocol.messages``), so the wire form is exercised; ``wire=False``
 passes the message objects instead (counters still travel as the cores'
 rle bytes; only the msgpack envelope and its validation are skipped, which
-is most of the cost of a long run). Each link (source,
-destination) is FIFO; which link delivers next is drawn from a seeded
+is most of the cost of a long run). Each link (source, destination) is
+FIFO; which link delivers next is drawn from a seeded
 ``random.Random``, so the interleaving varies but is reproducible. With
 ``clock_first`` the coordinator's links go first whenever they hold
 something (every tick lands before the round's first share). Time is
