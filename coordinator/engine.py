@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from coordinator.jit import njit
 
 from coordinator import exchange_math as xm
 from coordinator import rules
@@ -83,7 +83,7 @@ def initial_state(modules: int, width: int, steps: int, ground: bool = True):
 # Kernels
 
 
-@njit(cache=True)
+@njit
 def play_episode(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live):
     """Run T steps in place; fill hist_o/hist_a (N x T); return the moves made.
 
@@ -97,7 +97,7 @@ def play_episode(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, his
                       0, False, np.zeros(2, dtype=np.int64), no_x)
 
 
-@njit(cache=True)
+@njit
 def play_steps(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live,
                step_k, pairwise, origin, step_x):
     """play_episode, plus agree-step when step_k > 0: step_x (N x 1) starts at 0,
@@ -147,7 +147,7 @@ def play_steps(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, hist_
     return moves
 
 
-@njit(cache=True)
+@njit
 def learn(theta_i, hist_o, hist_a, weights, live, step, beta, counts, rows, seen, scratch):
     """theta_i += step * (C - C_o pi) with C = sum_j weights[j] C_j from the histories.
 
@@ -174,7 +174,7 @@ def learn(theta_i, hist_o, hist_a, weights, live, step, beta, counts, rows, seen
         seen[o] = False
 
 
-@njit(cache=True)
+@njit
 def run_chunk(
     cond, theta, init_grid, init_pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas, betas,
     alpha_scale, params, dx_out, moves_out, rounds_out, actions_out, agreed_out, record,

@@ -26,7 +26,7 @@ live module i, or -1. Pairwise matchings use lattice-coordinate parity
 """
 
 import numpy as np
-from numba import njit
+from coordinator.jit import njit
 
 from coordinator import rules
 from module_node.averaging import PAIRWISE_STREAK, partner_face
@@ -59,7 +59,7 @@ def pack_params(*, pairwise, tolerance, max_rounds, step_exchanges, flood_timeou
 # Neighbourhoods
 
 
-@njit(cache=True)
+@njit
 def live_faces(grid, pos, live, faces):
     """Fill faces (N x 4) with the live face neighbours of every live module (-1: none)."""
     n = pos.shape[0]
@@ -81,7 +81,7 @@ def live_faces(grid, pos, live, faces):
 # One synchronous round of averaging
 
 
-@njit(cache=True)
+@njit
 def mix_round(v, faces, live, pos, origin, pairwise, r, new_v):
     """new_v = v after round r: every column of v (N x K) averaged the same way."""
     n, width = v.shape
@@ -111,7 +111,7 @@ def mix_round(v, faces, live, pos, origin, pairwise, r, new_v):
             new_v[i, k] = t / (1.0 + c)
 
 
-@njit(cache=True)
+@njit
 def average(grid, pos, origin, live, pairwise, tolerance, max_rounds, x, with_m, m):
     """Average x in place to convergence (docs/agreement.md); m = mixing matrix if with_m. Returns rounds."""
     n = x.shape[0]
@@ -145,7 +145,7 @@ def average(grid, pos, origin, live, pairwise, tolerance, max_rounds, x, with_m,
     return rounds
 
 
-@njit(cache=True)
+@njit
 def _round_matrix(faces, live, pos, origin, pairwise, r):
     """W with x(after round r) = W x(before): one round as a matrix."""
     n = faces.shape[0]
@@ -155,7 +155,7 @@ def _round_matrix(faces, live, pos, origin, pairwise, r):
     return probe
 
 
-@njit(cache=True)
+@njit
 def mixing_matrix(faces, live, pos, origin, pairwise, rounds, m):
     """m = the product of rounds 0 .. rounds-1 as a matrix, by repeated squaring.
 
@@ -183,7 +183,7 @@ def mixing_matrix(faces, live, pos, origin, pairwise, rounds, m):
     m[:, :] = acc
 
 
-@njit(cache=True)
+@njit
 def step_exchange(grid, pos, origin, live, pairwise, first_round, k, x, faces, new_x):
     """agree-step: rounds first_round .. first_round + k - 1 on the configuration now.
 
@@ -199,7 +199,7 @@ def step_exchange(grid, pos, origin, live, pairwise, first_round, k, x, faces, n
 # Algorithm 3: flooding by id
 
 
-@njit(cache=True)
+@njit
 def flood(grid, pos, live, timeout, max_rounds, rewards, agreed, mix):
     """Flooding with no loss: round r brings every id at distance r + 1. Returns rounds."""
     n = rewards.shape[0]
@@ -243,7 +243,7 @@ def flood(grid, pos, live, timeout, max_rounds, rewards, agreed, mix):
 # Algorithm 4: asynchronous push-sum gossip
 
 
-@njit(cache=True)
+@njit
 def gossip(grid, pos, live, rewards, u, agreed, mix):
     """Push-sum with u (N x 2 x G: delays, partner choices) for this episode. Returns G.
 
@@ -307,7 +307,7 @@ def gossip(grid, pos, live, rewards, u, agreed, mix):
 # Dispatch
 
 
-@njit(cache=True)
+@njit
 def end_of_episode(cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip, agreed, mix):
     """agreed / mix for condition cond at the episode's final configuration.
 

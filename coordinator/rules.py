@@ -12,7 +12,7 @@ module, so no rule ever indexes outside the grid.
 """
 
 import numpy as np
-from numba import njit
+from coordinator.jit import njit
 
 # ---------------------------------------------------------------------------
 # Directions: action index -> (dx, dy). Index 0 is NOP; 1..8 go clockwise
@@ -36,12 +36,12 @@ DIAG_U = np.array([0, 0, N, 0, S, 0, S, 0, N], dtype=np.int64)
 DIAG_V = np.array([0, 0, E, 0, E, 0, W, 0, W], dtype=np.int64)
 
 
-@njit(cache=True)
+@njit
 def _occupied(grid, x, y):
     return grid[x, y] != FREE
 
 
-@njit(cache=True)
+@njit
 def observe(grid, positions, i):
     """8-bit observation of module i: bit k-1 set iff cell p + dir(k) is occupied."""
     x = positions[i, 0]
@@ -53,7 +53,7 @@ def observe(grid, positions, i):
     return o
 
 
-@njit(cache=True)
+@njit
 def _locally_legal(grid, x, y, a):
     """The face/corner rule for action a at (x, y), before connectivity."""
     if a == NOP:
@@ -76,7 +76,7 @@ def _locally_legal(grid, x, y, a):
     return pu != pv
 
 
-@njit(cache=True)
+@njit
 def connected(grid, positions):
     """True when all modules form one face-connected group (ground does not connect)."""
     n = positions.shape[0]
@@ -103,7 +103,7 @@ def connected(grid, positions):
     return reached == n
 
 
-@njit(cache=True)
+@njit
 def _move(grid, positions, i, x, y, tx, ty):
     grid[x, y] = FREE
     grid[tx, ty] = i + 1
@@ -111,7 +111,7 @@ def _move(grid, positions, i, x, y, tx, ty):
     positions[i, 1] = ty
 
 
-@njit(cache=True)
+@njit
 def is_legal(grid, positions, i, a):
     """Whether module i may take action a now (NOP is always legal)."""
     if a == NOP:
@@ -128,7 +128,7 @@ def is_legal(grid, positions, i, a):
     return ok
 
 
-@njit(cache=True)
+@njit
 def apply_move(grid, positions, i, a):
     """Apply action a of module i if legal; return True when the module moved."""
     if a == NOP:
@@ -146,7 +146,7 @@ def apply_move(grid, positions, i, a):
     return False
 
 
-@njit(cache=True)
+@njit
 def face_neighbours(grid, positions, i, out):
     """Write module i's face-neighbour ids (N, E, S, W order) into out; return the count."""
     x = positions[i, 0]

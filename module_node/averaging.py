@@ -25,7 +25,7 @@ with the shares that arrived.
 """
 
 import numpy as np
-from numba import njit
+from coordinator.jit import njit
 
 from module_node.exchange import COORDINATOR, END_ROUND, ExchangeCore, Outbox, encode_counts
 from protocol import experience
@@ -37,7 +37,7 @@ PAIRWISE_STREAK = 4
 """Pairwise averaging: passing rounds in a row before a module reports converged."""
 
 
-@njit(cache=True)
+@njit
 def partner_face(r, x_parity, y_parity):
     """The face (0 N, 1 E, 2 S, 3 W) of a module's partner in pairwise round r.
 

@@ -10,10 +10,10 @@ by the fast engine and by every module process.
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from coordinator.jit import njit
 
 
-@njit(cache=True)
+@njit
 def policy_row(theta_row, beta, out):
     """pi(o, .) into out: exp(beta * theta) normalised, row maximum subtracted."""
     m = theta_row[0]
@@ -28,7 +28,7 @@ def policy_row(theta_row, beta, out):
         out[a] /= total
 
 
-@njit(cache=True)
+@njit
 def sample_row(probs, u):
     """The first a with u < cumsum(probs)[a]; the last action if rounding leaves none."""
     c = 0.0
@@ -39,7 +39,7 @@ def sample_row(probs, u):
     return probs.shape[0] - 1
 
 
-@njit(cache=True)
+@njit
 def update_row(theta_row, counts_row, step, beta, scratch):
     """theta[o,a] += step * (C[o,a] - C[o] pi(o,a)) for one row; step = alpha * R."""
     c_o = 0.0

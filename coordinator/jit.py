@@ -1,0 +1,38 @@
+"""The project's numba decorator: ``njit``, cached per version of the compiled sources.
+
+numba's on-disk cache checks only the decorated function's own file, so a
+kernel that calls a changed function in another file would silently run the
+old code. Keying the cache directory by a hash of every project file that
+holds compiled code (compiled code only calls compiled code) makes any edit
+to a kernel start a fresh cache. A NUMBA_CACHE_DIR set by the user wins.
+"""
+
+import hashlib
+import os
+from pathlib import Path
+
+import numba
+
+_ROOT = Path(__file__).resolve().parent.parent
+_PACKAGES = ("coordinator", "module_node", "protocol", "scenarios")
+
+
+def _source_hash() -> str:
+    h = hashlib.sha256()
+    for pkg in _PACKAGES:
+        for path in sorted((_ROOT / pkg).glob("*.py")):
+            text = path.read_bytes()
+            if b"@njit" in text:
+                h.update(path.name.encode())
+                h.update(text)
+    return h.hexdigest()[:16]
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dgaps-numba"
+    numba.config.CACHE_DIR = str(base / _source_hash())
+
+
+def njit(fn):
+    """numba.njit with the on-disk cache."""
+    return numba.njit(cache=True)(fn)
