@@ -499,6 +499,9 @@ def main(argv: list[str] | None = None) -> int:
     except RunAborted as exc:
         log.error("run aborted: %s", exc)
         return 1
+    except KeyboardInterrupt:
+        log.error("interrupted")
+        return 130
     finally:
         if not finished:
             try:

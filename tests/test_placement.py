@@ -1,0 +1,63 @@
+"""protocol.placement: round trip, and every malformed message rejected with the field named."""
+
+import msgpack
+import pytest
+
+from protocol import placement
+from protocol.errors import MisuseError, ProtocolError
+from protocol.keys import Keys, check_run_id, new_run_id
+
+GOOD = placement.Placement(episode=3, step=50, module=2, faces=(5, -1, 1, -1), parity=(1, 0), displacement=0)
+
+
+def raw(**changes):
+    d = {"kind": "placement", "version": 1, "episode": 3, "step": 50, "module": 2, "faces": [5, -1, 1, -1],
+         "parity": [1, 0], "displacement": 0}
+    d.update(changes)
+    return msgpack.packb({k: v for k, v in d.items() if v is not ...}, use_bin_type=True)
+
+
+def test_round_trip():
+    assert placement.decode(placement.encode(GOOD)) == GOOD
+
+
+@pytest.mark.parametrize("changes, where", [
+    ({"faces": [5, -1, 1]}, "faces"),
+    ({"faces": [5, 5, -1, -1]}, "faces"),
+    ({"faces": [2, -1, -1, -1]}, "faces"),
+    ({"faces": [-2, -1, -1, -1]}, "faces[0]"),
+    ({"parity": [2, 0]}, "parity[0]"),
+    ({"displacement": 2}, "displacement"),
+    ({"displacement": True}, "displacement"),
+    ({"episode": -1}, "episode"),
+    ({"step": 1.5}, "step"),
+    ({"extra": 1}, "extra"),
+    ({"module": ...}, "module"),
+    ({"version": 2}, "version"),
+    ({"kind": "act"}, "not a placement"),
+])
+def test_bad_messages_are_rejected_naming_the_problem(changes, where):
+    with pytest.raises(ProtocolError, match=where.replace("[", r"\[").replace("]", r"\]")):
+        placement.decode(raw(**changes))
+
+
+def test_garbage_and_misuse():
+    with pytest.raises(ProtocolError):
+        placement.decode(b"\xc1\x00")
+    with pytest.raises(ProtocolError):
+        placement.decode(b"x" * 2000)
+    with pytest.raises(MisuseError):
+        placement.encode(placement.Placement(episode=0, step=0, module=0, faces=(0, -1, -1, -1),
+                                             parity=(0, 0), displacement=0))
+
+
+def test_run_ids_and_keys():
+    a, b = new_run_id(), new_run_id()
+    assert a != b and check_run_id(a) == a
+    with pytest.raises(ValueError, match="run id"):
+        check_run_id("a/b")
+    k = Keys(a)
+    assert k.module_subscription(3) == f"dgaps/{a}/mod/3/*"
+    assert k.module_of_token(k.module_token(12)) == 12
+    assert k.module_of_token(k.coordinator_token) is None
+    assert k.module_of_token(Keys(b).module_token(12)) is None
