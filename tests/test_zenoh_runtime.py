@@ -239,3 +239,43 @@ def test_scenario_toml_loads_back_to_the_same_scenario():
     scenario = load_text(text, "x.toml")
     again = load_text(scenario_toml(scenario), "x.toml")
     assert again == scenario
+
+
+def test_gossip_runs_over_zenoh(tmp_path):
+    # Asynchronous in real time, so only what precedes the first update is the engine's.
+    scenario = with_overrides(small("synchronous", episodes=3), ["agreement.gossip_rounds=20"])
+    result = launch_run(scenario, "gossip", seed=4, run=0, out=tmp_path, options=OPTIONS)
+    local = run_local(scenario, "gossip", seed=4, record_actions=True)
+    actions = np.load(tmp_path / "run-0" / "actions.npy")
+    metrics = read_metrics(tmp_path / "run-0" / "metrics.csv")
+    assert np.array_equal(actions[0], local.actions[0])
+    assert metrics["dx"][0] == local.dx[0]
+    assert metrics["rounds"].tolist() == [20, 20, 20]
+    assert np.isfinite(np.load(tmp_path / "run-0" / "theta.npy")).all()
+    assert_gone(result.pids, str(tmp_path))
+
+
+def test_dgaps_run_engine_zenoh_writes_what_the_local_engine_writes(tmp_path):
+    from coordinator.cli import main
+
+    common = ["run", "locomotion-15", "--modules", "4", "--episodes", "5", "--runs", "2", "--condition", "dgaps-mean"]
+    assert main([*common, "--engine", "zenoh", "--out", str(tmp_path / "z")]) == 0
+    assert main([*common, "--engine", "local", "--out", str(tmp_path / "l")]) == 0
+    assert (tmp_path / "z" / "metrics.csv").read_bytes() == (tmp_path / "l" / "metrics.csv").read_bytes()
+    summary = json.loads((tmp_path / "z" / "summary.json").read_text())
+    assert summary["engine"] == "zenoh" and len(summary["zenoh"]) == 2
+    assert summary["zenoh"][0]["run_id"] != summary["zenoh"][1]["run_id"]
+    assert processes_mentioning(str(tmp_path)) == []
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--connect", "tcp/127.0.0.1:7447"], "--connect needs --engine zenoh"),
+    (["--engine", "zenoh", "--zenoh-config", "/nonexistent.json5"], "no such file"),
+    (["--engine", "zenoh", "--checkpoint-every", "-1"], "--checkpoint-every must be non-negative"),
+])
+def test_bad_zenoh_flags_are_one_line_errors(tmp_path, capsys, flags, message):
+    from coordinator.cli import main
+
+    assert main(["run", "locomotion-15", "--episodes", "2", "--out", str(tmp_path), *flags]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
