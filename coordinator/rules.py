@@ -112,10 +112,8 @@ def _move(grid, positions, i, x, y, tx, ty):
 
 
 @njit
-def is_legal(grid, positions, i, a):
-    """Whether module i may take action a now (NOP is always legal)."""
-    if a == NOP:
-        return True
+def _try_move(grid, positions, i, a, keep):
+    """Whether the (non-NOP) action a of module i is legal; with keep, a legal move stays applied."""
     x = positions[i, 0]
     y = positions[i, 1]
     if not _locally_legal(grid, x, y, a):
@@ -124,26 +122,21 @@ def is_legal(grid, positions, i, a):
     ty = y + DY[a]
     _move(grid, positions, i, x, y, tx, ty)
     ok = connected(grid, positions)
-    _move(grid, positions, i, tx, ty, x, y)
+    if not (ok and keep):
+        _move(grid, positions, i, tx, ty, x, y)
     return ok
+
+
+@njit
+def is_legal(grid, positions, i, a):
+    """Whether module i may take action a now (NOP is always legal)."""
+    return a == NOP or _try_move(grid, positions, i, a, False)
 
 
 @njit
 def apply_move(grid, positions, i, a):
     """Apply action a of module i if legal; return True when the module moved."""
-    if a == NOP:
-        return False
-    x = positions[i, 0]
-    y = positions[i, 1]
-    if not _locally_legal(grid, x, y, a):
-        return False
-    tx = x + DX[a]
-    ty = y + DY[a]
-    _move(grid, positions, i, x, y, tx, ty)
-    if connected(grid, positions):
-        return True
-    _move(grid, positions, i, tx, ty, x, y)
-    return False
+    return a != NOP and _try_move(grid, positions, i, a, True)
 
 
 @njit
