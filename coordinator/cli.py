@@ -18,6 +18,7 @@ COMMANDS = {
     "evaluate": ("coordinator.evaluate_cmd", "test every learned policy of a run directory: non-gait trials (Table 5.1)"),
     "experiment": ("coordinator.experiment_cmd", "run a named experiment of the seed's chapter 5 and write its report"),
     "render": ("coordinator.render_cmd", "draw a learned policy's gait as a PNG strip and an animated GIF"),
+    "bandwidth": ("coordinator.bandwidth_cmd", "bytes per exchange message and per module-episode for every experience encoding"),
 }
 
 

@@ -1,0 +1,478 @@
+"""Bandwidth of the agreement exchanges, counted at the transport (DESIGN.md section 6).
+
+Core objects: ``CountingBus`` (the in-memory bus, logging every message it
+carries with its size on the wire), ``wire_size``, ``PlayedEpisode`` /
+``play_sample`` (one episode of a policy with the engine's compiled
+``play_episode``), ``measure_exchange`` (one exchange condition's messages
+over sampled episodes, every experience payload priced in every scheme of
+``protocol.experience.SCHEMES``), ``history_bound`` (the seed's 2T symbols),
+``measure`` (the whole report: an untrained and a learned policy),
+``sweep`` (own-experience bytes per message against the episode length T),
+``format_table`` and ``plot_sweep``. ``coordinator.bandwidth_cmd`` is the
+command line; docs/bandwidth.md says what is counted where.
+
+What is counted: every message the real exchange cores
+(``module_node.exchange.make_core``) and the coordinator's clock put on a
+link of ``coordinator.memory_bus.Bus``, one per (sender, receiver) pair, at
+the lattice configuration the episode ended in. A message that carries
+experience (``ExperienceShare``, ``Flood``, ``Gossip``) is priced in every
+scheme: its counters re-encoded in dense, sparse and rle, and, when they are
+a module's own integer episode counters (agree-rc's round 0, every flood
+message), the origin module's (o, a) history in history and sorted too.
+Averaged (fractional) counters have no history, so those two schemes are
+undefined for them. The whole message on the wire is the msgpack envelope
+around the rle payload the cores really sent.
+"""
+
+import dataclasses
+import math
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from coordinator import results
+from coordinator.engine import grid_origin, initial_state, play_episode, run_local
+from coordinator.evaluation import policy_tables
+from coordinator.exchange_clock import ClockTiming, clock_for
+from coordinator.lattice import Lattice
+from coordinator.memory_bus import Bus, exchange
+from coordinator.streams import evaluation_streams, gossip_stream
+from module_node.exchange import COORDINATOR, Outbox, make_core
+from module_node.gaps import Schedule
+from protocol import experience
+from protocol import messages as m
+from scenarios.loader import Scenario, replace
+
+SCHEMES = experience.SCHEMES
+TIME_ORDER_SCHEMES = ("history", "sorted")
+"""Schemes that need a module's own (o, a) history: undefined for averaged counters."""
+EXCHANGES = ("agree-rc", "agree-end", "flood-id", "gossip")
+"""End-of-episode exchange conditions this module can measure."""
+SWEEP_STEPS = (10, 25, 50, 100, 200)
+"""Episode lengths T of the bytes-against-T sweep."""
+TIMING = ClockTiming(gossip_limit=1e12)
+"""Virtual time on the bus: rounds end when their messages are in, never by a timeout."""
+GOSSIP_INTERVAL = 1.0
+"""Seconds of virtual time per unit of gossip activation delay."""
+
+_EMPTY = experience.encode(np.zeros((experience.N_OBSERVATIONS, experience.N_ACTIONS)), "sparse")
+
+
+# ---------------------------------------------------------------------------
+# Counting at the transport
+
+
+def _bin_header(length: int) -> int:
+    """Bytes of msgpack's bin8 / bin16 / bin32 header for a payload of ``length`` bytes."""
+    return 2 if length < 2**8 else 3 if length < 2**16 else 5
+
+
+def wire_size(msg: m.Message) -> int:
+    """len(protocol.messages.encode(msg)), without decoding the experience payload to validate it.
+
+    The envelope is encoded for real around a 3-byte placeholder payload and
+    the placeholder's bin field is swapped for the real one's length: the
+    payload, as the cores made it, was already validated by its receivers.
+    """
+    payload = getattr(msg, "experience", None)
+    if payload is None:
+        return len(m.encode(msg))
+    stub = len(m.encode(dataclasses.replace(msg, experience=_EMPTY)))
+    return stub - _bin_header(len(_EMPTY)) - len(_EMPTY) + _bin_header(len(payload)) + len(payload)
+
+
+@dataclass(frozen=True, slots=True)
+class Sent:
+    """One message put on one link."""
+
+    src: int
+    """Sending module id, or COORDINATOR."""
+    dst: int
+    """Receiving module id, or COORDINATOR."""
+    msg: m.Message
+    """The message."""
+    wire: int
+    """Its msgpack bytes on the wire."""
+
+
+class CountingBus(Bus):
+    """The in-memory bus, passing message objects, with a log of what it carried and its wire size.
+
+    Messages cross as objects (``wire=False``): the receiving cores still
+    decode every experience payload, and ``wire_size`` gives the bytes the
+    encoded message would take, so the count is exact without paying for
+    msgpack validation of every copy.
+    """
+
+    def __init__(self, seed: int = 0, *, clock_first: bool = False):
+        super().__init__(seed, clock_first=clock_first, wire=False)
+        self.log: list[Sent] = []
+        """Every message sent since the log was last cleared."""
+        self._sizes: dict[int, tuple[m.Message, int]] = {}
+
+    def send(self, src: int, outbox: Outbox) -> None:
+        for dst, msg in outbox:
+            # A core sends one message object to all its partners: size it once.
+            held = self._sizes.get(id(msg))
+            if held is None or held[0] is not msg:
+                held = (msg, wire_size(msg))
+                self._sizes[id(msg)] = held
+            self.log.append(Sent(src, dst, msg, held[1]))
+        super().send(src, outbox)
+
+    def clear(self) -> None:
+        self.log.clear()
+        self._sizes.clear()
+
+
+# ---------------------------------------------------------------------------
+# Episodes of a policy
+
+
+@dataclass(frozen=True, slots=True)
+class PlayedEpisode:
+    """One sampled episode: what every module did and where the robot ended."""
+
+    history: np.ndarray
+    """N x T x 2: module i's (o_t, a_t) rows."""
+    counts: np.ndarray
+    """N x 256 x 9: every module's own episode counters."""
+    rewards: np.ndarray
+    """N: every module's own reward R_i (its x displacement)."""
+    lattice: Lattice
+    """The configuration at the episode's end, where the exchange runs."""
+
+
+def play_sample(scenario: Scenario, theta: np.ndarray, beta: float, *, seed: int, episode: int) -> PlayedEpisode:
+    """Sampled episode ``episode`` of a policy (256 x 9 shared, or N x 256 x 9).
+
+    It draws from ``evaluation_streams(seed, 0, episode, N)``, T steps (the
+    first T draws of test trial ``episode``), so it never reuses a learning draw.
+    """
+    n, width, steps = scenario.robot.modules, scenario.robot.width, scenario.episode.steps
+    ground = scenario.robot.ground
+    tables, shared = policy_tables(theta, n)
+    grid, pos = initial_state(n, width, steps, ground)
+    start = pos.copy()
+    mod_rngs, coord_rng = evaluation_streams(seed, 0, episode, n)
+    u_dec = np.stack([r.random(steps) for r in mod_rngs])
+    u_perm = coord_rng.random(steps * n).reshape(steps, n)
+    hist_o = np.zeros((n, steps), dtype=np.int64)
+    hist_a = np.zeros((n, steps), dtype=np.int64)
+    play_episode(grid, pos, tables, shared, beta, scenario.episode.schedule == "synchronous", u_dec, u_perm,
+                 hist_o, hist_a, np.ones(n, dtype=np.bool_))
+    history = np.stack([hist_o, hist_a], axis=2)
+    counts = np.stack([experience.counts_from_history(h) for h in history])
+    cells = pos - grid_origin(steps, ground)
+    return PlayedEpisode(history=history, counts=counts, rewards=(pos - start)[:, 0].astype(np.float64),
+                         lattice=Lattice([tuple(c) for c in cells], ground=ground))
+
+
+# ---------------------------------------------------------------------------
+# Measuring one exchange condition
+
+
+def stats(values: Sequence[float]) -> dict | None:
+    """{n, mean, median, max} of values (None if there are none)."""
+    if len(values) == 0:
+        return None
+    a = np.asarray(values, dtype=np.float64)
+    return {"n": int(a.size), "mean": float(a.mean()), "median": float(np.median(a)), "max": float(a.max())}
+
+
+def history_bound(steps: int) -> dict:
+    """The seed's size of a history message: 2T symbols, in bytes two ways, and the history codec's size."""
+    return {
+        "symbols": 2 * steps,
+        "bytes_at_8_bits_per_symbol": 2 * steps,
+        "bytes_packed": math.ceil(12 * steps / 8),  # 8-bit o + 4-bit a per decision
+        "history_payload": experience.cost("history", np.zeros((steps, 2), dtype=np.int64)),
+    }
+
+
+def _origin(msg: m.Message) -> int:
+    return msg.origin if isinstance(msg, m.Flood) else msg.sender
+
+
+class _Pricer:
+    """Every scheme's payload size for the experience of one episode's messages."""
+
+    def __init__(self, played: PlayedEpisode):
+        self.played = played
+        self._tables: dict[bytes, tuple[np.ndarray, dict[str, int]]] = {}
+        self._own: dict[int, dict[str, int]] = {}
+
+    def price(self, msg: m.Message) -> tuple[bool, dict[str, int | None]]:
+        """(carries its origin's own counters?, scheme -> payload bytes, None where undefined)."""
+        payload = msg.experience
+        held = self._tables.get(payload)
+        if held is None:
+            table = experience.decode(payload)
+            sizes = {s: (len(payload) if experience.scheme_of(payload) == s else experience.cost(s, table))
+                     for s in SCHEMES if s not in TIME_ORDER_SCHEMES}
+            held = self._tables[payload] = (table, sizes)
+        table, sizes = held
+        origin = _origin(msg)
+        own = np.array_equal(table, self.played.counts[origin])
+        if not own:
+            return False, {**sizes, **dict.fromkeys(TIME_ORDER_SCHEMES)}
+        if origin not in self._own:
+            self._own[origin] = {s: experience.cost(s, self.played.history[origin]) for s in TIME_ORDER_SCHEMES}
+        return True, {**sizes, **self._own[origin]}
+
+
+def measure_exchange(scenario: Scenario, condition: str, played: Sequence[PlayedEpisode], *, seed: int = 0,
+                     progress: Callable[[int], None] | None = None) -> dict:
+    """Run ``condition``'s exchange after every played episode over a CountingBus; bytes counted.
+
+    Returns rounds per episode, messages per episode by kind, payload bytes
+    per experience message (own counters and averaged ones apart) and per
+    module per episode for every scheme, and wire bytes per experience
+    message, per module per episode (all it sends) and of the coordinator's
+    ticks per episode.
+    """
+    if condition not in EXCHANGES:
+        raise ValueError(f"cannot measure {condition!r} (known: {', '.join(EXCHANGES)})")
+    n = scenario.robot.modules
+    ag = scenario.agreement
+    cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=GOSSIP_INTERVAL)
+             for i in range(n)}
+    clock = clock_for(condition, ag, TIMING)
+    # flood-id: ticks first, so rounds match the engine's count (docs/agreement.md).
+    bus = CountingBus(seed, clock_first=condition == "flood-id")
+    payload = {s: {"own": [], "averaged": []} for s in SCHEMES}
+    per_module = {s: [] for s in SCHEMES}
+    wire_message, wire_module, wire_coordinator, rounds = [], [], [], []
+    kinds: Counter[str] = Counter()
+    for e, ep in enumerate(played):
+        bus.clear()
+        exchange(bus, cores, clock, e, ep.lattice, ep.rewards, ep.counts)
+        rounds.append(clock.rounds)
+        pricer = _Pricer(ep)
+        totals = {s: np.zeros(n) for s in SCHEMES}
+        defined = {s: np.ones(n, dtype=bool) for s in SCHEMES}
+        sent_wire = np.zeros(n)
+        coordinator = 0
+        for sent in bus.log:
+            kinds[sent.msg.kind] += 1
+            if sent.src == COORDINATOR:
+                coordinator += sent.wire
+                continue
+            sent_wire[sent.src] += sent.wire
+            if getattr(sent.msg, "experience", None) is None:
+                continue
+            wire_message.append(sent.wire)
+            own, sizes = pricer.price(sent.msg)
+            for s, size in sizes.items():
+                if size is None:
+                    defined[s][sent.src] = False
+                    continue
+                payload[s]["own" if own else "averaged"].append(size)
+                totals[s][sent.src] += size
+        for s in SCHEMES:
+            per_module[s] += [float(v) if ok else None for v, ok in zip(totals[s], defined[s])]
+        wire_module += list(sent_wire)
+        wire_coordinator.append(coordinator)
+        if progress is not None:
+            progress(1)
+    episodes = len(played)
+    carries = any(payload[s]["own"] or payload[s]["averaged"] for s in SCHEMES)
+    return {
+        "condition": condition,
+        "episodes": episodes,
+        "rounds": stats(rounds),
+        "messages_per_episode": {k: v / episodes for k, v in sorted(kinds.items())},
+        "payload": {
+            s: {
+                "own": stats(payload[s]["own"]),
+                "averaged": stats(payload[s]["averaged"]),
+                "per_module_episode": (stats(per_module[s]) if all(v is not None for v in per_module[s]) else None),
+            }
+            for s in SCHEMES
+        } if carries else None,
+        "wire": {
+            "experience_message": stats(wire_message),
+            "per_module_episode": stats(wire_module),
+            "coordinator_per_episode": stats(wire_coordinator),
+        },
+        "rejected": sum(sum(c.rejected.values()) for c in cores.values()),
+    }
+
+
+# ---------------------------------------------------------------------------
+# The report: an untrained and a learned policy
+
+
+def _policy_summary(name: str, played: Sequence[PlayedEpisode], beta: float, **extra) -> dict:
+    distinct = [len(np.unique(h[:, 0])) for ep in played for h in ep.history]
+    return {
+        "name": name,
+        "beta": beta,
+        **extra,
+        "sample_episodes": len(played),
+        "mean_dx": float(np.mean([ep.rewards.mean() for ep in played])),
+        "distinct_observations": stats(distinct),
+    }
+
+
+def measure(scenario: Scenario, *, condition: str = "central", episodes: int = 20000, sample: int = 20,
+            seed: int = 0, exchanges: Iterable[str] = EXCHANGES,
+            train_progress: Callable[[int], None] | None = None,
+            exchange_progress: Callable[[int], None] | None = None) -> dict:
+    """The bandwidth report of ``scenario``: untrained (theta = 0) and after ``episodes`` of ``condition``.
+
+    ``sample`` episodes of each policy are played and each of ``exchanges``
+    run after every one of them. The learned policy is the run's final theta
+    (per module, or central's one table for every module), played with the
+    beta of the episode after training.
+    """
+    exchanges = tuple(exchanges)
+    n = scenario.robot.modules
+    lr = scenario.learning
+    trained = run_local(scenario, condition, seed=seed, run=0, episodes=episodes, progress=train_progress)
+    policies = [
+        ("untrained", np.zeros((n, experience.N_OBSERVATIONS, experience.N_ACTIONS)), lr.beta_start, {}),
+        ("learned", trained.theta, Schedule(lr.beta_start, lr.beta_end, lr.beta_decay)(episodes),
+         {"condition": condition, "episodes": episodes,
+          "final_smoothed_dx": float(results.smoothed(trained.dx)[-1])}),
+    ]
+    out = []
+    for name, theta, beta, extra in policies:
+        played = [play_sample(scenario, theta, beta, seed=seed, episode=k) for k in range(sample)]
+        summary = _policy_summary(name, played, beta, **extra)
+        summary["exchanges"] = [measure_exchange(scenario, c, played, seed=seed, progress=exchange_progress)
+                                for c in exchanges]
+        out.append(summary)
+    return {
+        "scenario": scenario.scenario.name,
+        "scenario_file": scenario.source,
+        "modules": n,
+        "steps": scenario.episode.steps,
+        "seed": seed,
+        "bound": history_bound(scenario.episode.steps),
+        "policies": out,
+    }
+
+
+def sweep(scenario: Scenario, steps: Iterable[int] = SWEEP_STEPS, *, sample: int = 20, seed: int = 0) -> dict:
+    """Payload bytes per own-experience message against T, untrained policy, every scheme.
+
+    These are agree-rc's round-0 messages (one round: max_rounds = 1), each
+    module's own counters of a T-step episode, sent to every face neighbour.
+    """
+    out = {"scenario": scenario.scenario.name, "modules": scenario.robot.modules, "sample_episodes": sample,
+           "steps": [], "bound_bytes_packed": [], "bound_bytes_at_8_bits_per_symbol": [],
+           **{s: [] for s in SCHEMES}}
+    for t in steps:
+        s = replace(replace(scenario, "episode", steps=t), "agreement", max_rounds=1)
+        theta = np.zeros((experience.N_OBSERVATIONS, experience.N_ACTIONS))
+        played = [play_sample(s, theta, s.learning.beta_start, seed=seed, episode=k) for k in range(sample)]
+        got = measure_exchange(s, "agree-rc", played, seed=seed)
+        bound = history_bound(t)
+        out["steps"].append(t)
+        out["bound_bytes_packed"].append(bound["bytes_packed"])
+        out["bound_bytes_at_8_bits_per_symbol"].append(bound["bytes_at_8_bits_per_symbol"])
+        for scheme in SCHEMES:
+            out[scheme].append(got["payload"][scheme]["own"])
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Output
+
+_STAT_KEYS = ("mean", "median", "max")
+_GROUPS = (("own", "own counters"), ("averaged", "averaged counters"),
+           ("per_module_episode", "per module per episode"))
+
+
+def _cells(st: dict | None) -> list[str]:
+    if st is None:
+        return ["-"] * 3
+    return [f"{st['mean']:.1f}", f"{st['median']:.1f}", f"{st['max']:.0f}"]
+
+
+def _count(st: dict | None, key: str = "n") -> int:
+    return 0 if st is None else st[key]
+
+
+def format_exchange(ex: dict) -> list[str]:
+    rounds = ex["rounds"]
+    msgs = ", ".join(f"{v:.1f} {k}" for k, v in ex["messages_per_episode"].items())
+    lines = [f"{ex['condition']}: {rounds['mean']:.1f} rounds per episode (median {rounds['median']:.1f}, "
+             f"max {rounds['max']:.0f}); messages per episode: {msgs}"]
+    if ex["payload"] is not None:
+        p = ex["payload"]
+        widths = (8, 9, 9, 9)
+        head = [f"{'':{widths[0]}}"]
+        for key, label in _GROUPS:
+            n = max(_count(p[s][key]) for s in SCHEMES)
+            head.append(f"{label + ' (n ' + str(n) + ')':>{3 * widths[1] + 2}}")
+        lines.append("payload bytes per message / per module-episode")
+        lines.append("  ".join(head))
+        lines.append("  ".join([f"{'scheme':{widths[0]}}"] + [" ".join(f"{k:>{widths[1]}}" for k in _STAT_KEYS)] * 3))
+        for s in SCHEMES:
+            row = [f"{s:{widths[0]}}"] + [" ".join(f"{c:>{widths[1]}}" for c in _cells(p[s][key])) for key, _ in _GROUPS]
+            lines.append("  ".join(row))
+        lines.append("history, sorted: only for a module's own integer counters (they need its (o, a) history); "
+                         "averaged (fractional) counters: dense, sparse, rle only")
+    w = ex["wire"]
+    parts = []
+    if w["experience_message"] is not None:
+        parts.append("per experience message (rle) " + "/".join(_cells(w["experience_message"])))
+    parts.append("per module per episode (all it sends) " + "/".join(_cells(w["per_module_episode"])))
+    parts.append("coordinator ticks per episode " + "/".join(_cells(w["coordinator_per_episode"])))
+    lines.append("wire bytes (msgpack envelope), mean/median/max: " + "; ".join(parts))
+    return lines
+
+
+def format_table(report: dict) -> str:
+    b = report["bound"]
+    lines = [
+        f"{report['scenario']}: {report['modules']} modules, T = {report['steps']} decisions per module and episode, "
+        f"seed {report['seed']}",
+        f"seed's bound for a history message: 2T = {b['symbols']} symbols = {b['bytes_at_8_bits_per_symbol']} bytes "
+        f"at 8 bits a symbol, {b['bytes_packed']} bytes at 8-bit o + 4-bit a "
+        f"(the history codec: {b['history_payload']} bytes with its tag and length)",
+    ]
+    for pol in report["policies"]:
+        d = pol["distinct_observations"]
+        if pol["name"] == "untrained":
+            what = "untrained (theta = 0)"
+        else:
+            what = (f"after {pol['episodes']} episodes of {pol['condition']} "
+                    f"(final smoothed dx {pol['final_smoothed_dx']:.2f})")
+        lines += ["", f"== {what}: beta {pol['beta']:.3g}, {pol['sample_episodes']} sampled episodes, "
+                      f"mean dx {pol['mean_dx']:.2f}, distinct observations per module-episode "
+                      f"{d['mean']:.1f} (median {d['median']:.1f}, max {d['max']:.0f})"]
+        for ex in pol["exchanges"]:
+            lines += format_exchange(ex)
+    return "\n".join(lines)
+
+
+def plot_sweep(data: dict, path) -> None:
+    """Bytes per own-experience message against T, one line per scheme, and the 2T bounds."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.2))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    t = data["steps"]
+    for s in SCHEMES:
+        means = [st["mean"] for st in data[s]]
+        ax.plot(t, means, marker="o", label=s)
+    ax.plot(t, data["bound_bytes_at_8_bits_per_symbol"], "k--", lw=1, label="2T symbols, 8 bits each")
+    ax.plot(t, data["bound_bytes_packed"], "k:", lw=1, label="2T symbols, 8-bit o + 4-bit a")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xticks(t, [str(v) for v in t])
+    ax.set_xlabel("episode length T (decisions per module)")
+    ax.set_ylabel("payload bytes per message (mean)")
+    ax.set_title(f"{data['scenario']}, {data['modules']} modules, untrained policy: own experience per exchange "
+                 f"message ({data['sample_episodes']} episodes per T)", fontsize=8)
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", lw=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
