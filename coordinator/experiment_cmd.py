@@ -118,7 +118,8 @@ def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | Non
             t = time.perf_counter()
             cell.path.mkdir(parents=True, exist_ok=True)
             if todo:
-                run_local_runs(cell.scenario, cell.condition.condition, seed, todo, cell.path, workers, label=cell.key)
+                run_local_runs(cell.scenario, cell.condition.condition, seed, todo, cell.path, workers, label=cell.key,
+                               every=60.0)
             results.assemble(cell.path, wanted)
             summarize(cell.path, cell.scenario, cell.condition.condition, seed, wanted, time.perf_counter() - t,
                       "local", {"experiment": exp.name, "label": cell.condition.label,

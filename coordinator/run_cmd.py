@@ -15,9 +15,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from coordinator import results
+from coordinator.progress import progress_bar
 from coordinator.engine import run_local
 from coordinator.launcher import LaunchError, LaunchOptions, LaunchResult, launch_run
 from scenarios.loader import CONDITIONS, Faults, Scenario, load, replace, with_overrides
@@ -93,11 +93,12 @@ def _one_run(scenario: Scenario, condition: str, seed: int, run: int, out: Path)
 
 
 def run_local_runs(scenario: Scenario, condition: str, seed: int, runs: list[int], out: Path,
-                   workers: int | None = None, label: str | None = None) -> None:
-    """Run the given run indices of the local engine into out, with one progress bar."""
+                   workers: int | None = None, label: str | None = None, every: float | None = None) -> None:
+    """Run the given run indices of the local engine into out, with one progress bar
+    (off a terminal, a line every `every` seconds, or none)."""
     total = scenario.episode.episodes * len(runs)
     workers = max(1, min(workers or mp.cpu_count(), len(runs)))
-    bar = tqdm(total=total, unit="ep", desc=label or condition, disable=None, smoothing=0.1)
+    bar = progress_bar(total, label or condition, every=every)
     try:
         if workers == 1:
             for r in runs:
@@ -125,8 +126,7 @@ def run_local_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
 def run_zenoh_runs(scenario: Scenario, condition: str, seed: int, runs: list[int], out: Path,
                    options: LaunchOptions, label: str | None = None) -> list[LaunchResult]:
     """Run the given run indices over zenoh, one after the other, with one progress bar."""
-    bar = tqdm(total=scenario.episode.episodes * len(runs), unit="ep", desc=label or condition, disable=None,
-               smoothing=0.1)
+    bar = progress_bar(scenario.episode.episodes * len(runs), label or condition)
     try:
         return [launch_run(scenario, condition, seed=seed, run=r, out=out, options=options, progress=bar.update)
                 for r in runs]
