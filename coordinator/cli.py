@@ -7,7 +7,9 @@ Core objects: ``COMMANDS`` (subcommand name -> module path; each module has
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 from scenarios.loader import ScenarioError
 
@@ -42,8 +44,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminated(signum, frame):
+    # SIGTERM unwinds like Ctrl-C, so every command stops the children it started.
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminated)
     try:
         return int(args._main(args) or 0)
     except (ScenarioError, UserError) as exc:

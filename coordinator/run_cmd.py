@@ -11,7 +11,6 @@ import argparse
 import multiprocessing as mp
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -107,18 +106,24 @@ def run_local_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
             return
         ctx = mp.get_context("spawn")
         queue = ctx.Queue()
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool:
-            futures = [pool.submit(_one_run, scenario, condition, seed, r, out) for r in runs]
-            pending = set(futures)
+        pool = ctx.Pool(workers, initializer=_init_worker, initargs=(queue,))
+        try:
+            pending = [pool.apply_async(_one_run, (scenario, condition, seed, r, out)) for r in runs]
             while pending:
                 while not queue.empty():
                     bar.update(queue.get())
-                pending = {f for f in pending if not f.done()}
+                for job in [j for j in pending if j.ready()]:
+                    job.get()  # a failed run stops the others
+                    pending.remove(job)
                 time.sleep(0.1)
-            for f in futures:
-                f.result()
             while not queue.empty():
                 bar.update(queue.get())
+            pool.close()
+        finally:
+            # On success the workers are idle; on error or interrupt they are
+            # stopped mid-run (their finished runs are already on disk).
+            pool.terminate()
+            pool.join()
     finally:
         bar.close()
 

@@ -1,8 +1,11 @@
 """`dgaps run`: a smoke run, same-seed determinism, bad scenarios and bad flags."""
 
 import json
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,3 +104,52 @@ def test_console_script_help_documents_every_flag():
                          capture_output=True, text=True, timeout=60, check=True).stdout
     for flag in ("--engine", "--condition", "--modules", "--episodes", "--runs", "--seed", "--out", "--set"):
         assert flag in out
+
+
+def children_of(pid: int) -> set[int]:
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.add(int(stat.parent.name))
+    return out
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text()
+    except OSError:
+        return ""
+
+
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_sigterm_stops_the_worker_processes(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", "locomotion-15", "--condition", "dgaps",
+                             "--episodes", "1000000", "--runs", "2", "--workers", "2", "--out", str(tmp_path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        workers: set[int] = set()
+        while len(workers) < 2 and time.monotonic() < deadline:
+            workers = {c for c in children_of(proc.pid) if "spawn_main" in cmdline(c)}
+            time.sleep(0.2)
+        assert len(workers) == 2
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 130
+        assert "interrupted" in proc.stderr.read()
+        deadline = time.monotonic() + 10
+        while any(alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(alive(w) for w in workers)
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
