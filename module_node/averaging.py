@@ -21,14 +21,15 @@ C is averaged with the same weights. ``converged`` is the module's own test:
 ``PAIRWISE_STREAK`` rounds, a full cycle of matchings). A share for the next
 round may arrive before this module's tick and is kept; a tick that comes
 before every share did (the clock's round timeout) closes the open round
-with the shares that arrived.
+with the shares that arrived, and reports it late (``RoundDone`` of the
+closed round, not converged: the clock has moved on and only counts it, but
+the coordinator hears that the module is alive; docs/faults.md).
 """
 
 import numpy as np
 from coordinator.jit import njit
 
 from module_node.exchange import COORDINATOR, END_ROUND, ExchangeCore, Outbox, encode_counts
-from protocol import experience
 from protocol import messages as m
 from protocol.errors import ProtocolError
 from scenarios.loader import Agreement
@@ -95,10 +96,10 @@ class AveragingCore(ExchangeCore):
             return []
         if r <= self._round:
             return self._reject("stale round tick")
-        self._close()
-        return self._open(r)
+        return self._close() + self._open(r)
 
     def _open(self, r: int) -> Outbox:
+        self._take_cut(r)
         self._round = r
         self._finished = False
         partners = self.partners(r)
@@ -136,7 +137,7 @@ class AveragingCore(ExchangeCore):
             return self._reject("duplicate")
         if self.counters:
             try:
-                box[msg.sender] = (msg.reward, experience.decode(msg.experience))
+                box[msg.sender] = (msg.reward, m.experience_of(msg))
             except ProtocolError:
                 return self._reject("bad experience")
         else:
@@ -155,11 +156,14 @@ class AveragingCore(ExchangeCore):
                            converged=self._streak >= self._need, value=self._x)
         return [(COORDINATOR, done)]
 
-    def _close(self) -> None:
-        """Finish an open round with the shares that arrived (a partner's was lost)."""
-        if not self._finished and self._round >= 0:
-            box = self._inbox[self._round]
-            self._finish([j for j in self.partners(self._round) if j in box], box)
+    def _close(self) -> Outbox:
+        """Finish an open round with the shares that arrived (a partner's was lost); its late report."""
+        if self._finished or self._round < 0:
+            return []
+        box = self._inbox[self._round]
+        self._finish([j for j in self.partners(self._round) if j in box], box)
+        return [(COORDINATOR, m.RoundDone(episode=self.episode, round=self._round, module=self.module,
+                                          converged=False, value=self._x))]
 
     def _finish(self, got, box) -> None:
         old = self._x

@@ -39,6 +39,12 @@ in memory):
    and the 256 x 9 counters to learn from; multiply alpha by alpha_scale when
    the condition is in ``SCALED_CONDITIONS``.
 
+A neighbour lost during an exchange (docs/faults.md): the coordinator tells
+the module ``core.restrict(keep, from_round, now)``, the neighbours it still
+has; from round ``from_round`` on (gossip, which has no rounds: at once) the
+others are no faces of it. The round in progress is not changed: a share
+that never comes is waited for until the clock's timeout.
+
 agree-step differs in step 1: after every time step the module calls
 ``core.step(episode, step, displacement, neighbours, position, now)`` (its
 x-displacement in that step and its faces then) and the coordinator's clock
@@ -112,6 +118,7 @@ class ExchangeCore:
         self.position = (0, 0)
         self.rejected: Counter[str] = Counter()
         self._early: list[m.Message] = []
+        self._cut: tuple[int, frozenset[int]] | None = None
 
     @property
     def wakeup(self) -> float | None:
@@ -150,6 +157,11 @@ class ExchangeCore:
             return early
         return self._receive(msg, now)
 
+    def restrict(self, keep, from_round: int, now: float) -> Outbox:
+        """From round ``from_round`` on, exchange only with those current neighbours in ``keep``."""
+        self._cut = (int(from_round), frozenset(int(j) for j in keep))
+        return self._restricted(now)
+
     def result(self) -> tuple[float, np.ndarray]:
         """(reward, 256 x 9 counters) to learn from, once done."""
         if not self.done:
@@ -179,6 +191,16 @@ class ExchangeCore:
         self.faces = faces
         self.neighbours = tuple(ids)
         self.position = (x, y)
+        self._cut = None  # new faces from the coordinator supersede a loss notice
+
+    def _take_cut(self, r: int) -> None:
+        """Apply a restriction due by round r: the lost neighbours' faces become free."""
+        if self._cut is None or r < self._cut[0]:
+            return
+        keep = self._cut[1]
+        self.faces = tuple(j if j is not None and j in keep else None for j in self.faces)
+        self.neighbours = tuple(j for j in self.faces if j is not None)
+        self._cut = None
 
     def _check_episode(self, msg) -> Outbox | None:
         """None if msg is of the current episode and the exchange is open; else what to return."""
@@ -207,6 +229,10 @@ class ExchangeCore:
         return []
 
     # -- the algorithm ---------------------------------------------------------
+    def _restricted(self, now: float) -> Outbox:
+        """A restriction arrived; round-based cores apply it when its round opens (``_take_cut``)."""
+        return []
+
     def _begin(self, reward: float, counts: np.ndarray, now: float) -> Outbox:
         raise NotImplementedError
 
@@ -241,6 +267,8 @@ def make_core(condition: str, module: int, agreement: Agreement, *,
 
     if condition in ("dgaps", "dgaps-mean", "central"):
         return None
+    if condition in ("agree-rc", "flood-id", "gossip"):
+        experience.warm_kernels()  # their cores send counters: load the codec now, not in the first exchange
     if condition == "agree-end":
         return AveragingCore(module, agreement, counters=False)
     if condition == "agree-rc":

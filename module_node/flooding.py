@@ -19,7 +19,6 @@ every module collects every id, which is ``central``'s update exactly.
 import numpy as np
 
 from module_node.exchange import COORDINATOR, END_ROUND, ExchangeCore, Outbox, encode_counts
-from protocol import experience
 from protocol import messages as m
 from protocol.errors import ProtocolError
 from scenarios.loader import Agreement
@@ -60,6 +59,7 @@ class FloodingCore(ExchangeCore):
             self.rounds += 1
         self._round = r
         self._saw_new = False
+        self._take_cut(r)
         for origin in self._new:
             msg = m.Flood(episode=self.episode, sender=self.module, origin=origin,
                           reward=self.collected[origin][0], experience=self._payload[origin])
@@ -74,7 +74,7 @@ class FloodingCore(ExchangeCore):
             self.repeats += 1
             return []
         try:
-            counts = experience.decode(msg.experience)
+            counts = m.experience_of(msg)
         except ProtocolError:
             return self._reject("bad experience")
         self.collected[msg.origin] = (msg.reward, counts)

@@ -19,7 +19,6 @@ and the module learns from s_R / w and s_C / w, alpha * alpha_scale.
 import numpy as np
 
 from module_node.exchange import COORDINATOR, END_ROUND, ExchangeCore, Outbox, encode_counts
-from protocol import experience
 from protocol import messages as m
 from protocol.errors import MisuseError, ProtocolError
 from scenarios.loader import Agreement
@@ -89,6 +88,10 @@ class GossipCore(ExchangeCore):
                         experience=encode_counts(self._c))
         return [(j, push)]
 
+    def _restricted(self, now: float) -> Outbox:
+        self._take_cut(self._cut[0])  # no rounds: a lost neighbour is dropped at once
+        return []
+
     def _tick(self, r: int, now: float) -> Outbox:
         if r != END_ROUND:
             return self._reject("unexpected round tick")
@@ -101,7 +104,7 @@ class GossipCore(ExchangeCore):
         if (msg.sender, msg.seq) in self._seen:
             return self._reject("duplicate")
         try:
-            counts = experience.decode(msg.experience)
+            counts = m.experience_of(msg)
         except ProtocolError:
             return self._reject("bad experience")
         self._seen.add((msg.sender, msg.seq))

@@ -3,7 +3,10 @@
 Core objects: ``SCHEMES`` and ``encode`` / ``decode`` (payload bytes <-> a
 256 x 9 float64 count table C[o, a]), ``merge_halve`` (the seed's pairwise
 merge of two ``rle`` payloads), ``counts_from_history``, ``cost`` and
-``scheme_of``.
+``scheme_of``, and ``warm_kernels``. The bit-level work is done by the
+compiled kernels of ``protocol.experience_kernels``; this module checks our
+own input (``MisuseError``) and turns the kernels' error codes into
+``ProtocolError`` messages.
 
 Input to ``encode`` is either a history (T x 2 integer array of (o, a) rows)
 or a count table (256 x 9, finite, 0 <= count < 2**53, possibly fractional).
@@ -41,10 +44,9 @@ nonzero padding, observation or action out of range, order violations, zero,
 negative, non-finite or too large counts.
 """
 
-import struct
-
 import numpy as np
 
+from protocol import experience_kernels as K
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
 
 N_OBSERVATIONS = 256
@@ -53,14 +55,10 @@ VERSION = 1
 SCHEMES = ("dense", "sparse", "history", "sorted", "rle")
 COUNT_LIMIT = 2.0**53  # counts stay below it: beyond, float64 loses integers
 
-_TAG = {name: (VERSION << 4) | (i + 1) for i, name in enumerate(SCHEMES)}
+_SCHEME_ID = {name: i + 1 for i, name in enumerate(SCHEMES)}  # the kernels' scheme ids
+_TAG = {name: (VERSION << 4) | sid for name, sid in _SCHEME_ID.items()}
 _SCHEME_OF_TAG = {tag: name for name, tag in _TAG.items()}
-_FLOAT_MODE = 0xFF
-_MAX_SHIFT = 63
 _CELLS = N_OBSERVATIONS * N_ACTIONS
-_INT_LIMIT = 1 << 53
-_F64 = struct.Struct(">d")
-_U64 = struct.Struct(">Q")
 
 
 # --------------------------------------------------------------------------
@@ -72,27 +70,24 @@ def encode(counts_or_history, scheme: str) -> bytes:
     if scheme not in SCHEMES:
         raise MisuseError(f"unknown experience scheme {scheme!r}; expected one of {SCHEMES}")
     arr = np.asarray(counts_or_history)
-    out = bytearray([_TAG[scheme]])
-    if scheme == "history":
-        _encode_history(out, _as_history(arr))
-    elif scheme == "sorted":
-        _encode_sorted(out, _as_history(arr))
+    if scheme in ("history", "sorted"):
+        buf, size = K.encode_history(_as_history(arr), _SCHEME_ID[scheme])
     else:
-        flat = (counts_from_history(arr) if _looks_like_history(arr) else _as_counts(arr)).ravel()
-        if scheme == "dense":
-            _encode_dense(out, flat)
-        else:
-            idx = np.flatnonzero(flat)
-            (_encode_sparse if scheme == "sparse" else _encode_rle)(out, idx, flat[idx])
-    if len(out) > MAX_PAYLOAD:
-        raise MisuseError(f"{scheme} payload of {len(out)} bytes exceeds MAX_PAYLOAD")
-    return bytes(out)
+        flat = counts_from_history(arr).ravel() if _looks_like_history(arr) else _as_counts(arr)
+        buf, size, error = K.encode_counts(flat, _SCHEME_ID[scheme])
+        if error == K.BAD_NONFINITE:
+            raise MisuseError("counts must be finite")
+        if error == K.BAD_RANGE:
+            raise MisuseError("counts must lie in 0 <= count < 2**53")
+    if size > MAX_PAYLOAD:
+        raise MisuseError(f"{scheme} payload of {size} bytes exceeds MAX_PAYLOAD")
+    return buf[:size].tobytes()
 
 
 def decode(data) -> np.ndarray:
     """Decode any scheme's payload to a 256 x 9 float64 count table."""
     data = _checked_payload(data)
-    return _DECODERS[_scheme(data)](data)
+    return _decode(data, _scheme(data)).reshape(N_OBSERVATIONS, N_ACTIONS)
 
 
 def scheme_of(data) -> str:
@@ -105,23 +100,16 @@ def merge_halve(a, b) -> bytes:
 
     Decoding the result gives exactly (decode(a) + decode(b)) / 2.
     """
-    entries = []
+    tables = []
     for name, data in (("first", a), ("second", b)):
         data = _checked_payload(data)
         if _scheme(data) != "rle":
             raise ProtocolError(f"merge_halve: {name} payload is {_scheme(data)}, expected rle")
-        entries.append(_decode_rle_entries(data))
-    idx = np.concatenate([entries[0][0], entries[1][0]])
-    values = np.concatenate([entries[0][1], entries[1][1]])
-    # Aligning by (o, a) is one sort; equal keys are combined into one count.
-    merged, where = np.unique(idx, return_inverse=True)
-    sums = np.zeros(len(merged))
-    np.add.at(sums, where, values)
-    halved = sums / 2
-    keep = halved > 0  # halving the smallest subnormal underflows to zero
-    out = bytearray([_TAG["rle"]])
-    _encode_rle(out, merged[keep], halved[keep])
-    return bytes(out)
+        tables.append(_decode(data, "rle"))
+    # Aligning by (o, a) is adding the tables; a count halved below the
+    # smallest subnormal becomes zero and is dropped, as rle drops zeros.
+    buf, size, _ = K.encode_counts((tables[0] + tables[1]) / 2, _SCHEME_ID["rle"])
+    return buf[:size].tobytes()
 
 
 def counts_from_history(history) -> np.ndarray:
@@ -134,6 +122,13 @@ def counts_from_history(history) -> np.ndarray:
 def cost(scheme: str, counts_or_history) -> int:
     """Payload size in bytes of ``counts_or_history`` encoded in ``scheme``."""
     return len(encode(counts_or_history, scheme))
+
+
+def warm_kernels() -> None:
+    """Load the compiled codec kernels now (from numba's cache), not at the first payload."""
+    history = np.zeros((1, 2), dtype=np.int64)
+    for scheme in SCHEMES:
+        decode(encode(history, scheme))
 
 
 # --------------------------------------------------------------------------
@@ -149,7 +144,7 @@ def _as_history(arr: np.ndarray) -> np.ndarray:
         raise MisuseError(f"history must be a T x 2 array of (o, a) rows, got shape {arr.shape}")
     if arr.dtype.kind not in "iu" and arr.size:
         raise MisuseError(f"history must hold integers, got dtype {arr.dtype}")
-    h = arr.astype(np.int64)
+    h = np.ascontiguousarray(arr, dtype=np.int64)
     if h.size and not (0 <= h[:, 0].min() and h[:, 0].max() < N_OBSERVATIONS):
         raise MisuseError("history: observation outside 0..255")
     if h.size and not (0 <= h[:, 1].min() and h[:, 1].max() < N_ACTIONS):
@@ -158,150 +153,16 @@ def _as_history(arr: np.ndarray) -> np.ndarray:
 
 
 def _as_counts(arr: np.ndarray) -> np.ndarray:
+    """The table as 2304 contiguous float64 (the kernel checks finiteness and range)."""
     if arr.shape != (N_OBSERVATIONS, N_ACTIONS):
         raise MisuseError(f"counts must be a 256 x 9 table (or a T x 2 history), got shape {arr.shape}")
     if arr.dtype.kind not in "iuf":
         raise MisuseError(f"counts must be numeric, got dtype {arr.dtype}")
-    counts = arr.astype(np.float64) + 0.0  # + 0.0 turns -0.0 into 0.0
-    if not np.isfinite(counts).all():
-        raise MisuseError("counts must be finite")
-    if counts.min() < 0 or counts.max() >= COUNT_LIMIT:
-        raise MisuseError("counts must lie in 0 <= count < 2**53")
-    return counts
-
-
-def _count_mode(values: np.ndarray) -> int:
-    """Smallest shift k with every value * 2**k an integer below 2**53, else float."""
-    for k in range(_MAX_SHIFT + 1):
-        scaled = np.ldexp(values, k)  # exact: scaling by a power of two
-        if scaled.size and scaled.max() >= _INT_LIMIT:
-            break
-        if (scaled == np.floor(scaled)).all():
-            return k
-    return _FLOAT_MODE
-
-
-def _scaled_ints(values: np.ndarray, mode: int) -> list[int]:
-    return np.ldexp(values, mode).astype(np.int64).tolist()
+    return np.ascontiguousarray(arr, dtype=np.float64).ravel()
 
 
 # --------------------------------------------------------------------------
-# Encoders
-
-
-def _put_varint(out: bytearray, n: int) -> None:
-    while n >= 0x80:
-        out.append((n & 0x7F) | 0x80)
-        n >>= 7
-    out.append(n)
-
-
-class _BitWriter:
-    """MSB-first bit packing onto a bytearray, flushing whole bytes as it goes."""
-
-    __slots__ = ("_out", "_acc", "_n")
-
-    def __init__(self, out: bytearray):
-        self._out, self._acc, self._n = out, 0, 0
-
-    def bits(self, value: int, width: int) -> None:
-        self._acc = (self._acc << width) | value
-        self._n += width
-        while self._n >= 8:
-            self._n -= 8
-            self._out.append((self._acc >> self._n) & 0xFF)
-        self._acc &= (1 << self._n) - 1
-
-    def gamma(self, n: int) -> None:
-        width = n.bit_length()
-        self.bits(0, width - 1)
-        self.bits(n, width)
-
-    def finish(self) -> None:
-        if self._n:
-            self._out.append((self._acc << (8 - self._n)) & 0xFF)
-
-
-def _encode_dense(out: bytearray, flat: np.ndarray) -> None:
-    mode = _count_mode(flat)
-    out.append(mode)
-    if mode == _FLOAT_MODE:
-        out += flat.astype(">f8").tobytes()
-    else:
-        for n in _scaled_ints(flat, mode):
-            _put_varint(out, n)
-
-
-def _encode_sparse(out: bytearray, idx: np.ndarray, values: np.ndarray) -> None:
-    mode = _count_mode(values)
-    out.append(mode)
-    _put_varint(out, len(idx))
-    counts = values.tolist() if mode == _FLOAT_MODE else _scaled_ints(values, mode)
-    for i, c in zip(idx.tolist(), counts):
-        out += bytes(divmod(i, N_ACTIONS))
-        if mode == _FLOAT_MODE:
-            out += _F64.pack(c)
-        else:
-            _put_varint(out, c)
-
-
-def _encode_history(out: bytearray, h: np.ndarray) -> None:
-    _put_varint(out, len(h))
-    out += h[:, 0].astype(np.uint8).tobytes()
-    acts = h[:, 1].astype(np.uint8)
-    if len(acts) % 2:
-        acts = np.append(acts, np.uint8(0))
-    out += ((acts[0::2] << 4) | acts[1::2]).tobytes()
-
-
-def _encode_sorted(out: bytearray, h: np.ndarray) -> None:
-    order = np.argsort(h[:, 0], kind="stable")  # stable keeps time order per o
-    obs, acts = h[order, 0].tolist(), h[order, 1].tolist()
-    groups = _groups(obs)
-    _put_varint(out, len(groups))
-    w = _BitWriter(out)
-    for o, start, stop in groups:
-        w.bits(o, 8)
-        w.gamma(stop - start)
-        for a in acts[start:stop]:
-            w.bits(a, 4)
-    w.finish()
-
-
-def _encode_rle(out: bytearray, idx: np.ndarray, values: np.ndarray) -> None:
-    mode = _count_mode(values)
-    out.append(mode)
-    obs, acts = np.divmod(idx, N_ACTIONS)
-    obs, acts = obs.tolist(), acts.tolist()
-    counts = values.tolist() if mode == _FLOAT_MODE else _scaled_ints(values, mode)
-    groups = _groups(obs)
-    _put_varint(out, len(groups))
-    w = _BitWriter(out)
-    for o, start, stop in groups:
-        w.bits(o, 8)
-        w.gamma(stop - start)
-        for a, c in zip(acts[start:stop], counts[start:stop]):
-            w.bits(a, 4)
-            if mode == _FLOAT_MODE:
-                w.bits(_U64.unpack(_F64.pack(c))[0], 64)
-            else:
-                w.gamma(c)
-    w.finish()
-
-
-def _groups(obs: list[int]) -> list[tuple[int, int, int]]:
-    """(o, start, stop) for each run of equal values in a sorted list."""
-    groups = []
-    start = 0
-    for i in range(1, len(obs) + 1):
-        if i == len(obs) or obs[i] != obs[start]:
-            groups.append((obs[start], start, i))
-            start = i
-    return groups
-
-
-# --------------------------------------------------------------------------
-# Decoders (peer data: ProtocolError only)
+# Decoding (peer data: ProtocolError only)
 
 
 def _checked_payload(data) -> bytes:
@@ -324,218 +185,51 @@ def _scheme(data: bytes) -> str:
     raise ProtocolError(f"experience: unknown scheme tag 0x{tag:02x}")
 
 
-class _Reader:
-    """Byte-level cursor over a payload, then MSB-first bits from where it stopped."""
-
-    __slots__ = ("_data", "_bit", "_where")
-
-    def __init__(self, data: bytes, where: str):
-        self._data, self._bit, self._where = data, 8, where  # past the tag byte
-
-    def fail(self, problem: str) -> ProtocolError:
-        return ProtocolError(f"{self._where}: {problem}")
-
-    def remaining_bits(self) -> int:
-        return len(self._data) * 8 - self._bit
-
-    def byte(self) -> int:
-        return self.bits(8)
-
-    def take(self, n: int) -> bytes:
-        start = self._bit >> 3  # only used byte-aligned
-        if n > len(self._data) - start:
-            raise self.fail("truncated")
-        self._bit += 8 * n
-        return self._data[start : start + n]
-
-    def varint(self) -> int:
-        n = shift = 0
-        while True:
-            b = self.byte()
-            n |= (b & 0x7F) << shift
-            if b < 0x80:
-                return n
-            shift += 7
-            if shift >= 63:
-                raise self.fail("varint longer than 9 bytes")
-
-    def bits(self, width: int) -> int:
-        end = self._bit + width
-        if end > len(self._data) * 8:
-            raise self.fail("truncated")
-        first, last = self._bit >> 3, (end + 7) >> 3
-        chunk = int.from_bytes(self._data[first:last], "big")
-        self._bit = end
-        return (chunk >> (8 * last - end)) & ((1 << width) - 1)
-
-    def gamma(self) -> int:
-        zeros = 0
-        while not self.bits(1):
-            zeros += 1
-            if zeros > 63:
-                raise self.fail("gamma code longer than 64 bits")
-        return (1 << zeros) | self.bits(zeros)
-
-    def f64(self) -> float:
-        return _F64.unpack(_U64.pack(self.bits(64)))[0]
-
-    def finish(self) -> None:
-        pad = -self._bit % 8
-        if self.remaining_bits() > pad:
-            raise self.fail(f"{self.remaining_bits() // 8} trailing bytes")
-        if self.bits(pad):
-            raise self.fail("nonzero padding bits")
-
-
-def _check_count(r: _Reader, c: float, zero_ok: bool) -> float:
-    if not (0.0 <= c < COUNT_LIMIT) or (c == 0 and (not zero_ok or np.signbit(c))):
-        raise r.fail(f"count {c!r} outside {'[0' if zero_ok else '(0'}, 2**53)")
-    return c
-
-
-def _read_count(r: _Reader, mode: int, zero_ok: bool, gamma: bool) -> float:
-    if mode == _FLOAT_MODE:
-        return _check_count(r, r.f64(), zero_ok)
-    n = r.gamma() if gamma else r.varint()
-    if n >= _INT_LIMIT:
-        raise r.fail(f"count {n} / 2**{mode} has n >= 2**53")
-    return _check_count(r, float(np.ldexp(float(n), -mode)), zero_ok)
-
-
-def _read_mode(r: _Reader) -> int:
-    mode = r.byte()
-    if mode > _MAX_SHIFT and mode != _FLOAT_MODE:
-        raise r.fail(f"unknown count mode 0x{mode:02x}")
-    return mode
-
-
-def _read_obs(r: _Reader, previous: int) -> int:
-    o = r.bits(8)
-    if o <= previous:
-        raise r.fail(f"observation {o} after {previous} (not strictly ascending)")
-    return o
-
-
-def _read_action(r: _Reader, previous: int) -> int:
-    a = r.bits(4)
-    if a >= N_ACTIONS:
-        raise r.fail(f"action {a} outside 0..8")
-    if a <= previous:
-        raise r.fail(f"action {a} after {previous} (not strictly ascending)")
-    return a
-
-
-def _table(idx, values) -> np.ndarray:
+def _decode(data: bytes, scheme: str) -> np.ndarray:
+    """The 2304 counts of a payload whose tag names ``scheme``."""
     flat = np.zeros(_CELLS)
-    flat[np.asarray(idx, dtype=np.int64)] = values
-    return flat.reshape(N_OBSERVATIONS, N_ACTIONS)
+    code, a, b, c, f = K.decode(np.frombuffer(data, dtype=np.uint8), flat)
+    if code != K.OK:
+        raise ProtocolError(f"{scheme}: {_problem(code, a, b, c, f, zero_ok=scheme == 'dense')}")
+    return flat
 
 
-def _decode_dense(data: bytes) -> np.ndarray:
-    r = _Reader(data, "dense")
-    mode = _read_mode(r)
-    if mode == _FLOAT_MODE:
-        raw = r.take(8 * _CELLS)
-        flat = np.frombuffer(raw, dtype=">f8").astype(np.float64)
-        bad = ~((flat >= 0) & (flat < COUNT_LIMIT)) | np.signbit(flat)
-        if bad.any():
-            raise r.fail(f"count {float(flat[bad][0])!r} outside [0, 2**53)")
-    else:
-        flat = np.array([_read_count(r, mode, True, False) for _ in range(_CELLS)])
-    r.finish()
-    return flat.reshape(N_OBSERVATIONS, N_ACTIONS)
-
-
-def _decode_sparse(data: bytes) -> np.ndarray:
-    r = _Reader(data, "sparse")
-    mode = _read_mode(r)
-    n = r.varint()
-    if n > _CELLS:
-        raise r.fail(f"{n} entries, at most {_CELLS}")
-    idx, values, previous = [], [], -1
-    for _ in range(n):
-        o, a = r.byte(), r.byte()
-        if a >= N_ACTIONS:
-            raise r.fail(f"action {a} outside 0..8")
-        i = o * N_ACTIONS + a
-        if i <= previous:
-            raise r.fail(f"entry ({o}, {a}) not strictly after the previous one")
-        previous = i
-        idx.append(i)
-        values.append(_read_count(r, mode, False, False))
-    r.finish()
-    return _table(idx, values)
-
-
-def _decode_history(data: bytes) -> np.ndarray:
-    r = _Reader(data, "history")
-    t = r.varint()
-    need = t + (t + 1) // 2
-    if r.remaining_bits() // 8 != need:
-        raise r.fail(f"{r.remaining_bits() // 8} bytes for T={t}, expected {need}")
-    obs = np.frombuffer(r.take(t), dtype=np.uint8).astype(np.int64)
-    packed = np.frombuffer(r.take((t + 1) // 2), dtype=np.uint8)
-    acts = np.empty(2 * len(packed), dtype=np.int64)
-    acts[0::2], acts[1::2] = packed >> 4, packed & 0x0F
-    if t % 2 and acts[-1]:
-        raise r.fail("nonzero padding nibble")
-    acts = acts[:t]
-    if (acts >= N_ACTIONS).any():
-        raise r.fail(f"action {acts[acts >= N_ACTIONS][0]} outside 0..8")
-    flat = np.bincount(obs * N_ACTIONS + acts, minlength=_CELLS)
-    return flat.astype(np.float64).reshape(N_OBSERVATIONS, N_ACTIONS)
-
-
-def _decode_sorted(data: bytes) -> np.ndarray:
-    r = _Reader(data, "sorted")
-    k = r.varint()
-    if k > N_OBSERVATIONS:
-        raise r.fail(f"{k} observations, at most {N_OBSERVATIONS}")
-    flat = np.zeros(_CELLS)
-    previous = -1
-    for _ in range(k):
-        o = previous = _read_obs(r, previous)
-        length = r.gamma()
-        if 4 * length > r.remaining_bits():
-            raise r.fail("truncated")
-        for _ in range(length):
-            a = r.bits(4)
-            if a >= N_ACTIONS:
-                raise r.fail(f"action {a} outside 0..8")
-            flat[o * N_ACTIONS + a] += 1
-    r.finish()
-    return flat.reshape(N_OBSERVATIONS, N_ACTIONS)
-
-
-def _decode_rle_entries(data: bytes) -> tuple[np.ndarray, np.ndarray]:
-    r = _Reader(data, "rle")
-    mode = _read_mode(r)
-    k = r.varint()
-    if k > N_OBSERVATIONS:
-        raise r.fail(f"{k} observations, at most {N_OBSERVATIONS}")
-    idx, values, previous = [], [], -1
-    for _ in range(k):
-        o = previous = _read_obs(r, previous)
-        runs = r.gamma()
-        if runs > N_ACTIONS:
-            raise r.fail(f"{runs} runs for observation {o}, at most {N_ACTIONS}")
-        a = -1
-        for _ in range(runs):
-            a = _read_action(r, a)
-            idx.append(o * N_ACTIONS + a)
-            values.append(_read_count(r, mode, False, True))
-    r.finish()
-    return np.array(idx, dtype=np.int64), np.array(values, dtype=np.float64)
-
-
-def _decode_rle(data: bytes) -> np.ndarray:
-    return _table(*_decode_rle_entries(data))
-
-
-_DECODERS = {
-    "dense": _decode_dense,
-    "sparse": _decode_sparse,
-    "history": _decode_history,
-    "sorted": _decode_sorted,
-    "rle": _decode_rle,
-}
+def _problem(code: int, a: int, b: int, c: int, f: float, zero_ok: bool) -> str:
+    """The text of a decoder error code, from its details (see protocol.experience_kernels)."""
+    if code == K.E_TRUNCATED:
+        return "truncated"
+    if code == K.E_VARINT:
+        return "varint longer than 9 bytes"
+    if code == K.E_GAMMA:
+        return "gamma code longer than 64 bits"
+    if code == K.E_TRAILING:
+        return f"{a} trailing bytes"
+    if code == K.E_PADDING:
+        return "nonzero padding bits"
+    if code == K.E_MODE:
+        return f"unknown count mode 0x{a:02x}"
+    if code == K.E_COUNT:
+        return f"count {f!r} outside {'[0' if zero_ok else '(0'}, 2**53)"
+    if code == K.E_BIG_VARINT:
+        return f"count {a} / 2**{c} has n >= 2**53"
+    if code == K.E_BIG_GAMMA:
+        return f"count {(1 << a) + b} / 2**{c} has n >= 2**53"
+    if code == K.E_ACTION:
+        return f"action {a} outside 0..8"
+    if code == K.E_OBS_ORDER:
+        return f"observation {a} after {b} (not strictly ascending)"
+    if code == K.E_ACTION_ORDER:
+        return f"action {a} after {b} (not strictly ascending)"
+    if code == K.E_ENTRY_ORDER:
+        return f"entry ({a}, {b}) not strictly after the previous one"
+    if code == K.E_ENTRIES:
+        return f"{a} entries, at most {_CELLS}"
+    if code == K.E_OBSERVATIONS:
+        return f"{a} observations, at most {N_OBSERVATIONS}"
+    if code == K.E_RUNS:
+        return f"{(1 << a) + b} runs for observation {c}, at most {N_ACTIONS}"
+    if code == K.E_HISTORY_LENGTH:
+        return f"{a} bytes for T={b}, expected {b + (b + 1) // 2}"
+    if code == K.E_NIBBLE:
+        return "nonzero padding nibble"
+    raise AssertionError(f"unknown decoder error code {code}")

@@ -5,7 +5,8 @@ Core objects: one frozen dataclass per message kind (``Hello``,
 ``EpisodeEnd``, ``RoundTick``, ``RewardShare``, ``ExperienceShare``,
 ``Flood``, ``Gossip``, ``RoundDone``, ``UpdateDone``, ``Bye``, ``Shutdown``),
 ``Message`` (their union), ``KINDS`` (wire kind -> class), ``encode``,
-``decode`` and ``expect``.
+``decode``, ``expect`` and ``experience_of`` (the counts of an experience
+field, decoded once).
 
 Wire form: a msgpack map with str keys, ``"kind"`` (the class's ``kind``,
 e.g. ``"act"``), ``"version"`` (``PROTOCOL_VERSION``) and every field by
@@ -23,7 +24,9 @@ Field types: bool is not an int, an int is accepted (and stored as float)
 where a float is expected, floats are finite, counters and ids are never
 negative. On encode, numpy scalars and arrays are accepted for ints, floats,
 bools and int lists and stored as plain Python values, so that equality with
-a decoded message holds. Experience fields are validated by decoding them.
+a decoded message holds. Experience fields are validated by decoding them;
+the tables are kept for ``experience_of``, so a receiver decodes a payload
+once.
 No fields were added to the base list of the design brief.
 """
 
@@ -41,6 +44,8 @@ from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
 PROTOCOL_VERSION = 1
 MAX_MODULES = 1 << 16  # bounds ids and list lengths
 MAX_TEXT = 4096  # UTF-8 bytes in a reason string
+DECODED_KEPT = 64
+"""Experience payloads whose decoded counts ``experience_of`` keeps (the latest checked)."""
 INT_MAX = 2**63 - 1  # msgpack's signed range; larger ints are rejected
 
 _UNPACK_LIMITS = dict(
@@ -130,11 +135,23 @@ class _Experience:
         if not isinstance(v, (bytes, bytearray, memoryview)):
             raise _Invalid(f"expected bytes, got {type(v).__name__}")
         v = bytes(v)
-        try:
-            experience.decode(v)
-        except ProtocolError as exc:
-            raise _Invalid(str(exc)) from None
+        if v not in _decoded:
+            try:
+                _remember(v, experience.decode(v))
+            except ProtocolError as exc:
+                raise _Invalid(str(exc)) from None
         return v
+
+
+# Payload -> its read-only count table, for the payloads checked last (oldest first).
+_decoded: dict[bytes, np.ndarray] = {}
+
+
+def _remember(data: bytes, table: np.ndarray) -> None:
+    table.flags.writeable = False  # shared by every message that carries these bytes
+    if len(_decoded) >= DECODED_KEPT:
+        del _decoded[next(iter(_decoded))]
+    _decoded[data] = table
 
 
 @dataclass(frozen=True, slots=True)
@@ -381,6 +398,8 @@ class Shutdown:
     reason: Text
 
 
+_WITH_EXPERIENCE = (ExperienceShare, Flood, Gossip)
+
 Message = (
     Hello | EpisodeStart | Observe | ObserveAll | Act | Neighbours | EpisodeEnd | RoundTick
     | RewardShare | ExperienceShare | Flood | Gossip | RoundDone | UpdateDone | Bye | Shutdown
@@ -443,6 +462,26 @@ def decode(data: bytes) -> Message:
     if missing:
         raise ProtocolError(f"{cls.__name__}: missing field {missing[0]!r}")
     return cls(**_check_fields(cls, obj, ProtocolError))
+
+
+def experience_of(msg: "ExperienceShare | Flood | Gossip") -> np.ndarray:
+    """The 256 x 9 counts (read-only) of ``msg.experience``, decoded once.
+
+    ``encode`` and ``decode`` validate a payload by decoding it and keep the
+    table of the last ``DECODED_KEPT`` payloads they checked, so the counts
+    of a message just decoded cost nothing more. Any other payload is
+    decoded now: ProtocolError if it is invalid (a message built in memory,
+    never checked).
+    """
+    if not isinstance(msg, _WITH_EXPERIENCE):
+        raise MisuseError(f"experience_of: {type(msg).__name__} carries no experience")
+    data = msg.experience
+    table = _decoded.get(data) if isinstance(data, bytes) else None
+    if table is None:
+        table = experience.decode(data)
+        if isinstance(data, bytes):
+            _remember(data, table)
+    return table
 
 
 def expect(msg: Message, cls: type):

@@ -1,0 +1,87 @@
+"""What the experience codecs and the exchange messages cost per call, in one table.
+
+Core objects: ``samples`` (the payloads timed) and ``main``; run it as
+``python -m coordinator.bench_codec [--repeat K]``.
+
+Two experiences: a typical own episode (T = 50, 16 distinct observations,
+uniform actions: integer counts, mode 0) and an averaged table as agree-rc's
+modules send it after a few neighbour-averaging rounds (about 40 rows,
+counts divided by 3 twice: float64 mode). It prints microseconds per
+encode, decode and merge, and per ``protocol.messages`` encode and decode of
+an ``ExperienceShare`` carrying the averaged table. Numbers, not assertions:
+the machine is shared, so compare rows of one run.
+"""
+
+import argparse
+import sys
+import timeit
+
+import numpy as np
+
+from protocol import experience as E
+from protocol import messages as M
+
+
+def samples() -> tuple[np.ndarray, np.ndarray]:
+    """(own T x 2 history, averaged 256 x 9 float64 table), from a fixed seed."""
+    rng = np.random.default_rng(2024)
+    pool = rng.choice(256, 60, replace=False)
+
+    def episode(distinct: int) -> np.ndarray:
+        obs = rng.choice(pool[rng.permutation(60)[:distinct]], 50)
+        return np.stack([obs, rng.integers(0, 9, 50)], 1)
+
+    own = episode(16)
+    tables = [E.counts_from_history(episode(16)) for _ in range(5)]
+    first = (tables[0] + tables[1] + tables[2]) / 3  # one round at degree 2
+    return own, (first + tables[3] + tables[4]) / 3  # and a second
+
+
+def _us(fn, repeat: int) -> float:
+    """Median microseconds per call of fn over 7 batches of ``repeat`` calls."""
+    fn()
+    times = timeit.repeat(fn, number=repeat, repeat=7)
+    return sorted(times)[3] / repeat * 1e6
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m coordinator.bench_codec", description=__doc__.splitlines()[0])
+    p.add_argument("--repeat", type=int, default=300, metavar="K", help="calls per timed batch (default: 300)")
+    args = p.parse_args(argv)
+    own, averaged = samples()
+    own_counts = E.counts_from_history(own)
+    rows = int((averaged.sum(axis=1) > 0).sum())
+    print(f"own: T = {len(own)}, {int((own_counts.sum(axis=1) > 0).sum())} observations; "
+          f"averaged: {rows} observations, {int((averaged > 0).sum())} counts")
+    print(f"{'what':<34} {'bytes':>6} {'encode us':>10} {'decode us':>10}")
+    cases = [
+        ("own history, rle", own, "rle"),
+        ("own history, sorted", own, "sorted"),
+        ("own history, history", own, "history"),
+        ("own counts, rle", own_counts, "rle"),
+        ("own counts, sparse", own_counts, "sparse"),
+        ("averaged float64, rle", averaged, "rle"),
+        ("averaged float64, sparse", averaged, "sparse"),
+        ("averaged float64, dense", averaged, "dense"),
+    ]
+    for name, value, scheme in cases:
+        data = E.encode(value, scheme)
+        enc = _us(lambda: E.encode(value, scheme), args.repeat)
+        dec = _us(lambda: E.decode(data), args.repeat)
+        print(f"{name:<34} {len(data):6d} {enc:10.1f} {dec:10.1f}", flush=True)
+    a, b = E.encode(own, "rle"), E.encode(own_counts / 2, "rle")
+    print(f"{'merge_halve of two own rle':<34} {len(E.merge_halve(a, b)):6d} "
+          f"{_us(lambda: E.merge_halve(a, b), args.repeat):10.1f} {'':>10}")
+    share = M.ExperienceShare(episode=3, round=17, sender=4, reward=0.25, experience=E.encode(averaged, "rle"))
+    wire = M.encode(share)
+    print(f"{'ExperienceShare (averaged rle)':<34} {len(wire):6d} {_us(lambda: M.encode(share), args.repeat):10.1f} "
+          f"{_us(lambda: M.decode(wire), args.repeat):10.1f}")
+    experience_of = getattr(M, "experience_of", None)
+    if experience_of is not None:
+        print(f"{'  + experience_of(decoded)':<34} {'':>6} {'':>10} "
+              f"{_us(lambda: experience_of(M.decode(wire)), args.repeat):10.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
