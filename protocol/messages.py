@@ -81,9 +81,10 @@ class _Int:
         return f"{self.lo}..{'2**63-1' if self.hi == INT_MAX else self.hi}"
 
     def check(self, v):
-        if not _is_int(v):
-            raise _Invalid(f"expected int, got {type(v).__name__}")
-        v = int(v)
+        if type(v) is not int:  # plain ints (all that msgpack gives) skip the slow ABC checks
+            if not _is_int(v):
+                raise _Invalid(f"expected int, got {type(v).__name__}")
+            v = int(v)
         if not self.lo <= v <= self.hi:
             raise _Invalid(f"{v} outside {self.describe()}")
         return v
@@ -94,12 +95,13 @@ class _Float:
     lo: float = -math.inf
 
     def check(self, v):
-        if not isinstance(v, numbers.Real) or isinstance(v, (bool, np.bool_)):
-            raise _Invalid(f"expected float, got {type(v).__name__}")
-        try:
-            v = float(v)
-        except OverflowError:
-            raise _Invalid("int too large for a float") from None
+        if type(v) is not float:  # plain floats skip the slow ABC checks
+            if not isinstance(v, numbers.Real) or isinstance(v, (bool, np.bool_)):
+                raise _Invalid(f"expected float, got {type(v).__name__}")
+            try:
+                v = float(v)
+            except OverflowError:
+                raise _Invalid("int too large for a float") from None
         if not math.isfinite(v):
             raise _Invalid(f"{v} is not finite")
         if v < self.lo:
@@ -195,12 +197,14 @@ IdList = Annotated[list[int], _IntList(_Int(0, MAX_MODULES - 1), unique=True)]
 
 KINDS: dict[str, type] = {}
 _SPECS: dict[type, tuple[tuple[str, object], ...]] = {}
+_KEYS: dict[type, frozenset[str]] = {}  # the keys of each kind's map
 
 
 def _message(cls):
     """Register a message class: its kind and the checks of its fields."""
     hints = get_type_hints(cls, include_extras=True)
     _SPECS[cls] = tuple((f.name, hints[f.name].__metadata__[0]) for f in fields(cls))
+    _KEYS[cls] = frozenset(("kind", "version", *(name for name, _ in _SPECS[cls])))
     KINDS[cls.kind] = cls
     return cls
 
@@ -452,13 +456,12 @@ def decode(data: bytes) -> Message:
     if cls is None:
         raise ProtocolError(f"unknown kind {kind[:64]!r}")
     version = obj.get("version")
-    if not _is_int(version) or version != PROTOCOL_VERSION:
+    if type(version) is not int or version != PROTOCOL_VERSION:
         raise ProtocolError(f"{cls.__name__}: version {version!r:.32}, expected {PROTOCOL_VERSION}")
-    names = [name for name, _ in _SPECS[cls]]
-    extra = set(obj) - {"kind", "version", *names}
+    extra = obj.keys() - _KEYS[cls]
     if extra:
         raise ProtocolError(f"{cls.__name__}: unexpected field {sorted(map(repr, extra))[0]:.64}")
-    missing = [name for name in names if name not in obj]
+    missing = [name for name, _ in _SPECS[cls] if name not in obj]
     if missing:
         raise ProtocolError(f"{cls.__name__}: missing field {missing[0]!r}")
     return cls(**_check_fields(cls, obj, ProtocolError))
