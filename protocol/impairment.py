@@ -1,10 +1,11 @@
 """Injected message impairment for one sender: loss, duplication, delay, reordering.
 
 Core object: ``Impairment``, a sans-IO queue between a sender and its
-transport. ``send(payload, now)`` takes a message; ``due(now)`` returns the
-payloads to put on the wire now, in order; ``next_due()`` says when to ask
-again. Draws come from the generator passed in (a seeded stream), so an
-impaired run is reproducible in what it drops and duplicates.
+transport. ``send(payload, now)`` takes a message (any object: the zenoh
+transport passes (key, bytes)); ``due(now)`` returns the payloads to put on
+the wire now, in order; ``next_due()`` says when to ask again. Draws come
+from the generator passed in (a seeded stream), so an impaired run is
+reproducible in what it drops and duplicates.
 """
 
 import heapq

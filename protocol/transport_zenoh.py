@@ -2,32 +2,51 @@
 
 Core objects: ``ZenohOptions`` (how a process joins the zenoh network),
 ``zenoh_config`` (options -> ``zenoh.Config``), ``Delivery`` / ``Presence``
-(what ``recv`` returns) and ``ZenohTransport`` (one session: one
-subscription, an optional liveliness watch and token, express publishers).
+(what ``recv`` returns), ``Wakeup`` (an event a process posts to itself) and
+``ZenohTransport`` (one session: one subscription, an optional liveliness
+watch and token, express publishers, an optional ``protocol.envelope.Seal``
+and an optional ``protocol.impairment.Impairment`` on chosen sends).
 
 Receiving: the subscription and the liveliness watch use zenoh channel
 handlers (FIFO); one pump thread per handler pulls from it and feeds a single
 Python queue, so the process's main loop waits on one queue with a timeout
 and never runs inside a zenoh callback. ``close`` closes the session, which
-closes the channels and ends the pump threads.
+closes the channels and ends the pump threads. With a seal, the pump opens
+every envelope and drops what does not open (counted in ``rejected`` by
+reason, the first ``LOGGED_REJECTS`` logged), so ``recv`` returns only
+bodies of this run's messages.
 
 Sending: one express publisher per destination key (no batching: every
 message here is small and on a latency path), reliable, with congestion
 control BLOCK, because a dropped message would change the learning run.
+``send(key, data, impaired=True)`` goes through the impairment instead
+(injected loss, duplication, delay, reordering; docs/faults.md): a sender
+thread puts each message on the wire when the impairment says it is due.
 
 Embedded default (no config file): peer mode, multicast scouting off, listen
 and connect exactly on the endpoints given. With a config file, the file is
 the base and the endpoints given here replace its listen / connect lists.
 """
 
+import logging
 import queue
 import socket
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
+
+from protocol.envelope import Seal
+from protocol.errors import ProtocolError
+from protocol.impairment import Impairment
+
+log = logging.getLogger("dgaps.transport")
+
+LOGGED_REJECTS = 20
+"""Envelopes that did not open, logged one by one; after that only counted."""
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 SMALL_RUNTIME = {
@@ -111,6 +130,14 @@ class Presence:
     """True when it appeared, False when it went away."""
 
 
+@dataclass(frozen=True, slots=True)
+class Wakeup:
+    """An event a process posted to its own queue (``ZenohTransport.post``), e.g. from a signal handler."""
+
+    what: str
+    """What happened."""
+
+
 class TransportClosed(Exception):
     """recv on a transport whose session has closed."""
 
@@ -122,18 +149,26 @@ class ZenohTransport:
     """One zenoh session of one process: subscribe to one key expression, publish to any."""
 
     def __init__(self, options: ZenohOptions, subscribe: str, *, watch: str | None = None,
-                 token: str | None = None, queue_size: int = 4096):
+                 token: str | None = None, queue_size: int = 4096, seal: Seal | None = None,
+                 impairment: Impairment | None = None):
         try:
             self._session = zenoh.open(zenoh_config(options))
         except zenoh.ZError as exc:
             raise ConnectionError(f"cannot open a zenoh session ({options}): {exc}") from None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()  # publishers are declared by the main and the impairment thread
         self._closed = False
         self._threads = []
+        self._seal = seal
+        self.rejected: Counter[str] = Counter()
+        """Received envelopes that did not open, by reason (protocol.envelope.REASONS)."""
+        self.impairment = impairment if impairment is not None and impairment.active else None
+        """The impairment on sends marked impaired (None: none); its counters say what it did."""
+        self._due = threading.Condition()
         try:
             sub = self._session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
-            self._pump(sub, lambda s: Delivery(str(s.key_expr), s.payload.to_bytes()))
+            self._pump(sub, self._delivery)
             if watch is not None:
                 live = self._session.liveliness().declare_subscriber(
                     watch, zenoh.handlers.FifoChannel(256), history=True)
@@ -142,12 +177,31 @@ class ZenohTransport:
         except BaseException:
             self._session.close()
             raise
+        if self.impairment is not None:
+            t = threading.Thread(target=self._impaired_sender, name="zenoh-impaired", daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _delivery(self, sample) -> Delivery | None:
+        key, data = str(sample.key_expr), sample.payload.to_bytes()
+        if self._seal is None:
+            return Delivery(key, data)
+        try:
+            return Delivery(key, self._seal.open(data))
+        except ProtocolError as exc:
+            self.rejected[exc.reason] += 1
+            total = sum(self.rejected.values())
+            if total <= LOGGED_REJECTS:
+                log.warning("rejected a message on %s: %s: %s (%d so far)", key, exc.reason, exc, total)
+            return None
 
     def _pump(self, handler, convert) -> None:
         def run():
             try:
                 for sample in handler:
-                    self._queue.put(convert(sample))
+                    item = convert(sample)
+                    if item is not None:
+                        self._queue.put(item)
             except zenoh.ZError:
                 pass  # the channel closed with the session
             finally:
@@ -161,14 +215,42 @@ class ZenohTransport:
     def _publisher(self, key: str) -> zenoh.Publisher:
         pub = self._publishers.get(key)
         if pub is None:
-            pub = self._session.declare_publisher(
-                key, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
-            self._publishers[key] = pub
+            with self._lock:
+                pub = self._publishers.get(key)
+                if pub is None:
+                    pub = self._session.declare_publisher(
+                        key, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+                    self._publishers[key] = pub
         return pub
 
-    def send(self, key: str, data: bytes) -> None:
-        """Publish data on key (declares an express publisher on first use)."""
+    def send(self, key: str, data: bytes, *, impaired: bool = False) -> None:
+        """Publish data on key (sealed, if the transport seals); through the impairment if impaired."""
+        if self._seal is not None:
+            data = self._seal.seal(data)
+        if impaired and self.impairment is not None:
+            with self._due:
+                self.impairment.send((key, data), time.monotonic())
+                self._due.notify()
+            return
         self._publisher(key).put(data)
+
+    def _impaired_sender(self) -> None:
+        """Put impaired messages on the wire when they are due, in the impairment's order."""
+        while True:
+            with self._due:
+                if self._closed:
+                    return
+                now = time.monotonic()
+                batch = self.impairment.due(now)
+                if not batch:
+                    at = self.impairment.next_due()
+                    self._due.wait(None if at is None else max(0.0, at - now))
+                    continue
+            for key, data in batch:
+                try:
+                    self._publisher(key).put(data)
+                except zenoh.ZError:
+                    return  # the session closed under us
 
     def wait_matching(self, key: str, timeout: float) -> bool:
         """Wait until some subscriber matches key; False on timeout."""
@@ -181,8 +263,12 @@ class ZenohTransport:
         return True
 
     # -- receiving -------------------------------------------------------------
-    def recv(self, timeout: float | None) -> Delivery | Presence | None:
-        """The next delivery or presence change; None after timeout seconds; TransportClosed once closed."""
+    def post(self, what: str) -> None:
+        """Put a Wakeup(what) in this process's own queue; safe in a signal handler (SimpleQueue.put is reentrant)."""
+        self._queue.put(Wakeup(what))
+
+    def recv(self, timeout: float | None) -> Delivery | Presence | Wakeup | None:
+        """The next delivery, presence change or wakeup; None after timeout seconds; TransportClosed once closed."""
         try:
             item = self._queue.get(timeout=timeout)
         except queue.Empty:
@@ -197,7 +283,9 @@ class ZenohTransport:
         """Close the session (and so the channels, the token and the pump threads)."""
         if self._closed:
             return
-        self._closed = True
+        with self._due:
+            self._closed = True
+            self._due.notify()
         self._session.close()
         for t in self._threads:
             t.join(timeout=2.0)
