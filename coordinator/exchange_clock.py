@@ -29,7 +29,10 @@ Modes:
   flight land), or at ``gossip_limit`` from the start, the end tick.
 
 ``rounds`` is the number of rounds the exchange used (gossip: activations per
-module); ``ended_by`` says why it ended.
+module); ``ended_by`` says why it ended; ``timeouts`` counts the rounds of
+the exchange closed by ``round_timeout`` with a report missing. ``lose(i)``
+takes a module that was found dead or hung out of the running exchange: its
+report is no longer waited for (docs/faults.md).
 """
 
 from collections import Counter
@@ -79,9 +82,17 @@ class ExchangeClock:
         self.rounds = 0
         """Rounds used so far in this exchange (gossip: the most activations reported)."""
         self.ended_by = ""
-        """Why the exchange ended: 'converged', 'quiet', 'reported', 'max_rounds', 'timeout' or 'rounds'."""
+        """Why the exchange ended: 'converged', 'quiet', 'reported', 'max_rounds', 'timeout', 'rounds' or 'no live module'."""
         self.rejected: Counter[str] = Counter()
+        self.timeouts = 0
+        """Rounds of this exchange closed by round_timeout with a report missing."""
         self._deadline: float | None = None
+        self._round = 0
+
+    @property
+    def open_round(self) -> int:
+        """The round ticked last (the one in progress while the exchange runs)."""
+        return self._round
 
     @property
     def deadline(self) -> float | None:
@@ -96,6 +107,7 @@ class ExchangeClock:
         self.live = tuple(sorted(set(live)))
         self.done = False
         self.rounds = 0
+        self.timeouts = 0
         self.ended_by = ""
         self._round = first_round
         self._last = first_round + self.max_rounds - 1
@@ -139,6 +151,24 @@ class ExchangeClock:
             return self._judge_flood()
         return self._close_round(now)
 
+    def lose(self, module: int, now: float) -> Outbox:
+        """Module ``module`` is gone: stop waiting for it (close the round if it was the last missing)."""
+        if self.done or module not in self.live:
+            return []
+        self.live = tuple(i for i in self.live if i != module)
+        self._reports.pop(module, None)
+        if not self.live:
+            self._finish("no live module")
+            return []
+        if len(self._reports) < len(self.live):
+            return []
+        if self.mode == "gossip":
+            self._deadline = now + self.timing.gossip_settle
+            return []
+        if self.mode == "flood":
+            return self._judge_flood() if self._judged < self._round - 1 else []
+        return self._close_round(now)
+
     def poll(self, now: float) -> Outbox:
         """Act on the deadline if it has passed."""
         if self.done or self._deadline is None or now < self._deadline:
@@ -154,6 +184,8 @@ class ExchangeClock:
                 return out + self._end("max_rounds")
             self._round += 1
             return out + self._tick(now)
+        if len(self._reports) < len(self.live):
+            self.timeouts += 1
         return self._close_round(now)
 
     # -- internals -------------------------------------------------------------

@@ -4,6 +4,8 @@ Core objects: ``PlannedFault`` (one fault with every random choice made) and
 ``plan`` (the scenario's ``[faults]`` events resolved with the run's fault
 stream, ``coordinator.streams.fault_stream``). Random fields are drawn in event
 order, module then episode then step, so the same seed gives the same plan.
+A step of T (the episode's length) means the episode's end: after its moves,
+when the end-of-episode exchange starts (docs/faults.md).
 """
 
 from dataclasses import dataclass
@@ -21,7 +23,7 @@ class PlannedFault:
     episode: int
     """Episode in which it happens."""
     step: int
-    """Time step of that episode at which it happens."""
+    """Time step of that episode at which it happens (T: at the episode's end, when its exchange starts)."""
     until: int | None
     """Episode at which it is undone (restart, SIGCONT, partition healed); None = never."""
     group: tuple[int, ...] = ()
@@ -47,8 +49,9 @@ def plan(faults: Faults, seed: int, run: int, modules: int, episodes: int, steps
             raise ValueError(f"faults.events[{k}].module = {module}: the robot has modules 0..{modules - 1}")
         if episode >= episodes:
             raise ValueError(f"faults.events[{k}].episode = {episode}: the run has episodes 0..{episodes - 1}")
-        if step >= steps:
-            raise ValueError(f"faults.events[{k}].step = {step}: an episode has steps 0..{steps - 1}")
+        if step > steps:
+            raise ValueError(f"faults.events[{k}].step = {step}: an episode has steps 0..{steps - 1} "
+                             f"(and {steps} for its end)")
         bad = [g for g in e.group if g >= modules]
         if bad:
             raise ValueError(f"faults.events[{k}].group: no module {bad[0]} in a robot of {modules}")

@@ -11,6 +11,11 @@ doubles from its stream (the engine's order: one per decision, in time
 order), and step t's decision uses the t-th. Being asked again for the same
 step (the coordinator re-asks when the observation changed before the
 module's turn) uses the same uniform and replaces that step's record.
+Episode e's doubles are always the stream's doubles e*T .. e*T + T - 1, as in
+the engine, which draws them for every module whether it takes part or not:
+a module that missed episodes (dead, hung, restarted from a checkpoint)
+skips the missed doubles with ``PCG64.advance`` (one double = one 64-bit
+output) before it draws.
 """
 
 import numpy as np
@@ -43,15 +48,22 @@ class Learner:
         self.alpha = 0.0
         self.beta = 0.0
         self._u = np.empty(0)
+        self._drawn = 0
         self.observations = np.empty(0, dtype=np.int64)
         self.actions = np.empty(0, dtype=np.int64)
 
     def begin(self, episode: int, alpha: float, beta: float, steps: int) -> None:
-        """Start an episode of `steps` steps with this alpha and beta."""
+        """Start an episode of `steps` steps with this alpha and beta (draws at position episode * steps)."""
+        start = episode * steps
+        if start < self._drawn:
+            raise ValueError(f"episode {episode} starts at double {start} of the stream, already at {self._drawn}")
+        if start > self._drawn:
+            self._rng.bit_generator.advance(start - self._drawn)
         self.episode = episode
         self.alpha = float(alpha)
         self.beta = float(beta)
         self._u = self._rng.random(steps)
+        self._drawn = start + steps
         self.observations = np.full(steps, -1, dtype=np.int64)
         self.actions = np.full(steps, -1, dtype=np.int64)
 

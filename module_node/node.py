@@ -28,6 +28,15 @@ own displacement R_i and the oracle mean dx, and then, by condition:
   ``Placement`` after every time step (the step's displacement and faces).
 
 and then reports ``UpdateDone``. ``Shutdown`` ends the node (``stopped``).
+
+Faults (docs/faults.md): a ``Neighbours`` of the running episode is a loss
+notice (a face neighbour died or hung): the core exchanges only with the
+listed ones from the notice's round on. An ``ObserveAll`` that marks this
+module dead (-1) means the coordinator counts it lost (it was hung, or too
+slow): the node sets ``wants_hello`` once per episode, and the process says
+Hello again to rejoin. A node made from a checkpoint starts at
+``episodes_done``. Every ``ProtocolError`` it raises has a ``reason`` (one of
+``REJECT_REASONS``) for the process's counters.
 """
 
 from dataclasses import dataclass
@@ -50,6 +59,14 @@ UPLOAD_SCHEME = "history"
 """Experience sent to the coordinator for central: the raw (o, a) sequence, the cheapest to code."""
 
 _EXCHANGE_KINDS = (m.RewardShare, m.ExperienceShare, m.Flood, m.Gossip)
+REJECT_REASONS = ("stale", "early", "duplicate", "misaddressed", "unexpected")
+"""Why the node refuses a message: an old episode, a later one, a repeat, another module's, out of place."""
+
+
+def _refuse(reason: str, text: str) -> ProtocolError:
+    exc = ProtocolError(text)
+    exc.reason = reason
+    return exc
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,7 +82,8 @@ class Outgoing:
 class ModuleNode:
     """Module `module`'s protocol state under `condition`, learning with `learner` (and `core`)."""
 
-    def __init__(self, module: int, condition: str, learner: Learner, core: ExchangeCore | None = None):
+    def __init__(self, module: int, condition: str, learner: Learner, core: ExchangeCore | None = None,
+                 *, episodes_done: int = 0):
         if condition not in CONDITIONS:
             raise ValueError(f"condition {condition!r} is not one of {', '.join(CONDITIONS)}")
         needs_core = condition not in ("dgaps", "dgaps-mean", "central")
@@ -78,8 +96,11 @@ class ModuleNode:
         self.neighbours: tuple[int, ...] = ()
         self.registered = False
         self.stopped: str | None = None
-        self.episodes_done = 0
-        self._episode = -1
+        self.episodes_done = episodes_done
+        self.wants_hello = False
+        """The coordinator counts this module lost: say Hello again (the process clears it)."""
+        self._episode = episodes_done - 1
+        self._hello_episode = -1
         self._ended = False
         self._placement: Placement | None = None
 
@@ -103,15 +124,15 @@ class ModuleNode:
             return self._observe(msg)
         if isinstance(msg, _EXCHANGE_KINDS) and msg.sender != COORDINATOR:
             if self.core is None:
-                raise ProtocolError(f"{msg.kind} from module {msg.sender}: {self.condition} exchanges nothing")
+                raise _refuse("unexpected", f"{msg.kind} from module {msg.sender}: {self.condition} exchanges nothing")
             return self._after_core(self.core.handle(msg, now))
         if isinstance(msg, m.RoundTick):
             if self.core is None:
-                raise ProtocolError(f"RoundTick: {self.condition} has no exchange rounds")
+                raise _refuse("unexpected", f"RoundTick: {self.condition} has no exchange rounds")
             return self._after_core(self.core.tick(msg, now))
         if isinstance(msg, m.EpisodeStart):
             if msg.episode <= self._episode:
-                raise ProtocolError(f"EpisodeStart {msg.episode} after episode {self._episode}")
+                raise _refuse("stale", f"EpisodeStart {msg.episode} after episode {self._episode}")
             self._episode = msg.episode
             self._ended = False
             self.learner.begin(msg.episode, msg.alpha, msg.beta, msg.steps)
@@ -120,32 +141,38 @@ class ModuleNode:
             self._check_mine(msg.module, msg)
             self._check_episode(msg.episode, msg)
             if self._ended:
-                raise ProtocolError(f"second EpisodeEnd for episode {msg.episode}")
+                raise _refuse("duplicate", f"second EpisodeEnd for episode {msg.episode}")
             self._ended = True
             return self._episode_end(msg, now)
         if isinstance(msg, m.ExperienceShare):
             return self._central_update(msg)
         if isinstance(msg, m.Neighbours):
             self._check_mine(msg.module, msg)
+            if msg.episode == self._episode and self.core is not None and self.core.episode == msg.episode:
+                # A loss notice during this episode's exchange.
+                self.neighbours = tuple(j for j in self.neighbours if j in msg.neighbours)
+                return self._after_core(self.core.restrict(msg.neighbours, msg.round, now))
+            if msg.episode <= self._episode:
+                raise _refuse("stale", f"Neighbours for episode {msg.episode} during episode {self._episode}")
             self.neighbours = tuple(msg.neighbours)
             self.registered = True
             return []
         if isinstance(msg, m.Shutdown):
             self.stopped = msg.reason
             return []
-        raise ProtocolError(f"module {self.module} does not expect {msg.kind} here")
+        raise _refuse("unexpected", f"module {self.module} does not expect {msg.kind} here")
 
     def place(self, msg: Placement, now: float) -> list[Outgoing]:
         """Where this module stands: after a step (agree-step) or at the episode's end."""
         self._check_mine(msg.module, msg)
         self._check_episode(msg.episode, msg)
         if self.core is None:
-            raise ProtocolError(f"Placement: {self.condition} exchanges nothing")
+            raise _refuse("unexpected", f"Placement: {self.condition} exchanges nothing")
         self._placement = msg
         self.neighbours = tuple(j for j in msg.faces if j != NO_FACE)
         if msg.step < len(self.learner.actions):
             if not isinstance(self.core, StepAgreementCore):
-                raise ProtocolError(f"Placement after step {msg.step}: only agree-step agrees per step")
+                raise _refuse("unexpected", f"Placement after step {msg.step}: only agree-step agrees per step")
             faces, parity = self._faces()
             return self._after_core(self.core.step(msg.episode, msg.step, msg.displacement, faces, parity, now))
         return []
@@ -158,12 +185,17 @@ class ModuleNode:
             o = msg.observation
         else:
             if self.module >= len(msg.observations):
-                raise ProtocolError(f"ObserveAll has {len(msg.observations)} observations, none for module {self.module}")
+                raise _refuse("misaddressed",
+                              f"ObserveAll has {len(msg.observations)} observations, none for module {self.module}")
             o = msg.observations[self.module]
             if o < 0:
-                return []  # this module is out of the step (dead)
+                # The coordinator counts this module lost: ask to rejoin, once per episode.
+                if self.registered and self._hello_episode < msg.episode:
+                    self._hello_episode = msg.episode
+                    self.wants_hello = True
+                return []
         if not 0 <= msg.step < len(self.learner.actions):
-            raise ProtocolError(f"step {msg.step} outside 0..{len(self.learner.actions) - 1}")
+            raise _refuse("unexpected", f"step {msg.step} outside 0..{len(self.learner.actions) - 1}")
         a = self.learner.decide(msg.step, o)
         return [Outgoing(COORDINATOR, m.Act(episode=msg.episode, step=msg.step, module=self.module, action=a))]
 
@@ -178,7 +210,7 @@ class ModuleNode:
             self.learner.update(msg.reward if self.condition == "dgaps" else msg.mean_reward)
             return self._done(msg.episode)
         if self._placement is None or self._placement.episode != msg.episode:
-            raise ProtocolError(f"EpisodeEnd of episode {msg.episode} before its Placement")
+            raise _refuse("unexpected", f"EpisodeEnd of episode {msg.episode} before its Placement")
         faces, parity = self._faces()
         out = self.core.start(msg.episode, msg.reward, self.learner.counts(), faces, parity, now)
         return self._after_core(out)
@@ -198,7 +230,8 @@ class ModuleNode:
     def _central_update(self, msg: m.ExperienceShare) -> list[Outgoing]:
         self._check_episode(msg.episode, msg)
         if self.condition != "central" or not self._ended or self.episodes_done > msg.episode:
-            raise ProtocolError(f"summed counters for episode {msg.episode} were not asked for")
+            raise _refuse("duplicate" if self.episodes_done > msg.episode else "unexpected",
+                          f"summed counters for episode {msg.episode} were not asked for")
         self.learner.update(msg.reward, experience.decode(msg.experience))
         return self._done(msg.episode)
 
@@ -209,8 +242,9 @@ class ModuleNode:
     # -- checks ----------------------------------------------------------------
     def _check_mine(self, module: int, msg) -> None:
         if module != self.module:
-            raise ProtocolError(f"{type(msg).__name__} for module {module} reached module {self.module}")
+            raise _refuse("misaddressed", f"{type(msg).__name__} for module {module} reached module {self.module}")
 
     def _check_episode(self, episode: int, msg) -> None:
         if episode != self._episode:
-            raise ProtocolError(f"{type(msg).__name__} for episode {episode} during episode {self._episode}")
+            raise _refuse("stale" if episode < self._episode else "early",
+                          f"{type(msg).__name__} for episode {episode} during episode {self._episode}")

@@ -7,40 +7,53 @@ process's life: join, say Hello, serve, save theta, say Bye) and ``main``
 
 The process owns one zenoh session (``protocol.transport_zenoh``): it
 subscribes to its own keys and the broadcast (``Keys.module_subscription``),
-declares its liveliness token and watches the coordinator's. Decisions and
+declares its liveliness token and watches the coordinator's; every message
+travels sealed (``protocol.envelope``, the run key from ``DGAPS_RUN_KEY``),
+and its exchange messages to neighbours go through the injected impairment
+of the run, if any (``--loss``, ``--duplicate``, ``--delay-ms``,
+``--reorder``; stream ``impairment_stream(seed, run, i)``). Decisions and
 exchanges are ``module_node.node.ModuleNode``'s; this file only moves bytes,
-logs rejected messages and writes theta: every ``checkpoint_every`` episodes
-and at the end, to ``RUN_DIR/modules/module-<i>.npy`` with
-``module-<i>.json`` beside it (episodes completed), both written atomically.
+counts and logs rejected messages (by reason) and writes checkpoints
+(``module_node.checkpoint``): when the episodes done reach a multiple of
+``checkpoint_every`` (the coordinator checkpoints at the same episodes),
+before it reports the episode's ``UpdateDone``, and at the end. ``--from-checkpoint``
+starts it from a checkpoint (``latest``: a module restarted after a kill;
+a number: a run resumed after its coordinator died). SIGCONT (a hung module
+continued) makes it say Hello again, to rejoin (docs/faults.md).
 
 Exit status: 0 after a Shutdown (theta saved); 1 when the coordinator went
 away or went silent for ``idle_timeout`` seconds, or the start failed.
 """
 
 import argparse
-import json
 import logging
 import os
+import signal
 import sys
 import time
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from coordinator import results
-from coordinator.streams import gossip_stream, module_stream
+from coordinator.streams import gossip_stream, impairment_stream, module_stream
+from module_node import checkpoint
+from module_node.checkpoint import Checkpoint
 from module_node.exchange import make_core
 from module_node.learner import Learner, warm_kernels
 from module_node.node import COORDINATOR, ModuleNode
 from protocol import messages as m
 from protocol import placement
+from protocol.envelope import Seal, run_key
 from protocol.errors import ProtocolError
+from protocol.impairment import Impairment
 from protocol.keys import Keys, check_run_id
-from protocol.transport_zenoh import LOOPBACK_ANY_PORT, Delivery, Presence, ZenohOptions, ZenohTransport
-from scenarios.loader import CONDITIONS, Agreement, ScenarioError, load_text, with_overrides
+from protocol.transport_zenoh import LOOPBACK_ANY_PORT, Delivery, Presence, Wakeup, ZenohOptions, ZenohTransport
+from scenarios.loader import CONDITIONS, Agreement, Faults, ScenarioError, load_text, with_overrides
 
 log = logging.getLogger("dgaps.module")
 
-MODULES_DIR = "modules"
+LATEST = -1
+"""``ModuleConfig.from_checkpoint``: the latest checkpoint there is."""
 LOGGED_REJECTS = 20
 """Rejected messages logged one by one; after that only counted."""
 
@@ -69,6 +82,10 @@ class ModuleConfig:
     """gossip: seconds one unit of activation delay lasts."""
     checkpoint_every: int = 0
     """Save theta every K episodes (0: only at the end)."""
+    from_checkpoint: int | None = None
+    """Start from the checkpoint covering this many episodes; LATEST: the latest one; None: from scratch."""
+    impairment: Faults = field(default_factory=Faults)
+    """Injected loss, duplication, delay, reordering of its exchange messages (events are not used here)."""
     hello_interval: float = 0.2
     """Seconds between Hellos until the coordinator answers."""
     start_timeout: float = 120.0
@@ -94,6 +111,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gossip-interval", type=float, default=0.001, metavar="SECONDS",
                    help="gossip: seconds per unit of activation delay (default: 0.001)")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="K", help="save theta every K episodes (default: only at the end)")
+    p.add_argument("--from-checkpoint", metavar="EPISODES|latest",
+                   help="start from the checkpoint that covers EPISODES episodes, or the latest one (default: from scratch)")
+    p.add_argument("--loss", type=float, default=0.0, metavar="P", help="drop each exchange message with probability P")
+    p.add_argument("--duplicate", type=float, default=0.0, metavar="P", help="send each exchange message twice with probability P")
+    p.add_argument("--delay-ms", type=float, default=0.0, metavar="MS", help="hold each exchange message back 0..MS ms")
+    p.add_argument("--reorder", type=float, default=0.0, metavar="P",
+                   help="hold an exchange message back until after the next one with probability P")
     p.add_argument("--start-timeout", type=float, default=120.0, metavar="SECONDS", help="wait this long for the coordinator (default: 120)")
     p.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
                    help="give up after this long without a message (default: 300)")
@@ -113,46 +137,106 @@ def config_from_args(args) -> ModuleConfig:
         agreement = with_overrides(load_text(""), [f"agreement.{a}" for a in args.agreement]).agreement
     except ScenarioError as exc:
         raise ValueError(f"--agreement: {exc}") from None
+    try:
+        impairment = with_overrides(load_text(""), [f"faults.{name}={getattr(args, name)}" for name in
+                                                    ("loss", "duplicate", "delay_ms", "reorder")]).faults
+    except ScenarioError as exc:
+        raise ValueError(str(exc).split(": ", 1)[-1]) from None
+    start = args.from_checkpoint
+    if start is not None:
+        if start == "latest":
+            start = LATEST
+        elif start.isdigit():
+            start = int(start)
+        else:
+            raise ValueError(f"--from-checkpoint must be a number of episodes or 'latest', got {start!r}")
     listen = args.listen if args.listen is not None else ([] if args.zenoh_config else [LOOPBACK_ANY_PORT])
     return ModuleConfig(
         run_id=args.run_id, module=args.module, seed=args.seed, run=args.run, condition=args.condition,
         run_dir=args.run_dir, checkpoint_every=args.checkpoint_every, agreement=agreement,
-        gossip_interval=args.gossip_interval,
+        gossip_interval=args.gossip_interval, from_checkpoint=start, impairment=impairment,
         zenoh=ZenohOptions(config_file=args.zenoh_config, connect=tuple(args.connect), listen=tuple(listen)),
         start_timeout=args.start_timeout, idle_timeout=args.idle_timeout,
     )
-
-
-def theta_path(run_dir: Path, module: int) -> Path:
-    """Where module `module` saves its theta in run_dir."""
-    return Path(run_dir) / MODULES_DIR / f"module-{module}.npy"
-
-
-def save_theta(run_dir: Path, module: int, theta, episodes_done: int) -> None:
-    """theta to module-<i>.npy, then module-<i>.json (episodes completed), each atomically."""
-    path = theta_path(run_dir, module)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    results.save_array(path, theta)
-    note = {"module": module, "episodes_done": episodes_done}
-    results.atomic_write_bytes(path.with_suffix(".json"), (json.dumps(note) + "\n").encode())
 
 
 class ModuleFailed(Exception):
     """The module process cannot go on (no coordinator, silence, start failure)."""
 
 
+def _starting_point(cfg: ModuleConfig) -> Checkpoint | None:
+    if cfg.from_checkpoint is None:
+        return None
+    episodes = None if cfg.from_checkpoint == LATEST else cfg.from_checkpoint
+    ckpt = checkpoint.load(cfg.run_dir, cfg.module, episodes)
+    if ckpt is None and episodes is not None:
+        raise ModuleFailed(f"no checkpoint of module {cfg.module} covering {episodes} episodes in {cfg.run_dir}")
+    if ckpt is None:
+        log.warning("no checkpoint to restart from: starting from scratch")
+    return ckpt
+
+
+def _reason(exc: ProtocolError, default: str) -> str:
+    return getattr(exc, "reason", default)
+
+
 def run_module(cfg: ModuleConfig) -> int:
     """The module process's life; returns its exit status."""
     keys = Keys(cfg.run_id)
+    key, authenticated = run_key(cfg.run_id)
+    if not authenticated:
+        log.warning("DGAPS_RUN_KEY is not set: messages are checked for the run id but not authenticated")
     warm_kernels()
-    core = make_core(cfg.condition, cfg.module, cfg.agreement, gossip_rng=gossip_stream(cfg.seed, cfg.run, cfg.module),
+    try:
+        start = _starting_point(cfg)
+    except ModuleFailed as exc:
+        log.error("%s", exc)
+        return 1
+    gossip_rng = gossip_stream(cfg.seed, cfg.run, cfg.module)
+    impair_rng = impairment_stream(cfg.seed, cfg.run, cfg.module)
+    if start is not None:
+        if "gossip" in start.streams:
+            gossip_rng.bit_generator.state = start.streams["gossip"]
+        if "impairment" in start.streams:
+            impair_rng.bit_generator.state = start.streams["impairment"]
+        log.info("starting from the checkpoint of %d episodes (theta sha256 %s)", start.episodes_done, start.sha256)
+    origin = {} if start is None else {"episodes_done": start.episodes_done, "sha256": start.sha256}
+    f = cfg.impairment
+    impairment = Impairment(impair_rng, f.loss, f.duplicate, f.delay_ms, f.reorder)
+    counted = start.counters if start is not None else {}
+    if impairment.active and "impairment" in counted:
+        impairment.dropped, impairment.duplicated, impairment.reordered = (
+            counted["impairment"][k] for k in ("dropped", "duplicated", "reordered"))
+    core = make_core(cfg.condition, cfg.module, cfg.agreement, gossip_rng=gossip_rng,
                      gossip_interval=cfg.gossip_interval)
-    node = ModuleNode(cfg.module, cfg.condition, Learner(module_stream(cfg.seed, cfg.run, cfg.module)), core)
+    learner = Learner(module_stream(cfg.seed, cfg.run, cfg.module), None if start is None else start.theta)
+    node = ModuleNode(cfg.module, cfg.condition, learner, core,
+                      episodes_done=0 if start is None else start.episodes_done)
     place_key = keys.module_placement(cfg.module)
     transport = ZenohTransport(cfg.zenoh, keys.module_subscription(cfg.module),
-                               watch=keys.coordinator_token, token=keys.module_token(cfg.module))
-    rejected = 0
-    saved_at = 0
+                               watch=keys.coordinator_token, token=keys.module_token(cfg.module),
+                               seal=Seal(cfg.run_id, key), impairment=impairment)
+    rejected: Counter[str] = Counter(counted.get("rejected", {}))
+    saved_at = node.episodes_done
+
+    def counters() -> dict:
+        every = rejected + transport.rejected + (core.rejected if core is not None else Counter())
+        out = {"rejected": dict(sorted(every.items()))}
+        if transport.impairment is not None:
+            im = transport.impairment
+            out["impairment"] = {"dropped": im.dropped, "duplicated": im.duplicated, "reordered": im.reordered}
+        return out
+
+    def save(sync: bool = False) -> None:
+        streams = {"gossip": gossip_rng.bit_generator.state, "impairment": impair_rng.bit_generator.state}
+        checkpoint.save(cfg.run_dir, cfg.module, Checkpoint(node.learner.theta, node.episodes_done, streams,
+                                                            counters(), origin), sync)
+
+    def refuse(reason: str, key: str, exc: Exception) -> None:
+        rejected[reason] += 1
+        total = sum(rejected.values())
+        if total <= LOGGED_REJECTS:
+            log.warning("rejected a message on %s: %s: %s (%d so far)", key, reason, exc, total)
 
     def send(outgoing) -> None:
         # A core sends one message object to several neighbours: encode it once.
@@ -161,20 +245,25 @@ def run_module(cfg: ModuleConfig) -> int:
             data = encoded.get(id(out.message))
             if data is None:
                 data = encoded[id(out.message)] = m.encode(out.message)
-            transport.send(keys.coordinator_inbox if out.to == COORDINATOR else keys.module_exchange(out.to), data)
+            if out.to == COORDINATOR:
+                transport.send(keys.coordinator_inbox, data)
+            else:
+                transport.send(keys.module_exchange(out.to), data, impaired=True)
 
+    # A hung module that is continued asks to rejoin; SimpleQueue.put is safe in a handler.
+    signal.signal(signal.SIGCONT, lambda signum, frame: transport.post("continued"))
     try:
         transport.wait_matching(keys.coordinator_inbox, cfg.start_timeout)
-        start = time.monotonic()
+        start_time = time.monotonic()
         send([node.hello(os.getpid())])
-        next_hello = start + cfg.hello_interval
-        last_heard = start
+        next_hello = start_time + cfg.hello_interval
+        last_heard = start_time
         while node.stopped is None:
             now = time.monotonic()
             if node.wakeup is not None and node.wakeup <= now:
                 send(node.poll(now))  # gossip's own activations
             if not node.registered:
-                if now - start > cfg.start_timeout:
+                if now - start_time > cfg.start_timeout:
                     raise ModuleFailed(f"no answer from the coordinator in {cfg.start_timeout:g} s")
                 if now >= next_hello:
                     send([node.hello(os.getpid())])
@@ -189,6 +278,11 @@ def run_module(cfg: ModuleConfig) -> int:
             event = transport.recv(wait)
             if event is None:
                 continue
+            if isinstance(event, Wakeup):
+                log.info("continued after a stop: saying Hello to rejoin")
+                last_heard = time.monotonic()  # the time stopped is not the coordinator's silence
+                send([node.hello(os.getpid())])
+                continue
             if isinstance(event, Presence):
                 if event.key == keys.coordinator_token and not event.alive:
                     raise ModuleFailed("the coordinator went away")
@@ -196,30 +290,36 @@ def run_module(cfg: ModuleConfig) -> int:
             assert isinstance(event, Delivery)
             last_heard = time.monotonic()
             try:
-                if event.key == place_key:
-                    outgoing = node.place(placement.decode(event.payload), last_heard)
-                else:
-                    outgoing = node.handle(m.decode(event.payload), last_heard)
+                msg = placement.decode(event.payload) if event.key == place_key else m.decode(event.payload)
             except ProtocolError as exc:
-                rejected += 1
-                if rejected <= LOGGED_REJECTS:
-                    log.warning("rejected a message on %s: %s (%d so far)", event.key, exc, rejected)
+                refuse("malformed message", event.key, exc)
                 continue
-            send(outgoing)
-            if cfg.checkpoint_every and node.episodes_done >= saved_at + cfg.checkpoint_every:
-                save_theta(cfg.run_dir, cfg.module, node.learner.theta, node.episodes_done)
+            try:
+                outgoing = node.place(msg, last_heard) if event.key == place_key else node.handle(msg, last_heard)
+            except ProtocolError as exc:
+                refuse(_reason(exc, "unexpected"), event.key, exc)
+                continue
+            if node.wants_hello:
+                node.wants_hello = False
+                outgoing = [*outgoing, node.hello(os.getpid())]
+            if (cfg.checkpoint_every and node.episodes_done > saved_at
+                    and node.episodes_done % cfg.checkpoint_every == 0):
+                # Saved before UpdateDone goes out: an episode the coordinator counts complete is on disk.
+                save()
                 saved_at = node.episodes_done
-        save_theta(cfg.run_dir, cfg.module, node.learner.theta, node.episodes_done)
+            send(outgoing)
+        save(sync=True)
         send_bye = m.Bye(module=cfg.module, reason=f"theta saved after {node.episodes_done} episodes")
         transport.send(keys.coordinator_inbox, m.encode(send_bye))
-        if rejected:
-            log.warning("rejected %d message(s) in all", rejected)
-        if core is not None and core.rejected:
-            log.warning("exchange core rejected: %s", dict(core.rejected))
+        every = counters()["rejected"]
+        if every:
+            log.warning("rejected %d message(s) in all: %s", sum(every.values()), every)
         return 0
     except ModuleFailed as exc:
         log.error("%s; stopping (theta after %d episodes kept)", exc, node.episodes_done)
-        save_theta(cfg.run_dir, cfg.module, node.learner.theta, node.episodes_done)
+        if node.episodes_done > saved_at:
+            # A new generation only: the one of the last completed episode must stay for a resume.
+            save()
         return 1
     finally:
         transport.close()
