@@ -1,9 +1,11 @@
 """The launcher of the zenoh runtime: one coordinator process and N module processes.
 
 Core objects: ``LaunchOptions``, ``launch_run`` (one learning run: start the
-processes, follow the coordinator's progress, stop every child), ``LaunchResult``,
-``LaunchError`` and ``scenario_toml`` (a Scenario as TOML text, written to
-``run-<r>/scenario.toml`` for the coordinator).
+processes, follow the coordinator's progress, carry out its fault requests,
+stop every child), ``LaunchResult``, ``LaunchError``, ``CoordinatorKilled``
+(a planned coordinator kill happened: resume the run) and ``scenario_toml``
+(a Scenario as TOML text, written to ``run-<r>/scenario.toml`` for the
+coordinator).
 
 Children are started with subprocess (never forked after zenoh is open; the
 launcher itself opens no zenoh session), each in its own session so that
@@ -11,6 +13,16 @@ Ctrl-C reaches the launcher alone, which then stops them. Every child it
 started is stopped before ``launch_run`` returns or raises: terminate, wait
 up to ``stop_timeout``, kill. Each child's stderr goes to
 ``run-<r>/logs/<name>.log``; a failure quotes the tail of the failing log.
+
+Faults (docs/faults.md): the coordinator asks for signals and restarts
+(``coordinator.fault_control``) and the launcher carries them out. Once every
+module has said Hello, a module process that exits is the coordinator's
+business (it becomes an inert block): the launcher reports it but goes on;
+before that, any failed child stops the run. The launcher draws the run's
+secret key (``protocol.envelope``) and passes it to its children in their
+environment. ``resume=True`` continues a run whose coordinator died: the
+coordinator starts from its checkpoint and says which modules to start, each
+from its checkpoint of the same episode.
 
 Network: with neither a zenoh config file nor connect endpoints, the
 coordinator listens on a free loopback port and the modules connect to it
@@ -21,21 +33,30 @@ connect endpoints, and they meet on that network (e.g. a router per host).
 import json
 import os
 import queue
+import secrets
+import shutil
+import signal
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from coordinator import results
-from coordinator.zenoh_coordinator import TIMING_FILE
+from coordinator.fault_control import ack_line, parse_request
+from coordinator.journal import EVENTS_FILE, JOURNAL_FILE, STATE_FILE
+from coordinator.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
+from module_node import checkpoint
+from protocol.envelope import RUN_KEY_ENV
 from protocol.keys import new_run_id
 from protocol.transport_zenoh import SMALL_RUNTIME
 from scenarios.loader import SECTIONS, Scenario
 
 LOG_TAIL_LINES = 15
+RUN_STATE = (JOURNAL_FILE, STATE_FILE, EVENTS_FILE, FAULTS_FILE, TIMING_FILE, ACTIONS_FILE, "metrics.csv", "theta.npy")
+"""Files of a run directory that a fresh run removes (with modules/)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,11 +70,13 @@ class LaunchOptions:
     record_actions: bool = False
     """The coordinator writes run-<r>/actions.npy."""
     checkpoint_every: int = 0
-    """Modules save theta every K episodes (0: only at the end)."""
+    """Modules and coordinator save their state every K episodes (0: only at the end; no resume)."""
     start_timeout: float = 120.0
     """Seconds for the coordinator to open its session and for every module to say Hello."""
-    reply_timeout: float = 30.0
-    """Seconds the coordinator waits for any reply during the run."""
+    reply_timeout: float = 5.0
+    """Seconds a module may take to answer before the coordinator counts it lost (a hang is seen this late)."""
+    round_timeout: float = 1.0
+    """Seconds an exchange round waits for a missing report."""
     stop_timeout: float = 5.0
     """Seconds a child gets to exit (at the end, or after terminate) before it is killed."""
     python: str = sys.executable
@@ -71,9 +94,11 @@ class LaunchResult:
     wall_s: float
     """Seconds from the first process start to the last process exit."""
     pids: tuple[int, ...]
-    """Process ids of every child started: the coordinator first, then the modules by id."""
+    """Process ids of every child started: the coordinator first, then the modules (restarts last)."""
     timing: dict
-    """The coordinator's timing.json."""
+    """The coordinator's timing.json (with "rejected": counters per process)."""
+    faults: dict = field(default_factory=dict)
+    """The coordinator's faults.json (the plan, the events), plus "restarts" and "module_exits" seen here."""
 
 
 class LaunchError(RuntimeError):
@@ -82,6 +107,15 @@ class LaunchError(RuntimeError):
     def __init__(self, message: str, pids: Sequence[int] = ()):
         super().__init__(message)
         self.pids = tuple(pids)
+
+
+class CoordinatorKilled(LaunchError):
+    """The coordinator was killed as the run's fault plan said: continue with resume=True."""
+
+    def __init__(self, message: str, pids: Sequence[int], seen_ms: float):
+        super().__init__(message, pids)
+        self.seen_ms = seen_ms
+        """Milliseconds from the SIGKILL until the launcher saw the coordinator gone."""
 
 
 # ---------------------------------------------------------------------------
@@ -126,15 +160,18 @@ def scenario_toml(scenario: Scenario) -> str:
 class _Children:
     """The processes this launcher started, and their stopping."""
 
-    def __init__(self, stop_timeout: float):
+    def __init__(self, stop_timeout: float, env: dict):
         self.stop_timeout = stop_timeout
         self.procs: list[tuple[str, subprocess.Popen, Path]] = []
         # The person's own zenoh runtime setting wins over ours.
-        self.env = {**SMALL_RUNTIME, **os.environ}
+        self.env = {**SMALL_RUNTIME, **os.environ, **env}
+        self.stopped: set[int] = set()
+        """Pids sent SIGSTOP and not continued."""
 
-    def start(self, name: str, argv: list[str], log_path: Path, stdout=subprocess.DEVNULL) -> subprocess.Popen:
-        with open(log_path, "wb") as log_file:
-            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=stdout, stderr=log_file,
+    def start(self, name: str, argv: list[str], log_path: Path, stdout=subprocess.DEVNULL,
+              stdin=subprocess.DEVNULL) -> subprocess.Popen:
+        with open(log_path, "ab") as log_file:
+            proc = subprocess.Popen(argv, stdin=stdin, stdout=stdout, stderr=log_file,
                                     start_new_session=True, env=self.env)
         self.procs.append((name, proc, log_path))
         return proc
@@ -143,12 +180,40 @@ class _Children:
     def pids(self) -> tuple[int, ...]:
         return tuple(p.pid for _, p, _ in self.procs)
 
-    def first_failure(self) -> tuple[str, int, Path] | None:
+    def first_failure(self, modules_too: bool) -> tuple[str, int, Path] | None:
         for name, proc, log_path in self.procs:
+            if not modules_too and name.startswith("module"):
+                continue
             rc = proc.poll()
             if rc is not None and rc != 0:
                 return name, rc, log_path
         return None
+
+    def exits(self) -> dict[str, int]:
+        """name -> exit status of every child that did not exit 0."""
+        return {name: proc.returncode for name, proc, _ in self.procs if proc.returncode not in (None, 0)}
+
+    def signal(self, proc: subprocess.Popen, sig: int) -> None:
+        if proc.poll() is not None:
+            return
+        try:
+            proc.send_signal(sig)
+        except ProcessLookupError:
+            return
+        if sig == signal.SIGSTOP:
+            self.stopped.add(proc.pid)
+        elif sig == signal.SIGCONT:
+            self.stopped.discard(proc.pid)
+
+    def kill_stopped(self) -> None:
+        """A stopped process would take no SIGTERM: kill it."""
+        for _, proc, _ in self.procs:
+            if proc.pid in self.stopped and proc.poll() is None:
+                try:
+                    proc.kill()
+                except ProcessLookupError:
+                    pass
+        self.stopped.clear()
 
     def wait_all(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -161,6 +226,7 @@ class _Children:
 
     def stop_all(self) -> None:
         """Terminate every live child, wait a bounded time, kill the rest; reap all."""
+        self.kill_stopped()
         for _, proc, _ in self.procs:
             if proc.poll() is None:
                 try:
@@ -180,8 +246,12 @@ class _Children:
                 except subprocess.TimeoutExpired:
                     pass  # unkillable (D state); nothing more a launcher can do
         for _, proc, _ in self.procs:
-            if proc.stdout is not None:
-                proc.stdout.close()
+            for stream in (proc.stdout, proc.stdin):
+                if stream is not None:
+                    try:
+                        stream.close()
+                    except OSError:
+                        pass
 
 
 def _tail(path: Path) -> str:
@@ -203,6 +273,24 @@ def _reader(stream, out: queue.SimpleQueue) -> threading.Thread:
     return t
 
 
+def _fresh(run_dir: Path) -> None:
+    """Remove what an earlier run left in run_dir (a fresh run must not resume or restart from it)."""
+    for name in RUN_STATE:
+        (run_dir / name).unlink(missing_ok=True)
+    for sub in (checkpoint.MODULES_DIR, "logs"):
+        shutil.rmtree(run_dir / sub, ignore_errors=True)
+
+
+def _impairment_flags(scenario: Scenario) -> list[str]:
+    f = scenario.faults
+    out = []
+    for flag, value in (("--loss", f.loss), ("--duplicate", f.duplicate), ("--delay-ms", f.delay_ms),
+                        ("--reorder", f.reorder)):
+        if value:
+            out += [flag, repr(value)]
+    return out
+
+
 def launch_run(
     scenario: Scenario,
     condition: str,
@@ -212,12 +300,16 @@ def launch_run(
     out: Path,
     options: LaunchOptions = LaunchOptions(),
     progress: Callable[[int], None] | None = None,
+    resume: bool = False,
 ) -> LaunchResult:
-    """One learning run over zenoh into out/run-<run>/; progress(k) per k more episodes done."""
-    n = scenario.robot.modules
+    """One learning run over zenoh into out/run-<run>/; progress(k) per k more episodes done.
+
+    resume: continue the run already in out/run-<run>/ from its checkpoints (its coordinator died)."""
     run_id = new_run_id()
     run_dir = results.run_dir(Path(out), run)
     logs = run_dir / "logs"
+    if not resume:
+        _fresh(run_dir)
     logs.mkdir(parents=True, exist_ok=True)
     scenario_file = run_dir / "scenario.toml"
     results.atomic_write_bytes(scenario_file, scenario_toml(scenario).encode())
@@ -227,22 +319,63 @@ def launch_run(
     for e in options.connect:
         network += ["--connect", e]
     embedded = not network
-    children = _Children(options.stop_timeout)
+    children = _Children(options.stop_timeout, {RUN_KEY_ENV: secrets.token_hex(32)})
     lines: queue.SimpleQueue = queue.SimpleQueue()
+    restarts: list[dict] = []
     t0 = time.perf_counter()
     try:
         coord_argv = [
             options.python, "-m", "coordinator.zenoh_coordinator", str(scenario_file),
             "--run-id", run_id, "--condition", condition, "--seed", str(seed), "--run", str(run),
             "--out", str(out), "--start-timeout", repr(options.start_timeout),
-            "--reply-timeout", repr(options.reply_timeout), *network,
+            "--reply-timeout", repr(options.reply_timeout), "--round-timeout", repr(options.round_timeout),
+            "--checkpoint-every", str(options.checkpoint_every), "--fault-control", *network,
         ]
         if options.record_actions:
             coord_argv.append("--record-actions")
-        coord = children.start("coordinator", coord_argv, logs / "coordinator.log", stdout=subprocess.PIPE)
+        if resume:
+            coord_argv.append("--resume")
+        coord = children.start("coordinator", coord_argv, logs / "coordinator.log", stdout=subprocess.PIPE,
+                               stdin=subprocess.PIPE)
         _reader(coord.stdout, lines)
 
-        state = {"listening": [], "joined": False, "ready": False, "done": False, "episodes": 0, "eof": False}
+        state = {"listening": [], "joined": False, "ready": False, "done": False, "episodes": 0, "eof": False,
+                 "expect": None, "resume": None, "killed": None}
+        modules: dict[int, subprocess.Popen] = {}
+        module_cmd = list(options.module_command or (options.python, "-m", "module_node"))
+        agreement = [arg for key, value in scenario.to_dict()["agreement"].items()
+                     for arg in ("--agreement", f"{key}={_toml_value(value)}")]
+
+        def start_module(i: int, from_checkpoint: str | None, name: str) -> None:
+            connect = ["--connect", state["listening"][0]] if embedded else network
+            argv = [*module_cmd, "--run-id", run_id, "--module", str(i), "--seed", str(seed), "--run", str(run),
+                    "--condition", condition, "--run-dir", str(run_dir), "--start-timeout", repr(options.start_timeout),
+                    "--checkpoint-every", str(options.checkpoint_every), *agreement, *_impairment_flags(scenario),
+                    *connect]
+            if from_checkpoint is not None:
+                argv += ["--from-checkpoint", from_checkpoint]
+            modules[i] = children.start(name, argv, logs / f"module-{i}.log")
+
+        def carry_out(rest: str) -> None:
+            index, action, i = parse_request(rest)
+            if action == "kill-coordinator":
+                state["killed"] = time.time()
+                children.signal(coord, signal.SIGKILL)
+                return
+            proc = modules.get(i)
+            if action == "restart" or (action == "cont" and (proc is None or proc.pid not in children.stopped)):
+                ckpt = checkpoint.load(run_dir, i)
+                restarts.append({"module": i, "fault": index, "episodes_done": None if ckpt is None else ckpt.episodes_done,
+                                 "sha256": None if ckpt is None else ckpt.sha256})
+                start_module(i, "latest", f"module {i} (restarted)")
+            elif proc is None:
+                coord.stdin.write(ack_line(index, None, f"no process of module {i}").encode())
+                coord.stdin.flush()
+                return
+            else:
+                children.signal(proc, {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[action])
+            coord.stdin.write(ack_line(index, time.time()).encode())
+            coord.stdin.flush()
 
         def pump(timeout: float) -> None:
             try:
@@ -257,6 +390,15 @@ def launch_run(
                 state["listening"].append(rest)
             elif word in ("joined", "ready", "done"):
                 state[word] = True
+            elif word == "expect":
+                state["expect"] = [int(x) for x in rest.split()]
+            elif word == "resume":
+                state["resume"] = state["episodes"] = int(rest)
+            elif word == "fault":
+                try:
+                    carry_out(rest)
+                except (OSError, ValueError):
+                    pass  # the coordinator's request times out and is recorded as not done
             elif word == "progress":
                 k = int(rest)
                 if progress is not None and k > state["episodes"]:
@@ -264,7 +406,7 @@ def launch_run(
                 state["episodes"] = k
 
         def check(phase: str) -> None:
-            failed = children.first_failure()
+            failed = children.first_failure(modules_too=not state["ready"])
             if failed is not None:
                 name, rc, log_path = failed
                 raise LaunchError(f"{name} exited with status {rc} {phase}; {log_path}:\n{_tail(log_path)}",
@@ -277,26 +419,33 @@ def launch_run(
                 raise LaunchError(f"the coordinator did not open its session; {logs / 'coordinator.log'}:\n"
                                   f"{_tail(logs / 'coordinator.log')}", children.pids)
             pump(0.05)
-        connect = ["--connect", state["listening"][0]] if embedded else network
-        module_cmd = list(options.module_command or (options.python, "-m", "module_node"))
-        agreement = [arg for key, value in scenario.to_dict()["agreement"].items()
-                     for arg in ("--agreement", f"{key}={_toml_value(value)}")]
-        for i in range(n):
-            argv = [*module_cmd, "--run-id", run_id, "--module", str(i), "--seed", str(seed), "--run", str(run),
-                    "--condition", condition, "--run-dir", str(run_dir), "--start-timeout", repr(options.start_timeout),
-                    "--checkpoint-every", str(options.checkpoint_every), *agreement, *connect]
-            children.start(f"module {i}", argv, logs / f"module-{i}.log")
+        start_from = None if state["resume"] is None else str(state["resume"])
+        for i in state["expect"]:
+            start_module(i, start_from, f"module {i}")
         while not state["done"]:
+            if state["killed"] is not None:
+                coord.wait(options.stop_timeout)
+                seen_ms = (time.time() - state["killed"]) * 1e3
+                raise CoordinatorKilled(f"the coordinator was killed as planned after {state['episodes']} "
+                                        f"episode(s); continue the run with --resume", children.pids, seen_ms)
             check("during the run" if state["ready"] else "before every module said Hello")
             if state["eof"] and not state["done"]:
                 rc = coord.wait(options.stop_timeout)
                 raise LaunchError(f"coordinator exited with status {rc}; {logs / 'coordinator.log'}:\n"
                                   f"{_tail(logs / 'coordinator.log')}", children.pids)
             pump(0.1)
+        children.kill_stopped()
         if not children.wait_all(options.stop_timeout + options.reply_timeout):
             raise LaunchError("processes did not exit after the run", children.pids)
-        check("at the end")
+        failed = children.first_failure(modules_too=False)
+        if failed is not None:
+            raise LaunchError(f"{failed[0]} exited with status {failed[1]} at the end; {failed[2]}:\n"
+                              f"{_tail(failed[2])}", children.pids)
         timing = json.loads((run_dir / TIMING_FILE).read_text())
-        return LaunchResult(run_id=run_id, wall_s=time.perf_counter() - t0, pids=children.pids, timing=timing)
+        faults = json.loads((run_dir / FAULTS_FILE).read_text())
+        faults["restarts"] = restarts
+        faults["module_exits"] = children.exits()
+        return LaunchResult(run_id=run_id, wall_s=time.perf_counter() - t0, pids=children.pids, timing=timing,
+                            faults=faults)
     finally:
         children.stop_all()

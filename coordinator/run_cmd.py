@@ -4,7 +4,10 @@ Core objects: ``add_arguments`` (the flags), ``scenario_from_args`` (the
 scenario file with --modules and --set applied), ``run_local_runs`` (R runs of
 the in-process engine over the cores, with a progress bar),
 ``run_zenoh_runs`` (R runs over zenoh, one after the other, each N module
-processes plus a coordinator; ``coordinator.launcher``) and ``main``.
+processes plus a coordinator; ``coordinator.launcher``; faults from the
+scenario's ``[faults]`` and ``coordinator.fault_flags``; ``--resume``
+continues runs whose coordinator died), ``report_lines`` (what a zenoh run's
+faults and rejected messages were, printed after the run) and ``main``.
 """
 
 import argparse
@@ -15,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator import results
+from coordinator import fault_flags, fault_plan, results
 from coordinator.progress import progress_bar
 from coordinator.engine import run_local
-from coordinator.launcher import LaunchError, LaunchOptions, LaunchResult, launch_run
+from coordinator.journal import load_state
+from coordinator.launcher import CoordinatorKilled, LaunchError, LaunchOptions, LaunchResult, launch_run
 from scenarios.loader import CONDITIONS, Faults, Scenario, load, replace, with_overrides
 
 
@@ -39,9 +43,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     z.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file for every process (default: peer mode on loopback)")
     z.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="zenoh endpoint every process connects to, e.g. tcp/10.0.0.1:7447 (a router); repeatable")
-    z.add_argument("--checkpoint-every", type=int, default=0, metavar="K",
-                   help="modules save theta every K episodes (default: only at the end)")
+    z.add_argument("--checkpoint-every", type=int, default=None, metavar="K",
+                   help="modules and coordinator save their state every K episodes, so that --resume loses "
+                        "nothing (default: 1; 0: only at the end, no resume)")
     z.add_argument("--record-actions", action="store_true", help="write run-<r>/actions.npy (episodes x T x N)")
+    z.add_argument("--resume", action="store_true",
+                   help="continue the runs in --out whose coordinator died, from their last checkpoint "
+                        "(finished runs are kept, missing ones started)")
+    z.add_argument("--reply-timeout", type=float, default=None, metavar="SECONDS",
+                   help="a module that takes longer to answer is lost: how soon a hang is seen (default: 5)")
+    z.add_argument("--round-timeout", type=float, default=None, metavar="SECONDS",
+                   help="an exchange round waits this long for a missing report (default: 1)")
+    fault_flags.add_arguments(p.add_argument_group("faults (--engine zenoh; docs/faults.md)"))
 
 
 def scenario_from_args(args) -> Scenario:
@@ -59,12 +72,28 @@ def scenario_from_args(args) -> Scenario:
     if args.runs < 1:
         raise UserError(f"--runs must be at least 1, got {args.runs}")
     zenoh_flags = [flag for flag, given in (("--zenoh-config", args.zenoh_config is not None), ("--connect", args.connect),
-                                            ("--checkpoint-every", args.checkpoint_every),
-                                            ("--record-actions", args.record_actions)) if given]
+                                            ("--checkpoint-every", args.checkpoint_every is not None),
+                                            ("--record-actions", args.record_actions), ("--resume", args.resume),
+                                            ("--reply-timeout", args.reply_timeout is not None),
+                                            ("--round-timeout", args.round_timeout is not None)) if given]
+    zenoh_flags += fault_flags.given(args)
     if args.engine != "zenoh" and zenoh_flags:
         raise UserError(f"{zenoh_flags[0]} needs --engine zenoh")
-    if args.checkpoint_every < 0:
+    if args.checkpoint_every is not None and args.checkpoint_every < 0:
         raise UserError(f"--checkpoint-every must be non-negative, got {args.checkpoint_every}")
+    for flag, value in (("--reply-timeout", args.reply_timeout), ("--round-timeout", args.round_timeout)):
+        if value is not None and not value > 0:
+            raise UserError(f"{flag} must be positive, got {value:g}")
+    scenario = fault_flags.apply(scenario, args)
+    if scenario.faults != Faults():
+        if args.engine != "zenoh":
+            raise UserError("[faults] needs --engine zenoh (the local engine injects no faults); "
+                            "remove the section or add --engine zenoh")
+        sc = scenario
+        try:
+            fault_plan.plan(sc.faults, args.seed, 0, sc.robot.modules, sc.episode.episodes, sc.episode.steps)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
     if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
         raise UserError(f"--zenoh-config {args.zenoh_config}: no such file")
     if args.seed < 0:
@@ -129,14 +158,62 @@ def run_local_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
 
 
 def run_zenoh_runs(scenario: Scenario, condition: str, seed: int, runs: list[int], out: Path,
-                   options: LaunchOptions, label: str | None = None) -> list[LaunchResult]:
-    """Run the given run indices over zenoh, one after the other, with one progress bar."""
+                   options: LaunchOptions, label: str | None = None,
+                   resume: set[int] = frozenset()) -> list[LaunchResult]:
+    """Run the given run indices over zenoh, one after the other, with one progress bar (resume: those to continue)."""
     bar = progress_bar(scenario.episode.episodes * len(runs), label or condition)
     try:
-        return [launch_run(scenario, condition, seed=seed, run=r, out=out, options=options, progress=bar.update)
+        return [launch_run(scenario, condition, seed=seed, run=r, out=out, options=options, progress=bar.update,
+                           resume=r in resume)
                 for r in runs]
     finally:
         bar.close()
+
+
+def resumable(out: Path, scenario: Scenario, condition: str, seed: int, runs: list[int]) -> tuple[list[int], set[int]]:
+    """(runs still to do, those of them to continue from a checkpoint); UserError if out holds another run."""
+    from coordinator.cli import UserError
+
+    todo, cont = [], set()
+    for r in runs:
+        d = results.run_dir(out, r)
+        if (d / "metrics.csv").exists():
+            continue
+        todo.append(r)
+        state = load_state(d)
+        if state is None:
+            continue
+        saved = load(d / "scenario.toml")
+        if saved.to_dict() != scenario.to_dict():
+            diff = next(f"{sec}.{key}" for sec, vals in scenario.to_dict().items()
+                        for key, v in vals.items() if saved.to_dict()[sec][key] != v)
+            raise UserError(f"--resume: {diff} differs from {d / 'scenario.toml'}; give the run's own settings")
+        for key, want in (("condition", condition), ("seed", seed)):
+            if state[key] != want:
+                raise UserError(f"--resume: {d} was run with {key} {state[key]!r}, not {want!r}")
+        cont.add(r)
+    return todo, cont
+
+
+def _lost_text(event: dict) -> str:
+    seen = f", seen after {event['seen_ms']:g} ms" if "seen_ms" in event else ""
+    return f"module {event['module']} lost in episode {event['episode']} step {event['step']} ({event['how']}{seen})"
+
+
+def report_lines(run: int, res: LaunchResult) -> list[str]:
+    """A zenoh run's faults and rejected messages, a line each, for the terminal."""
+    lines = []
+    for ev in res.faults.get("events", []):
+        if ev["event"] == "lost":
+            lines.append(_lost_text(ev))
+        elif ev["event"] in ("injected", "rejoined", "healed", "resumed", "did not rejoin", "not done", "skipped"):
+            what = " ".join(f"{k} {ev[k]}" for k in ("kind", "module", "episode", "step") if ev.get(k) not in (None, -1))
+            lines.append(f"{ev['event']}: {what}")
+    for who, reasons in res.timing.get("rejected", {}).items():
+        if reasons:
+            parts = ", ".join(f"{k} {v}" for k, v in sorted(reasons.items()))
+            lines.append(f"rejected by {who}: {sum(reasons.values())} ({parts})")
+    return [f"run {run}: {line}" for line in lines]
 
 
 def summarize(out: Path, scenario: Scenario, condition: str, seed: int, runs: list[int],
@@ -175,17 +252,30 @@ def main(args) -> int:
     if args.engine == "zenoh":
         from coordinator.cli import UserError
 
-        if scenario.faults != Faults():
-            raise UserError("--engine zenoh does not inject [faults] yet; remove the section or use --engine local")
-        options = LaunchOptions(zenoh_config=args.zenoh_config, connect=tuple(args.connect),
-                                checkpoint_every=args.checkpoint_every, record_actions=args.record_actions)
+        defaults = LaunchOptions()
+        options = LaunchOptions(
+            zenoh_config=args.zenoh_config, connect=tuple(args.connect), record_actions=args.record_actions,
+            checkpoint_every=1 if args.checkpoint_every is None else args.checkpoint_every,
+            reply_timeout=args.reply_timeout or defaults.reply_timeout,
+            round_timeout=args.round_timeout or defaults.round_timeout)
+        todo, cont = resumable(out, scenario, condition, args.seed, runs) if args.resume else (runs, set())
+        if args.resume and args.record_actions and cont:
+            raise UserError("--record-actions cannot be combined with --resume (the actions before the crash are gone)")
         try:
-            launched = run_zenoh_runs(scenario, condition, args.seed, runs, out, options)
+            launched = run_zenoh_runs(scenario, condition, args.seed, todo, out, options, resume=cont)
+        except CoordinatorKilled as exc:
+            print(f"dgaps run: error: {exc} (add --resume to the same command)", file=sys.stderr)
+            return 1
         except LaunchError as exc:
             print(f"dgaps run: error: {exc}", file=sys.stderr)
             return 1
-        extra = {"zenoh": [{"run": r, "run_id": res.run_id, "wall_s": round(res.wall_s, 3), "timing": res.timing}
-                           for r, res in zip(runs, launched)]}
+        for r, res in zip(todo, launched):
+            for line in report_lines(r, res):
+                print(line)
+        extra = {"zenoh": [{"run": r, "run_id": res.run_id, "wall_s": round(res.wall_s, 3), "timing": res.timing,
+                            "resumed": r in cont} for r, res in zip(todo, launched)],
+                 "faults": {str(r): res.faults for r, res in zip(todo, launched)},
+                 "rejected": {str(r): res.timing.get("rejected", {}) for r, res in zip(todo, launched)}}
     else:
         run_local_runs(scenario, condition, args.seed, runs, out, args.workers)
     wall = time.perf_counter() - start

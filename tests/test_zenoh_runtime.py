@@ -168,27 +168,34 @@ def test_a_module_that_fails_to_start_stops_the_whole_run(tmp_path):
     assert_gone(info.value.pids, str(tmp_path))
 
 
-def test_a_module_killed_mid_run_stops_the_whole_run(tmp_path):
+def test_a_module_killed_from_outside_is_lost_and_the_run_finishes(tmp_path):
+    # Not a planned fault: the coordinator sees the token go, the module becomes an
+    # inert block (docs/faults.md) and the launcher only reports the exit.
     out = tmp_path / "out"
     marker = f"--run-dir {out / 'run-0'}"
+    note = out / "run-0" / "modules" / "module-0.json"
 
     def kill_module_2():
         deadline = time.monotonic() + 60
-        while len(processes_mentioning(marker)) < N and time.monotonic() < deadline:
-            time.sleep(0.1)
-        time.sleep(2.0)  # let the run get going
+        while not note.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)  # the first checkpoint: the run is going
         for pid in processes_mentioning(marker):
             if "--module 2 " in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode():
                 os.kill(pid, signal.SIGKILL)
 
     killer = threading.Thread(target=kill_module_2)
     killer.start()
-    with pytest.raises(LaunchError) as info:
-        launch_run(small("sequential", episodes=2000), "dgaps", seed=0, run=0, out=out, options=LaunchOptions())
-    killer.join(10)
-    message = str(info.value)
-    assert "module 2" in message
-    assert_gone(info.value.pids, str(tmp_path))
+    try:
+        result = launch_run(small("sequential", episodes=300), "dgaps", seed=0, run=0, out=out,
+                            options=LaunchOptions(checkpoint_every=1))
+    finally:
+        killer.join(70)
+    lost = [ev for ev in result.faults["events"] if ev["event"] == "lost"]
+    assert [(ev["module"], ev["how"]) for ev in lost] == [(2, "liveliness")]
+    assert result.faults["module_exits"] == {"module 2": -9}
+    assert result.faults["lost_at_end"] == [2]
+    assert len(read_metrics(out / "run-0" / "metrics.csv")["dx"]) == 300
+    assert_gone(result.pids, str(tmp_path))
 
 
 def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(tmp_path):
