@@ -21,6 +21,7 @@ COMMANDS = {
     "experiment": ("coordinator.experiment_cmd", "run a named experiment of the seed's chapter 5 and write its report"),
     "render": ("coordinator.render_cmd", "draw a learned policy's gait as a PNG strip and an animated GIF"),
     "bandwidth": ("coordinator.bandwidth_cmd", "bytes per exchange message and per module-episode for every experience encoding"),
+    "faults": ("coordinator.faults_cmd", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
 }
 
 

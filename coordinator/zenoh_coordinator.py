@@ -719,7 +719,8 @@ class Coordinator:
         """What the run's clock measured (written to timing.json)."""
         steps = np.asarray(self.step_seconds) * 1e3
         eps = np.asarray(self.episode_seconds) * 1e3
-        rejected = {"coordinator": dict(sorted(self.rejected.items()))}
+        mine = self.rejected + getattr(self.t, "rejected", Counter())  # the transport's: envelopes that did not open
+        rejected = {"coordinator": dict(sorted(mine.items()))}
         for i, n in sorted((notes or {}).items()):
             rejected[f"module-{i}"] = n.get("rejected", {})
         return {
@@ -732,7 +733,7 @@ class Coordinator:
             "episode_ms_median": float(np.median(eps)) if len(eps) else None,
             "episode_ms_mean": float(eps.mean()) if len(eps) else None,
             "reasks_per_step": self.reasks / len(steps) if len(steps) else 0.0,
-            "rejected_messages": sum(self.rejected.values()),
+            "rejected_messages": sum(mine.values()),
             "rejected": rejected,
             "late_round_reports": self.late,
             "resumed_at": self.first_episode if self.cfg.resume else None,

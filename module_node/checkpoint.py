@@ -1,8 +1,8 @@
 """A module's checkpoint on disk: theta and what it covers, in two generations.
 
 Core objects: ``Checkpoint`` (theta, episodes completed, the module's stream
-states and counters, where its process started from), ``save``, ``load`` and
-``theta_path``.
+states and counters, where its process started from), ``save``, ``load``,
+``sha256_of`` and ``theta_path``.
 
 Files, in ``RUN_DIR/modules/``: ``module-<i>.npy`` (theta) and
 ``module-<i>.json`` (the note: episodes completed, the SHA-256 of the .npy
@@ -78,6 +78,17 @@ def _write(path: Path, data: bytes, sync: bool) -> None:
     os.replace(tmp, path)
 
 
+def _npy(theta) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(theta, dtype=np.float64))
+    return buf.getvalue()
+
+
+def sha256_of(theta) -> str:
+    """The SHA-256 a checkpoint file of this theta has."""
+    return hashlib.sha256(_npy(theta)).hexdigest()
+
+
 def save(run_dir: Path, module: int, ckpt: Checkpoint, sync: bool = False) -> None:
     """Write ckpt as the latest generation; the one it replaces becomes .prev (unless it covers the same episodes)."""
     array, note_path = _pair(run_dir, module, "")
@@ -88,9 +99,7 @@ def save(run_dir: Path, module: int, ckpt: Checkpoint, sync: bool = False) -> No
         if array.exists():
             os.replace(array, prev_array)
         os.replace(note_path, prev_note)
-    buf = io.BytesIO()
-    np.save(buf, np.asarray(ckpt.theta, dtype=np.float64))
-    data = buf.getvalue()
+    data = _npy(ckpt.theta)
     _write(array, data, sync)
     note = {"module": module, "episodes_done": ckpt.episodes_done, "sha256": hashlib.sha256(data).hexdigest(),
             "streams": ckpt.streams, "counters": ckpt.counters, "origin": ckpt.origin}

@@ -200,7 +200,6 @@ def run_module(cfg: ModuleConfig) -> int:
         if "impairment" in start.streams:
             impair_rng.bit_generator.state = start.streams["impairment"]
         log.info("starting from the checkpoint of %d episodes (theta sha256 %s)", start.episodes_done, start.sha256)
-    origin = {} if start is None else {"episodes_done": start.episodes_done, "sha256": start.sha256}
     f = cfg.impairment
     impairment = Impairment(impair_rng, f.loss, f.duplicate, f.delay_ms, f.reorder)
     counted = start.counters if start is not None else {}
@@ -212,6 +211,8 @@ def run_module(cfg: ModuleConfig) -> int:
     learner = Learner(module_stream(cfg.seed, cfg.run, cfg.module), None if start is None else start.theta)
     node = ModuleNode(cfg.module, cfg.condition, learner, core,
                       episodes_done=0 if start is None else start.episodes_done)
+    # Where it started: the theta the learner holds, hashed as a checkpoint file would be (equal to the file's iff equal).
+    origin = {} if start is None else {"episodes_done": start.episodes_done, "sha256": checkpoint.sha256_of(learner.theta)}
     place_key = keys.module_placement(cfg.module)
     transport = ZenohTransport(cfg.zenoh, keys.module_subscription(cfg.module),
                                watch=keys.coordinator_token, token=keys.module_token(cfg.module),

@@ -1,0 +1,167 @@
+"""``dgaps faults``: a fixed, seeded battery of faults on short zenoh runs, as a table.
+
+Core objects: ``add_arguments``, ``BATTERY`` (the faults, as functions of
+the run's size), ``battery_scenarios`` (name -> scenario with that fault),
+``run_battery`` (every run, and the same run without faults; one row each)
+and ``main``.
+
+Each row: the fault; how long until the system saw it (ms: the kill or stop
+to the coordinator's loss, by liveliness for a kill and by the reply timeout
+for a hang; the coordinator's SIGKILL to the launcher noticing); whether the
+run finished (for the coordinator kill: after ``--resume``); episodes lost
+(missing from metrics.csv) and counted twice, both must be 0; the learning
+figure, mean dx over the run (= the final smoothed dx while the run is
+shorter than the smoothing window), against the run without faults.
+Exchange faults need an exchange, so the battery's condition is agree-end
+unless ``--condition`` says otherwise. Timeouts are short (``--reply-timeout``
+1 s, ``--round-timeout`` 0.1 s) and ``agreement.max_rounds`` at most 30, to
+keep the battery to a few minutes.
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from coordinator import results
+from coordinator.launcher import CoordinatorKilled, LaunchError, LaunchOptions, launch_run
+from scenarios.loader import CONDITIONS, Scenario, load, replace, with_overrides
+
+MAX_ROUNDS = 30
+
+
+def add_arguments(p) -> None:
+    p.add_argument("scenario", help="scenario TOML file (or a shipped one's name, e.g. locomotion-15)")
+    p.add_argument("--episodes", type=int, default=12, metavar="N", help="episodes per run (default: 12)")
+    p.add_argument("--modules", type=int, metavar="N", help="resize the robot to N modules (default: the scenario's)")
+    p.add_argument("--condition", choices=CONDITIONS, default="agree-end", help="learning condition (default: agree-end)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: 0)")
+    p.add_argument("--out", type=Path, default=Path("runs/faults"), metavar="DIR",
+                   help="where the runs go, one directory each (default: runs/faults)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", dest="overrides",
+                   help="override one scenario value; repeatable")
+    p.add_argument("--reply-timeout", type=float, default=1.0, metavar="SECONDS",
+                   help="a module silent this long is lost (default: 1)")
+    p.add_argument("--round-timeout", type=float, default=0.1, metavar="SECONDS",
+                   help="an exchange round waits this long for a missing report (default: 0.1)")
+    p.add_argument("--json", action="store_true", help="print the rows as JSON instead of a table")
+
+
+def _events(kind: str, module: int, episode: int, step: int, duration: int = 0, group=()) -> dict:
+    return {"kind": kind, "module": module, "episode": episode, "step": step, "duration": duration,
+            "group": list(group)}
+
+
+def battery_scenarios(base: Scenario) -> dict[str, Scenario]:
+    """The battery's faults on `base`: name -> scenario (the first, 'none', has no fault)."""
+    n, e, t = base.robot.modules, base.episode.episodes, base.episode.steps
+    at, victim = max(1, e // 3), n // 2
+    half = list(range(n // 2))  # the bottom rows: a connected part of the start configuration
+    cases = {
+        "none": {},
+        "kill": {"events": [_events("kill", victim, at, t // 2)]},
+        "kill + restart": {"events": [_events("kill", victim, at, t // 2, duration=2)]},
+        "hang + resume": {"events": [_events("hang", victim, at, t // 2, duration=2)]},
+        "20% loss": {"loss": 0.2},
+        "duplication + reorder": {"duplicate": 0.2, "reorder": 0.2},
+        "partition": {"events": [_events("partition", -1, at, 0, duration=2, group=half)]},
+        "coordinator kill + resume": {"events": [_events("kill-coordinator", -1, at, t // 2)]},
+    }
+    return {name: replace(base, "faults", **changes) for name, changes in cases.items()}
+
+
+def _seen(faults: dict) -> tuple[float | None, str]:
+    lost = [ev for ev in faults.get("events", []) if ev["event"] == "lost" and "seen_ms" in ev]
+    return (lost[0]["seen_ms"], lost[0]["how"]) if lost else (None, "")
+
+
+def _row(name: str, out: Path, episodes: int, seen, how: str, finished: bool, wall: float) -> dict:
+    row = {"fault": name, "seen_ms": seen, "seen_by": how, "finished": finished, "episodes_lost": None,
+           "episodes_twice": None, "mean_dx": None, "wall_s": round(wall, 1)}
+    metrics = results.run_dir(out, 0) / "metrics.csv"
+    if finished and metrics.exists():
+        m = results.read_metrics(metrics)
+        done = m["episode"].astype(int).tolist()
+        row["episodes_lost"] = len(set(range(episodes)) - set(done))
+        row["episodes_twice"] = len(done) - len(set(done))
+        row["mean_dx"] = float(np.mean(m["dx"]))
+    return row
+
+
+def run_battery(base: Scenario, condition: str, seed: int, out: Path, options: LaunchOptions,
+                say=lambda text: None) -> list[dict]:
+    """Every battery run into out/<name>/; a row per fault (see the module docstring)."""
+    rows = []
+    for name, scenario in battery_scenarios(base).items():
+        d = out / name.replace(" + ", "-").replace(" ", "-").replace("%", "pct")
+        say(f"{name} ...")
+        t0 = time.perf_counter()
+        seen, how, finished = None, "", True
+        try:
+            res = launch_run(scenario, condition, seed=seed, run=0, out=d, options=options)
+            seen, how = _seen(res.faults)
+        except CoordinatorKilled as exc:
+            seen, how = round(exc.seen_ms, 1), "launcher"
+            try:
+                launch_run(scenario, condition, seed=seed, run=0, out=d, options=options, resume=True)
+            except LaunchError as again:
+                say(f"{name}: the resumed run failed: {again}")
+                finished = False
+        except LaunchError as exc:
+            say(f"{name}: failed: {exc}")
+            finished = False
+        rows.append(_row(name, d, scenario.episode.episodes, seen, how, finished, time.perf_counter() - t0))
+    clean = rows[0]["mean_dx"]
+    for row in rows:
+        row["clean_mean_dx"] = clean
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    head = ("fault", "seen (ms)", "by", "finished", "episodes lost", "twice", "mean dx", "clean mean dx", "wall s")
+    body = []
+    for r in rows:
+        fmt = lambda v, f="{:.3f}": "-" if v is None else f.format(v)  # noqa: E731
+        body.append((r["fault"], fmt(r["seen_ms"], "{:.1f}"), r["seen_by"] or "-", "yes" if r["finished"] else "NO",
+                     fmt(r["episodes_lost"], "{}"), fmt(r["episodes_twice"], "{}"), fmt(r["mean_dx"]),
+                     fmt(r["clean_mean_dx"]), f"{r['wall_s']:.1f}"))
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
+    lines = ["  ".join(str(x).ljust(w) for x, w in zip(line, widths)) for line in (head, *body)]
+    return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:]])
+
+
+def main(args) -> int:
+    from coordinator.cli import UserError
+
+    scenario = with_overrides(load(args.scenario), args.overrides)
+    if args.modules is not None:
+        if args.modules < 2:
+            raise UserError(f"--modules must be at least 2, got {args.modules}")
+        scenario = replace(scenario, "robot", modules=args.modules, width=min(scenario.robot.width, args.modules))
+    if args.episodes < 4:
+        raise UserError(f"--episodes must be at least 4 (faults at a third of the run, lasting 2), got {args.episodes}")
+    for flag, value in (("--reply-timeout", args.reply_timeout), ("--round-timeout", args.round_timeout)):
+        if not value > 0:
+            raise UserError(f"{flag} must be positive, got {value:g}")
+    if args.seed < 0:
+        raise UserError(f"--seed must be non-negative, got {args.seed}")
+    scenario = replace(scenario, "episode", episodes=args.episodes)
+    scenario = replace(scenario, "agreement", max_rounds=min(scenario.agreement.max_rounds, MAX_ROUNDS))
+    scenario = replace(scenario, "faults", loss=0.0, duplicate=0.0, delay_ms=0.0, reorder=0.0, events=[])
+    options = LaunchOptions(checkpoint_every=1, reply_timeout=args.reply_timeout, round_timeout=args.round_timeout,
+                            start_timeout=120.0)
+    say = (lambda text: print(text, file=sys.stderr, flush=True))
+    say(f"dgaps faults: {scenario.scenario.name}, {scenario.robot.modules} modules, T = {scenario.episode.steps}, "
+        f"{args.episodes} episodes, {args.condition}, seed {args.seed}, reply timeout {args.reply_timeout:g} s, "
+        f"round timeout {args.round_timeout:g} s, max_rounds {scenario.agreement.max_rounds}")
+    t0 = time.perf_counter()
+    rows = run_battery(scenario, args.condition, args.seed, args.out, options, say)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(table(rows))
+        print(f"({time.perf_counter() - t0:.0f} s; runs in {args.out})")
+    ok = all(r["finished"] and r["episodes_lost"] == 0 and r["episodes_twice"] == 0 for r in rows)
+    return 0 if ok else 1
