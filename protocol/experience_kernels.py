@@ -156,7 +156,7 @@ def encode_counts(flat, scheme):
     nonfinite = out_of_range = False
     for i in range(CELLS):
         v = flat[i]
-        if v == 0.0:  # -0.0 too: it is written as 0.0
+        if v == 0.0:  # -0.0 too
             continue
         if not math.isfinite(v):
             nonfinite = True
@@ -177,14 +177,12 @@ def encode_counts(flat, scheme):
         buf = np.empty(_DENSE_BOUND, np.uint8)
         buf[0], buf[1] = 0x10 | DENSE, mode
         p = 2
-        k = 0
+        flat_bits = flat.view(np.int64)
         for i in range(CELLS):
-            here = k < nonzero and idx[k] == i
             if mode == FLOAT_MODE:
-                p = _put_f64(buf, p, bits[k] if here else 0)
+                p = _put_f64(buf, p, flat_bits[i] if flat[i] != 0.0 else 0)  # -0.0 is written as 0.0
             else:
-                p = _put_varint(buf, p, np.int64(values[k] * scale) if here else 0)
-            k += here
+                p = _put_varint(buf, p, np.int64(flat[i] * scale))
         return buf, p, 0
     if scheme == SPARSE:
         buf = np.empty(_SPARSE_BOUND, np.uint8)
