@@ -400,30 +400,30 @@ def _count(st: dict | None, key: str = "n") -> int:
 def format_exchange(ex: dict) -> list[str]:
     rounds = ex["rounds"]
     msgs = ", ".join(f"{v:.1f} {k}" for k, v in ex["messages_per_episode"].items())
-    lines = [f"{ex['condition']}: {rounds['mean']:.1f} rounds per episode (median {rounds['median']:.1f}, "
+    lines = ["", f"{ex['condition']}: {rounds['mean']:.1f} rounds per episode (median {rounds['median']:.1f}, "
              f"max {rounds['max']:.0f}); messages per episode: {msgs}"]
     if ex["payload"] is not None:
         p = ex["payload"]
-        widths = (8, 9, 9, 9)
-        head = [f"{'':{widths[0]}}"]
+        name_w, cell_w = 8, 10
+        head = [f"{'':{name_w}}"]
         for key, label in _GROUPS:
             n = max(_count(p[s][key]) for s in SCHEMES)
-            head.append(f"{label + ' (n ' + str(n) + ')':>{3 * widths[1] + 2}}")
+            head.append(f"{label + ' (n ' + str(n) + ')':>{3 * cell_w + 2}}")
         lines.append("payload bytes per message / per module-episode")
         lines.append("  ".join(head))
-        lines.append("  ".join([f"{'scheme':{widths[0]}}"] + [" ".join(f"{k:>{widths[1]}}" for k in _STAT_KEYS)] * 3))
+        lines.append("  ".join([f"{'scheme':{name_w}}"] + [" ".join(f"{k:>{cell_w}}" for k in _STAT_KEYS)] * 3))
         for s in SCHEMES:
-            row = [f"{s:{widths[0]}}"] + [" ".join(f"{c:>{widths[1]}}" for c in _cells(p[s][key])) for key, _ in _GROUPS]
+            row = [f"{s:{name_w}}"] + [" ".join(f"{c:>{cell_w}}" for c in _cells(p[s][key])) for key, _ in _GROUPS]
             lines.append("  ".join(row))
         lines.append("history, sorted: only for a module's own integer counters (they need its (o, a) history); "
                          "averaged (fractional) counters: dense, sparse, rle only")
     w = ex["wire"]
-    parts = []
+    wire = [("per module per episode (all it sends)", w["per_module_episode"]),
+            ("coordinator's ticks per episode", w["coordinator_per_episode"])]
     if w["experience_message"] is not None:
-        parts.append("per experience message (rle) " + "/".join(_cells(w["experience_message"])))
-    parts.append("per module per episode (all it sends) " + "/".join(_cells(w["per_module_episode"])))
-    parts.append("coordinator ticks per episode " + "/".join(_cells(w["coordinator_per_episode"])))
-    lines.append("wire bytes (msgpack envelope), mean/median/max: " + "; ".join(parts))
+        wire.insert(0, ("per experience message (rle payload)", w["experience_message"]))
+    lines.append(f"{'wire bytes (whole msgpack message)':40}" + " ".join(f"{k:>10}" for k in _STAT_KEYS))
+    lines += [f"  {label:38}" + " ".join(f"{c:>10}" for c in _cells(st)) for label, st in wire]
     return lines
 
 

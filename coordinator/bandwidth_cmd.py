@@ -10,11 +10,10 @@ import argparse
 import json
 from pathlib import Path
 
-from tqdm import tqdm
-
 from coordinator import bandwidth as bw
 from coordinator import results
 from coordinator.cli import UserError
+from coordinator.progress import progress_bar
 from scenarios.loader import CONDITIONS, Scenario, load, with_overrides
 
 REPORT_FILE = "bandwidth.json"
@@ -54,8 +53,8 @@ def main(args) -> int:
     scenario = scenario_from_args(args)
     exchanges = tuple(dict.fromkeys(args.exchange or bw.EXCHANGES))
     args.out.mkdir(parents=True, exist_ok=True)
-    train = tqdm(total=args.episodes, unit="ep", desc=f"train {args.condition}", disable=None, smoothing=0.1)
-    swap = tqdm(total=2 * args.sample * len(exchanges), unit="exchange", desc="exchanges", disable=None)
+    train = progress_bar(args.episodes, f"train {args.condition}")
+    swap = progress_bar(2 * args.sample * len(exchanges), "exchanges", unit="exchange")
     try:
         report = bw.measure(scenario, condition=args.condition, episodes=args.episodes, sample=args.sample,
                             seed=args.seed, exchanges=exchanges, train_progress=train.update,
