@@ -8,7 +8,10 @@ uniform actions: integer counts, mode 0) and an averaged table as agree-rc's
 modules send it after a few neighbour-averaging rounds (about 40 rows,
 counts divided by 3 twice: float64 mode). It prints microseconds per
 encode, decode and merge, and per ``protocol.messages`` encode and decode of
-an ``ExperienceShare`` carrying the averaged table. Numbers, not assertions:
+an ``ExperienceShare`` carrying the averaged table, and per receive (decode
+and the counts a core uses: ``messages.experience_of``, where it exists, else
+a second ``experience.decode``); message calls each get a payload not seen
+before, as a receiving module does. Numbers, not assertions:
 the machine is shared, so compare rows of one run.
 """
 
@@ -44,6 +47,16 @@ def _us(fn, repeat: int) -> float:
     return sorted(times)[3] / repeat * 1e6
 
 
+def _cycled_us(fn, items: list) -> float:
+    """Median microseconds per call of fn on the next item, over 7 passes through the items."""
+    def one_pass():
+        for x in items:
+            fn(x)
+
+    one_pass()
+    return sorted(timeit.repeat(one_pass, number=1, repeat=7))[3] / len(items) * 1e6
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m coordinator.bench_codec", description=__doc__.splitlines()[0])
     p.add_argument("--repeat", type=int, default=300, metavar="K", help="calls per timed batch (default: 300)")
@@ -72,14 +85,15 @@ def main(argv=None) -> int:
     a, b = E.encode(own, "rle"), E.encode(own_counts / 2, "rle")
     print(f"{'merge_halve of two own rle':<34} {len(E.merge_halve(a, b)):6d} "
           f"{_us(lambda: E.merge_halve(a, b), args.repeat):10.1f} {'':>10}")
-    share = M.ExperienceShare(episode=3, round=17, sender=4, reward=0.25, experience=E.encode(averaged, "rle"))
-    wire = M.encode(share)
-    print(f"{'ExperienceShare (averaged rle)':<34} {len(wire):6d} {_us(lambda: M.encode(share), args.repeat):10.1f} "
-          f"{_us(lambda: M.decode(wire), args.repeat):10.1f}")
-    experience_of = getattr(M, "experience_of", None)
-    if experience_of is not None:
-        print(f"{'  + experience_of(decoded)':<34} {'':>6} {'':>10} "
-              f"{_us(lambda: experience_of(M.decode(wire)), args.repeat):10.1f}")
+    # Messages: every call sees a payload it has not seen before, as a receiver does.
+    shares = [M.ExperienceShare(episode=3, round=k, sender=4, reward=0.25,
+                                experience=E.encode(averaged * (1 + k / 1024), "rle")) for k in range(256)]
+    wires = [M.encode(msg) for msg in shares]
+    counts_of = getattr(M, "experience_of", lambda msg: E.decode(msg.experience))
+    print(f"{'ExperienceShare (averaged rle)':<34} {len(wires[0]):6d} {_cycled_us(M.encode, shares):10.1f} "
+          f"{_cycled_us(M.decode, wires):10.1f}")
+    print(f"{'  receive: decode + its counts':<34} {'':>6} {'':>10} "
+          f"{_cycled_us(lambda w: counts_of(M.decode(w)), wires):10.1f}")
     return 0
 
 
