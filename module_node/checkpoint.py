@@ -11,12 +11,12 @@ previous generation as ``module-<i>.prev.npy`` / ``.prev.json``. Each file is
 written atomically (temporary name, rename; fsync only with ``sync``, which
 the module asks for at the end of its run: fsyncing 2 files per module per
 episode cost about 20 ms an episode at N = 6 here, and a rename already
-survives any process crash; an OS crash may cost the last generations). A new generation first
-renames the current pair to ``.prev`` (so a coordinator that died after some
-modules had already saved its next episode can still resume from the
-episode it completed; docs/faults.md), and a note names its array by hash,
-so a crash between the renames never pairs a note with the wrong theta:
-``load`` matches notes and arrays by hash.
+survives any process crash; an OS crash may cost the last generations). A
+new generation first renames the current pair to ``.prev`` (so a coordinator
+that died after some modules had already saved its next episode can still
+resume from the episode it completed; docs/faults.md), and a note names its
+array by hash, so a crash between the renames never pairs a note with the
+wrong theta: ``load`` matches notes and arrays by hash.
 """
 
 import hashlib
@@ -96,6 +96,10 @@ def save(run_dir: Path, module: int, ckpt: Checkpoint, sync: bool = False) -> No
     current = _note(note_path)
     if current is not None and current["episodes_done"] != ckpt.episodes_done:
         prev_array, prev_note = _pair(run_dir, module, ".prev")
+        # Unlink first: on ext4 a rename over an existing file forces the renamed file's data out
+        # (auto_da_alloc), which made a save 4 to 6 times slower with 15 modules saving at once.
+        prev_array.unlink(missing_ok=True)
+        prev_note.unlink(missing_ok=True)
         if array.exists():
             os.replace(array, prev_array)
         os.replace(note_path, prev_note)
