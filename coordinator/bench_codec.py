@@ -11,12 +11,16 @@ encode, decode and merge, and per ``protocol.messages`` encode and decode of
 an ``ExperienceShare`` carrying the averaged table, and per receive (decode
 and the counts a core uses: ``messages.experience_of``, where it exists, else
 a second ``experience.decode``); message calls each get a payload not seen
-before, as a receiving module does. Numbers, not assertions:
+before, as a receiving module does. Last, one agree-rc exchange of 15
+modules over ``coordinator.memory_bus`` (wire form: every message encoded
+and decoded): the CPU that the protocol and the cores spend per round, the
+part of a zenoh round that is ours. Numbers, not assertions:
 the machine is shared, so compare rows of one run.
 """
 
 import argparse
 import sys
+import time
 import timeit
 
 import numpy as np
@@ -38,6 +42,32 @@ def samples() -> tuple[np.ndarray, np.ndarray]:
     tables = [E.counts_from_history(episode(16)) for _ in range(5)]
     first = (tables[0] + tables[1] + tables[2]) / 3  # one round at degree 2
     return own, (first + tables[3] + tables[4]) / 3  # and a second
+
+
+def exchange_in_memory() -> tuple[int, float]:
+    """(rounds, seconds) of one agree-rc exchange of 15 own episodes on a 3 x 5 block (locomotion-15's agreement)."""
+    from coordinator.exchange_clock import clock_for
+    from coordinator.lattice import Lattice
+    from coordinator.memory_bus import Bus, exchange
+    from module_node.exchange import make_core
+    from scenarios.loader import load
+
+    agreement = load("locomotion-15").agreement
+    lattice = Lattice([(x, y) for y in range(5) for x in range(3)])
+    rng = np.random.default_rng(7)
+    counts = [E.counts_from_history(np.stack([rng.choice(rng.choice(256, 16), 50), rng.integers(0, 9, 50)], 1))
+              for _ in range(15)]
+    rewards = rng.random(15)
+    best = None
+    for seed in range(3):  # the first warms up; the best of the others
+        cores = {i: make_core("agree-rc", i, agreement) for i in range(15)}
+        clock = clock_for("agree-rc", agreement)
+        t0 = time.perf_counter()
+        exchange(Bus(seed), cores, clock, 0, lattice, rewards, counts)
+        elapsed = time.perf_counter() - t0
+        if seed and (best is None or elapsed < best):
+            best = elapsed
+    return clock.rounds, best
 
 
 def _us(fn, repeat: int) -> float:
@@ -94,6 +124,9 @@ def main(argv=None) -> int:
           f"{_cycled_us(M.decode, wires):10.1f}")
     print(f"{'  receive: decode + its counts':<34} {'':>6} {'':>10} "
           f"{_cycled_us(lambda w: counts_of(M.decode(w)), wires):10.1f}")
+    rounds, seconds = exchange_in_memory()
+    print(f"agree-rc exchange, 15 modules (3 x 5) over the in-memory bus, wire form: {rounds} rounds, "
+          f"{seconds / rounds * 1e3:.2f} ms per round for all modules and the clock, one process")
     return 0
 
 
