@@ -206,7 +206,8 @@ def report_lines(run: int, res: LaunchResult) -> list[str]:
     for ev in res.faults.get("events", []):
         if ev["event"] == "lost":
             lines.append(_lost_text(ev))
-        elif ev["event"] in ("injected", "rejoined", "healed", "resumed", "did not rejoin", "not done", "skipped"):
+        elif ev["event"] in ("injected", "restarted", "continued", "rejoined", "healed", "resumed", "did not rejoin",
+                             "not done", "skipped"):
             what = " ".join(f"{k} {ev[k]}" for k in ("kind", "module", "episode", "step") if ev.get(k) not in (None, -1))
             lines.append(f"{ev['event']}: {what}")
     for who, reasons in res.timing.get("rejected", {}).items():

@@ -197,6 +197,36 @@ def test_bad_fault_flags_are_one_line_errors(tmp_path, capsys, flags, message):
     assert processes_mentioning(str(tmp_path)) == []
 
 
+def test_the_fault_battery_is_a_valid_plan_for_any_size():
+    from coordinator.fault_plan import plan
+    from coordinator.faults_cmd import battery_scenarios, table
+
+    for n, episodes in ((6, 4), (15, 12)):
+        base = replace(small(episodes), "robot", modules=n, width=3)
+        cases = battery_scenarios(base)
+        assert list(cases)[0] == "none" and len(cases) == 8
+        for name, sc in cases.items():
+            planned = plan(sc.faults, 0, 0, n, episodes, sc.episode.steps)  # raises if a fault cannot happen
+            assert all(1 <= f.episode < episodes and (f.until is None or f.until <= episodes) for f in planned)
+    row = {"fault": "kill", "seen_ms": 11.6, "seen_by": "liveliness", "finished": True, "episodes_lost": 0,
+           "episodes_twice": 0, "mean_dx": 0.1, "clean_mean_dx": 0.2, "wall_s": 3.0}
+    lines = table([row]).splitlines()
+    assert lines[0].split()[:3] == ["fault", "seen", "(ms)"] and "11.6" in lines[2] and "liveliness" in lines[2]
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--episodes", "2"], "--episodes must be at least 4"),
+    (["--modules", "1"], "--modules must be at least 2"),
+    (["--round-timeout", "-1"], "--round-timeout must be positive"),
+])
+def test_bad_faults_flags_are_one_line_errors(tmp_path, capsys, flags, message):
+    from coordinator.cli import main
+
+    assert main(["faults", "locomotion-15", "--out", str(tmp_path), *flags]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
 # ---------------------------------------------------------------------------
 # Real processes
 
