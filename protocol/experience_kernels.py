@@ -8,8 +8,9 @@ into ``ProtocolError`` messages.
 
 The kernels work on numpy uint8 buffers with an MSB-first bit cursor: Elias
 gamma codes, 4- and 8-bit fields, LEB128 varints and big-endian float64
-bits. Every read checks the payload's length first, so no input makes a
-kernel index out of bounds; a decoder stops at the first problem and returns
+bits. Encoders write into buffers sized for the worst case of their input;
+every read checks the payload's length first, so no input makes a kernel
+index out of bounds; a decoder stops at the first problem and returns
 ``(code, a, b, c, f)``: the error code (``OK`` = 0), three integers and one
 float that the message quotes. Gamma values in error details are returned
 as (zeros, rest), the value being 2**zeros + rest, because a 64-bit gamma
