@@ -19,8 +19,9 @@ counts follow it with one count-mode byte for the whole payload: 0..63 means
 every count is ``n / 2**mode`` with n a non-negative integer below 2**53
 (mode 0: plain integer counts; mode 1: counts halved once by a merge, ...),
 written compactly; 0xFF means every count is a big-endian float64. The
-encoder picks the smallest integer mode that is exact, else float64, so any
-count table round-trips bit for bit. Layouts (``varint`` = unsigned LEB128;
+encoder picks the smallest integer mode that is exact, else float64, and
+float64 also where it is shorter (deeply halved counts need 40+ bit
+integers), so any count table round-trips bit for bit. Layouts (``varint`` = unsigned LEB128;
 ``gamma(n)`` = Elias gamma code of n >= 1, i.e. bit_length(n) - 1 zero bits
 then n in binary; bit fields are MSB first, zero-padded to a whole byte):
 

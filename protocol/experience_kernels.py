@@ -136,6 +136,40 @@ def _count_mode(values):
 
 
 @njit
+def _bit_length(n):
+    b = 0
+    while n > 0:
+        n >>= 1
+        b += 1
+    return b
+
+
+@njit
+def _cheaper_mode(values, mode, scheme):
+    """mode, or FLOAT_MODE where 64-bit floats are shorter than the scaled integers.
+
+    Repeated halving (gossip, merges) makes integer modes of 40+ bits whose
+    gamma codes cost about twice a float64.
+    """
+    if mode == FLOAT_MODE:
+        return mode
+    scale = math.ldexp(1.0, mode)
+    integer_bits = 0
+    for v in values:
+        b = _bit_length(np.int64(v * scale))
+        if scheme == RLE:
+            integer_bits += 2 * b - 1
+        else:  # a varint: 7 bits a byte
+            integer_bits += 8 * max(1, (b + 6) // 7)
+    float_bits = 64 * values.shape[0]
+    if scheme == DENSE:
+        # zero cells: one varint byte against eight
+        float_bits += 64 * (CELLS - values.shape[0])
+        integer_bits += 8 * (CELLS - values.shape[0])
+    return FLOAT_MODE if float_bits < integer_bits else mode
+
+
+@njit
 def _put_f64(buf, p, bits):
     for shift in range(56, -8, -8):
         buf[p] = (bits >> shift) & 0xFF
@@ -171,7 +205,7 @@ def encode_counts(flat, scheme):
     if out_of_range:
         return np.empty(0, np.uint8), 0, BAD_RANGE
     values = values[:nonzero]
-    mode = _count_mode(values)
+    mode = _cheaper_mode(values, _count_mode(values), scheme)
     scale = math.ldexp(1.0, mode) if mode != FLOAT_MODE else 1.0
     bits = values.view(np.int64)  # counts are positive: the sign bit is clear
     if scheme == DENSE:

@@ -359,3 +359,21 @@ def test_every_truncation_is_rejected(data, cut):
     cut = cut % len(data)
     with pytest.raises(ProtocolError):
         E.decode(data[:cut])
+
+
+def test_deeply_halved_counts_travel_as_floats_when_shorter():
+    # Gossip halves mass again and again: counts with full 52-bit fractions
+    # need ~105-bit gamma codes in an integer mode, against 64 bits as float64.
+    counts = np.zeros((256, 9))
+    rng = np.random.default_rng(0)
+    counts.flat[rng.choice(2304, 60, replace=False)] = 1.0 + rng.random(60)
+    data = E.encode(counts, "rle")
+    assert data[1] == 0xFF  # float64 mode
+    assert np.array_equal(E.decode(data), counts)
+    # Plain integer counts stay in integer mode, much smaller.
+    own = np.zeros((256, 9))
+    own[3, 1], own[3, 4], own[200, 8] = 2, 1, 5
+    assert E.encode(own, "rle")[1] == 0
+    assert len(E.encode(own, "rle")) < len(E.encode(counts, "rle"))
+    # Few halvings of small integers: the integer mode is still shorter.
+    assert E.encode(own / 8, "rle")[1] == 3
