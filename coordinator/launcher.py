@@ -49,6 +49,7 @@ from coordinator.fault_control import ack_line, parse_request
 from coordinator.journal import EVENTS_FILE, JOURNAL_FILE, STATE_FILE
 from coordinator.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
 from module_node import checkpoint
+from module_node.process import warm_caches
 from protocol.envelope import RUN_KEY_ENV
 from protocol.keys import new_run_id
 from protocol.transport_zenoh import SMALL_RUNTIME
@@ -305,6 +306,7 @@ def launch_run(
     """One learning run over zenoh into out/run-<run>/; progress(k) per k more episodes done.
 
     resume: continue the run already in out/run-<run>/ from its checkpoints (its coordinator died)."""
+    warm_caches()
     run_id = new_run_id()
     run_dir = results.run_dir(Path(out), run)
     logs = run_dir / "logs"

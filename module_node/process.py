@@ -39,8 +39,10 @@ from coordinator.streams import gossip_stream, impairment_stream, module_stream
 from module_node import checkpoint
 from module_node.checkpoint import Checkpoint
 from module_node.exchange import make_core
+from module_node.averaging import partner_face
 from module_node.learner import Learner, warm_kernels
 from module_node.node import COORDINATOR, ModuleNode
+from protocol import experience
 from protocol import messages as m
 from protocol import placement
 from protocol.envelope import Seal, run_key
@@ -180,13 +182,29 @@ def _reason(exc: ProtocolError, default: str) -> str:
     return getattr(exc, "reason", default)
 
 
+def warm_caches() -> None:
+    """Compile (or load from numba's cache) every kernel a module or the coordinator uses.
+
+    The launcher calls it once before starting N children, so that on a cold
+    cache they load one compile instead of racing N compiles on the same
+    cores (which can outlast the coordinator's reply timeout).
+    """
+    from coordinator.lattice import Lattice  # the coordinator's physics
+
+    warm_kernels()
+    experience.warm_kernels()
+    partner_face(0, 0, 0)
+    lattice = Lattice([(0, 0), (1, 0)])
+    lattice.observe(0), lattice.is_legal(0, 1), lattice.apply(1, 1), lattice.neighbours(0)
+
+
 def run_module(cfg: ModuleConfig) -> int:
     """The module process's life; returns its exit status."""
     keys = Keys(cfg.run_id)
     key, authenticated = run_key(cfg.run_id)
     if not authenticated:
         log.warning("DGAPS_RUN_KEY is not set: messages are checked for the run id but not authenticated")
-    warm_kernels()
+    warm_caches()
     try:
         start = _starting_point(cfg)
     except ModuleFailed as exc:
