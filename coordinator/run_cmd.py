@@ -242,6 +242,10 @@ def summarize(out: Path, scenario: Scenario, condition: str, seed: int, runs: li
     return summary
 
 
+CURVE_FILE = "learning-curve.png"
+"""The run directory's plot: smoothed dx per episode, mean and s.e. over runs."""
+
+
 def main(args) -> int:
     scenario = scenario_from_args(args)
     condition = args.condition or scenario.scenario.condition
@@ -282,7 +286,12 @@ def main(args) -> int:
     wall = time.perf_counter() - start
     results.assemble(out, runs)
     summary = summarize(out, scenario, condition, args.seed, runs, wall, args.engine, extra)
+    from coordinator.report import curve_figure, load_condition  # matplotlib only once the runs are done
+
+    curve_figure([load_condition(out, condition, runs)],
+                 f"{scenario.scenario.name}, {condition}, {args.engine} engine, seed {args.seed}",
+                 out / CURVE_FILE)
     finals = ", ".join(f"{v:.2f}" for v in summary["final_smoothed_dx"].values())
     print(f"{scenario.scenario.name} {condition}: {len(runs)} run(s) x {scenario.episode.episodes} episodes "
-          f"in {wall:.1f} s; final smoothed dx per run: {finals}; written to {out}")
+          f"in {wall:.1f} s; final smoothed dx per run: {finals}; written to {out} (learning curve: {CURVE_FILE})")
     return 0

@@ -37,6 +37,7 @@ def test_smoke_run_writes_its_files(tmp_path, condition, shape):
     assert set(summary["final_smoothed_dx"]) == {"0", "1"}
     assert summary["versions"]["numba"] != "not installed"
     assert summary["wall_time_s"] > 0
+    assert (out / "learning-curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.parametrize("schedule", ["sequential", "synchronous"])
