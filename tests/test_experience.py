@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from protocol import experience as E
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
+from tests.mutations import MUTATIONS, mutate
 
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 FUZZ = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -331,26 +332,9 @@ def test_fuzz_random_bytes(tag, tail):
 
 
 @FUZZ
-@given(
-    valid_payloads(),
-    st.lists(
-        st.tuples(st.sampled_from(["flip", "insert", "delete", "set"]), st.integers(0, 10**6), st.integers(0, 255)),
-        min_size=1,
-        max_size=4,
-    ),
-)
+@given(valid_payloads(), MUTATIONS)
 def test_fuzz_mutated_payloads(data, mutations):
-    buf = bytearray(data)
-    for op, pos, value in mutations:
-        if op == "insert":
-            buf.insert(pos % (len(buf) + 1), value)
-        elif buf and op == "flip":
-            buf[pos % len(buf)] ^= 1 << (value % 8)
-        elif buf and op == "delete":
-            del buf[pos % len(buf)]
-        elif buf and op == "set":
-            buf[pos % len(buf)] = value
-    check_decode(bytes(buf))
+    check_decode(mutate(data, mutations))
 
 
 @FAST

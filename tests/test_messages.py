@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from protocol import experience as E
 from protocol import messages as M
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
+from tests.mutations import MUTATIONS, mutate
 
 FAST = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -257,26 +258,9 @@ def test_fuzz_random_bytes(data):
 
 
 @FUZZ
-@given(
-    messages,
-    st.lists(
-        st.tuples(st.sampled_from(["flip", "insert", "delete", "set"]), st.integers(0, 10**6), st.integers(0, 255)),
-        min_size=1,
-        max_size=4,
-    ),
-)
+@given(messages, MUTATIONS)
 def test_fuzz_mutated_bytes(msg, mutations):
-    buf = bytearray(M.encode(msg))
-    for op, pos, value in mutations:
-        if op == "insert":
-            buf.insert(pos % (len(buf) + 1), value)
-        elif buf and op == "flip":
-            buf[pos % len(buf)] ^= 1 << (value % 8)
-        elif buf and op == "delete":
-            del buf[pos % len(buf)]
-        elif buf and op == "set":
-            buf[pos % len(buf)] = value
-    check_decode(bytes(buf))
+    check_decode(mutate(M.encode(msg), mutations))
 
 
 msgpack_values = st.recursive(
