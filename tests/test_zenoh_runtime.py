@@ -22,6 +22,7 @@ import pytest
 from coordinator.engine import run_local
 from coordinator.launcher import LaunchError, LaunchOptions, launch_run, scenario_toml
 from coordinator.results import read_metrics
+from module_node import checkpoint
 from scenarios.loader import load, load_text, replace, with_overrides
 
 pytestmark = pytest.mark.timeout(240)
@@ -219,8 +220,14 @@ def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(tmp_path):
             launcher.wait(10)
     assert rc == 130, launcher.stderr.read()
     assert_gone(children, str(out))
-    done = json.loads(note.read_text())["episodes_done"]
-    assert done > 0 and done % 3 == 0
+    # A module that sees the coordinator go before its own signal arrives saves
+    # what it has as a new generation; the periodic checkpoint stays beside it.
+    done = [json.loads(p.read_text())["episodes_done"] for p in (note, note.with_name("module-0.prev.json"))
+            if p.exists()]
+    periodic = [d for d in done if d > 0 and d % 3 == 0]
+    assert periodic, done
+    kept = checkpoint.load(out / "run-0", 0, episodes_done=periodic[0])
+    assert kept is not None and kept.theta.shape == (256, 9)
     assert np.load(out / "run-0" / "modules" / "module-0.npy").shape == (256, 9)
     assert not (out / "run-0" / "metrics.csv").exists()  # an interrupted run is not complete
 
