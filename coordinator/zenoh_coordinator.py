@@ -289,6 +289,14 @@ class Coordinator:
         if total <= LOGGED_REJECTS:
             log.warning("rejected: %s%s (%d so far)", reason, f" ({detail})" if detail else "", total)
 
+    def _decoded(self, payload: bytes) -> m.Message | None:
+        """The message in payload, or None after counting it as malformed."""
+        try:
+            return m.decode(payload)
+        except ProtocolError as exc:
+            self._reject("malformed message", str(exc))
+            return None
+
     def _poll(self, timeout: float) -> m.Message | None:
         """One valid message from a module, or None (timeout, or an event handled here: a loss, a bad message)."""
         if os.getppid() != self._parent:
@@ -302,10 +310,8 @@ class Coordinator:
                 self._lose(i, "liveliness")
             return None
         assert isinstance(event, Delivery)
-        try:
-            msg = m.decode(event.payload)
-        except ProtocolError as exc:
-            self._reject("malformed message", str(exc))
+        msg = self._decoded(event.payload)
+        if msg is None:
             return None
         i = _sender(msg)
         if i is None or not 0 <= i < self.n:
@@ -551,10 +557,8 @@ class Coordinator:
                 if i is not None and not event.alive and i in self.live:
                     raise RunAborted(f"module {i} went away before the run started")
                 continue
-            try:
-                msg = m.decode(event.payload)
-            except ProtocolError as exc:
-                self._reject("malformed message", str(exc))
+            msg = self._decoded(event.payload)
+            if msg is None:
                 continue
             if not isinstance(msg, m.Hello) or msg.module not in self.live:
                 self._reject("unexpected", f"{msg.kind} before the start")
@@ -667,10 +671,8 @@ class Coordinator:
                 if i is not None and not event.alive:
                     left.add(i)  # gone: its theta file tells whether it was saved
                 continue
-            try:
-                msg = m.decode(event.payload)
-            except ProtocolError as exc:
-                self._reject("malformed message", str(exc))
+            msg = self._decoded(event.payload)
+            if msg is None:
                 continue
             if isinstance(msg, m.Bye) and 0 <= msg.module < self.n:
                 left.add(msg.module)
