@@ -22,7 +22,7 @@ from pathlib import Path
 
 from coordinator.launcher import LaunchOptions, launch_run
 from coordinator.results import read_metrics
-from scenarios.loader import load, replace
+from scenarios.loader import load, replace, resized
 
 PING_KEY = "dgaps/bench/{role}"
 
@@ -119,7 +119,7 @@ def main(args) -> int:
         if args.agree_episodes:
             runs.append((15, "agree-rc", base.episode.schedule, args.agree_episodes))
         for k, (n, condition, schedule, episodes) in enumerate(runs):
-            s = replace(base, "robot", modules=n, width=min(base.robot.width, n))
+            s = resized(base, n)
             s = replace(s, "episode", episodes=episodes, schedule=schedule, steps=50)
             res = launch_run(s, condition, seed=0, run=0, out=Path(tmp) / str(k), options=LaunchOptions())
             tm = res.timing

@@ -27,7 +27,7 @@ import numpy as np
 
 from coordinator import results
 from coordinator.launcher import CoordinatorKilled, LaunchError, LaunchOptions, launch_run
-from scenarios.loader import CONDITIONS, Scenario, load, replace, with_overrides
+from scenarios.loader import CONDITIONS, Scenario, load, replace, resized, with_overrides
 
 MAX_ROUNDS = 30
 
@@ -139,7 +139,7 @@ def main(args) -> int:
     if args.modules is not None:
         if args.modules < 2:
             raise UserError(f"--modules must be at least 2, got {args.modules}")
-        scenario = replace(scenario, "robot", modules=args.modules, width=min(scenario.robot.width, args.modules))
+        scenario = resized(scenario, args.modules)
     if args.episodes < 4:
         raise UserError(f"--episodes must be at least 4 (faults at a third of the run, lasting 2), got {args.episodes}")
     for flag, value in (("--reply-timeout", args.reply_timeout), ("--round-timeout", args.round_timeout)):

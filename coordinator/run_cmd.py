@@ -23,7 +23,7 @@ from coordinator.progress import progress_bar
 from coordinator.engine import run_local
 from coordinator.journal import load_state
 from coordinator.launcher import CoordinatorKilled, LaunchError, LaunchOptions, LaunchResult, launch_run
-from scenarios.loader import CONDITIONS, Faults, Scenario, load, replace, with_overrides
+from scenarios.loader import CONDITIONS, Faults, Scenario, load, replace, resized, with_overrides
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,7 +64,7 @@ def scenario_from_args(args) -> Scenario:
     if args.modules is not None:
         if args.modules < 1:
             raise UserError(f"--modules must be at least 1, got {args.modules}")
-        scenario = replace(scenario, "robot", modules=args.modules, width=min(scenario.robot.width, args.modules))
+        scenario = resized(scenario, args.modules)
     if args.episodes is not None:
         if args.episodes < 1:
             raise UserError(f"--episodes must be at least 1, got {args.episodes}")

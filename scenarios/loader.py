@@ -3,7 +3,7 @@
 Core objects: the section dataclasses (``ScenarioInfo``, ``Robot``,
 ``Episode``, ``Learning``, ``Agreement``), ``Scenario`` (one of each),
 ``load`` / ``load_text`` (parse and validate), ``with_overrides`` (the CLI's
-``--set section.key=value``) and ``ScenarioError``, whose one-line message
+``--set section.key=value``), ``replace`` / ``resized`` and ``ScenarioError``, whose one-line message
 names the file and the key at fault.
 
 Every field is typed and range-checked from the dataclass annotations and the
@@ -311,3 +311,8 @@ def replace(scenario: Scenario, section: str, **changes) -> Scenario:
     data = scenario.to_dict()
     data[section].update(changes)
     return _build(scenario.source, data)
+
+
+def resized(scenario: Scenario, modules: int) -> Scenario:
+    """The scenario with N modules, keeping its width (or N, if N is smaller)."""
+    return replace(scenario, "robot", modules=modules, width=min(scenario.robot.width, modules))
