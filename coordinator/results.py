@@ -24,23 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.files import atomic_write_bytes, save_array
+
 METRIC_COLUMNS = ("run", "episode", "alpha", "beta", "dx", "moves", "rounds")
 WINDOW = 100
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def save_array(path: Path, array: np.ndarray) -> None:
-    buf = io.BytesIO()
-    np.save(buf, array)
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def run_dir(out: Path, run: int) -> Path:

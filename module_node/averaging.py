@@ -27,7 +27,7 @@ the coordinator hears that the module is alive; docs/faults.md).
 """
 
 import numpy as np
-from coordinator.jit import njit
+from protocol.jit import njit
 
 from module_node.exchange import COORDINATOR, END_ROUND, ExchangeCore, Outbox, encode_counts
 from protocol import messages as m
@@ -167,7 +167,7 @@ class AveragingCore(ExchangeCore):
 
     def _finish(self, got, box) -> None:
         old = self._x
-        # Same operations in the same order as coordinator.exchange_math.mix_round.
+        # Same operations in the same order as coordinator.engine.exchange_math.mix_round.
         if self.pairwise and got:
             value, counts = box[got[0]]
             new = (old + value) / 2.0

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator import results
+from protocol import files
 
 MODULES_DIR = "modules"
 
@@ -71,7 +71,7 @@ def _note(path: Path) -> dict | None:
 
 def _write(path: Path, data: bytes, sync: bool) -> None:
     if sync:
-        results.atomic_write_bytes(path, data)
+        files.atomic_write_bytes(path, data)
         return
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_bytes(data)

@@ -6,16 +6,16 @@ buffer for messages that arrive before their episode, rejection counting),
 and ``SCALED_CONDITIONS``. The algorithms are in ``module_node.averaging``
 (agree-end, agree-rc), ``module_node.step_agreement`` (agree-step),
 ``module_node.flooding`` (flood-id) and ``module_node.gossip`` (gossip); the
-coordinator's side is ``coordinator.exchange_clock.ExchangeClock``.
+coordinator's side is ``coordinator.runtime.exchange_clock.ExchangeClock``.
 docs/agreement.md fixes the semantics; the fast engine
-(``coordinator.exchange_math``) computes the same numbers.
+(``coordinator.engine.exchange_math``) computes the same numbers.
 
 Cores are sans-IO: they take messages and times and return what to send,
 an ``Outbox`` = ``list[tuple[int, Message]]`` of (destination, message), the
 destination being a module id or ``COORDINATOR`` (-1). Times are seconds on
 any monotonic clock (the driver's), used only by gossip's activations.
 
-Driving a core (what a module process does; ``coordinator.memory_bus`` does the same
+Driving a core (what a module process does; ``coordinator.runtime.memory_bus`` does the same
 in memory):
 
 1. ``core.start(episode, reward, counts, neighbours, position, now)`` when
@@ -255,7 +255,7 @@ def make_core(condition: str, module: int, agreement: Agreement, *,
               gossip_rng: np.random.Generator | None = None, gossip_interval: float = GOSSIP_INTERVAL) -> ExchangeCore | None:
     """The exchange core of ``module`` under ``condition`` (None: the condition exchanges nothing).
 
-    gossip needs ``gossip_rng``, the module's ``coordinator.streams.gossip_stream``
+    gossip needs ``gossip_rng``, the module's ``protocol.streams.gossip_stream``
     (it draws 2 * gossip_rounds doubles per episode), and ``gossip_interval``,
     the seconds one unit of activation delay lasts.
     """

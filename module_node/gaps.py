@@ -10,7 +10,7 @@ by the fast engine and by every module process.
 from dataclasses import dataclass
 
 import numpy as np
-from coordinator.jit import njit
+from protocol.jit import njit
 
 
 @njit

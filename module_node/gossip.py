@@ -59,7 +59,7 @@ class GossipCore(ExchangeCore):
         g = self.agreement.gossip_rounds
         delays = self.rng.random(g)
         self._choices = self.rng.random(g)
-        # Running sums in order, as coordinator.exchange_math.gossip orders activations.
+        # Running sums in order, as coordinator.engine.exchange_math.gossip orders activations.
         self._times = now + self.interval * np.cumsum(delays)
         self._next = 0
         self._s, self._c, self._w = reward, counts, 1.0

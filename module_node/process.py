@@ -35,7 +35,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from coordinator.streams import gossip_stream, impairment_stream, module_stream
+from protocol.streams import gossip_stream, impairment_stream, module_stream
 from module_node import checkpoint
 from module_node.checkpoint import Checkpoint
 from module_node.exchange import make_core
@@ -183,19 +183,15 @@ def _reason(exc: ProtocolError, default: str) -> str:
 
 
 def warm_caches() -> None:
-    """Compile (or load from numba's cache) every kernel a module or the coordinator uses.
+    """Compile (or load from numba's cache) every kernel a module uses.
 
     The launcher calls it once before starting N children, so that on a cold
     cache they load one compile instead of racing N compiles on the same
     cores (which can outlast the coordinator's reply timeout).
     """
-    from coordinator.lattice import Lattice  # the coordinator's physics
-
     warm_kernels()
     experience.warm_kernels()
     partner_face(0, 0, 0)
-    lattice = Lattice([(0, 0), (1, 0)])
-    lattice.observe(0), lattice.is_legal(0, 1), lattice.apply(1, 1), lattice.neighbours(0)
 
 
 def run_module(cfg: ModuleConfig) -> int:

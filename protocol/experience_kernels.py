@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from coordinator.jit import njit
+from protocol.jit import njit
 
 CELLS = 2304  # 256 observations x 9 actions
 N_ACTIONS = 9

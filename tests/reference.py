@@ -6,8 +6,8 @@ zenoh runtime) must reproduce exactly, for the conditions without exchanges.
 
 import numpy as np
 
-from coordinator.lattice import Lattice, initial_cells
-from coordinator.streams import coordinator_stream, module_streams
+from coordinator.physics.lattice import Lattice, initial_cells
+from protocol.streams import coordinator_stream, module_streams
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.loader import Scenario
 

@@ -3,17 +3,17 @@
 import numpy as np
 import pytest
 
-from coordinator.engine import run_local
-from coordinator.exchange_clock import ClockTiming, ExchangeClock, clock_for
-from coordinator.lattice import Lattice
-from coordinator.streams import gossip_stream
+from coordinator.engine.local import run_local
+from coordinator.runtime.exchange_clock import ClockTiming, ExchangeClock, clock_for
+from coordinator.physics.lattice import Lattice
+from protocol.streams import gossip_stream
 from module_node.averaging import partner_face
 from module_node.exchange import COORDINATOR, END_ROUND, make_core
 from module_node.gaps import gaps_update
 from protocol import messages as m
 from protocol.errors import MisuseError
 from scenarios.loader import Agreement, load, replace
-from coordinator.memory_bus import Bus, exchange, faces
+from coordinator.runtime.memory_bus import Bus, exchange, faces
 
 TIMING = ClockTiming(gossip_limit=1e12)
 L_SHAPE = [(0, 0), (1, 0), (2, 0), (0, 1), (1, 1), (0, 2), (0, 3)]

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from coordinator import bandwidth as bw
-from coordinator.cli import main
-from coordinator.exchange_clock import clock_for
-from coordinator.memory_bus import exchange
-from coordinator.streams import gossip_stream
+from coordinator.analysis import bandwidth as bw
+from coordinator.cli.main import main
+from coordinator.runtime.exchange_clock import clock_for
+from coordinator.runtime.memory_bus import exchange
+from protocol.streams import gossip_stream
 from module_node.exchange import make_core
 from protocol import experience
 from protocol import messages as m

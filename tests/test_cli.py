@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.cli import main
+from coordinator.cli.main import main
 from coordinator.results import METRIC_COLUMNS, read_metrics
 
 
@@ -101,7 +101,7 @@ def test_bad_flag_is_one_clear_line(tmp_path, capsys, flags, names):
 
 
 def test_console_script_help_documents_every_flag():
-    out = subprocess.run([sys.executable, "-m", "coordinator.cli", "run", "--help"],
+    out = subprocess.run([sys.executable, "-m", "coordinator.cli.main", "run", "--help"],
                          capture_output=True, text=True, timeout=60, check=True).stdout
     for flag in ("--engine", "--condition", "--modules", "--episodes", "--runs", "--seed", "--out", "--set"):
         assert flag in out
@@ -134,7 +134,7 @@ def alive(pid: int) -> bool:
 
 
 def test_sigterm_stops_the_worker_processes(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", "locomotion-15", "--condition", "dgaps",
+    proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli.main", "run", "locomotion-15", "--condition", "dgaps",
                              "--episodes", "1000000", "--runs", "2", "--workers", "2", "--out", str(tmp_path)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:

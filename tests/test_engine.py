@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coordinator.engine import run_local
+from coordinator.engine.local import run_local
 from scenarios.loader import load, replace
 from tests.reference import reference_run
 
@@ -31,7 +31,7 @@ def test_engine_equals_reference_driver(condition, schedule):
 def test_chunking_does_not_change_the_run(monkeypatch):
     scenario = small("sequential")
     whole = run_local(scenario, "dgaps", seed=5, episodes=30)
-    import coordinator.engine as engine
+    import coordinator.engine.local as engine
 
     monkeypatch.setattr(engine, "CHUNK", 7)
     pieces = run_local(scenario, "dgaps", seed=5, episodes=30)

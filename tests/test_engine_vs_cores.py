@@ -2,7 +2,7 @@
 
 A plain driver plays each episode on a ``Lattice`` with per-module learners
 and the run's streams (as ``tests/reference.py`` does), runs the condition's
-exchange through the cores and the clock on ``coordinator.memory_bus.Bus`` (messages
+exchange through the cores and the clock on ``coordinator.runtime.memory_bus.Bus`` (messages
 encoded and decoded, delivery interleaved from a seed), and learns from the
 cores' results. Same seed, same scenario: the actions must be the engine's
 recorded ones, and the agreed rewards, the rounds, the agreed counters and
@@ -14,15 +14,15 @@ cores over the full wire form.
 import numpy as np
 import pytest
 
-from coordinator import exchange_math as xm
-from coordinator.engine import condition_params, grid_origin, initial_state, run_local
-from coordinator.exchange_clock import ClockTiming, clock_for
-from coordinator.lattice import Lattice, initial_cells
-from coordinator.streams import coordinator_stream, gossip_stream, module_streams
+from coordinator.engine import exchange_math as xm
+from coordinator.engine.local import condition_params, grid_origin, initial_state, run_local
+from coordinator.runtime.exchange_clock import ClockTiming, clock_for
+from coordinator.physics.lattice import Lattice, initial_cells
+from protocol.streams import coordinator_stream, gossip_stream, module_streams
 from module_node.exchange import COORDINATOR, SCALED_CONDITIONS, make_core
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.loader import load, replace
-from coordinator.memory_bus import Bus, exchange, faces
+from coordinator.runtime.memory_bus import Bus, exchange, faces
 
 EPISODES = 50
 TIMING = ClockTiming(gossip_limit=1e12)  # virtual time: the bus decides when rounds end

@@ -10,13 +10,13 @@ import pytest
 from PIL import Image
 from scipy import stats
 
-import coordinator.experiment_cmd as experiment_cmd
+import coordinator.cli.experiment as experiment_cmd
 from coordinator import results
-from coordinator.cli import UserError, main
-from coordinator.engine import RunResult, run_local
-from coordinator.evaluation import evaluate_dir, open_run_dir, play_trial, scenario_from_settings
-from coordinator.run_cmd import summarize
-from coordinator.statistics import format_p, kruskal, learning_speed, mean_se
+from coordinator.cli.main import UserError, main
+from coordinator.engine.local import RunResult, run_local
+from coordinator.analysis.evaluation import evaluate_dir, open_run_dir, play_trial, scenario_from_settings
+from coordinator.cli.run import summarize
+from coordinator.analysis.statistics import format_p, kruskal, learning_speed, mean_se
 from scenarios.experiment import ExperimentError, load_experiment, shipped_experiments
 from scenarios.loader import ScenarioError, load, replace
 

@@ -1,7 +1,7 @@
 """Faults, bad input and durability: the sans-IO pieces, then real processes on loopback.
 
 The process tests start real module and coordinator processes through
-``coordinator.launcher`` (or ``dgaps run``), inject faults from the
+``coordinator.runtime.launcher`` (or ``dgaps run``), inject faults from the
 scenario's [faults], and check what docs/faults.md promises: a dead module
 is seen and becomes an inert block, a restarted one rejoins from its
 checkpoint, loss still learns, a killed coordinator's run resumes with every
@@ -19,14 +19,14 @@ import msgpack
 import numpy as np
 import pytest
 
-from coordinator.engine import run_local
-from coordinator.exchange_clock import ClockTiming, ExchangeClock
-from coordinator.fault_flags import parse_fault
-from coordinator.journal import Journal, recover_rows
-from coordinator.lattice import Lattice, initial_cells
-from coordinator.launcher import LaunchOptions, launch_run
+from coordinator.engine.local import run_local
+from coordinator.runtime.exchange_clock import ClockTiming, ExchangeClock
+from coordinator.cli.fault_flags import parse_fault
+from coordinator.runtime.journal import Journal, recover_rows
+from coordinator.physics.lattice import Lattice, initial_cells
+from coordinator.runtime.launcher import LaunchOptions, launch_run
 from coordinator.results import read_metrics, smoothed
-from coordinator.streams import coordinator_stream, module_stream
+from protocol.streams import coordinator_stream, module_stream
 from module_node import checkpoint
 from module_node.checkpoint import Checkpoint
 from module_node.exchange import COORDINATOR, make_core
@@ -185,7 +185,7 @@ def test_fault_flags_parse(text, table):
     (["--reply-timeout", "0"], "--reply-timeout must be positive"),
 ])
 def test_bad_fault_flags_are_one_line_errors(tmp_path, capsys, flags, message):
-    from coordinator.cli import main
+    from coordinator.cli.main import main
 
     argv = ["run", "locomotion-15", "--modules", str(N), "--episodes", "4", "--set", "episode.steps=10",
             "--out", str(tmp_path)]
@@ -198,8 +198,8 @@ def test_bad_fault_flags_are_one_line_errors(tmp_path, capsys, flags, message):
 
 
 def test_the_fault_battery_is_a_valid_plan_for_any_size():
-    from coordinator.fault_plan import plan
-    from coordinator.faults_cmd import battery_scenarios, table
+    from coordinator.runtime.fault_plan import plan
+    from coordinator.cli.faults import battery_scenarios, table
 
     for n, episodes in ((6, 4), (15, 12)):
         base = replace(small(episodes), "robot", modules=n, width=3)
@@ -220,7 +220,7 @@ def test_the_fault_battery_is_a_valid_plan_for_any_size():
     (["--round-timeout", "-1"], "--round-timeout must be positive"),
 ])
 def test_bad_faults_flags_are_one_line_errors(tmp_path, capsys, flags, message):
-    from coordinator.cli import main
+    from coordinator.cli.main import main
 
     assert main(["faults", "locomotion-15", "--out", str(tmp_path), *flags]) == 2
     err = capsys.readouterr().err
@@ -327,7 +327,7 @@ def test_twenty_percent_loss_on_agree_end_finishes_and_still_learns(tmp_path):
 
 
 def test_a_killed_coordinators_run_resumes_with_every_episode_once(tmp_path, capsys):
-    from coordinator.cli import main
+    from coordinator.cli.main import main
 
     out = tmp_path / "out"
     argv = ["run", "locomotion-15", "--engine", "zenoh", "--modules", str(N), "--episodes", "10",

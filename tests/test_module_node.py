@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coordinator.streams import module_stream
+from protocol.streams import module_stream
 from module_node.exchange import make_core
 from module_node.gaps import policy_row, sample_row
 from module_node.learner import Learner

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coordinator import rules
-from coordinator.lattice import Lattice, initial_cells
+from coordinator.physics import rules
+from coordinator.physics.lattice import Lattice, initial_cells
 
 D = {name: (int(rules.DX[k]), int(rules.DY[k])) for k, name in enumerate(rules.ACTION_NAMES)}
 STRAIGHT = {"N": ("E", "W"), "E": ("N", "S"), "S": ("E", "W"), "W": ("N", "S")}

@@ -1,7 +1,7 @@
 """The zenoh runtime with real processes on loopback: same run as the local engine, isolation, clean stops.
 
 Every test starts real module and coordinator processes through
-``coordinator.launcher`` and checks, afterwards, that none of them is left
+``coordinator.runtime.launcher`` and checks, afterwards, that none of them is left
 (by pid, and by scanning /proc for the test's own output directory on any
 command line).
 """
@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.engine import run_local
-from coordinator.launcher import LaunchError, LaunchOptions, launch_run, scenario_toml
+from coordinator.engine.local import run_local
+from coordinator.runtime.launcher import LaunchError, LaunchOptions, launch_run, scenario_toml
 from coordinator.results import read_metrics
 from module_node import checkpoint
 from scenarios.loader import load, load_text, replace, with_overrides
@@ -201,7 +201,7 @@ def test_a_module_killed_from_outside_is_lost_and_the_run_finishes(tmp_path):
 
 def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(tmp_path):
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "coordinator.cli", "run", "locomotion-15", "--engine", "zenoh",
+    cmd = [sys.executable, "-m", "coordinator.cli.main", "run", "locomotion-15", "--engine", "zenoh",
            "--modules", str(N), "--episodes", "5000", "--condition", "dgaps", "--checkpoint-every", "3",
            "--out", str(out)]
     launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
@@ -270,7 +270,7 @@ def test_gossip_runs_over_zenoh(tmp_path):
 
 
 def test_dgaps_run_engine_zenoh_writes_what_the_local_engine_writes(tmp_path):
-    from coordinator.cli import main
+    from coordinator.cli.main import main
 
     common = ["run", "locomotion-15", "--modules", "4", "--episodes", "5", "--runs", "2", "--condition", "dgaps-mean"]
     assert main([*common, "--engine", "zenoh", "--out", str(tmp_path / "z")]) == 0
@@ -288,7 +288,7 @@ def test_dgaps_run_engine_zenoh_writes_what_the_local_engine_writes(tmp_path):
     (["--engine", "zenoh", "--checkpoint-every", "-1"], "--checkpoint-every must be non-negative"),
 ])
 def test_bad_zenoh_flags_are_one_line_errors(tmp_path, capsys, flags, message):
-    from coordinator.cli import main
+    from coordinator.cli.main import main
 
     assert main(["run", "locomotion-15", "--episodes", "2", "--out", str(tmp_path), *flags]) == 2
     err = capsys.readouterr().err

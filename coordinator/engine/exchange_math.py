@@ -26,9 +26,9 @@ live module i, or -1. Pairwise matchings use lattice-coordinate parity
 """
 
 import numpy as np
-from coordinator.jit import njit
+from protocol.jit import njit
 
-from coordinator import rules
+from coordinator.physics import rules
 from module_node.averaging import PAIRWISE_STREAK, partner_face
 from scenarios.loader import CONDITIONS
 

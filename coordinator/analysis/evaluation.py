@@ -11,7 +11,7 @@ A trial starts from the initial configuration with the scenario's final beta
 (``beta_end``) and lasts 2T steps under the scenario's schedule. It is
 non-gait ("stuck") when the centre of mass moved less than ``STUCK_BELOW``
 cells east over its second half (steps T..2T). Trial k of run r draws from
-``coordinator.streams.evaluation_streams(seed, r, k, N)``.
+``protocol.streams.evaluation_streams(seed, r, k, N)``.
 """
 
 import dataclasses
@@ -21,11 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator import results, rules
-from coordinator.cli import UserError
-from coordinator.engine import initial_state, play_episode
-from coordinator.statistics import mean_se
-from coordinator.streams import evaluation_streams
+from coordinator import results
+from protocol import files
+from coordinator.physics import rules
+from coordinator.cli.main import UserError
+from coordinator.engine.local import initial_state, play_episode
+from coordinator.analysis.statistics import mean_se
+from protocol.streams import evaluation_streams
 from scenarios.loader import SECTIONS, Scenario, ScenarioError, replace
 
 STUCK_BELOW = 1.0
@@ -198,7 +200,7 @@ def evaluate_dir(path: Path, trials: int = 10, seed: int | None = None, runs: li
         "dx_second_half_mean": half_mean,
         "dx_second_half_se": half_se,
     }
-    results.atomic_write_bytes(Path(path) / EVALUATION_FILE, (json.dumps(out, indent=2) + "\n").encode())
+    files.atomic_write_bytes(Path(path) / EVALUATION_FILE, (json.dumps(out, indent=2) + "\n").encode())
     return out
 
 

@@ -1,7 +1,7 @@
 """``dgaps bench-zenoh``: what the zenoh runtime costs, in one table.
 
 Core objects: ``add_arguments``, ``main`` and ``pingpong`` (one side of the
-floor measurement; ``python -m coordinator.bench_zenoh_cmd ping|pong ...``).
+floor measurement; ``python -m coordinator.cli.bench_zenoh ping|pong ...``).
 
 It prints: the zenoh round trip between two processes through the same
 adapter the runtime uses (the floor), then the coordinator's time per step
@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from coordinator.launcher import LaunchOptions, launch_run
+from coordinator.runtime.launcher import LaunchOptions, launch_run
 from coordinator.results import read_metrics
 from scenarios.loader import load, replace, resized
 
@@ -82,7 +82,7 @@ def _floor(pings: int) -> tuple[float, float]:
 
     endpoint = free_loopback_endpoint()
     env = {**SMALL_RUNTIME, **os.environ}
-    me = [sys.executable, "-m", "coordinator.bench_zenoh_cmd"]
+    me = [sys.executable, "-m", "coordinator.cli.bench_zenoh"]
     ping = subprocess.Popen([*me, "ping", endpoint, str(pings)], stdout=subprocess.PIPE, text=True, env=env)
     pong = None
     try:
@@ -100,7 +100,7 @@ def _floor(pings: int) -> tuple[float, float]:
 
 
 def main(args) -> int:
-    from coordinator.cli import UserError
+    from coordinator.cli.main import UserError
 
     sizes = args.modules or [6, 15, 30]
     for n in sizes:

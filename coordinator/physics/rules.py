@@ -12,7 +12,7 @@ module, so no rule ever indexes outside the grid.
 """
 
 import numpy as np
-from coordinator.jit import njit
+from protocol.jit import njit
 
 # ---------------------------------------------------------------------------
 # Directions: action index -> (dx, dy). Index 0 is NOP; 1..8 go clockwise

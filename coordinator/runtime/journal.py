@@ -21,6 +21,7 @@ import os
 from pathlib import Path
 
 from coordinator import results
+from protocol import files
 
 JOURNAL_FILE = "episodes.csv"
 STATE_FILE = "coordinator.json"
@@ -73,7 +74,7 @@ class Journal:
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(results.METRIC_COLUMNS)
         w.writerows(rows)
-        results.atomic_write_bytes(self.path, buf.getvalue().encode())
+        files.atomic_write_bytes(self.path, buf.getvalue().encode())
         return rows
 
     def append(self, episode: int, alpha: float, beta: float, dx: float, moves: int, rounds: int) -> None:
@@ -83,7 +84,7 @@ class Journal:
 
 
 def save_state(run_dir: Path, state: dict) -> None:
-    results.atomic_write_bytes(Path(run_dir) / STATE_FILE, (json.dumps(state) + "\n").encode())
+    files.atomic_write_bytes(Path(run_dir) / STATE_FILE, (json.dumps(state) + "\n").encode())
 
 
 def load_state(run_dir: Path) -> dict | None:
@@ -113,7 +114,7 @@ class EventLog:
                     old.append(event)
         self.events = old
         text = "".join(json.dumps(e) + "\n" for e in old)
-        results.atomic_write_bytes(self.path, text.encode())
+        files.atomic_write_bytes(self.path, text.encode())
 
     def append(self, event: dict) -> None:
         self.events.append(event)

@@ -8,12 +8,12 @@ over sampled episodes, every experience payload priced in every scheme of
 ``protocol.experience.SCHEMES``), ``history_bound`` (the seed's 2T symbols),
 ``measure`` (the whole report: an untrained and a learned policy),
 ``sweep`` (own-experience bytes per message against the episode length T),
-``format_table`` and ``plot_sweep``. ``coordinator.bandwidth_cmd`` is the
+``format_table`` and ``plot_sweep``. ``coordinator.cli.bandwidth`` is the
 command line; docs/bandwidth.md says what is counted where.
 
 What is counted: every message the real exchange cores
 (``module_node.exchange.make_core``) and the coordinator's clock put on a
-link of ``coordinator.memory_bus.Bus``, one per (sender, receiver) pair, at
+link of ``coordinator.runtime.memory_bus.Bus``, one per (sender, receiver) pair, at
 the lattice configuration the episode ended in. A message that carries
 experience (``ExperienceShare``, ``Flood``, ``Gossip``) is priced in every
 scheme: its counters re-encoded in dense, sparse and rle, and, when they are
@@ -33,12 +33,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from coordinator import results
-from coordinator.engine import grid_origin, initial_state, play_episode, run_local
-from coordinator.evaluation import policy_tables
-from coordinator.exchange_clock import ClockTiming, clock_for
-from coordinator.lattice import Lattice
-from coordinator.memory_bus import Bus, exchange
-from coordinator.streams import evaluation_streams, gossip_stream
+from coordinator.engine.local import grid_origin, initial_state, play_episode, run_local
+from coordinator.analysis.evaluation import policy_tables
+from coordinator.runtime.exchange_clock import ClockTiming, clock_for
+from coordinator.physics.lattice import Lattice
+from coordinator.runtime.memory_bus import Bus, exchange
+from protocol.streams import evaluation_streams, gossip_stream
 from module_node.exchange import COORDINATOR, Outbox, make_core
 from module_node.gaps import Schedule
 from protocol import experience

@@ -7,8 +7,8 @@ loads the numba cache) and is not timed.
 import argparse
 import time
 
-from coordinator.engine import run_local
-from coordinator.exchange_math import IMPLEMENTED
+from coordinator.engine.local import run_local
+from coordinator.engine.exchange_math import IMPLEMENTED
 from scenarios.loader import load
 
 
@@ -20,7 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args) -> int:
-    from coordinator.cli import UserError
+    from coordinator.cli.main import UserError
 
     scenario = load(args.scenario)
     conditions = args.condition or list(IMPLEMENTED)

@@ -2,7 +2,7 @@
 
 Core objects: ``add_arguments``, ``draw_frame`` (one configuration: modules as
 squares coloured by id, the ground as a grey band), ``render`` and ``main``.
-The frames are a test trial of ``coordinator.evaluation.play_trial`` (the
+The frames are a test trial of ``coordinator.analysis.evaluation.play_trial`` (the
 engine's compiled rules, final beta, the trial's own seeded streams), so
 ``--trial k`` shows exactly what ``dgaps evaluate`` scored as trial k.
 """
@@ -17,8 +17,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from coordinator.cli import UserError
-from coordinator.evaluation import open_run_dir, play_trial
+from coordinator.cli.main import UserError
+from coordinator.analysis.evaluation import open_run_dir, play_trial
 
 PER_ROW = 8
 """Frames per row of the PNG strip."""

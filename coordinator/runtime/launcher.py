@@ -15,7 +15,7 @@ up to ``stop_timeout``, kill. Each child's stderr goes to
 ``run-<r>/logs/<name>.log``; a failure quotes the tail of the failing log.
 
 Faults (docs/faults.md): the coordinator asks for signals and restarts
-(``coordinator.fault_control``) and the launcher carries them out. Once every
+(``coordinator.runtime.fault_control``) and the launcher carries them out. Once every
 module has said Hello, a module process that exits is the coordinator's
 business (it becomes an inert block): the launcher reports it but goes on;
 before that, any failed child stops the run. The launcher draws the run's
@@ -45,10 +45,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from coordinator import results
-from coordinator.fault_control import ack_line, parse_request
-from coordinator.journal import EVENTS_FILE, JOURNAL_FILE, STATE_FILE
-from coordinator.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
+from protocol import files
+from coordinator.runtime.fault_control import ack_line, parse_request
+from coordinator.runtime.journal import EVENTS_FILE, JOURNAL_FILE, STATE_FILE
+from coordinator.runtime.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
 from module_node import checkpoint
+from coordinator.physics.lattice import Lattice
 from module_node.process import warm_caches
 from protocol.envelope import RUN_KEY_ENV
 from protocol.keys import new_run_id
@@ -307,6 +309,7 @@ def launch_run(
 
     resume: continue the run already in out/run-<run>/ from its checkpoints (its coordinator died)."""
     warm_caches()
+    _warm_physics()
     run_id = new_run_id()
     run_dir = results.run_dir(Path(out), run)
     logs = run_dir / "logs"
@@ -314,7 +317,7 @@ def launch_run(
         _fresh(run_dir)
     logs.mkdir(parents=True, exist_ok=True)
     scenario_file = run_dir / "scenario.toml"
-    results.atomic_write_bytes(scenario_file, scenario_toml(scenario).encode())
+    files.atomic_write_bytes(scenario_file, scenario_toml(scenario).encode())
     network: list[str] = []
     if options.zenoh_config is not None:
         network += ["--zenoh-config", options.zenoh_config]
@@ -327,7 +330,7 @@ def launch_run(
     t0 = time.perf_counter()
     try:
         coord_argv = [
-            options.python, "-m", "coordinator.zenoh_coordinator", str(scenario_file),
+            options.python, "-m", "coordinator.runtime.zenoh_coordinator", str(scenario_file),
             "--run-id", run_id, "--condition", condition, "--seed", str(seed), "--run", str(run),
             "--out", str(out), "--start-timeout", repr(options.start_timeout),
             "--reply-timeout", repr(options.reply_timeout), "--round-timeout", repr(options.round_timeout),
@@ -451,3 +454,9 @@ def launch_run(
                             faults=faults)
     finally:
         children.stop_all()
+
+
+def _warm_physics() -> None:
+    """Compile (or load) the coordinator's lattice kernels before the children start, like ``warm_caches``."""
+    lattice = Lattice([(0, 0), (1, 0)])
+    lattice.observe(0), lattice.is_legal(0, 1), lattice.apply(1, 1), lattice.neighbours(0)

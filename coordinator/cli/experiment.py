@@ -8,7 +8,7 @@ an experiment with their run directories and resolved scenarios),
 Layout of DIR: ``<scenario>/<label>/`` is a normal run directory (``dgaps
 run``'s files, plus evaluation.json); ``experiment.json`` records every
 cell's condition, seed and settings; the report's files sit at the top (see
-``coordinator.report``). Resuming: a run whose run-<r>/metrics.csv exists is
+``coordinator.analysis.report``). Resuming: a run whose run-<r>/metrics.csv exists is
 not run again.
 """
 
@@ -19,12 +19,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coordinator import results
-from coordinator.cli import UserError
-from coordinator.evaluation import evaluate_dir
-from coordinator.exchange_math import IMPLEMENTED
-from coordinator.report import write_report
-from coordinator.run_cmd import run_local_runs, summarize
-from coordinator.statistics import mean_se
+from protocol import files
+from coordinator.cli.main import UserError
+from coordinator.analysis.evaluation import evaluate_dir
+from coordinator.engine.exchange_math import IMPLEMENTED
+from coordinator.analysis.report import write_report
+from coordinator.cli.run import run_local_runs, summarize
+from coordinator.analysis.statistics import mean_se
 from scenarios.experiment import Condition, Experiment, load_experiment, shipped_experiments
 from scenarios.loader import Scenario
 
@@ -106,7 +107,7 @@ def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | Non
     cells = plan(exp, out, episodes)
     out.mkdir(parents=True, exist_ok=True)
     manifest = check_manifest(out, cells, seed)
-    results.atomic_write_bytes(out / MANIFEST, (json.dumps(
+    files.atomic_write_bytes(out / MANIFEST, (json.dumps(
         {"experiment": exp.name, "source": exp.source, "cells": manifest}, indent=2) + "\n").encode())
     wanted = list(range(runs))
     start = time.perf_counter()

@@ -2,10 +2,10 @@
 
 Core objects: ``CoordinatorConfig``, ``Coordinator`` (one learning run over a
 transport: ``start`` / ``run`` / ``finish``), ``RunAborted`` and ``main``
-(``python -m coordinator.zenoh_coordinator ...``, started by
-``coordinator.launcher``).
+(``python -m coordinator.runtime.zenoh_coordinator ...``, started by
+``coordinator.runtime.launcher``).
 
-It computes what ``coordinator.engine.run_local`` computes, message by
+It computes what ``coordinator.engine.local.run_local`` computes, message by
 message: the same ``Lattice`` rules, the same streams (N order keys per step
 from ``coordinator_stream``; the modules draw their own decisions), the same
 schedules and rewards. Per step:
@@ -27,7 +27,7 @@ then every module's ``UpdateDone``. Ends of episode: ``central`` sums the
 modules' counters and sends the total back; the exchange conditions get a
 ``protocol.placement.Placement`` per module (faces, cell parity) before the
 ``EpisodeEnd`` and then the exchange clock
-(``coordinator.exchange_clock``) runs: ``RoundTick``s (one broadcast when
+(``coordinator.runtime.exchange_clock``) runs: ``RoundTick``s (one broadcast when
 every live module gets the same tick) against the modules' ``RoundDone``s
 and the clock's deadlines. The modules exchange among themselves, module to
 module; the coordinator sees only RoundDone. agree-step instead runs the
@@ -45,11 +45,11 @@ during an exchange is taken out of the clock, and its neighbours get a loss
 notice (``Neighbours`` of the running episode) that takes effect from the
 next round. A lost module that says Hello again (restarted, or continued)
 rejoins at the next episode's start. The run's fault plan
-(``coordinator.fault_plan``, from the scenario's ``[faults]``) is executed
+(``coordinator.runtime.fault_plan``, from the scenario's ``[faults]``) is executed
 here at its episode and step: partitions in the Placements, the rest asked
-of the launcher (``coordinator.fault_control``). Every completed episode's
+of the launcher (``coordinator.runtime.fault_control``). Every completed episode's
 metrics row goes to a journal, every ``checkpoint_every`` episodes the
-coordinator's state to ``coordinator.json`` (``coordinator.journal``), so
+coordinator's state to ``coordinator.json`` (``coordinator.runtime.journal``), so
 ``--resume`` continues a run whose coordinator died.
 
 Protocol to the launcher on stdout, one line each: ``listening ENDPOINT``
@@ -73,13 +73,15 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator import fault_plan, results
-from coordinator.engine import RunResult
-from coordinator.exchange_clock import ClockTiming, clock_for
-from coordinator.fault_control import FaultControl
-from coordinator.journal import EventLog, Journal, load_state, save_state
-from coordinator.lattice import Lattice, initial_cells
-from coordinator.streams import coordinator_stream
+from coordinator.runtime import fault_plan
+from coordinator import results
+from protocol import files
+from coordinator.engine.local import RunResult
+from coordinator.runtime.exchange_clock import ClockTiming, clock_for
+from coordinator.runtime.fault_control import FaultControl
+from coordinator.runtime.journal import EventLog, Journal, load_state, save_state
+from coordinator.physics.lattice import Lattice, initial_cells
+from protocol.streams import coordinator_stream
 from module_node import checkpoint
 from module_node.exchange import SCALED_CONDITIONS
 from module_node.gaps import Schedule
@@ -141,7 +143,7 @@ class CoordinatorConfig:
     resume: bool = False
     """Continue the run in OUT/run-<r>/ from its checkpoint."""
     plan: tuple = field(default_factory=tuple)
-    """The run's resolved faults (coordinator.fault_plan.PlannedFault), executed at their episode and step."""
+    """The run's resolved faults (coordinator.runtime.fault_plan.PlannedFault), executed at their episode and step."""
 
 
 _FACES = ((0, 1), (1, 0), (0, -1), (-1, 0))  # N, E, S, W
@@ -703,9 +705,9 @@ class Coordinator:
         result = RunResult(dx=self.dx, alpha=self.alphas, beta=self.betas, moves=self.moves,
                            rounds=self.rounds, theta=theta, actions=self.actions)
         if self.actions is not None:
-            results.save_array(run_dir / ACTIONS_FILE, self.actions)
-        results.atomic_write_bytes(run_dir / TIMING_FILE, (json.dumps(self.timing(notes), indent=2) + "\n").encode())
-        results.atomic_write_bytes(run_dir / FAULTS_FILE, (json.dumps(self.faults(notes), indent=2) + "\n").encode())
+            files.save_array(run_dir / ACTIONS_FILE, self.actions)
+        files.atomic_write_bytes(run_dir / TIMING_FILE, (json.dumps(self.timing(notes), indent=2) + "\n").encode())
+        files.atomic_write_bytes(run_dir / FAULTS_FILE, (json.dumps(self.faults(notes), indent=2) + "\n").encode())
         results.write_run(self.cfg.out, self.cfg.run, result)
         return result
 
@@ -793,7 +795,7 @@ def _terminate(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m coordinator.zenoh_coordinator",
+    p = argparse.ArgumentParser(prog="python -m coordinator.runtime.zenoh_coordinator",
                                 description="The coordinator process of a dgaps run over zenoh.")
     add_arguments(p)
     args = p.parse_args(argv)

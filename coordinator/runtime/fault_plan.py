@@ -2,7 +2,7 @@
 
 Core objects: ``PlannedFault`` (one fault with every random choice made) and
 ``plan`` (the scenario's ``[faults]`` events resolved with the run's fault
-stream, ``coordinator.streams.fault_stream``). Random fields are drawn in event
+stream, ``protocol.streams.fault_stream``). Random fields are drawn in event
 order, module then episode then step, so the same seed gives the same plan.
 A step of T (the episode's length) means the episode's end: after its moves,
 when the end-of-episode exchange starts (docs/faults.md).
@@ -10,7 +10,7 @@ when the end-of-episode exchange starts (docs/faults.md).
 
 from dataclasses import dataclass
 
-from coordinator.streams import fault_stream
+from protocol.streams import fault_stream
 from scenarios.loader import Faults
 
 

@@ -20,10 +20,10 @@ _PACKAGES = ("coordinator", "module_node", "protocol", "scenarios")
 def _source_hash() -> str:
     h = hashlib.sha256()
     for pkg in _PACKAGES:
-        for path in sorted((_ROOT / pkg).glob("*.py")):
+        for path in sorted((_ROOT / pkg).rglob("*.py")):
             text = path.read_bytes()
             if b"@njit" in text:
-                h.update(path.name.encode())
+                h.update(str(path.relative_to(_ROOT)).encode())
                 h.update(text)
     return h.hexdigest()[:16]
 

@@ -2,7 +2,7 @@
 
 Core object: ``Lattice``, a robot of N modules on an unbounded integer lattice
 (optionally with solid ground at y < 0). It stores the state in the grid form
-of ``coordinator.rules`` and calls those compiled rules, so it computes
+of ``coordinator.physics.rules`` and calls those compiled rules, so it computes
 exactly what the fast engine computes. The grid grows when a module nears its
 border; public coordinates (``positions``, constructor cells) are lattice
 coordinates, independent of the grid's offset.
@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from coordinator import rules
+from coordinator.physics import rules
 
 _MARGIN = 4
 

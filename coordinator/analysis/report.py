@@ -23,8 +23,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from coordinator import results
-from coordinator.evaluation import EVALUATION_FILE
-from coordinator.statistics import curve_band, kruskal, learning_speed, mean_se
+from protocol import files
+from coordinator.analysis.evaluation import EVALUATION_FILE
+from coordinator.analysis.statistics import curve_band, kruskal, learning_speed, mean_se
 from scenarios.experiment import Experiment
 
 PLOT_POINTS = 1000
@@ -161,7 +162,7 @@ def write_report(out: Path, exp: Experiment, dirs: dict[tuple[str, str], Path], 
                      f"{exp.name}: {name}, speed of learning", out / f"{name}-speed.png")
         all_stats[name] = stats
         body += _scenario_section(exp, name, stats)
-    results.atomic_write_bytes(out / "statistics.json", (json.dumps(all_stats, indent=2) + "\n").encode())
+    files.atomic_write_bytes(out / "statistics.json", (json.dumps(all_stats, indent=2) + "\n").encode())
     trials = exp.trials
     head = [
         f"# Experiment {exp.name}",
@@ -180,5 +181,5 @@ def write_report(out: Path, exp: Experiment, dirs: dict[tuple[str, str], Path], 
         "",
     ]
     path = out / "report.md"
-    results.atomic_write_bytes(path, "\n".join(head + body).encode())
+    files.atomic_write_bytes(path, "\n".join(head + body).encode())
     return path

@@ -14,14 +14,14 @@ import threading
 from scenarios.loader import ScenarioError
 
 COMMANDS = {
-    "run": ("coordinator.run_cmd", "run learning: the in-process engine or N module processes over zenoh"),
-    "bench": ("coordinator.bench_cmd", "print the engine's module-steps per second"),
-    "bench-zenoh": ("coordinator.bench_zenoh_cmd", "print the zenoh runtime's round trip, step and episode times"),
-    "evaluate": ("coordinator.evaluate_cmd", "test every learned policy of a run directory: non-gait trials (Table 5.1)"),
-    "experiment": ("coordinator.experiment_cmd", "run a named experiment of the seed's chapter 5 and write its report"),
-    "render": ("coordinator.render_cmd", "draw a learned policy's gait as a PNG strip and an animated GIF"),
-    "bandwidth": ("coordinator.bandwidth_cmd", "bytes per exchange message and per module-episode for every experience encoding"),
-    "faults": ("coordinator.faults_cmd", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
+    "run": ("coordinator.cli.run", "run learning: the in-process engine or N module processes over zenoh"),
+    "bench": ("coordinator.cli.bench", "print the engine's module-steps per second"),
+    "bench-zenoh": ("coordinator.cli.bench_zenoh", "print the zenoh runtime's round trip, step and episode times"),
+    "evaluate": ("coordinator.cli.evaluate", "test every learned policy of a run directory: non-gait trials (Table 5.1)"),
+    "experiment": ("coordinator.cli.experiment", "run a named experiment of the seed's chapter 5 and write its report"),
+    "render": ("coordinator.cli.render", "draw a learned policy's gait as a PNG strip and an animated GIF"),
+    "bandwidth": ("coordinator.cli.bandwidth", "bytes per exchange message and per module-episode for every experience encoding"),
+    "faults": ("coordinator.cli.faults", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
 }
 
 

@@ -4,8 +4,8 @@ Core objects: ``add_arguments`` (the flags), ``scenario_from_args`` (the
 scenario file with --modules and --set applied), ``run_local_runs`` (R runs of
 the in-process engine over the cores, with a progress bar),
 ``run_zenoh_runs`` (R runs over zenoh, one after the other, each N module
-processes plus a coordinator; ``coordinator.launcher``; faults from the
-scenario's ``[faults]`` and ``coordinator.fault_flags``; ``--resume``
+processes plus a coordinator; ``coordinator.runtime.launcher``; faults from the
+scenario's ``[faults]`` and ``coordinator.cli.fault_flags``; ``--resume``
 continues runs whose coordinator died), ``report_lines`` (what a zenoh run's
 faults and rejected messages were, printed after the run) and ``main``.
 """
@@ -18,11 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator import fault_flags, fault_plan, results
-from coordinator.progress import progress_bar
-from coordinator.engine import run_local
-from coordinator.journal import load_state
-from coordinator.launcher import CoordinatorKilled, LaunchError, LaunchOptions, LaunchResult, launch_run
+from coordinator.cli import fault_flags
+from coordinator.runtime import fault_plan
+from coordinator import results
+from coordinator.cli.progress import progress_bar
+from coordinator.engine.local import run_local
+from coordinator.runtime.journal import load_state
+from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, LaunchOptions, LaunchResult, launch_run
 from scenarios.loader import CONDITIONS, Faults, Scenario, load, replace, resized, with_overrides
 
 
@@ -58,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def scenario_from_args(args) -> Scenario:
-    from coordinator.cli import UserError
+    from coordinator.cli.main import UserError
 
     scenario = with_overrides(load(args.scenario), args.overrides)
     if args.modules is not None:
@@ -172,7 +174,7 @@ def run_zenoh_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
 
 def resumable(out: Path, scenario: Scenario, condition: str, seed: int, runs: list[int]) -> tuple[list[int], set[int]]:
     """(runs still to do, those of them to continue from a checkpoint); UserError if out holds another run."""
-    from coordinator.cli import UserError
+    from coordinator.cli.main import UserError
 
     todo, cont = [], set()
     for r in runs:
@@ -255,7 +257,7 @@ def main(args) -> int:
     start = time.perf_counter()
     extra = None
     if args.engine == "zenoh":
-        from coordinator.cli import UserError
+        from coordinator.cli.main import UserError
 
         defaults = LaunchOptions()
         options = LaunchOptions(
@@ -286,7 +288,7 @@ def main(args) -> int:
     wall = time.perf_counter() - start
     results.assemble(out, runs)
     summary = summarize(out, scenario, condition, args.seed, runs, wall, args.engine, extra)
-    from coordinator.report import curve_figure, load_condition  # matplotlib only once the runs are done
+    from coordinator.analysis.report import curve_figure, load_condition  # matplotlib only once the runs are done
 
     curve_figure([load_condition(out, condition, runs)],
                  f"{scenario.scenario.name}, {condition}, {args.engine} engine, seed {args.seed}",

@@ -1,7 +1,7 @@
 """``dgaps bandwidth``: bytes per exchange message and per module per episode, every encoding.
 
 Core objects: ``add_arguments``, ``scenario_from_args`` and ``main``; the
-work is ``coordinator.bandwidth`` (``measure``, ``sweep``, ``format_table``,
+work is ``coordinator.analysis.bandwidth`` (``measure``, ``sweep``, ``format_table``,
 ``plot_sweep``). It prints the table (or, with --json, the same numbers as
 JSON) and writes DIR/bandwidth.json and DIR/bandwidth-vs-T.png.
 """
@@ -10,10 +10,10 @@ import argparse
 import json
 from pathlib import Path
 
-from coordinator import bandwidth as bw
-from coordinator import results
-from coordinator.cli import UserError
-from coordinator.progress import progress_bar
+from coordinator.analysis import bandwidth as bw
+from protocol import files
+from coordinator.cli.main import UserError
+from coordinator.cli.progress import progress_bar
 from scenarios.loader import CONDITIONS, Scenario, load, with_overrides
 
 REPORT_FILE = "bandwidth.json"
@@ -64,7 +64,7 @@ def main(args) -> int:
         swap.close()
     report["sweep"] = bw.sweep(scenario, sample=args.sample, seed=args.seed)
     text = json.dumps(report, indent=1)
-    results.atomic_write_bytes(args.out / REPORT_FILE, (text + "\n").encode())
+    files.atomic_write_bytes(args.out / REPORT_FILE, (text + "\n").encode())
     bw.plot_sweep(report["sweep"], args.out / PLOT_FILE)
     if args.json:
         print(text)

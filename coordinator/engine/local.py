@@ -3,7 +3,7 @@
 Core objects: ``CONDITION_CODES`` (condition name -> kernel code),
 ``RunResult`` (what a run produces), ``run_local`` (one learning run) and the
 kernels ``run_chunk`` / ``play_episode``. The engine draws its random numbers
-with numpy from the streams of ``coordinator.streams`` a chunk of episodes at
+with numpy from the streams of ``protocol.streams`` a chunk of episodes at
 a time and hands them to the kernel, so every driver that consumes the same
 streams in the same order (the zenoh runtime does) computes the same run.
 
@@ -11,7 +11,7 @@ Every condition is expressed the same way at an episode's end: a reward per
 module ``R`` and a counter-mixing matrix ``M`` (module i learns from
 sum_j M[i, j] C_j). Own counters are M = I; central is one shared theta with
 M = ones. The agreement conditions fill R and M in
-``coordinator.exchange_math``; agree-step's estimate is averaged after every
+``coordinator.engine.exchange_math``; agree-step's estimate is averaged after every
 time step inside ``play_steps`` (docs/agreement.md).
 """
 
@@ -19,12 +19,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from coordinator.jit import njit
+from protocol.jit import njit
 
-from coordinator import exchange_math as xm
-from coordinator import rules
-from coordinator.lattice import initial_cells
-from coordinator.streams import coordinator_stream, gossip_stream, module_streams
+from coordinator.engine import exchange_math as xm
+from coordinator.physics import rules
+from coordinator.physics.lattice import initial_cells
+from protocol.streams import coordinator_stream, gossip_stream, module_streams
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.loader import Scenario
 

@@ -1,13 +1,13 @@
 """``dgaps evaluate``: test trials of every learned policy in a run directory (Table 5.1).
 
 Core objects: ``add_arguments`` and ``main``; the work is
-``coordinator.evaluation.evaluate_dir``.
+``coordinator.analysis.evaluation.evaluate_dir``.
 """
 
 import argparse
 from pathlib import Path
 
-from coordinator.evaluation import EVALUATION_FILE, evaluate_dir, format_table
+from coordinator.analysis.evaluation import EVALUATION_FILE, evaluate_dir, format_table
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from coordinator import results
-from coordinator.launcher import CoordinatorKilled, LaunchError, LaunchOptions, launch_run
+from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, LaunchOptions, launch_run
 from scenarios.loader import CONDITIONS, Scenario, load, replace, resized, with_overrides
 
 MAX_ROUNDS = 30
@@ -133,7 +133,7 @@ def table(rows: list[dict]) -> str:
 
 
 def main(args) -> int:
-    from coordinator.cli import UserError
+    from coordinator.cli.main import UserError
 
     scenario = with_overrides(load(args.scenario), args.overrides)
     if args.modules is not None:

@@ -1,7 +1,7 @@
 """What the experience codecs and the exchange messages cost per call, in one table.
 
 Core objects: ``samples`` (the payloads timed) and ``main``; run it as
-``python -m coordinator.bench_codec [--repeat K]``.
+``python -m coordinator.cli.bench_codec [--repeat K]``.
 
 Two experiences: a typical own episode (T = 50, 16 distinct observations,
 uniform actions: integer counts, mode 0) and an averaged table as agree-rc's
@@ -12,7 +12,7 @@ an ``ExperienceShare`` carrying the averaged table, and per receive (decode
 and the counts a core uses: ``messages.experience_of``, where it exists, else
 a second ``experience.decode``); message calls each get a payload not seen
 before, as a receiving module does. Last, one agree-rc exchange of 15
-modules over ``coordinator.memory_bus`` (wire form: every message encoded
+modules over ``coordinator.runtime.memory_bus`` (wire form: every message encoded
 and decoded): the CPU that the protocol and the cores spend per round, the
 part of a zenoh round that is ours. Numbers, not assertions:
 the machine is shared, so compare rows of one run.
@@ -46,9 +46,9 @@ def samples() -> tuple[np.ndarray, np.ndarray]:
 
 def exchange_in_memory() -> tuple[int, float]:
     """(rounds, seconds) of one agree-rc exchange of 15 own episodes on a 3 x 5 block (locomotion-15's agreement)."""
-    from coordinator.exchange_clock import clock_for
-    from coordinator.lattice import Lattice
-    from coordinator.memory_bus import Bus, exchange
+    from coordinator.runtime.exchange_clock import clock_for
+    from coordinator.physics.lattice import Lattice
+    from coordinator.runtime.memory_bus import Bus, exchange
     from module_node.exchange import make_core
     from scenarios.loader import load
 
@@ -88,7 +88,7 @@ def _cycled_us(fn, items: list) -> float:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m coordinator.bench_codec", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m coordinator.cli.bench_codec", description=__doc__.splitlines()[0])
     p.add_argument("--repeat", type=int, default=300, metavar="K", help="calls per timed batch (default: 300)")
     args = p.parse_args(argv)
     own, averaged = samples()

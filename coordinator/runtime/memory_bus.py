@@ -5,7 +5,7 @@ module's N, E, S, W neighbours on a ``Lattice``) and ``exchange`` (one
 end-of-episode exchange: start every core and the clock, run to the end,
 collect the results). It is the deterministic transport of DESIGN.md
 section 5: the agreement tests drive the cores over it, and ``dgaps
-bandwidth`` (``coordinator.bandwidth``) counts the bytes it carries.
+bandwidth`` (``coordinator.analysis.bandwidth``) counts the bytes it carries.
 
 Every message is encoded to bytes when sent and decoded when delivered
 (``protocol.messages``), so the wire form is exercised; ``wire=False``
@@ -28,8 +28,8 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from coordinator.exchange_clock import ExchangeClock
-from coordinator.lattice import Lattice
+from coordinator.runtime.exchange_clock import ExchangeClock
+from coordinator.physics.lattice import Lattice
 from module_node.exchange import COORDINATOR, ExchangeCore, Outbox
 from protocol import messages as m
 
