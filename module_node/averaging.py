@@ -29,8 +29,10 @@ the coordinator hears that the module is alive; docs/faults.md).
 import numpy as np
 from protocol.jit import njit
 
-from module_node.exchange import COORDINATOR, END_ROUND, ExchangeCore, Outbox, encode_counts
+from module_node.exchange import END_ROUND, ExchangeCore, Outbox, encode_counts
+from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
+from protocol.experience import TABLE_SHAPE
 from protocol.errors import ProtocolError
 from scenarios.loader import Agreement
 
@@ -61,7 +63,7 @@ class AveragingCore(ExchangeCore):
         self.tolerance = agreement.tolerance
         self.accepts = (m.ExperienceShare,) if counters else (m.RewardShare,)
         self._need = PAIRWISE_STREAK if self.pairwise else 1
-        self._reset(0.0, np.zeros((256, 9)))
+        self._reset(0.0, np.zeros(TABLE_SHAPE))
 
     @property
     def value(self) -> float:
@@ -154,7 +156,7 @@ class AveragingCore(ExchangeCore):
         self._finish(partners, box)
         done = m.RoundDone(episode=self.episode, round=self._round, module=self.module,
                            converged=self._streak >= self._need, value=self._x)
-        return [(COORDINATOR, done)]
+        return [(COORDINATOR_ID, done)]
 
     def _close(self) -> Outbox:
         """Finish an open round with the shares that arrived (a partner's was lost); its late report."""
@@ -162,7 +164,7 @@ class AveragingCore(ExchangeCore):
             return []
         box = self._inbox[self._round]
         self._finish([j for j in self.partners(self._round) if j in box], box)
-        return [(COORDINATOR, m.RoundDone(episode=self.episode, round=self._round, module=self.module,
+        return [(COORDINATOR_ID, m.RoundDone(episode=self.episode, round=self._round, module=self.module,
                                           converged=False, value=self._x))]
 
     def _finish(self, got, box) -> None:

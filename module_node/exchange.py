@@ -2,8 +2,8 @@
 
 Core objects: ``ExchangeCore`` (the base class: episode bookkeeping, the
 buffer for messages that arrive before their episode, rejection counting),
-``make_core`` (condition -> core), ``Outbox``, ``COORDINATOR``, ``END_ROUND``
-and ``SCALED_CONDITIONS``. The algorithms are in ``module_node.averaging``
+``make_core`` (condition -> core, from the table
+``scenarios.conditions.CONDITIONS``), ``Outbox`` and ``END_ROUND``. The algorithms are in ``module_node.averaging``
 (agree-end, agree-rc), ``module_node.step_agreement`` (agree-step),
 ``module_node.flooding`` (flood-id) and ``module_node.gossip`` (gossip); the
 coordinator's side is ``coordinator.runtime.exchange_clock.ExchangeClock``.
@@ -12,7 +12,7 @@ docs/agreement.md fixes the semantics; the fast engine
 
 Cores are sans-IO: they take messages and times and return what to send,
 an ``Outbox`` = ``list[tuple[int, Message]]`` of (destination, message), the
-destination being a module id or ``COORDINATOR`` (-1). Times are seconds on
+destination being a module id or ``protocol.messages.COORDINATOR_ID``. Times are seconds on
 any monotonic clock (the driver's), used only by gossip's activations.
 
 Driving a core (what a module process does; ``coordinator.runtime.memory_bus`` does the same
@@ -37,7 +37,7 @@ in memory):
    reaches it (gossip's own activations; the other cores never wake up).
 4. When ``core.done``, ``core.result()`` is ``(reward, counts)``: the reward
    and the 256 x 9 counters to learn from; multiply alpha by alpha_scale when
-   the condition is in ``SCALED_CONDITIONS``.
+   the condition's row says ``scaled``.
 
 A neighbour lost during an exchange (docs/faults.md): the coordinator tells
 the module ``core.restrict(keep, from_round, now)``, the neighbours it still
@@ -72,18 +72,17 @@ from collections.abc import Sequence
 import numpy as np
 
 from protocol import experience
+from protocol.experience import TABLE_SHAPE
 from protocol import messages as m
+from protocol.messages import COORDINATOR_ID
 from protocol.errors import MisuseError
+from scenarios.conditions import CONDITIONS
 from scenarios.loader import Agreement
 
-COORDINATOR = -1
-"""Destination of messages for the coordinator (module_node.node.COORDINATOR)."""
 END_ROUND = 2**63 - 1
 """``RoundTick.round`` of the tick that ends an exchange (no round has this number)."""
 EARLY_LIMIT = 256
 """Messages of a later episode a core keeps until its start; more are rejected."""
-SCALED_CONDITIONS = frozenset({"agree-rc", "gossip"})
-"""Conditions whose modules learn from averaged counters: alpha * alpha_scale."""
 EXPERIENCE_SCHEME = "rle"
 """Counters on the wire."""
 GOSSIP_INTERVAL = 0.001
@@ -134,8 +133,8 @@ class ExchangeCore:
         """Begin episode ``episode``'s exchange with this module's own reward and counters."""
         self._enter(episode, neighbours, position)
         table = np.array(counts, dtype=np.float64)
-        if table.shape != (256, 9):
-            raise MisuseError(f"counts must be 256 x 9, got {table.shape}")
+        if table.shape != TABLE_SHAPE:
+            raise MisuseError(f"counts must be {TABLE_SHAPE}, got {table.shape}")
         out = self._begin(float(reward), table, now)
         return out + self._replay(now)
 
@@ -265,20 +264,20 @@ def make_core(condition: str, module: int, agreement: Agreement, *,
     from module_node.gossip import GossipCore
     from module_node.step_agreement import StepAgreementCore
 
-    if condition in ("dgaps", "dgaps-mean", "central"):
+    rule = CONDITIONS.get(condition)
+    if rule is None:
+        raise MisuseError(f"unknown condition {condition!r}")
+    if not rule.module_exchange:
         return None
-    if condition in ("agree-rc", "flood-id", "gossip"):
-        experience.warm_kernels()  # their cores send counters: load the codec now, not in the first exchange
-    if condition == "agree-end":
-        return AveragingCore(module, agreement, counters=False)
-    if condition == "agree-rc":
-        return AveragingCore(module, agreement, counters=True)
-    if condition == "agree-step":
+    counters = rule.counters == "exchange"
+    if counters:
+        experience.warm_kernels()  # the core sends counters: load the codec now, not in the first exchange
+    if rule.exchange == "averaging":
+        return AveragingCore(module, agreement, counters=counters)
+    if rule.exchange == "step-averaging":
         return StepAgreementCore(module, agreement)
-    if condition == "flood-id":
+    if rule.exchange == "flooding":
         return FloodingCore(module, agreement)
-    if condition == "gossip":
-        if gossip_rng is None:
-            raise MisuseError("gossip needs the module's gossip stream (gossip_rng)")
-        return GossipCore(module, agreement, gossip_rng, interval=gossip_interval)
-    raise MisuseError(f"unknown condition {condition!r}")
+    if gossip_rng is None:
+        raise MisuseError("gossip needs the module's gossip stream (gossip_rng)")
+    return GossipCore(module, agreement, gossip_rng, interval=gossip_interval)

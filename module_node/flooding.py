@@ -18,8 +18,10 @@ every module collects every id, which is ``central``'s update exactly.
 
 import numpy as np
 
-from module_node.exchange import COORDINATOR, END_ROUND, ExchangeCore, Outbox, encode_counts
+from module_node.exchange import END_ROUND, ExchangeCore, Outbox, encode_counts
+from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
+from protocol.experience import TABLE_SHAPE
 from protocol.errors import ProtocolError
 from scenarios.loader import Agreement
 
@@ -54,7 +56,7 @@ class FloodingCore(ExchangeCore):
             return self._reject("stale round tick")
         out: Outbox = []
         if self._round >= 0:
-            out.append((COORDINATOR, m.RoundDone(episode=self.episode, round=self._round, module=self.module,
+            out.append((COORDINATOR_ID, m.RoundDone(episode=self.episode, round=self._round, module=self.module,
                                                  converged=not self._saw_new, value=self._mean())))
             self.rounds += 1
         self._round = r
@@ -89,7 +91,7 @@ class FloodingCore(ExchangeCore):
         return sum(self.collected[i][0] for i in ids) / len(ids)
 
     def _result(self) -> tuple[float, np.ndarray]:
-        total = np.zeros((256, 9))
+        total = np.zeros(TABLE_SHAPE)
         for i in sorted(self.collected):
             total += self.collected[i][1]
         return self._mean(), total

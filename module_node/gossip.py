@@ -18,7 +18,8 @@ and the module learns from s_R / w and s_C / w, alpha * alpha_scale.
 
 import numpy as np
 
-from module_node.exchange import COORDINATOR, END_ROUND, ExchangeCore, Outbox, encode_counts
+from module_node.exchange import END_ROUND, ExchangeCore, Outbox, encode_counts
+from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
 from protocol.errors import MisuseError, ProtocolError
 from scenarios.loader import Agreement
@@ -72,7 +73,7 @@ class GossipCore(ExchangeCore):
             out += self._activate(self._next)
             self._next += 1
             if self._next == len(self._times):
-                out.append((COORDINATOR, m.RoundDone(episode=self.episode, round=self._next, module=self.module,
+                out.append((COORDINATOR_ID, m.RoundDone(episode=self.episode, round=self._next, module=self.module,
                                                      converged=True, value=self.estimate)))
         return out
 

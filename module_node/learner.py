@@ -21,9 +21,7 @@ output) before it draws.
 import numpy as np
 
 from module_node.gaps import policy_row, sample_row, update_row
-
-N_OBSERVATIONS = 256
-N_ACTIONS = 9
+from protocol.experience import N_ACTIONS, TABLE_SHAPE
 
 
 def warm_kernels() -> None:
@@ -38,9 +36,9 @@ class Learner:
     """theta, this episode's record and the GAPS update, for one module."""
 
     def __init__(self, rng: np.random.Generator, theta: np.ndarray | None = None):
-        self.theta = np.zeros((N_OBSERVATIONS, N_ACTIONS)) if theta is None else np.array(theta, dtype=np.float64)
-        if self.theta.shape != (N_OBSERVATIONS, N_ACTIONS):
-            raise ValueError(f"theta must be {N_OBSERVATIONS} x {N_ACTIONS}, got {self.theta.shape}")
+        self.theta = np.zeros(TABLE_SHAPE) if theta is None else np.array(theta, dtype=np.float64)
+        if self.theta.shape != TABLE_SHAPE:
+            raise ValueError(f"theta must be {TABLE_SHAPE}, got {self.theta.shape}")
         self._rng = rng
         self._probs = np.empty(N_ACTIONS)
         self._scratch = np.empty(N_ACTIONS)
@@ -84,7 +82,7 @@ class Learner:
 
     def counts(self) -> np.ndarray:
         """C[o, a] of this episode."""
-        c = np.zeros((N_OBSERVATIONS, N_ACTIONS))
+        c = np.zeros(TABLE_SHAPE)
         done = self.observations >= 0
         np.add.at(c, (self.observations[done], self.actions[done]), 1.0)
         return c

@@ -1,9 +1,8 @@
 """One robot module's side of the run, sans-IO: messages in, messages out.
 
-Core objects: ``ModuleNode`` (``handle(message, now)``, ``place(placement,
-now)`` and ``poll(now)``, each returning a list of ``Outgoing``),
-``Outgoing`` (a message and where it goes) and ``COORDINATOR`` (the
-coordinator's address; a module's address is its id). The process
+Core objects: ``ModuleNode`` (``handle(message, now)`` and ``poll(now)``,
+each returning a list of ``Outgoing``) and ``Outgoing`` (a message and where
+it goes: ``protocol.messages.COORDINATOR_ID`` or a module's id). The process
 (``module_node.process``) moves the bytes; this class decides.
 
 What a module knows: its id, its condition, its own streams, its face
@@ -48,12 +47,10 @@ from module_node.learner import Learner
 from module_node.step_agreement import StepAgreementCore
 from protocol import experience
 from protocol import messages as m
+from protocol.messages import COORDINATOR_ID, NO_FACE, Placement
 from protocol.errors import ProtocolError
-from protocol.placement import NO_FACE, Placement
-from scenarios.loader import CONDITIONS
+from scenarios.conditions import CONDITIONS
 
-COORDINATOR = -1
-"""The coordinator's address in an Outgoing (a module's address is its id)."""
 
 UPLOAD_SCHEME = "history"
 """Experience sent to the coordinator for central: the raw (o, a) sequence, the cheapest to code."""
@@ -71,10 +68,10 @@ def _refuse(reason: str, text: str) -> ProtocolError:
 
 @dataclass(frozen=True, slots=True)
 class Outgoing:
-    """A message and its destination: COORDINATOR or a module id."""
+    """A message and its destination: COORDINATOR_ID or a module id."""
 
     to: int
-    """COORDINATOR (-1) or the id of the module it is for."""
+    """COORDINATOR_ID (-1) or the id of the module it is for."""
     message: m.Message
     """The message."""
 
@@ -86,7 +83,9 @@ class ModuleNode:
                  *, episodes_done: int = 0):
         if condition not in CONDITIONS:
             raise ValueError(f"condition {condition!r} is not one of {', '.join(CONDITIONS)}")
-        needs_core = condition not in ("dgaps", "dgaps-mean", "central")
+        self.rule = CONDITIONS[condition]
+        """The condition's row: what the node learns from and who exchanges."""
+        needs_core = self.rule.module_exchange
         if needs_core != (core is not None):
             raise ValueError(f"condition {condition} {'needs' if needs_core else 'has no'} exchange core")
         self.module = module
@@ -106,7 +105,7 @@ class ModuleNode:
 
     def hello(self, pid: int) -> Outgoing:
         """The Hello to send (again, until the coordinator's Neighbours arrives)."""
-        return Outgoing(COORDINATOR, m.Hello(module=self.module, pid=pid))
+        return Outgoing(COORDINATOR_ID, m.Hello(module=self.module, pid=pid))
 
     @property
     def wakeup(self) -> float | None:
@@ -122,7 +121,9 @@ class ModuleNode:
         """React to one message; ProtocolError for a message that does not fit the state."""
         if isinstance(msg, m.Observe | m.ObserveAll):
             return self._observe(msg)
-        if isinstance(msg, _EXCHANGE_KINDS) and msg.sender != COORDINATOR:
+        if isinstance(msg, Placement):
+            return self.place(msg, now)
+        if isinstance(msg, _EXCHANGE_KINDS) and msg.sender != COORDINATOR_ID:
             if self.core is None:
                 raise _refuse("unexpected", f"{msg.kind} from module {msg.sender}: {self.condition} exchanges nothing")
             return self._after_core(self.core.handle(msg, now))
@@ -197,17 +198,17 @@ class ModuleNode:
         if not 0 <= msg.step < len(self.learner.actions):
             raise _refuse("unexpected", f"step {msg.step} outside 0..{len(self.learner.actions) - 1}")
         a = self.learner.decide(msg.step, o)
-        return [Outgoing(COORDINATOR, m.Act(episode=msg.episode, step=msg.step, module=self.module, action=a))]
+        return [Outgoing(COORDINATOR_ID, m.Act(episode=msg.episode, step=msg.step, module=self.module, action=a))]
 
     # -- episode end -----------------------------------------------------------
     def _episode_end(self, msg: m.EpisodeEnd, now: float) -> list[Outgoing]:
-        if self.condition == "central":
+        if self.rule.exchange == "central":
             share = m.ExperienceShare(
                 episode=msg.episode, round=0, sender=self.module, reward=msg.reward,
                 experience=experience.encode(self.learner.history(), UPLOAD_SCHEME))
-            return [Outgoing(COORDINATOR, share)]
+            return [Outgoing(COORDINATOR_ID, share)]
         if self.core is None:
-            self.learner.update(msg.reward if self.condition == "dgaps" else msg.mean_reward)
+            self.learner.update(msg.reward if self.rule.reward == "own" else msg.mean_reward)
             return self._done(msg.episode)
         if self._placement is None or self._placement.episode != msg.episode:
             raise _refuse("unexpected", f"EpisodeEnd of episode {msg.episode} before its Placement")
@@ -229,7 +230,7 @@ class ModuleNode:
 
     def _central_update(self, msg: m.ExperienceShare) -> list[Outgoing]:
         self._check_episode(msg.episode, msg)
-        if self.condition != "central" or not self._ended or self.episodes_done > msg.episode:
+        if self.rule.exchange != "central" or not self._ended or self.episodes_done > msg.episode:
             raise _refuse("duplicate" if self.episodes_done > msg.episode else "unexpected",
                           f"summed counters for episode {msg.episode} were not asked for")
         self.learner.update(msg.reward, experience.decode(msg.experience))
@@ -237,7 +238,7 @@ class ModuleNode:
 
     def _done(self, episode: int) -> list[Outgoing]:
         self.episodes_done = episode + 1
-        return [Outgoing(COORDINATOR, m.UpdateDone(episode=episode, module=self.module))]
+        return [Outgoing(COORDINATOR_ID, m.UpdateDone(episode=episode, module=self.module))]
 
     # -- checks ----------------------------------------------------------------
     def _check_mine(self, module: int, msg) -> None:

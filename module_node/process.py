@@ -41,10 +41,10 @@ from module_node.checkpoint import Checkpoint
 from module_node.exchange import make_core
 from module_node.averaging import partner_face
 from module_node.learner import Learner, warm_kernels
-from module_node.node import COORDINATOR, ModuleNode
+from module_node.node import ModuleNode
+from protocol.messages import COORDINATOR_ID
 from protocol import experience
 from protocol import messages as m
-from protocol import placement
 from protocol.envelope import Seal, run_key
 from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
@@ -227,7 +227,6 @@ def run_module(cfg: ModuleConfig) -> int:
                       episodes_done=0 if start is None else start.episodes_done)
     # Where it started: the theta the learner holds, hashed as a checkpoint file would be (equal to the file's iff equal).
     origin = {} if start is None else {"episodes_done": start.episodes_done, "sha256": checkpoint.sha256_of(learner.theta)}
-    place_key = keys.module_placement(cfg.module)
     transport = ZenohTransport(cfg.zenoh, keys.module_subscription(cfg.module),
                                watch=keys.coordinator_token, token=keys.module_token(cfg.module),
                                seal=Seal(cfg.run_id, key), impairment=impairment)
@@ -260,7 +259,7 @@ def run_module(cfg: ModuleConfig) -> int:
             data = encoded.get(id(out.message))
             if data is None:
                 data = encoded[id(out.message)] = m.encode(out.message)
-            if out.to == COORDINATOR:
+            if out.to == COORDINATOR_ID:
                 transport.send(keys.coordinator_inbox, data)
             else:
                 transport.send(keys.module_exchange(out.to), data, impaired=True)
@@ -305,12 +304,12 @@ def run_module(cfg: ModuleConfig) -> int:
             assert isinstance(event, Delivery)
             last_heard = time.monotonic()
             try:
-                msg = placement.decode(event.payload) if event.key == place_key else m.decode(event.payload)
+                msg = m.decode(event.payload)
             except ProtocolError as exc:
                 refuse("malformed message", event.key, exc)
                 continue
             try:
-                outgoing = node.place(msg, last_heard) if event.key == place_key else node.handle(msg, last_heard)
+                outgoing = node.handle(msg, last_heard)
             except ProtocolError as exc:
                 refuse(_reason(exc, "unexpected"), event.key, exc)
                 continue

@@ -22,6 +22,7 @@ import numpy as np
 from module_node.averaging import AveragingCore
 from module_node.exchange import END_ROUND, Outbox
 from protocol.errors import MisuseError
+from protocol.experience import TABLE_SHAPE
 from scenarios.loader import Agreement
 
 
@@ -39,7 +40,7 @@ class StepAgreementCore(AveragingCore):
         """Time step ``step`` of ``episode`` is over: add the displacement, take the new faces."""
         if episode != self.episode:
             self._enter(episode, neighbours, position)
-            self._reset(0.0, np.zeros((256, 9)))
+            self._reset(0.0, np.zeros(TABLE_SHAPE))
             self._step = -1
             self._waiting = []
         else:
@@ -61,10 +62,10 @@ class StepAgreementCore(AveragingCore):
         """The episode is over: close the last round; learn from x (``reward`` is not used)."""
         if episode != self.episode:
             self._enter(episode, neighbours, position)
-            self._reset(0.0, np.zeros((256, 9)))
+            self._reset(0.0, np.zeros(TABLE_SHAPE))
         table = np.array(counts, dtype=np.float64)
-        if table.shape != (256, 9):
-            raise MisuseError(f"counts must be 256 x 9, got {table.shape}")
+        if table.shape != TABLE_SHAPE:
+            raise MisuseError(f"counts must be {TABLE_SHAPE}, got {table.shape}")
         self._close()
         self._counts = table
         self._waiting = []

@@ -6,7 +6,7 @@ Core objects: ``Seal`` (one run's sealing: ``seal(body)`` and ``open(data)``),
 
 Wire form: ``MAGIC`` (3 bytes), the run id's length (1 byte), the run id
 (ASCII), a 16-byte keyed BLAKE2b tag over (run id, body), then the body (a
-``protocol.messages`` or ``protocol.placement`` message). ``open`` checks, in
+``protocol.messages`` message). ``open`` checks, in
 this order, size (``MAX_PAYLOAD`` plus the header), form, run id and tag,
 and raises ``ProtocolError`` with ``reason`` set to one of ``REASONS``:
 the receiving process counts that reason and drops the message.

@@ -49,9 +49,8 @@ import numpy as np
 
 from protocol import experience_kernels as K
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
+from protocol.experience_kernels import CELLS as _CELLS, N_ACTIONS, N_OBSERVATIONS, TABLE_SHAPE
 
-N_OBSERVATIONS = 256
-N_ACTIONS = 9
 VERSION = 1
 SCHEMES = ("dense", "sparse", "history", "sorted", "rle")
 COUNT_LIMIT = 2.0**53  # counts stay below it: beyond, float64 loses integers
@@ -59,7 +58,6 @@ COUNT_LIMIT = 2.0**53  # counts stay below it: beyond, float64 loses integers
 _SCHEME_ID = {name: i + 1 for i, name in enumerate(SCHEMES)}  # the kernels' scheme ids
 _TAG = {name: (VERSION << 4) | sid for name, sid in _SCHEME_ID.items()}
 _SCHEME_OF_TAG = {tag: name for name, tag in _TAG.items()}
-_CELLS = N_OBSERVATIONS * N_ACTIONS
 
 
 # --------------------------------------------------------------------------
@@ -88,7 +86,7 @@ def encode(counts_or_history, scheme: str) -> bytes:
 def decode(data) -> np.ndarray:
     """Decode any scheme's payload to a 256 x 9 float64 count table."""
     data = _checked_payload(data)
-    return _decode(data, _scheme(data)).reshape(N_OBSERVATIONS, N_ACTIONS)
+    return _decode(data, _scheme(data)).reshape(TABLE_SHAPE)
 
 
 def scheme_of(data) -> str:
@@ -117,7 +115,7 @@ def counts_from_history(history) -> np.ndarray:
     """C[o, a]: how often action a was chosen in observation o (256 x 9 float64)."""
     h = _as_history(np.asarray(history))
     flat = np.bincount(h[:, 0] * N_ACTIONS + h[:, 1], minlength=_CELLS)
-    return flat.astype(np.float64).reshape(N_OBSERVATIONS, N_ACTIONS)
+    return flat.astype(np.float64).reshape(TABLE_SHAPE)
 
 
 def cost(scheme: str, counts_or_history) -> int:
@@ -155,7 +153,7 @@ def _as_history(arr: np.ndarray) -> np.ndarray:
 
 def _as_counts(arr: np.ndarray) -> np.ndarray:
     """The table as 2304 contiguous float64 (the kernel checks finiteness and range)."""
-    if arr.shape != (N_OBSERVATIONS, N_ACTIONS):
+    if arr.shape != TABLE_SHAPE:
         raise MisuseError(f"counts must be a 256 x 9 table (or a T x 2 history), got shape {arr.shape}")
     if arr.dtype.kind not in "iuf":
         raise MisuseError(f"counts must be numeric, got dtype {arr.dtype}")

@@ -23,9 +23,13 @@ import numpy as np
 
 from protocol.jit import njit
 
-CELLS = 2304  # 256 observations x 9 actions
-N_ACTIONS = 9
 N_OBSERVATIONS = 256
+"""Observations o: 8 occupancy bits (DESIGN.md 1)."""
+N_ACTIONS = 9
+"""Actions: NOP and the eight directions."""
+TABLE_SHAPE = (N_OBSERVATIONS, N_ACTIONS)
+"""The shape of every per-module table: theta, the counters, the policy."""
+CELLS = N_OBSERVATIONS * N_ACTIONS
 FLOAT_MODE = 0xFF
 MAX_SHIFT = 63
 INT_LIMIT = 1 << 53

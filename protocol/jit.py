@@ -4,7 +4,10 @@ numba's on-disk cache checks only the decorated function's own file, so a
 kernel that calls a changed function in another file would silently run the
 old code. Keying the cache directory by a hash of every project file that
 holds compiled code (compiled code only calls compiled code) makes any edit
-to a kernel start a fresh cache. A NUMBA_CACHE_DIR set by the user wins.
+to a kernel start a fresh cache. Kernels also freeze the module-level
+constants they read; a file without compiled code whose constants a kernel
+reads carries the line ``CONSTANTS_MARK`` and is hashed too. A
+NUMBA_CACHE_DIR set by the user wins.
 """
 
 import hashlib
@@ -15,6 +18,7 @@ import numba
 
 _ROOT = Path(__file__).resolve().parent.parent
 _PACKAGES = ("coordinator", "module_node", "protocol", "scenarios")
+CONSTANTS_MARK = b"# numba: compiled kernels read this file's constants."
 
 
 def _source_hash() -> str:
@@ -22,7 +26,7 @@ def _source_hash() -> str:
     for pkg in _PACKAGES:
         for path in sorted((_ROOT / pkg).rglob("*.py")):
             text = path.read_bytes()
-            if b"@njit" in text:
+            if b"@njit" in text or CONSTANTS_MARK in text:
                 h.update(str(path.relative_to(_ROOT)).encode())
                 h.update(text)
     return h.hexdigest()[:16]

@@ -9,14 +9,12 @@ Layout, for run id R and module id i:
 - ``dgaps/R/coord/in``: everything sent to the coordinator (Hello, Act,
   RoundDone, UpdateDone, Bye, and the counters of ``central``);
 - ``dgaps/R/mod/i/ctl``: coordinator -> module i (Observe, Neighbours,
-  EpisodeEnd, the coordinator's replies);
+  Placement, EpisodeEnd, the coordinator's replies);
 - ``dgaps/R/mod/i/x``: neighbour -> module i (exchange messages);
-- ``dgaps/R/mod/i/place``: coordinator -> module i, ``protocol.placement``
-  messages (its faces and cell parity, for the exchange cores);
 - ``dgaps/R/mod/*/all``: coordinator -> every module (EpisodeStart,
   ObserveAll, RoundTick, Shutdown); a put on this wildcard key reaches every
   module's subscription;
-- ``dgaps/R/mod/i/*``: what module i subscribes to (its ctl, x, place and
+- ``dgaps/R/mod/i/*``: what module i subscribes to (its ctl, x and
   the broadcast), one subscription so that messages from one sender arrive in the
   order sent;
 - ``dgaps/R/live/coord`` and ``dgaps/R/live/mod/i``: liveliness tokens; the
@@ -67,9 +65,6 @@ class Keys:
 
     def module_exchange(self, module: int) -> str:
         return f"{self.prefix}/mod/{int(module)}/x"
-
-    def module_placement(self, module: int) -> str:
-        return f"{self.prefix}/mod/{int(module)}/place"
 
     def module_subscription(self, module: int) -> str:
         return f"{self.prefix}/mod/{int(module)}/*"

@@ -3,7 +3,8 @@
 Core objects: one frozen dataclass per message kind (``Hello``,
 ``EpisodeStart``, ``Observe``, ``ObserveAll``, ``Act``, ``Neighbours``,
 ``EpisodeEnd``, ``RoundTick``, ``RewardShare``, ``ExperienceShare``,
-``Flood``, ``Gossip``, ``RoundDone``, ``UpdateDone``, ``Bye``, ``Shutdown``),
+``Flood``, ``Gossip``, ``RoundDone``, ``UpdateDone``, ``Bye``, ``Shutdown``,
+``Placement``),
 ``Message`` (their union), ``KINDS`` (wire kind -> class), ``encode``,
 ``decode``, ``expect`` and ``experience_of`` (the counts of an experience
 field, decoded once).
@@ -15,7 +16,8 @@ name; lists are msgpack arrays, experience is msgpack bin holding a
 raises ``ProtocolError`` for anything else, naming the problem
 (``"Act.action: 9 outside 0..8"``); ``encode`` applies the same checks to our
 own messages and raises ``MisuseError``. A field's annotation carries its
-check, so the class definitions below are the specification.
+check, so the class definitions below are the specification; a check that
+spans fields is the class's ``_invariant`` (``Placement``'s faces).
 
 Conventions: modules have ids 0..N-1; a ``sender`` is the sending module's id,
 -1 for the coordinator. ``round`` counts exchange rounds from 0 within an
@@ -27,7 +29,9 @@ bools and int lists and stored as plain Python values, so that equality with
 a decoded message holds. Experience fields are validated by decoding them;
 the tables are kept for ``experience_of``, so a receiver decodes a payload
 once.
-No fields were added to the base list of the design brief.
+Beyond the design brief's base list: ``Placement`` (a module's four faces,
+with empty ones, its cell parity and its displacement in one step, which the
+exchange cores need and ``Neighbours`` cannot say).
 """
 
 import math
@@ -42,6 +46,10 @@ from protocol import experience
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
 
 PROTOCOL_VERSION = 1
+NO_FACE = -1
+"""``Placement.faces`` entry of a free face (or ground, or a dead module)."""
+COORDINATOR_ID = -1
+"""The coordinator's id: the sender of its messages and the address of messages for it (modules are 0..N-1)."""
 MAX_MODULES = 1 << 16  # bounds ids and list lengths
 MAX_TEXT = 4096  # UTF-8 bytes in a reason string
 DECODED_KEPT = 64
@@ -161,21 +169,24 @@ class _IntList:
     item: _Int
     min_len: int = 0
     unique: bool = False
+    """No id twice (NO_FACE excepted)."""
+    max_len: int = MAX_MODULES
 
     def check(self, v):
         if isinstance(v, np.ndarray) and v.ndim == 1:
             v = v.tolist()
         if not isinstance(v, (list, tuple)):
             raise _Invalid(f"expected list of int, got {type(v).__name__}")
-        if not self.min_len <= len(v) <= MAX_MODULES:
-            raise _Invalid(f"length {len(v)} outside {self.min_len}..{MAX_MODULES}")
+        if not self.min_len <= len(v) <= self.max_len:
+            raise _Invalid(f"length {len(v)} outside {self.min_len}..{self.max_len}")
         out = []
         for i, x in enumerate(v):
             try:
                 out.append(self.item.check(x))
             except _Invalid as exc:
                 raise _Invalid(f"[{i}]: {exc}") from None
-        if self.unique and len(set(out)) != len(out):
+        ids = [x for x in out if x != NO_FACE]
+        if self.unique and len(set(ids)) != len(ids):
             raise _Invalid("duplicate ids")
         return out
 
@@ -194,6 +205,9 @@ Text = Annotated[str, _Text()]
 ExperienceBytes = Annotated[bytes, _Experience()]
 ObservationList = Annotated[list[int], _IntList(_Int(-1, 255), min_len=1)]
 IdList = Annotated[list[int], _IntList(_Int(0, MAX_MODULES - 1), unique=True)]
+Faces = Annotated[list[int], _IntList(_Int(NO_FACE, MAX_MODULES - 1), min_len=4, max_len=4, unique=True)]
+Parity = Annotated[list[int], _IntList(_Int(0, 1), min_len=2, max_len=2)]
+Displacement = Annotated[int, _Int(-1, 1)]
 
 KINDS: dict[str, type] = {}
 _SPECS: dict[type, tuple[tuple[str, object], ...]] = {}
@@ -402,11 +416,39 @@ class Shutdown:
     reason: Text
 
 
+@_message
+@dataclass(frozen=True, slots=True)
+class Placement:
+    """Coordinator -> module: its faces and cell parity after ``step`` (``step == T``: the episode's end).
+
+    A module learns only its 2-colouring (``parity``, what the pairwise
+    matchings use), never its cell.
+    """
+
+    kind: ClassVar[str] = "placement"
+    episode: NonNegInt
+    step: NonNegInt
+    """The time step just played (agree-step), or T for the episode's end."""
+    module: ModuleId
+    faces: Faces
+    """Live face neighbours N, E, S, W; NO_FACE where there is none."""
+    parity: Parity
+    """The module's cell (x mod 2, y mod 2)."""
+    displacement: Displacement
+    """Its x-displacement in that step (0 at the episode's end)."""
+
+    @staticmethod
+    def _invariant(values: dict) -> str | None:
+        if values["module"] in values["faces"]:
+            return f"faces: {values['faces']} names the module itself"
+        return None
+
+
 _WITH_EXPERIENCE = (ExperienceShare, Flood, Gossip)
 
 Message = (
     Hello | EpisodeStart | Observe | ObserveAll | Act | Neighbours | EpisodeEnd | RoundTick
-    | RewardShare | ExperienceShare | Flood | Gossip | RoundDone | UpdateDone | Bye | Shutdown
+    | RewardShare | ExperienceShare | Flood | Gossip | RoundDone | UpdateDone | Bye | Shutdown | Placement
 )
 
 
@@ -422,6 +464,10 @@ def _check_fields(cls, values, error: type[ValueError]) -> dict:
         except _Invalid as exc:
             sep = "" if str(exc).startswith("[") else ": "
             raise error(f"{cls.__name__}.{name}{sep}{exc}") from None
+    invariant = getattr(cls, "_invariant", None)
+    problem = None if invariant is None else invariant(out)
+    if problem is not None:
+        raise error(f"{cls.__name__}.{problem}")
     return out
 
 

@@ -22,7 +22,8 @@ spawn_key=key)))`` with these keys:
 
 import numpy as np
 
-COORDINATOR, MODULE, FAULTS, GOSSIP, EVALUATION, IMPAIRMENT = 0, 1, 2, 3, 4, 5
+ORDER_KEYS, DECISIONS, FAULT_DRAWS, GOSSIP_CHOICES, EVALUATION, IMPAIRMENT = 0, 1, 2, 3, 4, 5
+"""The second element of every spawn key: which kind of draws the stream gives."""
 
 
 def _stream(seed: int, key: tuple[int, ...]) -> np.random.Generator:
@@ -30,7 +31,7 @@ def _stream(seed: int, key: tuple[int, ...]) -> np.random.Generator:
 
 
 def module_stream(seed: int, run: int, module: int) -> np.random.Generator:
-    return _stream(seed, (run, MODULE, module))
+    return _stream(seed, (run, DECISIONS, module))
 
 
 def module_streams(seed: int, run: int, n: int) -> list[np.random.Generator]:
@@ -38,21 +39,21 @@ def module_streams(seed: int, run: int, n: int) -> list[np.random.Generator]:
 
 
 def coordinator_stream(seed: int, run: int) -> np.random.Generator:
-    return _stream(seed, (run, COORDINATOR))
+    return _stream(seed, (run, ORDER_KEYS))
 
 
 def fault_stream(seed: int, run: int) -> np.random.Generator:
-    return _stream(seed, (run, FAULTS))
+    return _stream(seed, (run, FAULT_DRAWS))
 
 
 def gossip_stream(seed: int, run: int, module: int) -> np.random.Generator:
-    return _stream(seed, (run, GOSSIP, module))
+    return _stream(seed, (run, GOSSIP_CHOICES, module))
 
 
 def evaluation_streams(seed: int, run: int, trial: int, n: int) -> tuple[list[np.random.Generator], np.random.Generator]:
     """Test trial `trial` of run `run`'s policy: the n modules' decision streams and the coordinator's."""
-    modules = [_stream(seed, (run, EVALUATION, trial, MODULE, i)) for i in range(n)]
-    return modules, _stream(seed, (run, EVALUATION, trial, COORDINATOR))
+    modules = [_stream(seed, (run, EVALUATION, trial, DECISIONS, i)) for i in range(n)]
+    return modules, _stream(seed, (run, EVALUATION, trial, ORDER_KEYS))
 
 
 def impairment_stream(seed: int, run: int, module: int) -> np.random.Generator:

@@ -16,16 +16,8 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-CONDITIONS = (
-    "dgaps",
-    "dgaps-mean",
-    "agree-step",
-    "agree-end",
-    "agree-rc",
-    "flood-id",
-    "gossip",
-    "central",
-)
+from scenarios.conditions import CONDITIONS
+
 SCHEDULES = ("sequential", "synchronous")
 UPDATES = ("neighbors", "pairwise")
 

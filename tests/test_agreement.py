@@ -8,7 +8,8 @@ from coordinator.runtime.exchange_clock import ClockTiming, ExchangeClock, clock
 from coordinator.physics.lattice import Lattice
 from protocol.streams import gossip_stream
 from module_node.averaging import partner_face
-from module_node.exchange import COORDINATOR, END_ROUND, make_core
+from module_node.exchange import END_ROUND, make_core
+from protocol.messages import COORDINATOR_ID
 from module_node.gaps import gaps_update
 from protocol import messages as m
 from protocol.errors import MisuseError
@@ -152,7 +153,7 @@ def test_a_cut_off_module_floods_alone_and_the_flood_ends_by_timeout():
     rewards = rng.integers(0, 5, lat.n).astype(float)
     counts = [table(rng) for _ in range(lat.n)]
     cut = 6  # the top of the L's long arm: its one link is lost both ways
-    bus = Bus(5, drop=lambda src, dst, msg: COORDINATOR not in (src, dst) and cut in (src, dst))
+    bus = Bus(5, drop=lambda src, dst, msg: COORDINATOR_ID not in (src, dst) and cut in (src, dst))
     got = exchange(bus, cores, clock, 0, lat, rewards, counts)
     assert bus.dropped > 0
     assert clock.ended_by == "quiet" and clock.rounds < 50
@@ -193,7 +194,7 @@ def test_duplicated_messages_change_nothing(condition, update):
     rewards = rng.integers(0, 6, len(L_SHAPE)).astype(float)
     counts = [table(rng) for _ in L_SHAPE]
     results = []
-    for dup in (None, lambda src, dst, msg: src != COORDINATOR and dst != COORDINATOR):
+    for dup in (None, lambda src, dst, msg: src != COORDINATOR_ID and dst != COORDINATOR_ID):
         lat, cores, clock = setup(L_SHAPE, condition, update=update, tolerance=1e-6, gossip_rounds=40)
         bus = Bus(7, duplicate=dup, clock_first=True)
         results.append((exchange(bus, cores, clock, 0, lat, rewards, counts), clock.rounds, cores))

@@ -19,8 +19,10 @@ from coordinator.engine.local import condition_params, grid_origin, initial_stat
 from coordinator.runtime.exchange_clock import ClockTiming, clock_for
 from coordinator.physics.lattice import Lattice, initial_cells
 from protocol.streams import coordinator_stream, gossip_stream, module_streams
-from module_node.exchange import COORDINATOR, SCALED_CONDITIONS, make_core
+from module_node.exchange import make_core
+from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
+from scenarios.conditions import CONDITIONS
 from scenarios.loader import load, replace
 from coordinator.runtime.memory_bus import Bus, exchange, faces
 
@@ -84,7 +86,7 @@ def drive(s, condition, seed, run):
                 f, pos, moved = faces(lat), lat.positions, lat.positions[:, 0] - before
                 for i in range(n):
                     bus.send(i, cores[i].step(e, t, float(moved[i]), f[i], pos[i], bus.now))
-                bus.send(COORDINATOR, clock.start(e, range(n), bus.now, first_round=t * ag.step_exchanges))
+                bus.send(COORDINATOR_ID, clock.start(e, range(n), bus.now, first_round=t * ag.step_exchanges))
                 bus.run(cores, clock)
                 rounds += clock.rounds
         rewards = (lat.positions - start)[:, 0].astype(float)
@@ -100,12 +102,12 @@ def drive(s, condition, seed, run):
             u = np.stack([gossip_stream(seed, run, i).random(2 * ag.gossip_rounds * (e + 1))
                           .reshape(e + 1, 2, ag.gossip_rounds)[e] for i in range(n)])
         e_agreed, mix = np.empty(n), np.eye(n)
-        own, _, _ = xm.end_of_episode(xm.CONDITION_NAMES.index(condition), grid, pos, origin, rewards,
+        own, _ = xm.end_of_episode(CONDITIONS[condition].code, grid, pos, origin, rewards,
                                       rewards.mean(), agreed[:, None].copy(), np.ones(n, dtype=np.bool_),
                                       params, u, e_agreed, mix)
         expect = counts if own else np.einsum("ij,jab->iab", mix, counts)
         out["counts_err"].append(np.abs(mixed - expect).max())
-        alpha = alpha_s(e) * (s.learning.alpha_scale if condition in SCALED_CONDITIONS else 1.0)
+        alpha = alpha_s(e) * (s.learning.alpha_scale if CONDITIONS[condition].scaled else 1.0)
         for i in range(n):
             for o in np.flatnonzero(mixed[i].sum(axis=1)):
                 update_row(theta[i, o], mixed[i, o], alpha * agreed[i], beta, scratch)

@@ -178,7 +178,7 @@ def test_tiny_experiment_writes_its_report_and_resumes(tmp_path, monkeypatch, ca
 def test_a_condition_the_engine_lacks_is_one_error_before_any_run(tmp_path, monkeypatch, capsys):
     spec = tmp_path / "tiny.toml"
     spec.write_text(TINY)
-    monkeypatch.setattr(experiment_cmd, "IMPLEMENTED", ("dgaps",))
+    monkeypatch.setattr(experiment_cmd, "CONDITIONS", ("dgaps",))
     assert main(["experiment", str(spec), "--out", str(tmp_path / "o")]) == 2
     assert "condition central is not in the engine yet" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()

@@ -29,7 +29,8 @@ from coordinator.results import read_metrics, smoothed
 from protocol.streams import coordinator_stream, module_stream
 from module_node import checkpoint
 from module_node.checkpoint import Checkpoint
-from module_node.exchange import COORDINATOR, make_core
+from module_node.exchange import make_core
+from protocol.messages import COORDINATOR_ID
 from module_node.learner import Learner
 from module_node.node import ModuleNode
 from protocol import messages as m
@@ -128,9 +129,9 @@ def test_a_loss_notice_takes_effect_from_its_round_and_a_timed_out_round_is_repo
     assert a.restrict([2], 1, 0.0) == []
     assert a.handle(m.RewardShare(episode=0, round=0, sender=2, value=3.0), 0.0) == []  # still waits for 1
     out = a.tick(m.RoundTick(episode=0, round=1), 0.0)  # the clock's timeout closed round 0
-    late = [msg for j, msg in out if j == COORDINATOR]
+    late = [msg for j, msg in out if j == COORDINATOR_ID]
     assert late == [m.RoundDone(episode=0, round=0, module=0, converged=False, value=2.0)]
-    assert [j for j, msg in out if j != COORDINATOR] == [2] and a.neighbours == (2,)
+    assert [j for j, msg in out if j != COORDINATOR_ID] == [2] and a.neighbours == (2,)
     out = a.handle(m.RewardShare(episode=0, round=1, sender=2, value=2.0), 0.0)
     assert out[0][1].round == 1 and out[0][1].value == 2.0  # round 1 closes without module 1
 

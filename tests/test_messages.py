@@ -59,13 +59,19 @@ STRATEGIES = {
     M.UpdateDone: st.builds(M.UpdateDone, episode=nonneg, module=module),
     M.Bye: st.builds(M.Bye, module=module, reason=text),
     M.Shutdown: st.builds(M.Shutdown, reason=text),
+    M.Placement: st.builds(
+        lambda episode, step, me, others, parity, d: M.Placement(
+            episode=episode, step=step, module=me, faces=[M.NO_FACE if j == me else j for j in others],
+            parity=parity, displacement=d),
+        nonneg, small, module, st.lists(module, min_size=4, max_size=4, unique=True),
+        st.lists(st.integers(0, 1), min_size=2, max_size=2), st.integers(-1, 1)),
 }
 messages = st.one_of(*STRATEGIES.values())
 
 
 def test_every_kind_has_a_strategy():
     assert set(STRATEGIES) == set(M.KINDS.values())
-    assert len(M.KINDS) == 16
+    assert len(M.KINDS) == 17
 
 
 def wire(msg) -> dict:

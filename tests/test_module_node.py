@@ -7,11 +7,12 @@ from protocol.streams import module_stream
 from module_node.exchange import make_core
 from module_node.gaps import policy_row, sample_row
 from module_node.learner import Learner
-from module_node.node import COORDINATOR, ModuleNode, Outgoing
+from module_node.node import ModuleNode, Outgoing
+from protocol.messages import COORDINATOR_ID
 from protocol import experience
 from protocol import messages as m
 from protocol.errors import ProtocolError
-from protocol.placement import Placement
+from protocol.messages import Placement
 from scenarios.loader import Agreement
 
 
@@ -32,7 +33,7 @@ def test_decisions_use_the_modules_stream_one_uniform_per_step_and_a_reask_reuse
         return int(sample_row(probs, u[t]))
 
     out = n.handle(m.ObserveAll(episode=0, step=0, observations=[7, 40, 3]), 0.0)
-    assert out == [Outgoing(COORDINATOR, m.Act(episode=0, step=0, module=1, action=expected(40, 0)))]
+    assert out == [Outgoing(COORDINATOR_ID, m.Act(episode=0, step=0, module=1, action=expected(40, 0)))]
     # Asked again for the same step with another observation: same uniform, record replaced.
     out = n.handle(m.Observe(episode=0, step=0, module=1, observation=200), 0.0)
     assert out[0].message.action == expected(200, 0)
@@ -60,7 +61,7 @@ def test_central_waits_for_the_coordinators_total():
     n.handle(m.EpisodeStart(episode=0, alpha=0.1, beta=1.0, steps=1), 0.0)
     n.handle(m.ObserveAll(episode=0, step=0, observations=[0, 9]), 0.0)
     out = n.handle(m.EpisodeEnd(episode=0, module=1, reward=1.0, mean_reward=0.25), 0.0)
-    assert isinstance(out[0].message, m.ExperienceShare) and out[0].to == COORDINATOR
+    assert isinstance(out[0].message, m.ExperienceShare) and out[0].to == COORDINATOR_ID
     assert n.episodes_done == 0
     total = np.zeros((256, 9))
     total[9, 0] = 3.0

@@ -1,13 +1,13 @@
-"""protocol.placement: round trip, and every malformed message rejected with the field named."""
+"""protocol.messages.Placement: round trip, and every malformed one rejected with the field named; run ids and keys."""
 
 import msgpack
 import pytest
 
-from protocol import placement
+from protocol import messages as m
 from protocol.errors import MisuseError, ProtocolError
 from protocol.keys import Keys, check_run_id, new_run_id
 
-GOOD = placement.Placement(episode=3, step=50, module=2, faces=(5, -1, 1, -1), parity=(1, 0), displacement=0)
+GOOD = m.Placement(episode=3, step=50, module=2, faces=[5, -1, 1, -1], parity=[1, 0], displacement=0)
 
 
 def raw(**changes):
@@ -18,7 +18,7 @@ def raw(**changes):
 
 
 def test_round_trip():
-    assert placement.decode(placement.encode(GOOD)) == GOOD
+    assert m.decode(m.encode(GOOD)) == GOOD
 
 
 @pytest.mark.parametrize("changes, where", [
@@ -34,21 +34,25 @@ def test_round_trip():
     ({"extra": 1}, "extra"),
     ({"module": ...}, "module"),
     ({"version": 2}, "version"),
-    ({"kind": "act"}, "not a placement"),
 ])
 def test_bad_messages_are_rejected_naming_the_problem(changes, where):
     with pytest.raises(ProtocolError, match=where.replace("[", r"\[").replace("]", r"\]")):
-        placement.decode(raw(**changes))
+        m.decode(raw(**changes))
+
+
+def test_another_kind_is_not_a_placement():
+    act = m.encode(m.Act(episode=0, step=0, module=2, action=1))
+    with pytest.raises(ProtocolError, match="expected placement"):
+        m.expect(m.decode(act), m.Placement)
 
 
 def test_garbage_and_misuse():
     with pytest.raises(ProtocolError):
-        placement.decode(b"\xc1\x00")
+        m.decode(b"\xc1\x00")
     with pytest.raises(ProtocolError):
-        placement.decode(b"x" * 2000)
+        m.decode(raw(faces=[7] * 2000))
     with pytest.raises(MisuseError):
-        placement.encode(placement.Placement(episode=0, step=0, module=0, faces=(0, -1, -1, -1),
-                                             parity=(0, 0), displacement=0))
+        m.encode(m.Placement(episode=0, step=0, module=0, faces=[0, -1, -1, -1], parity=[0, 0], displacement=0))
 
 
 def test_run_ids_and_keys():

@@ -39,7 +39,8 @@ from coordinator.runtime.exchange_clock import ClockTiming, clock_for
 from coordinator.physics.lattice import Lattice
 from coordinator.runtime.memory_bus import Bus, exchange
 from protocol.streams import evaluation_streams, gossip_stream
-from module_node.exchange import COORDINATOR, Outbox, make_core
+from module_node.exchange import Outbox, make_core
+from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule
 from protocol import experience
 from protocol import messages as m
@@ -88,9 +89,9 @@ class Sent:
     """One message put on one link."""
 
     src: int
-    """Sending module id, or COORDINATOR."""
+    """Sending module id, or COORDINATOR_ID."""
     dst: int
-    """Receiving module id, or COORDINATOR."""
+    """Receiving module id, or COORDINATOR_ID."""
     msg: m.Message
     """The message."""
     wire: int
@@ -257,7 +258,7 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
         coordinator = 0
         for sent in bus.log:
             kinds[sent.msg.kind] += 1
-            if sent.src == COORDINATOR:
+            if sent.src == COORDINATOR_ID:
                 coordinator += sent.wire
                 continue
             sent_wire[sent.src] += sent.wire

@@ -8,7 +8,7 @@ import argparse
 import time
 
 from coordinator.engine.local import run_local
-from coordinator.engine.exchange_math import IMPLEMENTED
+from scenarios.conditions import CONDITIONS
 from scenarios.loader import load
 
 
@@ -16,17 +16,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default="locomotion-15", help="scenario (default: locomotion-15)")
     p.add_argument("--episodes", type=int, default=10000, metavar="N", help="episodes timed per condition (default: 10000)")
     p.add_argument("--condition", action="append", metavar="NAME",
-                   help=f"condition to time; repeatable (default: every one the engine has: {', '.join(IMPLEMENTED)})")
+                   help=f"condition to time; repeatable (default: every one the engine has: {', '.join(CONDITIONS)})")
 
 
 def main(args) -> int:
     from coordinator.cli.main import UserError
 
     scenario = load(args.scenario)
-    conditions = args.condition or list(IMPLEMENTED)
+    conditions = args.condition or list(CONDITIONS)
     for c in conditions:
-        if c not in IMPLEMENTED:
-            raise UserError(f"--condition {c}: not one of {', '.join(IMPLEMENTED)}")
+        if c not in CONDITIONS:
+            raise UserError(f"--condition {c}: not one of {', '.join(CONDITIONS)}")
     n, steps = scenario.robot.modules, scenario.episode.steps
     print(f"{scenario.scenario.name}: N = {n}, T = {steps}, {args.episodes} episodes per condition, one core")
     print(f"{'condition':<12} {'seconds':>8} {'module-steps/s':>15} {'episodes/s':>11}")

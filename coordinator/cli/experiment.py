@@ -22,7 +22,7 @@ from coordinator import results
 from protocol import files
 from coordinator.cli.main import UserError
 from coordinator.analysis.evaluation import evaluate_dir
-from coordinator.engine.exchange_math import IMPLEMENTED
+from scenarios.conditions import CONDITIONS
 from coordinator.analysis.report import write_report
 from coordinator.cli.run import run_local_runs, summarize
 from coordinator.analysis.statistics import mean_se
@@ -100,10 +100,10 @@ def check_manifest(out: Path, cells: list[Cell], seed: int) -> dict:
 def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | None, seed: int, trials: int,
                    workers: int | None) -> Path:
     """Run what is missing, evaluate every cell, write the report; return report.md's path."""
-    missing = sorted({c.condition for c in exp.conditions} - set(IMPLEMENTED))
+    missing = sorted({c.condition for c in exp.conditions} - set(CONDITIONS))
     if missing:
         raise UserError(f"{exp.source}: condition {missing[0]} is not in the engine yet "
-                        f"(it has: {', '.join(IMPLEMENTED)})")
+                        f"(it has: {', '.join(CONDITIONS)})")
     cells = plan(exp, out, episodes)
     out.mkdir(parents=True, exist_ok=True)
     manifest = check_manifest(out, cells, seed)

@@ -1,15 +1,15 @@
 """Exchanges as the fast engine computes them (DESIGN.md 3, docs/agreement.md).
 
-Core objects: the condition codes (``DGAPS`` ... ``CENTRAL``, in the order of
-``CONDITION_NAMES``), ``pack_params`` (the agreement settings as a float
+Core objects: the condition codes (``DGAPS`` ... ``CENTRAL``, each row's
+``code`` in ``scenarios.conditions.CONDITIONS``), ``pack_params`` (the agreement settings as a float
 vector the kernels read), the compiled ``end_of_episode``, which turns the
 modules' own rewards into the reward each module learns from (``agreed``) and
 the counter-mixing matrix (``mix``: module i learns from sum_j mix[i, j] C_j),
 and ``step_exchange``, agree-step's k exchanges after a time step.
 
-``end_of_episode`` returns (own_counters, scaled, rounds): whether every
-module uses only its own counters (mix is then not filled), whether alpha is
-multiplied by alpha_scale, and how many exchange rounds were used.
+``end_of_episode`` returns (own_counters, rounds): whether every module uses
+only its own counters (mix is then not filled) and how many exchange rounds
+were used. Whether alpha is scaled is the table's (``Condition.scaled``).
 
 Averaging is linear, so the counters of agree-rc and gossip are not averaged
 table by table here: the same rounds are applied to the identity matrix (for
@@ -30,16 +30,14 @@ from protocol.jit import njit
 
 from coordinator.physics import rules
 from module_node.averaging import PAIRWISE_STREAK, partner_face
-from scenarios.loader import CONDITIONS
+from scenarios.conditions import CONDITIONS
 
-CONDITION_NAMES = CONDITIONS
-DGAPS, DGAPS_MEAN, AGREE_STEP, AGREE_END, AGREE_RC, FLOOD_ID, GOSSIP, CENTRAL = range(8)
-assert CONDITION_NAMES[CENTRAL] == "central" and CONDITION_NAMES[GOSSIP] == "gossip"
+DGAPS, DGAPS_MEAN, AGREE_STEP, AGREE_END, AGREE_RC, FLOOD_ID, GOSSIP, CENTRAL = (
+    CONDITIONS[name].code for name in
+    ("dgaps", "dgaps-mean", "agree-step", "agree-end", "agree-rc", "flood-id", "gossip", "central"))
 
 # Indices into the parameter vector.
 P_PAIRWISE, P_TOLERANCE, P_MAX_ROUNDS, P_STEP_EXCHANGES, P_FLOOD_TIMEOUT, P_GOSSIP_ROUNDS = range(6)
-
-IMPLEMENTED = CONDITION_NAMES
 
 _FACES = (rules.N, rules.E, rules.S, rules.W)
 
@@ -316,23 +314,23 @@ def end_of_episode(cond, grid, pos, origin, rewards, dx, step_x, live, params, u
     """
     if cond == DGAPS:
         agreed[:] = rewards
-        return True, False, 0
+        return True, 0
     if cond == DGAPS_MEAN or cond == CENTRAL:
         agreed[:] = dx
-        return True, False, 0
+        return True, 0
     if cond == AGREE_STEP:
         agreed[:] = step_x[:, 0]
-        return True, False, 0
+        return True, 0
     pairwise = params[P_PAIRWISE] != 0.0
     max_rounds = int(params[P_MAX_ROUNDS])
     if cond == AGREE_END or cond == AGREE_RC:
         agreed[:] = rewards
         with_m = cond == AGREE_RC
         rounds = average(grid, pos, origin, live, pairwise, params[P_TOLERANCE], max_rounds, agreed, with_m, mix)
-        return not with_m, with_m, rounds
+        return not with_m, rounds
     if cond == FLOOD_ID:
         rounds = flood(grid, pos, live, int(params[P_FLOOD_TIMEOUT]), max_rounds, rewards, agreed, mix)
-        return False, False, rounds
+        return False, rounds
     if cond == GOSSIP:
-        return False, True, gossip(grid, pos, live, rewards, u_gossip, agreed, mix)
+        return False, gossip(grid, pos, live, rewards, u_gossip, agreed, mix)
     raise ValueError("unknown condition code")

@@ -1,7 +1,6 @@
 """The fast in-process engine: whole learning runs inside compiled kernels.
 
-Core objects: ``CONDITION_CODES`` (condition name -> kernel code),
-``RunResult`` (what a run produces), ``run_local`` (one learning run) and the
+Core objects: ``RunResult`` (what a run produces), ``run_local`` (one learning run) and the
 kernels ``run_chunk`` / ``play_episode``. The engine draws its random numbers
 with numpy from the streams of ``protocol.streams`` a chunk of episodes at
 a time and hands them to the kernel, so every driver that consumes the same
@@ -26,9 +25,10 @@ from coordinator.physics import rules
 from coordinator.physics.lattice import initial_cells
 from protocol.streams import coordinator_stream, gossip_stream, module_streams
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
+from protocol.experience import TABLE_SHAPE
+from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario
 
-CONDITION_CODES = {name: code for code, name in enumerate(xm.CONDITION_NAMES)}
 CHUNK = 500
 """Episodes per kernel call: bounds memory for the random draws and progress granularity."""
 
@@ -177,11 +177,12 @@ def learn(theta_i, hist_o, hist_a, weights, live, step, beta, counts, rows, seen
 @njit
 def run_chunk(
     cond, theta, init_grid, init_pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas, betas,
-    alpha_scale, params, dx_out, moves_out, rounds_out, actions_out, agreed_out, record,
+    scale, params, dx_out, moves_out, rounds_out, actions_out, agreed_out, record,
 ):
     """Play and learn len(alphas) episodes; theta is updated in place.
 
-    u_gossip is episodes x N x 2 x G (gossip only; G = 0 otherwise).
+    u_gossip is episodes x N x 2 x G (gossip only; G = 0 otherwise); scale
+    multiplies alpha (the scenario's alpha_scale where the condition is scaled, else 1).
     """
     n = init_pos.shape[0]
     steps = u_dec.shape[2]
@@ -211,7 +212,7 @@ def run_chunk(
         dx_out[e] = dx
         moves_out[e] = moves
         # Each condition gives per-module rewards and counter weights.
-        own_counters, scaled, rounds = xm.end_of_episode(
+        own_counters, rounds = xm.end_of_episode(
             cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip[e], agreed, mix)
         rounds_out[e] = rounds + steps * step_k
         if record:
@@ -219,7 +220,7 @@ def run_chunk(
                 agreed_out[e, i] = agreed[i]
                 for t in range(steps):
                     actions_out[e, t, i] = hist_a[i, t]
-        alpha = alphas[e] * (alpha_scale if scaled else 1.0)
+        alpha = alphas[e] * scale
         if shared:
             learn(theta[0], hist_o, hist_a, np.ones(n), live, alpha * dx, beta, counts, rows, seen, scratch)
             continue
@@ -263,9 +264,9 @@ def run_local(
     progress: Callable[[int], None] | None = None,
 ) -> RunResult:
     """One learning run of scenario under condition; progress(k) after every k episodes."""
-    if condition not in CONDITION_CODES:
-        raise ValueError(f"unknown condition {condition!r} (known: {', '.join(CONDITION_CODES)})")
-    cond = CONDITION_CODES[condition]
+    if condition not in CONDITIONS:
+        raise ValueError(f"unknown condition {condition!r} (known: {', '.join(CONDITIONS)})")
+    rule = CONDITIONS[condition]
     n, width = scenario.robot.modules, scenario.robot.width
     steps = scenario.episode.steps
     total = scenario.episode.episodes if episodes is None else episodes
@@ -274,10 +275,10 @@ def run_local(
     beta_s = Schedule(lr.beta_start, lr.beta_end, lr.beta_decay)
     grid, pos = initial_state(n, width, steps, scenario.robot.ground)
     origin = grid_origin(steps, scenario.robot.ground)
-    theta = np.zeros((1 if condition == "central" else n, rules.N_OBSERVATIONS, rules.N_ACTIONS))
+    theta = np.zeros((1 if rule.shared else n, *TABLE_SHAPE))
     mod_rngs = module_streams(seed, run, n)
     coord_rng = coordinator_stream(seed, run)
-    gossip_rounds = scenario.agreement.gossip_rounds if condition == "gossip" else 0
+    gossip_rounds = scenario.agreement.gossip_rounds if rule.exchange == "gossip" else 0
     gossip_rngs = [gossip_stream(seed, run, i) for i in range(n)] if gossip_rounds else []
     params = condition_params(scenario)
     synchronous = scenario.episode.schedule == "synchronous"
@@ -300,15 +301,15 @@ def run_local(
             u_gossip = np.stack([r.random(k * 2 * gossip_rounds).reshape(k, 2, gossip_rounds) for r in gossip_rngs], axis=1)
         sl = slice(first, first + k)
         run_chunk(
-            cond, theta, grid, pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas[sl], betas[sl],
-            lr.alpha_scale, params, dx[sl], moves[sl], rounds[sl],
+            rule.code, theta, grid, pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas[sl], betas[sl],
+            lr.alpha_scale if rule.scaled else 1.0, params, dx[sl], moves[sl], rounds[sl],
             actions[sl] if record_actions else actions, agreed[sl] if record_actions else agreed, record_actions,
         )
         if progress is not None:
             progress(k)
     return RunResult(
         dx=dx, alpha=alphas, beta=betas, moves=moves, rounds=rounds,
-        theta=theta[0] if condition == "central" else theta,
+        theta=theta[0] if rule.shared else theta,
         actions=actions if record_actions else None,
         agreed=agreed if record_actions else None,
     )

@@ -12,14 +12,14 @@ module, so no rule ever indexes outside the grid.
 """
 
 import numpy as np
+
+from protocol.experience_kernels import N_ACTIONS, N_OBSERVATIONS
 from protocol.jit import njit
 
 # ---------------------------------------------------------------------------
 # Directions: action index -> (dx, dy). Index 0 is NOP; 1..8 go clockwise
 # from north, as DESIGN.md section 1.
 NOP, N, NE, E, SE, S, SW, W, NW = range(9)
-N_ACTIONS = 9
-N_OBSERVATIONS = 256
 DX = np.array([0, 0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
 DY = np.array([0, 1, 1, 0, -1, -1, -1, 0, 1], dtype=np.int64)
 ACTION_NAMES = ("NOP", "N", "NE", "E", "SE", "S", "SW", "W", "NW")

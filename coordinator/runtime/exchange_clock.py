@@ -3,7 +3,7 @@
 Core objects: ``ExchangeClock`` (one exchange phase: ``start`` / ``handle``
 / ``poll``, ``deadline``, ``done``, ``rounds``, ``ended_by``),
 ``ClockTiming`` (its timeouts, seconds) and ``clock_for`` (condition ->
-clock). The modules' side is ``module_node.exchange``; docs/agreement.md
+clock, the mode being the condition's ``clock`` in ``scenarios.conditions``). The modules' side is ``module_node.exchange``; docs/agreement.md
 fixes the semantics.
 
 It sends ``RoundTick``s to the live modules and reads their ``RoundDone``s;
@@ -42,12 +42,10 @@ from dataclasses import dataclass
 from module_node.exchange import END_ROUND, Outbox
 from protocol import messages as m
 from protocol.errors import MisuseError
+from scenarios.conditions import CLOCKS, CONDITIONS
 from scenarios.loader import Agreement
 
-MODES = ("converge", "fixed", "flood", "gossip")
-MODE_OF_CONDITION = {"agree-end": "converge", "agree-rc": "converge", "agree-step": "fixed",
-                     "flood-id": "flood", "gossip": "gossip"}
-"""The clock mode of every condition with module exchanges."""
+MODES = tuple(mode for mode in CLOCKS if mode != "none")
 
 
 @dataclass(frozen=True, slots=True)
@@ -237,8 +235,8 @@ class ExchangeClock:
 
 def clock_for(condition: str, agreement: Agreement, timing: ClockTiming = ClockTiming()) -> ExchangeClock | None:
     """The clock of ``condition``'s exchanges (None: it has none). agree-step's runs k rounds per start."""
-    mode = MODE_OF_CONDITION.get(condition)
-    if mode is None:
+    mode = CONDITIONS[condition].clock
+    if mode == "none":
         return None
     max_rounds = agreement.step_exchanges if mode == "fixed" else agreement.max_rounds
     return ExchangeClock(mode, max_rounds=max_rounds, flood_timeout=agreement.flood_timeout, timing=timing)

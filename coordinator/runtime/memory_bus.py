@@ -30,14 +30,15 @@ import numpy as np
 
 from coordinator.runtime.exchange_clock import ExchangeClock
 from coordinator.physics.lattice import Lattice
-from module_node.exchange import COORDINATOR, ExchangeCore, Outbox
+from module_node.exchange import ExchangeCore, Outbox
+from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
 
 Impair = Callable[[int, int, m.Message], bool]
 
 
 class Bus:
-    """Deterministic delivery between cores (ids) and the clock (COORDINATOR)."""
+    """Deterministic delivery between cores (ids) and the clock (COORDINATOR_ID)."""
 
     def __init__(self, seed: int = 0, *, clock_first: bool = False, drop: Impair | None = None,
                  duplicate: Impair | None = None, wire: bool = True):
@@ -72,15 +73,15 @@ class Bus:
 
     def deliver_one(self, cores: Mapping[int, ExchangeCore], clock: ExchangeClock | None) -> None:
         busy = sorted(k for k, q in self.links.items() if q)
-        if self.clock_first and any(src == COORDINATOR for src, _ in busy):
-            busy = [k for k in busy if k[0] == COORDINATOR]
+        if self.clock_first and any(src == COORDINATOR_ID for src, _ in busy):
+            busy = [k for k in busy if k[0] == COORDINATOR_ID]
         src, dst = busy[self.rng.randrange(len(busy))]
         data = self.links[(src, dst)].popleft()
         msg = m.decode(data) if self.wire else data
         self.delivered += 1
-        if dst == COORDINATOR:
+        if dst == COORDINATOR_ID:
             if clock is not None:
-                self.send(COORDINATOR, clock.handle(msg, self.now))
+                self.send(COORDINATOR_ID, clock.handle(msg, self.now))
         elif dst in cores:
             core = cores[dst]
             out = core.tick(msg, self.now) if isinstance(msg, m.RoundTick) else core.handle(msg, self.now)
@@ -109,7 +110,7 @@ class Bus:
                     self.send(i, cores[i].poll(self.now))
                     self.drain(cores, clock)
             if clock is not None and clock.deadline is not None and clock.deadline <= self.now:
-                self.send(COORDINATOR, clock.poll(self.now))
+                self.send(COORDINATOR_ID, clock.poll(self.now))
         raise RuntimeError(f"no end after {limit} bus steps")
 
 
@@ -139,6 +140,6 @@ def exchange(bus: Bus, cores: Mapping[int, ExchangeCore], clock: ExchangeClock |
     for i in ids:
         bus.send(i, cores[i].start(episode, float(rewards[i]), counts[i], f[i], pos[i], bus.now))
     if clock is not None:
-        bus.send(COORDINATOR, clock.start(episode, ids, bus.now))
+        bus.send(COORDINATOR_ID, clock.start(episode, ids, bus.now))
     bus.run({i: cores[i] for i in ids}, clock)
     return {i: cores[i].result() for i in ids}

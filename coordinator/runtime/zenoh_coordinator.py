@@ -25,7 +25,7 @@ alpha_scale for agree-rc and gossip), the steps, ``EpisodeEnd`` to every
 module (its R_i = x_i(T) - x_i(0) and dx), the condition's end of episode,
 then every module's ``UpdateDone``. Ends of episode: ``central`` sums the
 modules' counters and sends the total back; the exchange conditions get a
-``protocol.placement.Placement`` per module (faces, cell parity) before the
+``protocol.messages.Placement`` per module (faces, cell parity) before the
 ``EpisodeEnd`` and then the exchange clock
 (``coordinator.runtime.exchange_clock``) runs: ``RoundTick``s (one broadcast when
 every live module gets the same tick) against the modules' ``RoundDone``s
@@ -83,18 +83,17 @@ from coordinator.runtime.journal import EventLog, Journal, load_state, save_stat
 from coordinator.physics.lattice import Lattice, initial_cells
 from protocol.streams import coordinator_stream
 from module_node import checkpoint
-from module_node.exchange import SCALED_CONDITIONS
 from module_node.gaps import Schedule
-from module_node.node import COORDINATOR
+from protocol.messages import COORDINATOR_ID
 from protocol import experience
 from protocol import messages as m
-from protocol import placement
 from protocol.envelope import Seal, run_key
 from protocol.errors import ProtocolError
 from protocol.keys import Keys, check_run_id
 from protocol.transport_zenoh import (
     LOOPBACK_ANY_PORT, Delivery, Presence, ZenohOptions, ZenohTransport, free_loopback_endpoint)
-from scenarios.loader import CONDITIONS, Scenario, load
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import Scenario, load
 
 log = logging.getLogger("dgaps.coordinator")
 
@@ -150,7 +149,7 @@ _FACES = ((0, 1), (1, 0), (0, -1), (-1, 0))  # N, E, S, W
 
 
 def placements(lattice: Lattice, episode: int, step: int, displacement, live=None,
-               cut=frozenset()) -> list[placement.Placement]:
+               cut=frozenset()) -> list[m.Placement]:
     """The Placement of every module in `live` (None: all): faces N, E, S, W among live modules, parity.
 
     A face to a module on the other side of a partition (``cut``: the group cut off) is free.
@@ -160,13 +159,13 @@ def placements(lattice: Lattice, episode: int, step: int, displacement, live=Non
     at = {pos[i]: i for i in members}
 
     def face(i, j):
-        return placement.NO_FACE if j is None or ((i in cut) != (j in cut)) else j
+        return m.NO_FACE if j is None or ((i in cut) != (j in cut)) else j
 
     return [
-        placement.Placement(
+        m.Placement(
             episode=episode, step=step, module=i,
-            faces=tuple(face(i, at.get((x + dx, y + dy))) for dx, dy in _FACES),
-            parity=(x & 1, y & 1), displacement=int(displacement[i]))
+            faces=[face(i, at.get((x + dx, y + dy))) for dx, dy in _FACES],
+            parity=[x & 1, y & 1], displacement=int(displacement[i]))
         for i in members
         for x, y in (pos[i],)
     ]
@@ -199,7 +198,7 @@ class Coordinator:
         self.alphas = Schedule(lr.alpha_start, lr.alpha_end, lr.alpha_decay).values(0, self.episodes)
         self.betas = Schedule(lr.beta_start, lr.beta_end, lr.beta_decay).values(0, self.episodes)
         self.rng = coordinator_stream(cfg.seed, cfg.run)
-        self.scale = lr.alpha_scale if cfg.condition in SCALED_CONDITIONS else 1.0
+        self.scale = lr.alpha_scale if CONDITIONS[cfg.condition].scaled else 1.0
         self.clock = clock_for(cfg.condition, sc.agreement, cfg.clock)
         self.per_step = cfg.condition == "agree-step"
         self.k = sc.agreement.step_exchanges
@@ -217,7 +216,6 @@ class Coordinator:
         self.startup_seconds = 0.0
         self._parent = os.getppid()
         self._control = [self.keys.module_control(i) for i in range(self.n)]
-        self._placement = [self.keys.module_placement(i) for i in range(self.n)]
         self.run_dir = results.run_dir(cfg.out, cfg.run)
         self.journal = Journal(self.run_dir, cfg.run)
         self.events = EventLog(self.run_dir)
@@ -394,10 +392,10 @@ class Coordinator:
         after = (clock.open_round if running else self._exchange_round) + 1
         for j, faces in list(self._faces.items()):
             if lost in faces and j in self.live:
-                faces = tuple(placement.NO_FACE if f == lost else f for f in faces)
+                faces = tuple(m.NO_FACE if f == lost else f for f in faces)
                 self._faces[j] = faces
                 self._to(j, m.Neighbours(episode=self._e, module=j, round=after,
-                                         neighbours=[f for f in faces if f != placement.NO_FACE]))
+                                         neighbours=[f for f in faces if f != m.NO_FACE]))
         if running:
             self._ticks(clock.lose(lost, time.monotonic()))
 
@@ -493,7 +491,7 @@ class Coordinator:
         self._faces = {}
         for p in placements(lattice, e, step, displacement, self.live, self._cut(e, step)):
             self._faces[p.module] = p.faces
-            self.t.send(self._placement[p.module], placement.encode(p))
+            self.t.send(self._control[p.module], m.encode(p))
         self._exchange_round = first_round
 
     def _ticks(self, outbox) -> None:
@@ -652,10 +650,10 @@ class Coordinator:
     def _central(self, e: int, dx: float) -> None:
         """Sum the live modules' counters and send the total back (the central oracle)."""
         shares = self._collect("ExperienceShare", m.ExperienceShare, e, self.live)
-        total = np.zeros((experience.N_OBSERVATIONS, experience.N_ACTIONS))
+        total = np.zeros(experience.TABLE_SHAPE)
         for i in sorted(shares):
             total += experience.decode(shares[i].experience)
-        self._broadcast(m.ExperienceShare(episode=e, round=0, sender=COORDINATOR, reward=dx,
+        self._broadcast(m.ExperienceShare(episode=e, round=0, sender=COORDINATOR_ID, reward=dx,
                                           experience=experience.encode(total, TOTAL_SCHEME)))
 
     def finish(self) -> RunResult:
@@ -689,7 +687,7 @@ class Coordinator:
                 raise RunAborted(f"module {i} did not save its theta after {self.episodes} episodes "
                                  f"({checkpoint.theta_path(run_dir, i)})")
             # A lost module's theta is its last checkpoint's (zero if it never saved one).
-            thetas.append(np.zeros((experience.N_OBSERVATIONS, experience.N_ACTIONS)) if ckpt is None else ckpt.theta)
+            thetas.append(np.zeros(experience.TABLE_SHAPE) if ckpt is None else ckpt.theta)
             notes[i] = {} if ckpt is None else {**ckpt.counters, "episodes_done": ckpt.episodes_done,
                                                 "origin": ckpt.origin}
         if self.cfg.condition == "central":

@@ -1,0 +1,94 @@
+"""The learning conditions as one table: what each one learns from, how it exchanges, when.
+
+Core objects: ``Condition`` (one row), ``CONDITIONS`` (name -> row, in the
+order of DESIGN.md 3; the engine's kernel code of a condition is its
+``code``, its position here) and the vocabularies of the columns
+(``REWARDS``, ``COUNTERS``, ``EXCHANGES``, ``WHEN``, ``CLOCKS``).
+
+Every consumer reads this table rather than naming conditions: the loader
+validates names against it, the module node picks its reward and its
+exchange core from it (``module_node.node``, ``module_node.exchange``), the
+coordinator its clock (``coordinator.runtime.exchange_clock``), alpha scaling
+and central's sum, and the engine its kernel code and alpha scaling
+(``coordinator.engine``). A new condition is one row here plus its
+algorithm.
+"""
+
+# numba: compiled kernels read this file's constants.
+from dataclasses import dataclass
+from types import MappingProxyType
+
+REWARDS = ("own", "mean", "exchange")
+"""The reward in the update: own R_i, the oracle mean dx, or the exchange's result."""
+COUNTERS = ("own", "summed", "exchange")
+"""The counters in the update: own, the sum over every module (the coordinator's), or the exchange's result."""
+EXCHANGES = ("none", "central", "averaging", "step-averaging", "flooding", "gossip")
+"""Who exchanges: nobody, the coordinator (central's sum), or the modules by one of the algorithms."""
+WHEN = ("never", "episode end", "every step")
+"""When the exchange runs."""
+CLOCKS = ("none", "converge", "fixed", "flood", "gossip")
+"""The mode of the coordinator's exchange clock (coordinator.runtime.exchange_clock)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Condition:
+    """One learning condition's rules."""
+
+    name: str
+    """The condition's name on the command line and in files."""
+    code: int
+    """Its code in the engine's kernels (its position in CONDITIONS)."""
+    reward: str
+    """The reward in the update, one of REWARDS."""
+    counters: str
+    """The counters in the update, one of COUNTERS."""
+    exchange: str
+    """Who exchanges, one of EXCHANGES."""
+    when: str
+    """When the exchange runs, one of WHEN."""
+    clock: str
+    """The coordinator's clock mode for the modules' exchange, one of CLOCKS."""
+    scaled: bool
+    """alpha is multiplied by the scenario's alpha_scale (the counters are averaged)."""
+    shared: bool
+    """Every module holds one shared theta (the result is one 256 x 9 table)."""
+    summary: str
+    """One line for people: what the condition does."""
+
+    @property
+    def module_exchange(self) -> bool:
+        """The modules exchange among themselves (each needs an exchange core)."""
+        return self.exchange not in ("none", "central")
+
+
+def _rows(*rows: tuple) -> MappingProxyType:
+    table = {}
+    for code, row in enumerate(rows):
+        c = Condition(row[0], code, *row[1:])
+        for value, allowed in ((c.reward, REWARDS), (c.counters, COUNTERS), (c.exchange, EXCHANGES),
+                               (c.when, WHEN), (c.clock, CLOCKS)):
+            assert value in allowed, (c.name, value)
+        assert (c.clock == "none") != c.module_exchange, c.name
+        table[c.name] = c
+    return MappingProxyType(table)
+
+
+CONDITIONS = _rows(
+    # name, reward, counters, exchange, when, clock, scaled, shared, summary
+    ("dgaps", "own", "own", "none", "never", "none", False, False,
+     "each module learns from its own displacement and its own counters; nothing is exchanged"),
+    ("dgaps-mean", "mean", "own", "none", "never", "none", False, False,
+     "each module learns from the robot's true mean displacement (an oracle) and its own counters"),
+    ("agree-step", "exchange", "own", "step-averaging", "every step", "fixed", False, False,
+     "neighbours average a running displacement estimate k rounds after every time step"),
+    ("agree-end", "exchange", "own", "averaging", "episode end", "converge", False, False,
+     "neighbours average their rewards to convergence at the episode's end; own counters"),
+    ("agree-rc", "exchange", "exchange", "averaging", "episode end", "converge", True, False,
+     "neighbours average rewards and counters together at the episode's end (alpha scaled)"),
+    ("flood-id", "exchange", "exchange", "flooding", "episode end", "flood", False, False,
+     "every module floods its reward and counters by id; each sums what it collects (equals central without loss)"),
+    ("gossip", "exchange", "exchange", "gossip", "episode end", "gossip", True, False,
+     "asynchronous push-sum gossip of rewards and counters with random neighbours (alpha scaled)"),
+    ("central", "mean", "summed", "central", "episode end", "none", False, True,
+     "one shared policy learns from the mean displacement and every module's counters, summed by the coordinator"),
+)
