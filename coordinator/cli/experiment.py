@@ -21,6 +21,7 @@ from pathlib import Path
 from coordinator import results
 from protocol import files
 from coordinator.cli.main import UserError
+from coordinator.analysis import tensorboard
 from coordinator.analysis.evaluation import evaluate_dir
 from scenarios.conditions import CONDITIONS
 from coordinator.analysis.report import write_report
@@ -41,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, metavar="W", help="worker processes (default: the number of cores)")
     p.add_argument("--seed", type=int, metavar="S", help="root seed (default: the experiment's)")
     p.add_argument("--trials", type=int, metavar="K", help="test trials per learned policy (default: the experiment's)")
+    p.add_argument("--tensorboard", type=Path, metavar="DIR",
+                   help="also write TensorBoard event files, DIR/<scenario>/<label>/run-<r> (needs the tensorboard extra)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,7 +101,7 @@ def check_manifest(out: Path, cells: list[Cell], seed: int) -> dict:
 
 
 def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | None, seed: int, trials: int,
-                   workers: int | None) -> Path:
+                   workers: int | None, tensorboard_dir: Path | None = None) -> Path:
     """Run what is missing, evaluate every cell, write the report; return report.md's path."""
     missing = sorted({c.condition for c in exp.conditions} - set(CONDITIONS))
     if missing:
@@ -125,6 +128,8 @@ def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | Non
             summarize(cell.path, cell.scenario, cell.condition.condition, seed, wanted, time.perf_counter() - t,
                       "local", {"experiment": exp.name, "label": cell.condition.label,
                                 "overrides": cell.condition.overrides, "runs_this_time": todo})
+        if tensorboard_dir:
+            tensorboard.log_run_dir(cell.path, tensorboard_dir, cell.key, wanted)
         ev = evaluate_dir(cell.path, trials=trials, seed=seed, runs=wanted)
         finals = [float(results.smoothed(results.read_metrics(results.run_dir(cell.path, r) / "metrics.csv")["dx"])[-1])
                   for r in wanted]
@@ -150,6 +155,8 @@ def main(args) -> int:
             raise UserError(f"--{flag} must be at least 1, got {v}")
     if args.seed is not None and args.seed < 0:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
+    if args.tensorboard:
+        tensorboard.require_writer()
     run_experiment(
         exp,
         args.out or Path("runs") / exp.name,
@@ -158,5 +165,6 @@ def main(args) -> int:
         seed=exp.seed if args.seed is None else args.seed,
         trials=args.trials or exp.trials,
         workers=args.workers,
+        tensorboard_dir=args.tensorboard,
     )
     return 0

@@ -1,7 +1,7 @@
 """``dgaps render``: a learned policy's gait as a PNG strip of frames and an animated GIF.
 
-Core objects: ``add_arguments``, ``draw_frame`` (one configuration: modules as
-squares coloured by id, the ground as a grey band), ``render`` and ``main``.
+Core objects: ``add_arguments``, ``render`` and ``main``; each frame is
+``coordinator.analysis.drawing.draw_frame``.
 The frames are a test trial of ``coordinator.analysis.evaluation.play_trial`` (the
 engine's compiled rules, final beta, the trial's own seeded streams), so
 ``--trial k`` shows exactly what ``dgaps evaluate`` scored as trial k.
@@ -11,13 +11,12 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from matplotlib import colormaps
 from matplotlib.animation import PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
 
 from coordinator.cli.main import UserError
+from coordinator.analysis.drawing import draw_frame
 from coordinator.analysis.evaluation import open_run_dir, play_trial
 
 PER_ROW = 8
@@ -33,25 +32,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, metavar="S", help="root seed of the trial's streams (default: the runs' seed)")
     p.add_argument("--out", type=Path, metavar="FILE",
                    help="the PNG strip; the GIF goes beside it with .gif (default: DIR/render-run-<r>.png)")
-
-
-def draw_frame(ax, cells: np.ndarray, t: int, xlim: tuple[int, int], ylim: tuple[int, int], ground: bool) -> None:
-    n = len(cells)
-    cmap = colormaps["tab20" if n <= 20 else "viridis"]
-    ax.clear()
-    if ground:
-        ax.add_patch(Rectangle((xlim[0], ylim[0]), xlim[1] - xlim[0], -ylim[0], color="0.55", lw=0))
-    for i, (x, y) in enumerate(cells):
-        colour = cmap(i % 20) if n <= 20 else cmap(i / max(1, n - 1))
-        ax.add_patch(Rectangle((x, y), 1, 1, facecolor=colour, edgecolor="k", lw=0.6))
-        if n <= 30:
-            ax.text(x + 0.5, y + 0.5, str(i), ha="center", va="center", fontsize=5)
-    ax.set_xlim(*xlim)
-    ax.set_ylim(*ylim)
-    ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    ax.set_title(f"t = {t}, x {xlim[0]}..{xlim[1]}", fontsize=7)
 
 
 def render(path: Path, *, run: int | None = None, steps: int | None = None, every: int = 5, trial: int = 0,

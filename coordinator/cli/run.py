@@ -21,6 +21,7 @@ import numpy as np
 from coordinator.cli import fault_flags
 from coordinator.runtime import fault_plan
 from coordinator import results
+from coordinator.analysis import tensorboard
 from coordinator.cli.progress import progress_bar
 from coordinator.engine.local import run_local
 from coordinator.runtime.journal import load_state
@@ -40,6 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/latest"), metavar="DIR", help="output directory (default: runs/latest)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", dest="overrides",
                    help="override one scenario value, TOML syntax; repeatable")
+    p.add_argument("--tensorboard", type=Path, metavar="DIR",
+                   help="also write TensorBoard event files, DIR/<condition>/run-<r> (needs the tensorboard extra)")
     p.add_argument("--workers", type=int, metavar="W", help="worker processes for --runs (default: the number of cores)")
     z = p.add_argument_group("--engine zenoh")
     z.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file for every process (default: peer mode on loopback)")
@@ -250,6 +253,8 @@ CURVE_FILE = "learning-curve.png"
 
 def main(args) -> int:
     scenario = scenario_from_args(args)
+    if args.tensorboard:
+        tensorboard.require_writer()
     condition = args.condition or scenario.scenario.condition
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -288,6 +293,8 @@ def main(args) -> int:
     wall = time.perf_counter() - start
     results.assemble(out, runs)
     summary = summarize(out, scenario, condition, args.seed, runs, wall, args.engine, extra)
+    if args.tensorboard:
+        tensorboard.log_run_dir(out, args.tensorboard, condition, runs)
     from coordinator.analysis.report import curve_figure, load_condition  # matplotlib only once the runs are done
 
     curve_figure([load_condition(out, condition, runs)],

@@ -1,8 +1,8 @@
 """Sliding-square motion rules, compiled once and shared by every driver.
 
 Core objects: the direction tables ``DX``/``DY`` (action index -> offset), the
-cell codes ``FREE``/``GROUND`` and the compiled rule functions ``observe``,
-``is_legal`` and ``apply_move``. The ``Lattice`` class and the fast engine
+cell codes ``FREE``/``GROUND`` and the compiled rule functions ``observe`` (and
+``observe_all``), ``is_legal`` and ``apply_move``. The ``Lattice`` class and the fast engine
 both call these functions, so there is exactly one copy of each rule.
 
 A state is an int32 grid plus an N x 2 int array of module positions in grid
@@ -51,6 +51,13 @@ def observe(grid, positions, i):
         if grid[x + DX[k], y + DY[k]] != FREE:
             o |= 1 << (k - 1)
     return o
+
+
+@njit
+def observe_all(grid, positions, out):
+    """Every module's observation into out (length N), one ``observe`` call each."""
+    for i in range(positions.shape[0]):
+        out[i] = observe(grid, positions, i)
 
 
 @njit

@@ -1,0 +1,72 @@
+"""A run directory as TensorBoard runs: one per (condition, run), a point per episode.
+
+Core objects: ``TAGS`` (scalar tag -> what it is), ``require_writer`` (a clear
+error before any run when tensorboardX is missing) and ``log_run_dir`` (write
+the event files of a run directory's finished runs).
+
+Layout: ``LOGDIR/<name>/run-<r>/events.out.tfevents.*``, with ``name`` the
+condition for ``dgaps run`` and ``<scenario>/<label>`` for ``dgaps
+experiment``, so ``tensorboard --logdir LOGDIR`` lists every (condition, run).
+Each episode is one event (step = episode index) holding every tag.
+
+The values are ``run-<r>/metrics.csv``'s, read back after the run: both
+engines and resumed runs give the same TensorBoard runs, and a run's folder
+is written whole (its old event files replaced). metrics.csv has no byte
+count per episode (``dgaps bandwidth`` measures bytes per exchange message
+apart), so no bytes are logged.
+
+The writer is tensorboardX's ``EventsWriter`` (its record writer, without
+``SummaryWriter``'s queue to a thread, which costs about 90 us per scalar
+here against about 20 us per six-scalar event, with the ``crc32c`` package).
+"""
+
+import time
+from pathlib import Path
+
+from coordinator import results
+
+TAGS = {
+    "dx": "centre-of-mass displacement of the episode",
+    "dx_smoothed": f"dx averaged over the last {results.WINDOW} episodes",
+    "alpha": "learning rate (before any alpha_scale)",
+    "beta": "inverse temperature",
+    "moves": "successful module moves",
+    "rounds": "exchange rounds",
+}
+EVENT_PREFIX = "events"
+"""tensorboardX names the file events.out.tfevents.<time>.<host>."""
+
+
+def require_writer() -> None:
+    """Raise UserError naming the extra to install when tensorboardX is missing."""
+    try:
+        import tensorboardX  # noqa: F401
+    except ImportError:
+        from coordinator.cli.main import UserError
+
+        raise UserError("--tensorboard needs tensorboardX: pip install -e '.[tensorboard]'") from None
+
+
+def log_run_dir(out: Path, logdir: Path, name: str, runs: list[int]) -> list[Path]:
+    """Write LOGDIR/name/run-<r>/ for each of the given runs of run directory out; return those folders."""
+    from tensorboardX.event_file_writer import EventsWriter
+    from tensorboardX.proto.event_pb2 import Event
+    from tensorboardX.proto.summary_pb2 import Summary
+
+    written = []
+    for r in sorted(runs):
+        cols = results.read_metrics(results.run_dir(out, r) / "metrics.csv")
+        cols["dx_smoothed"] = results.smoothed(cols["dx"])
+        folder = Path(logdir) / name / f"run-{r}"
+        folder.mkdir(parents=True, exist_ok=True)
+        for old in folder.glob(f"{EVENT_PREFIX}.out.tfevents.*"):
+            old.unlink()
+        writer = EventsWriter(str(folder / EVENT_PREFIX))
+        now = time.time()
+        values = [(tag, cols[tag].tolist()) for tag in TAGS]
+        for k, episode in enumerate(cols["episode"].tolist()):
+            summary = Summary(value=[Summary.Value(tag=tag, simple_value=v[k]) for tag, v in values])
+            writer.write_event(Event(wall_time=now, step=int(episode), summary=summary))
+        writer.close()
+        written.append(folder)
+    return written
