@@ -160,3 +160,18 @@ def test_the_independent_q_example_trains_through_the_env(tmp_path):
     lines = out.stdout.strip().splitlines()
     assert lines[0].startswith("episode 3") and lines[1].startswith("episode 6")
     assert "Q-table entries changed" in lines[-1] and not lines[-1].startswith("0 ")
+
+
+def test_bench_prints_the_envs_steps_beside_the_engines(capsys):
+    from coordinator.cli.main import main
+
+    assert main(["bench", "--episodes", "20", "--condition", "dgaps", "--env-episodes", "1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = {line.split()[0]: line.split()[1:] for line in lines if line.split() and line.split()[0] in
+            ("dgaps", "sequential", "synchronous")}
+    assert set(rows) == {"dgaps", "sequential", "synchronous"}
+    seq, sync = (float(v.replace(",", "")) for v in (rows["sequential"][0], rows["synchronous"][0]))
+    assert seq > 0 and sync > 0
+    # A sequential env step is one module-step; a synchronous one is N.
+    assert rows["sequential"][0] == rows["sequential"][1]
+    assert float(rows["synchronous"][1].replace(",", "")) > sync
