@@ -1,15 +1,23 @@
 """A run directory on disk: per-run metrics and parameters, the combined table, the summary.
 
 Core objects: ``METRIC_COLUMNS``, ``write_run`` (one run's files, written
-atomically), ``finished_runs``, ``assemble`` (DIR/metrics.csv from the runs)
-and ``write_summary`` / ``smoothed``.
+atomically), ``finished_runs``, ``assemble`` (DIR/metrics.csv from the runs),
+``write_summary`` / ``smoothed``, ``write_plan`` / ``read_plan`` (what DIR is
+being filled with), ``run_entries`` / ``clear_run`` (what a run left in DIR,
+and removing it).
 
 Layout of DIR:
+- ``run.json`` (``PLAN_FILE``): the condition, seed, engine and scenario
+  settings, written before the first run, so that ``--resume`` can refuse a
+  directory made with other settings;
 - ``run-<r>/metrics.csv``: that run's rows; ``run-<r>/theta.npy``: its final
   parameters (256 x 9 for central, N x 256 x 9 otherwise);
 - ``metrics.csv``: every run's rows, ordered by run then episode;
 - ``summary.json``: scenario, condition, seed, versions, wall time, and the
-  final 100-episode smoothed dx per run.
+  final 100-episode smoothed dx per run;
+- ``learning-curve.png`` (``CURVE_FILE``), ``evaluation.json``
+  (``EVALUATION_FILE``, from ``dgaps evaluate``) and the renders
+  (``render-run-<r>.png`` / ``.gif``).
 A file is written to a temporary name and renamed, so a crash never leaves a
 torn file; ``run-<r>/metrics.csv`` existing means run r is complete.
 """
@@ -19,6 +27,7 @@ import io
 import json
 import os
 import platform
+import shutil
 from importlib import metadata
 from pathlib import Path
 
@@ -28,6 +37,12 @@ from protocol.files import atomic_write_bytes, save_array
 
 METRIC_COLUMNS = ("run", "episode", "alpha", "beta", "dx", "moves", "rounds")
 WINDOW = 100
+PLAN_FILE = "run.json"
+CURVE_FILE = "learning-curve.png"
+"""The run directory's plot: smoothed dx per episode, mean and s.e. over runs."""
+EVALUATION_FILE = "evaluation.json"
+RUN_ENTRIES = ("run-*", "metrics.csv", "summary.json", PLAN_FILE, EVALUATION_FILE, "*.png", "*.gif")
+"""What dgaps writes at the top of a run directory (glob patterns): what --force clears."""
 
 
 def run_dir(out: Path, run: int) -> Path:
@@ -103,3 +118,35 @@ def write_summary(out: Path, summary: dict) -> Path:
     path = out / "summary.json"
     atomic_write_bytes(path, (json.dumps(summary, indent=2) + "\n").encode())
     return path
+
+
+def write_plan(out: Path, plan: dict) -> Path:
+    path = out / PLAN_FILE
+    atomic_write_bytes(path, (json.dumps(plan, indent=2) + "\n").encode())
+    return path
+
+
+def read_plan(out: Path) -> dict | None:
+    """DIR/run.json, or None when there is none (or it is not JSON)."""
+    try:
+        return json.loads((out / PLAN_FILE).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def run_entries(out: Path) -> list[Path]:
+    """The files and run folders that dgaps wrote at the top of DIR, sorted; [] for a fresh DIR."""
+    if not out.is_dir():
+        return []
+    return sorted({p for pattern in RUN_ENTRIES for p in out.glob(pattern)
+                   if not (p.is_dir() and not p.name.removeprefix("run-").isdigit())})
+
+
+def clear_run(out: Path) -> None:
+    """Remove what a run left in DIR (run_entries); anything else in DIR stays."""
+    for p in run_entries(out):
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+

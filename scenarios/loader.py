@@ -3,8 +3,14 @@
 Core objects: the section dataclasses (``ScenarioInfo``, ``Robot``,
 ``Episode``, ``Learning``, ``Agreement``), ``Scenario`` (one of each),
 ``load`` / ``load_text`` (parse and validate), ``with_overrides`` (the CLI's
-``--set section.key=value``), ``replace`` / ``resized`` and ``ScenarioError``, whose one-line message
+``--set section.key=value``), ``replace`` / ``resized``, ``shown_source`` (a
+file as a shared report names it) and ``ScenarioError``, whose one-line message
 names the file and the key at fault.
+
+A scenario file must have a ``[robot]`` and an ``[episode]`` section
+(``REQUIRED``): an empty or mistyped file is an error, not a run of every
+default. ``load_text`` parses fragments too (defaults fill what is missing),
+for code that needs one section's defaults.
 
 Every field is typed and range-checked from the dataclass annotations and the
 ``_RANGES`` table, so adding a field is one line in a dataclass.
@@ -22,6 +28,8 @@ SCHEDULES = ("sequential", "synchronous")
 UPDATES = ("neighbors", "pairwise")
 
 SCENARIO_DIR = Path(__file__).parent
+REQUIRED = ("robot", "episode")
+"""Sections a scenario file must have."""
 
 
 class ScenarioError(ValueError):
@@ -260,13 +268,18 @@ def _build(where: str, data: dict) -> Scenario:
     return scenario
 
 
-def load_text(text: str, where: str = "<string>") -> Scenario:
-    """Parse and validate scenario TOML text."""
+def load_text(text: str, where: str = "<string>", required: tuple[str, ...] = ()) -> Scenario:
+    """Parse and validate scenario TOML text; the sections in `required` must be there."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
-    return _build(where, data)
+    scenario = _build(where, data)
+    missing = [s for s in required if s not in data]
+    if missing:
+        raise ScenarioError(f"{where}: no [{missing[0]}] section (a scenario file needs "
+                            f"{' and '.join(f'[{s}]' for s in required)}; see scenarios/locomotion-15.toml)")
+    return scenario
 
 
 def load(path: str | Path) -> Scenario:
@@ -278,7 +291,19 @@ def load(path: str | Path) -> Scenario:
         text = p.read_text()
     except OSError as exc:
         raise ScenarioError(f"{p}: cannot read scenario: {exc.strerror}") from None
-    return load_text(text, str(p))
+    return load_text(text, str(p), REQUIRED)
+
+
+def shown_source(source: str | Path, shipped: Path = SCENARIO_DIR) -> str:
+    """A scenario (or experiment) file as a shared report names it: a shipped one by its name, another by its
+    path relative to the working directory when it is below it, else as given (never this checkout's path)."""
+    p = Path(source)
+    if p.suffix == ".toml" and p.parent.resolve() == shipped.resolve():
+        return p.stem
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
 
 
 def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:

@@ -171,7 +171,7 @@ def test_own_counters_are_told_apart_from_averaged():
 
 @pytest.mark.parametrize("argv,needle", [
     (["--condition", "nope"], "--condition: invalid choice"),
-    (["--exchange", "central"], "--exchange: invalid choice"),
+    (["--exchange", "central"], "--exchange central: not one of"),
     (["--episodes", "0"], "--episodes must be at least 1"),
     (["--sample", "-1"], "--sample must be at least 1"),
     (["--set", "robot.modules=0"], "robot.modules"),

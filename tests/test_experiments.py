@@ -131,6 +131,7 @@ def _mtimes(out: Path) -> dict[str, int]:
 
 
 def test_tiny_experiment_writes_its_report_and_resumes(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)  # the report names the experiment file relative to here
     spec = tmp_path / "tiny.toml"
     spec.write_text(TINY)
     out = tmp_path / "out"
@@ -154,25 +155,36 @@ def test_tiny_experiment_writes_its_report_and_resumes(tmp_path, monkeypatch, ca
     assert st["kruskal_speed"]["text"] in report and "chi2(1, 20) = 9.99" in report
     assert st["kruskal_speed"]["df"] == 1 and st["kruskal_speed"]["n"] == 4
     assert "| dgaps | 2 x 60 |" in report and "10 ± 0.0" in report
+    assert "From `tiny.toml`:" in report and json.loads((out / "experiment.json").read_text())["source"] == "tiny.toml"
     assert len(st["conditions"]["dgaps"]["non_gait"]) == 2
 
-    # Everything done: nothing runs again, no run file is rewritten.
+    # The same --out again: refused, nothing touched, unless --resume or --force.
     before = _mtimes(out)
     calls.clear()
-    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1"]) == 0
+    capsys.readouterr()
+    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "already holds an experiment" in err[0] and "--resume" in err[0]
+    assert calls == [] and _mtimes(out) == before
+    # Everything done: nothing runs again, no run file is rewritten.
+    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1", "--resume"]) == 0
     assert calls == [] and _mtimes(out) == before
     # One more run per condition: only run 2 is made.
-    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1", "--runs", "3"]) == 0
+    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1", "--runs", "3", "--resume"]) == 0
     assert calls == [[2], [2]]
     after = _mtimes(out)
     assert {k: after[k] for k in before} == before and len(after) == 6
     assert json.loads((out / "statistics.json").read_text())["locomotion-15"]["kruskal_speed"]["n"] == 6
     # Other settings into the same folder: one clear error, nothing run.
     capsys.readouterr()
-    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1", "--episodes", "50"]) == 2
+    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1", "--episodes", "50", "--resume"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "episode.episodes = 60, now 50" in err[0]
     assert calls == [[2], [2]]
+    # --force replaces it: the old cells go, only the new runs are there.
+    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1", "--episodes", "50", "--force"]) == 0
+    assert calls == [[2], [2], [0, 1], [0, 1]] and len(_mtimes(out)) == 4
+    assert json.loads((out / "locomotion-15" / "dgaps" / "summary.json").read_text())["episodes"] == 50
 
 
 def test_a_condition_the_engine_lacks_is_one_error_before_any_run(tmp_path, monkeypatch, capsys):

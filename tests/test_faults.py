@@ -182,7 +182,7 @@ def test_fault_flags_parse(text, table):
     (["--fault", "kill:episode=-5"], "--fault kill:episode=-5: faults.events[0].episode = -5 outside"),
     (["--loss", "1.5"], "--loss 1.5: faults.loss = 1.5 outside 0.0..1.0"),
     (["--engine", "local", "--loss", "0.2"], "--loss needs --engine zenoh"),
-    (["--engine", "local", "--resume"], "--resume needs --engine zenoh"),
+    (["--engine", "local", "--record-actions"], "--record-actions needs --engine zenoh"),
     (["--reply-timeout", "0"], "--reply-timeout must be positive"),
 ])
 def test_bad_fault_flags_are_one_line_errors(tmp_path, capsys, flags, message):

@@ -34,6 +34,7 @@ import numpy as np
 
 from coordinator import results
 from coordinator.engine.local import grid_origin, initial_state, play_episode, run_local
+from coordinator.analysis.errors import AnalysisError
 from coordinator.analysis.evaluation import policy_tables
 from coordinator.runtime.exchange_clock import ClockTiming, clock_for
 from coordinator.physics.lattice import Lattice
@@ -44,7 +45,7 @@ from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule
 from protocol import experience
 from protocol import messages as m
-from scenarios.loader import Scenario, replace
+from scenarios.loader import Scenario, replace, shown_source
 
 SCHEMES = experience.SCHEMES
 TIME_ORDER_SCHEMES = ("history", "sorted")
@@ -235,7 +236,7 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
     ticks per episode.
     """
     if condition not in EXCHANGES:
-        raise ValueError(f"cannot measure {condition!r} (known: {', '.join(EXCHANGES)})")
+        raise AnalysisError(f"cannot measure {condition!r} (known: {', '.join(EXCHANGES)})")
     n = scenario.robot.modules
     ag = scenario.agreement
     cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=GOSSIP_INTERVAL)
@@ -320,7 +321,7 @@ def _policy_summary(name: str, played: Sequence[PlayedEpisode], beta: float, **e
 
 def measure(scenario: Scenario, *, condition: str = "central", episodes: int = 20000, sample: int = 20,
             seed: int = 0, exchanges: Iterable[str] = EXCHANGES,
-            train_progress: Callable[[int], None] | None = None,
+            train_progress: Callable[[np.ndarray], None] | None = None,
             exchange_progress: Callable[[int], None] | None = None) -> dict:
     """The bandwidth report of ``scenario``: untrained (theta = 0) and after ``episodes`` of ``condition``.
 
@@ -348,7 +349,7 @@ def measure(scenario: Scenario, *, condition: str = "central", episodes: int = 2
         out.append(summary)
     return {
         "scenario": scenario.scenario.name,
-        "scenario_file": scenario.source,
+        "scenario_file": shown_source(scenario.source),
         "modules": n,
         "steps": scenario.episode.steps,
         "seed": seed,

@@ -1,4 +1,4 @@
-"""Test trials of learned policies (DESIGN.md 6), and the seed's stuck count.
+"""Test trials of learned policies (docs/model.md, "Measurements"), and the seed's stuck count.
 
 Core objects: ``RunDirectory`` / ``open_run_dir`` (a run directory's scenario,
 condition, seed and learned policies), ``play_trial`` (one test trial: the
@@ -16,6 +16,7 @@ cells east over its second half (steps T..2T). Trial k of run r draws from
 
 import dataclasses
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,7 @@ import numpy as np
 from coordinator import results
 from protocol import files
 from coordinator.physics import rules
-from coordinator.cli.main import UserError
+from coordinator.analysis.errors import AnalysisError
 from coordinator.engine.local import initial_state, play_episode
 from coordinator.analysis.statistics import mean_se
 from protocol.streams import evaluation_streams
@@ -32,7 +33,6 @@ from scenarios.loader import SECTIONS, Scenario, ScenarioError, replace
 
 STUCK_BELOW = 1.0
 """A trial is non-gait when its second-half centre-of-mass displacement is below this (cells)."""
-EVALUATION_FILE = "evaluation.json"
 
 
 # ---------------------------------------------------------------------------
@@ -77,16 +77,16 @@ def open_run_dir(path: Path) -> RunDirectory:
     path = Path(path)
     summary_path = path / "summary.json"
     if not summary_path.is_file():
-        raise UserError(f"{path}: no summary.json, so not a run directory (write one with dgaps run or dgaps experiment)")
+        raise AnalysisError(f"{path}: no summary.json, so not a run directory (write one with dgaps run or dgaps experiment)")
     try:
         summary = json.loads(summary_path.read_text())
         settings, condition, seed = summary["settings"], summary["condition"], summary["seed"]
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise UserError(f"{summary_path}: not a dgaps summary ({type(exc).__name__}: {exc})") from None
+        raise AnalysisError(f"{summary_path}: not a dgaps summary ({type(exc).__name__}: {exc})") from None
     scenario = scenario_from_settings(settings, str(summary_path))
     runs = tuple(sorted(r for r in results.finished_runs(path) if (results.run_dir(path, r) / "theta.npy").is_file()))
     if not runs:
-        raise UserError(f"{path}: no finished run (run-<r>/metrics.csv with run-<r>/theta.npy)")
+        raise AnalysisError(f"{path}: no finished run (run-<r>/metrics.csv with run-<r>/theta.npy)")
     return RunDirectory(path, scenario, str(condition), int(seed), runs)
 
 
@@ -102,7 +102,7 @@ def policy_tables(theta: np.ndarray, modules: int) -> tuple[np.ndarray, bool]:
         return np.ascontiguousarray(theta[None]), True
     if theta.shape == (modules, *table):
         return np.ascontiguousarray(theta), False
-    raise ValueError(f"theta of shape {theta.shape} is neither {table} (shared) nor {(modules, *table)} (one per module)")
+    raise AnalysisError(f"theta of shape {theta.shape} is neither {table} (shared) nor {(modules, *table)} (one per module)")
 
 
 def play_trial(scenario: Scenario, theta: np.ndarray, *, seed: int, run: int, trial: int,
@@ -157,29 +157,37 @@ class PolicyEvaluation:
         return sum(d < STUCK_BELOW for d in self.dx_second_half)
 
 
-def evaluate_policy(scenario: Scenario, theta: np.ndarray, *, seed: int, run: int, trials: int) -> PolicyEvaluation:
+def evaluate_policy(scenario: Scenario, theta: np.ndarray, *, seed: int, run: int, trials: int,
+                    progress: Callable[[int], None] | None = None) -> PolicyEvaluation:
+    """The trials of one policy; progress(1) after each."""
     half, total = [], []
     for k in range(trials):
         _, frames = play_trial(scenario, theta, seed=seed, run=run, trial=k)
         x = frames[:, :, 0].mean(axis=1)
         half.append(float(x[2] - x[1]))
         total.append(float(x[2] - x[0]))
+        if progress is not None:
+            progress(1)
     return PolicyEvaluation(run, tuple(half), tuple(total))
 
 
-def evaluate_dir(path: Path, trials: int = 10, seed: int | None = None, runs: list[int] | None = None) -> dict:
-    """Evaluate every finished run's policy (or the given runs); write and return DIR/evaluation.json."""
+def evaluate_dir(path: Path, trials: int = 10, seed: int | None = None, runs: list[int] | None = None,
+                 progress: Callable[[int], None] | None = None) -> dict:
+    """Evaluate every finished run's policy (or the given runs); write and return DIR/evaluation.json.
+
+    progress(1) after every trial."""
     if trials < 1:
-        raise UserError(f"--trials must be at least 1, got {trials}")
+        raise AnalysisError(f"trials must be at least 1, got {trials}")
     rd = open_run_dir(path)
     chosen = list(rd.runs) if runs is None else sorted(runs)
     missing = sorted(set(chosen) - set(rd.runs))
     if missing:
-        raise UserError(f"{path}: run {missing[0]} has no learned policy (run-{missing[0]}/theta.npy)")
+        raise AnalysisError(f"{path}: run {missing[0]} has no learned policy (run-{missing[0]}/theta.npy)")
     seed = rd.seed if seed is None else seed
     if seed < 0:
-        raise UserError(f"--seed must be non-negative, got {seed}")
-    evals = [evaluate_policy(rd.scenario, rd.theta(r), seed=seed, run=r, trials=trials) for r in chosen]
+        raise AnalysisError(f"the trials' seed must be non-negative, got {seed}")
+    evals = [evaluate_policy(rd.scenario, rd.theta(r), seed=seed, run=r, trials=trials, progress=progress)
+             for r in chosen]
     stuck_mean, stuck_se = mean_se([e.stuck for e in evals])
     half_mean, half_se = mean_se([np.mean(e.dx_second_half) for e in evals])
     out = {
@@ -200,7 +208,7 @@ def evaluate_dir(path: Path, trials: int = 10, seed: int | None = None, runs: li
         "dx_second_half_mean": half_mean,
         "dx_second_half_se": half_se,
     }
-    files.atomic_write_bytes(Path(path) / EVALUATION_FILE, (json.dumps(out, indent=2) + "\n").encode())
+    files.atomic_write_bytes(Path(path) / results.EVALUATION_FILE, (json.dumps(out, indent=2) + "\n").encode())
     return out
 
 

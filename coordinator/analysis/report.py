@@ -24,9 +24,9 @@ from matplotlib.figure import Figure
 
 from coordinator import results
 from protocol import files
-from coordinator.analysis.evaluation import EVALUATION_FILE
 from coordinator.analysis.statistics import curve_band, kruskal, learning_speed, mean_se
-from scenarios.experiment import Experiment
+from scenarios.experiment import EXPERIMENT_DIR, Experiment
+from scenarios.loader import shown_source
 
 PLOT_POINTS = 1000
 """Curves are downsampled to at most this many points per line."""
@@ -47,7 +47,7 @@ class ConditionData:
 def load_condition(path: Path, label: str, runs: list[int]) -> ConditionData:
     dx = np.stack([results.read_metrics(results.run_dir(path, r) / "metrics.csv")["dx"].astype(np.float64)
                    for r in runs])
-    ev_path = path / EVALUATION_FILE
+    ev_path = path / results.EVALUATION_FILE
     evaluation = json.loads(ev_path.read_text()) if ev_path.is_file() else None
     return ConditionData(label, dx, evaluation)
 
@@ -169,7 +169,7 @@ def write_report(out: Path, exp: Experiment, dirs: dict[tuple[str, str], Path], 
         "",
         exp.description,
         "",
-        f"From `{exp.source}`: {len(runs)} run(s) per condition, seed {exp.seed}, {trials} test trial(s) per "
+        f"From `{shown_source(exp.source, EXPERIMENT_DIR)}`: {len(runs)} run(s) per condition, seed {exp.seed}, {trials} test trial(s) per "
         f"learned policy; the seed used 10 runs of 100,000 episodes and 10 trials. Last invocation's wall "
         f"time {wall_s:.0f} s.",
         "",

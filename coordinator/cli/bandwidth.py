@@ -3,18 +3,17 @@
 Core objects: ``add_arguments``, ``scenario_from_args`` and ``main``; the
 work is ``coordinator.analysis.bandwidth`` (``measure``, ``sweep``, ``format_table``,
 ``plot_sweep``). It prints the table (or, with --json, the same numbers as
-JSON) and writes DIR/bandwidth.json and DIR/bandwidth-vs-T.png.
+JSON) and writes DIR/bandwidth.json and DIR/bandwidth-vs-T.png. The
+analysis (numba, matplotlib) is imported when the command runs.
 """
 
 import argparse
 import json
 from pathlib import Path
 
-from coordinator.analysis import bandwidth as bw
-from protocol import files
-from coordinator.cli.main import UserError
-from coordinator.cli.progress import progress_bar
-from scenarios.loader import CONDITIONS, Scenario, load, with_overrides
+from coordinator.cli.errors import UserError
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import Scenario, load, with_overrides
 
 REPORT_FILE = "bandwidth.json"
 PLOT_FILE = "bandwidth-vs-T.png"
@@ -24,9 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file (or the name of a shipped one, e.g. locomotion-15)")
     p.add_argument("--condition", choices=CONDITIONS, default="central",
                    help="condition the learned policy is trained under (default: central)")
-    p.add_argument("--exchange", action="append", choices=bw.EXCHANGES, metavar="NAME",
-                   help=f"exchange condition to measure, repeatable; one of {', '.join(bw.EXCHANGES)} "
-                        "(default: all of them, agree-rc first)")
+    p.add_argument("--exchange", action="append", metavar="NAME",
+                   help="exchange condition to measure, repeatable (default: every condition that exchanges at an "
+                        "episode's end, agree-rc first)")
     p.add_argument("--episodes", type=int, default=20000, metavar="N",
                    help="training episodes of the learned policy (default: 20000)")
     p.add_argument("--sample", type=int, default=20, metavar="K",
@@ -50,14 +49,21 @@ def scenario_from_args(args) -> Scenario:
 
 
 def main(args) -> int:
+    from coordinator.analysis import bandwidth as bw
+    from coordinator.cli.progress import Progress
+    from protocol import files
+
     scenario = scenario_from_args(args)
+    unknown = [e for e in args.exchange or () if e not in bw.EXCHANGES]
+    if unknown:
+        raise UserError(f"--exchange {unknown[0]}: not one of {', '.join(bw.EXCHANGES)}")
     exchanges = tuple(dict.fromkeys(args.exchange or bw.EXCHANGES))
     args.out.mkdir(parents=True, exist_ok=True)
-    train = progress_bar(args.episodes, f"train {args.condition}")
-    swap = progress_bar(2 * args.sample * len(exchanges), "exchanges", unit="exchange")
+    train = Progress(args.episodes, f"train {args.condition}")
+    swap = Progress(2 * args.sample * len(exchanges), "exchanges", unit="exchange")
     try:
         report = bw.measure(scenario, condition=args.condition, episodes=args.episodes, sample=args.sample,
-                            seed=args.seed, exchanges=exchanges, train_progress=train.update,
+                            seed=args.seed, exchanges=exchanges, train_progress=train.episodes,
                             exchange_progress=swap.update)
     finally:
         train.close()

@@ -5,12 +5,13 @@ loads the numba cache) and is not timed. The env lines time
 ``coordinator.env`` through its Python API under both schedules, random
 actions drawn beforehand: an env step is one module's turn (sequential) or one
 time step of every module (synchronous).
+The engine and the env are imported when the command runs.
 """
 
 import argparse
 import time
 
-from coordinator.engine.local import run_local
+from coordinator.cli.errors import UserError
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import load
 
@@ -19,7 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default="locomotion-15", help="scenario (default: locomotion-15)")
     p.add_argument("--episodes", type=int, default=10000, metavar="N", help="episodes timed per condition (default: 10000)")
     p.add_argument("--condition", action="append", metavar="NAME",
-                   help=f"condition to time; repeatable (default: every one the engine has: {', '.join(CONDITIONS)})")
+                   help=f"condition to time; repeatable (default: every one: {', '.join(CONDITIONS)})")
     p.add_argument("--env-episodes", type=int, default=20, metavar="N",
                    help="episodes of the PettingZoo env timed per schedule (default: 20; 0: none)")
 
@@ -54,7 +55,7 @@ def env_rate(scenario, schedule: str, episodes: int) -> tuple[float, float]:
 
 
 def main(args) -> int:
-    from coordinator.cli.main import UserError
+    from coordinator.engine.local import run_local
 
     scenario = load(args.scenario)
     conditions = args.condition or list(CONDITIONS)

@@ -8,7 +8,8 @@ adapter the runtime uses (the floor), then the coordinator's time per step
 and per episode (medians, from ``timing.json``) for each robot size and both
 schedules under ``dgaps``, and one ``agree-rc`` run (T = 50), with the
 step time in round trips of the floor. Numbers, not assertions: the machine
-is shared, so compare rows of one run.
+is shared, so compare rows of one run. The launcher is imported when the
+command runs.
 """
 
 import argparse
@@ -20,8 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from coordinator.runtime.launcher import LaunchOptions, launch_run
-from coordinator.results import read_metrics
+from coordinator.cli.errors import UserError
 from scenarios.loader import load, replace, resized
 
 PING_KEY = "dgaps/bench/{role}"
@@ -100,7 +100,8 @@ def _floor(pings: int) -> tuple[float, float]:
 
 
 def main(args) -> int:
-    from coordinator.cli.main import UserError
+    from coordinator.results import read_metrics
+    from coordinator.runtime.launcher import LaunchOptions, launch_run
 
     sizes = args.modules or [6, 15, 30]
     for n in sizes:

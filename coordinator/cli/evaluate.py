@@ -1,13 +1,12 @@
 """``dgaps evaluate``: test trials of every learned policy in a run directory (Table 5.1).
 
 Core objects: ``add_arguments`` and ``main``; the work is
-``coordinator.analysis.evaluation.evaluate_dir``.
+``coordinator.analysis.evaluation.evaluate_dir`` (imported when the command
+runs: it compiles the engine's kernels).
 """
 
 import argparse
 from pathlib import Path
-
-from coordinator.analysis.evaluation import EVALUATION_FILE, evaluate_dir, format_table
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -17,7 +16,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args) -> int:
-    ev = evaluate_dir(args.dir, trials=args.trials, seed=args.seed)
+    from coordinator import results
+    from coordinator.analysis.evaluation import evaluate_dir, format_table, open_run_dir
+    from coordinator.cli.progress import Progress
+
+    policies = len(open_run_dir(args.dir).runs)
+    bar = Progress(policies * max(args.trials, 0), "evaluate", unit="trial")
+    try:
+        ev = evaluate_dir(args.dir, trials=args.trials, seed=args.seed, progress=bar.update)
+    finally:
+        bar.close()
     print(format_table(ev))
-    print(f"written to {args.dir / EVALUATION_FILE}")
+    print(f"written to {args.dir / results.EVALUATION_FILE}")
     return 0

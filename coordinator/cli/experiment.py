@@ -8,29 +8,31 @@ an experiment with their run directories and resolved scenarios),
 Layout of DIR: ``<scenario>/<label>/`` is a normal run directory (``dgaps
 run``'s files, plus evaluation.json); ``experiment.json`` records every
 cell's condition, seed and settings; the report's files sit at the top (see
-``coordinator.analysis.report``). Resuming: a run whose run-<r>/metrics.csv exists is
-not run again.
+``coordinator.analysis.report``). A DIR that holds an experiment (its
+``experiment.json``) is refused unless ``--resume`` (a run whose
+run-<r>/metrics.csv exists is not run again) or ``--force`` (``clear``: the
+old cells, report and figures are removed first).
+
+The engine, the analysis (scipy, matplotlib) and numpy are imported inside
+the functions that use them, so that ``dgaps experiment --help`` stays fast.
 """
 
 import argparse
 import json
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from coordinator import results
-from protocol import files
-from coordinator.cli.main import UserError
-from coordinator.analysis import tensorboard
-from coordinator.analysis.evaluation import evaluate_dir
-from scenarios.conditions import CONDITIONS
-from coordinator.analysis.report import write_report
+from coordinator.cli.errors import UserError
 from coordinator.cli.run import run_local_runs, summarize
-from coordinator.analysis.statistics import mean_se
-from scenarios.experiment import Condition, Experiment, load_experiment, shipped_experiments
-from scenarios.loader import Scenario
+from scenarios.experiment import EXPERIMENT_DIR, Condition, Experiment, load_experiment, shipped_experiments
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import Scenario, shown_source
 
 MANIFEST = "experiment.json"
+REPORT_ENTRIES = (MANIFEST, "report.md", "statistics.json", "*.png")
+"""What an experiment writes at the top of DIR besides its cells (glob patterns): what --force clears."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,6 +46,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trials", type=int, metavar="K", help="test trials per learned policy (default: the experiment's)")
     p.add_argument("--tensorboard", type=Path, metavar="DIR",
                    help="also write TensorBoard event files, DIR/<scenario>/<label>/run-<r> (needs the tensorboard extra)")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue the experiment in --out: finished runs are kept, missing ones run")
+    again.add_argument("--force", action="store_true",
+                       help="replace the experiment in --out: its cells, report and figures are removed first")
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,18 +107,53 @@ def check_manifest(out: Path, cells: list[Cell], seed: int) -> dict:
     return manifest
 
 
+def clear(out: Path) -> None:
+    """Remove the experiment in out: every cell its manifest names, the report, the figures, the manifest."""
+    from coordinator import results
+
+    try:
+        keys = list(json.loads((out / MANIFEST).read_text())["cells"])
+    except (FileNotFoundError, json.JSONDecodeError, KeyError, TypeError):
+        keys = []
+    for key in keys:
+        cell = out / key
+        results.clear_run(cell)
+        for d in (cell, cell.parent):  # the cell's folder and its scenario's, once empty
+            if d.is_dir() and d != out and not any(d.iterdir()):
+                d.rmdir()
+    for pattern in REPORT_ENTRIES:
+        for p in out.glob(pattern):
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+
+
 def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | None, seed: int, trials: int,
-                   workers: int | None, tensorboard_dir: Path | None = None) -> Path:
-    """Run what is missing, evaluate every cell, write the report; return report.md's path."""
+                   workers: int | None, resume: bool = False, force: bool = False,
+                   tensorboard_dir: Path | None = None) -> Path:
+    """Run what is missing, evaluate every cell, write the report; return report.md's path.
+
+    An out that holds an experiment is a UserError (nothing touched) unless resume or force."""
+    from coordinator import results
+    from coordinator.analysis.evaluation import evaluate_dir
+    from coordinator.analysis.report import write_report
+    from coordinator.analysis import tensorboard
+    from coordinator.analysis.statistics import mean_se
+    from protocol import files
+
     missing = sorted({c.condition for c in exp.conditions} - set(CONDITIONS))
     if missing:
         raise UserError(f"{exp.source}: condition {missing[0]} is not in the engine yet "
                         f"(it has: {', '.join(CONDITIONS)})")
     cells = plan(exp, out, episodes)
-    out.mkdir(parents=True, exist_ok=True)
+    if (out / MANIFEST).exists() and not (resume or force):
+        raise UserError(f"{out} already holds an experiment ({MANIFEST}); add --resume to continue it, "
+                        f"--force to replace it, or choose another --out")
+    if force:
+        clear(out)
     manifest = check_manifest(out, cells, seed)
+    out.mkdir(parents=True, exist_ok=True)
+    source = shown_source(exp.source, EXPERIMENT_DIR)
     files.atomic_write_bytes(out / MANIFEST, (json.dumps(
-        {"experiment": exp.name, "source": exp.source, "cells": manifest}, indent=2) + "\n").encode())
+        {"experiment": exp.name, "source": source, "cells": manifest}, indent=2) + "\n").encode())
     wanted = list(range(runs))
     start = time.perf_counter()
     for i, cell in enumerate(cells, start=1):
@@ -122,8 +164,7 @@ def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | Non
             t = time.perf_counter()
             cell.path.mkdir(parents=True, exist_ok=True)
             if todo:
-                run_local_runs(cell.scenario, cell.condition.condition, seed, todo, cell.path, workers, label=cell.key,
-                               every=60.0)
+                run_local_runs(cell.scenario, cell.condition.condition, seed, todo, cell.path, workers, label=cell.key)
             results.assemble(cell.path, wanted)
             summarize(cell.path, cell.scenario, cell.condition.condition, seed, wanted, time.perf_counter() - t,
                       "local", {"experiment": exp.name, "label": cell.condition.label,
@@ -148,6 +189,8 @@ def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | Non
 
 
 def main(args) -> int:
+    from coordinator.analysis import tensorboard
+
     exp = load_experiment(args.name)
     for flag in ("runs", "episodes", "trials", "workers"):
         v = getattr(args, flag)
@@ -166,5 +209,7 @@ def main(args) -> int:
         trials=args.trials or exp.trials,
         workers=args.workers,
         tensorboard_dir=args.tensorboard,
+        resume=args.resume,
+        force=args.force,
     )
     return 0

@@ -15,7 +15,8 @@ shorter than the smoothing window), against the run without faults.
 Exchange faults need an exchange, so the battery's condition is agree-end
 unless ``--condition`` says otherwise. Timeouts are short (``--reply-timeout``
 1 s, ``--round-timeout`` 0.1 s) and ``agreement.max_rounds`` at most 30, to
-keep the battery to a few minutes.
+keep the battery to a few minutes. The launcher and numpy are imported when
+the command runs.
 """
 
 import json
@@ -23,11 +24,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from coordinator import results
-from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, LaunchOptions, launch_run
-from scenarios.loader import CONDITIONS, Scenario, load, replace, resized, with_overrides
+from coordinator.cli.errors import UserError
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import Scenario, load, replace, resized, with_overrides
 
 MAX_ROUNDS = 30
 
@@ -78,6 +77,10 @@ def _seen(faults: dict) -> tuple[float | None, str]:
 
 
 def _row(name: str, out: Path, episodes: int, seen, how: str, finished: bool, wall: float) -> dict:
+    import numpy as np
+
+    from coordinator import results
+
     row = {"fault": name, "seen_ms": seen, "seen_by": how, "finished": finished, "episodes_lost": None,
            "episodes_twice": None, "mean_dx": None, "wall_s": round(wall, 1)}
     metrics = results.run_dir(out, 0) / "metrics.csv"
@@ -90,22 +93,29 @@ def _row(name: str, out: Path, episodes: int, seen, how: str, finished: bool, wa
     return row
 
 
-def run_battery(base: Scenario, condition: str, seed: int, out: Path, options: LaunchOptions,
-                say=lambda text: None) -> list[dict]:
-    """Every battery run into out/<name>/; a row per fault (see the module docstring)."""
+def run_battery(base: Scenario, condition: str, seed: int, out: Path, options: "LaunchOptions",
+                say=lambda text: None, progress=None) -> list[dict]:
+    """Every battery run into out/<name>/; a row per fault (see the module docstring).
+
+    progress: a ``coordinator.cli.progress.Progress`` over every run's episodes, or None."""
+    from coordinator import results
+    from coordinator.cli.progress import JournalProgress
+    from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, launch_run
+
     rows = []
     for name, scenario in battery_scenarios(base).items():
         d = out / name.replace(" + ", "-").replace(" ", "-").replace("%", "pct")
         say(f"{name} ...")
+        follow = None if progress is None else JournalProgress(results.run_dir(d, 0), progress)
         t0 = time.perf_counter()
         seen, how, finished = None, "", True
         try:
-            res = launch_run(scenario, condition, seed=seed, run=0, out=d, options=options)
+            res = launch_run(scenario, condition, seed=seed, run=0, out=d, options=options, progress=follow)
             seen, how = _seen(res.faults)
         except CoordinatorKilled as exc:
             seen, how = round(exc.seen_ms, 1), "launcher"
             try:
-                launch_run(scenario, condition, seed=seed, run=0, out=d, options=options, resume=True)
+                launch_run(scenario, condition, seed=seed, run=0, out=d, options=options, resume=True, progress=follow)
             except LaunchError as again:
                 say(f"{name}: the resumed run failed: {again}")
                 finished = False
@@ -133,7 +143,8 @@ def table(rows: list[dict]) -> str:
 
 
 def main(args) -> int:
-    from coordinator.cli.main import UserError
+    from coordinator.cli.progress import Progress
+    from coordinator.runtime.launcher import LaunchOptions
 
     scenario = with_overrides(load(args.scenario), args.overrides)
     if args.modules is not None:
@@ -157,7 +168,11 @@ def main(args) -> int:
         f"{args.episodes} episodes, {args.condition}, seed {args.seed}, reply timeout {args.reply_timeout:g} s, "
         f"round timeout {args.round_timeout:g} s, max_rounds {scenario.agreement.max_rounds}")
     t0 = time.perf_counter()
-    rows = run_battery(scenario, args.condition, args.seed, args.out, options, say)
+    progress = Progress(args.episodes * len(battery_scenarios(scenario)), "faults")
+    try:
+        rows = run_battery(scenario, args.condition, args.seed, args.out, options, say, progress)
+    finally:
+        progress.close()
     if args.json:
         print(json.dumps(rows, indent=2))
     else:

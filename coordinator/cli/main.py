@@ -1,32 +1,37 @@
 """The ``dgaps`` command line: one subcommand per module, registered below.
 
-Core objects: ``COMMANDS`` (subcommand name -> module path; each module has
-``add_arguments(parser)`` and ``main(args) -> int``), ``build_parser`` and
-``main``. Bad input is one clear line on stderr and exit status 2.
+Core objects: ``COMMANDS`` (subcommand name -> module path and one line of
+help; each module has ``add_arguments(parser)`` and ``main(args) -> int``),
+``build_parser`` and ``main``. Bad input is one clear line on stderr and exit
+status 2; an interrupted command says how to continue it.
+
+Only the command being run is imported, and each command module imports its
+heavy modules (numba, scipy, matplotlib, zenoh) inside the functions that use
+them, so that ``dgaps --help`` and ``dgaps run --help`` answer at once.
 """
 
 import argparse
 import importlib
+import shlex
 import signal
 import sys
 import threading
 
+from coordinator.analysis.errors import AnalysisError
+from coordinator.cli.errors import UserError
 from scenarios.loader import ScenarioError
 
 COMMANDS = {
     "run": ("coordinator.cli.run", "run learning: the in-process engine or N module processes over zenoh"),
-    "bench": ("coordinator.cli.bench", "print the engine's module-steps per second"),
-    "bench-zenoh": ("coordinator.cli.bench_zenoh", "print the zenoh runtime's round trip, step and episode times"),
-    "evaluate": ("coordinator.cli.evaluate", "test every learned policy of a run directory: non-gait trials (Table 5.1)"),
     "experiment": ("coordinator.cli.experiment", "run a named experiment of the seed's chapter 5 and write its report"),
+    "list": ("coordinator.cli.listing", "list the shipped scenarios, the conditions and the shipped experiments"),
+    "evaluate": ("coordinator.cli.evaluate", "test every learned policy of a run directory: non-gait trials (Table 5.1)"),
     "render": ("coordinator.cli.render", "draw a learned policy's gait as a PNG strip and an animated GIF"),
     "bandwidth": ("coordinator.cli.bandwidth", "bytes per exchange message and per module-episode for every experience encoding"),
     "faults": ("coordinator.cli.faults", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
+    "bench": ("coordinator.cli.bench", "print the engine's module-steps per second"),
+    "bench-zenoh": ("coordinator.cli.bench_zenoh", "print the zenoh runtime's round trip, step and episode times"),
 }
-
-
-class UserError(Exception):
-    """Bad input from the person at the keyboard: printed as one line, exit status 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -34,15 +39,49 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _Version(argparse.Action):
+    """--version: the installed package's version, looked up only when asked (importlib.metadata is slow to import)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, help="print dgaps's version and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from importlib import metadata
+
+        try:
+            version = metadata.version("dgaps")
+        except metadata.PackageNotFoundError:
+            version = "unknown (not installed)"
+        print(f"dgaps {version}")
+        parser.exit(0)
+
+
+def _command_in(argv: list[str]) -> str | None:
+    """The subcommand named by argv: its first word that is not an option."""
+    return next((word for word in argv if not word.startswith("-")), None)
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser for argv: every subcommand listed, only the named one's flags added (and its module imported)."""
     parser = _Parser(prog="dgaps", description="Distributed GAPS learning for lattice modular robots.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser.add_argument("--version", action=_Version)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
+    chosen = _command_in(argv)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        mod = importlib.import_module(module)
-        mod.add_arguments(p)
-        p.set_defaults(_main=mod.main)
+        if name == chosen:
+            mod = importlib.import_module(module)
+            mod.add_arguments(p)
+            p.set_defaults(_main=mod.main)
     return parser
+
+
+def resume_command(argv: list[str]) -> str:
+    """The command line that continues what argv started: the same words, --force dropped, --resume added."""
+    words = [w for w in argv if w != "--force"]
+    if "--resume" not in words:
+        words.append("--resume")
+    return shlex.join(["dgaps", *words])
 
 
 def _terminated(signum, frame):
@@ -51,16 +90,19 @@ def _terminated(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv).parse_args(argv)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminated)
     try:
         return int(args._main(args) or 0)
-    except (ScenarioError, UserError) as exc:
+    except (ScenarioError, AnalysisError, UserError) as exc:
         print(f"dgaps {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"dgaps {args.command}: interrupted", file=sys.stderr)
+        resumable = getattr(args, "resume", None) is not None
+        hint = f"; to continue: {resume_command(argv)}" if resumable else ""
+        print(f"dgaps {args.command}: interrupted{hint}", file=sys.stderr)
         return 130
 
 

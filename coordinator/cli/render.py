@@ -5,19 +5,13 @@ Core objects: ``add_arguments``, ``render`` and ``main``; each frame is
 The frames are a test trial of ``coordinator.analysis.evaluation.play_trial`` (the
 engine's compiled rules, final beta, the trial's own seeded streams), so
 ``--trial k`` shows exactly what ``dgaps evaluate`` scored as trial k.
+matplotlib and the engine are imported when the command runs.
 """
 
 import argparse
 from pathlib import Path
 
-import numpy as np
-from matplotlib.animation import PillowWriter
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-
-from coordinator.cli.main import UserError
-from coordinator.analysis.drawing import draw_frame
-from coordinator.analysis.evaluation import open_run_dir, play_trial
+from coordinator.cli.errors import UserError
 
 PER_ROW = 8
 """Frames per row of the PNG strip."""
@@ -37,6 +31,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def render(path: Path, *, run: int | None = None, steps: int | None = None, every: int = 5, trial: int = 0,
            seed: int | None = None, out: Path | None = None) -> tuple[Path, Path]:
     """Write the strip and the GIF of one policy's test trial; return their paths."""
+    from matplotlib.animation import PillowWriter
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from coordinator.analysis.drawing import draw_frame
+    from coordinator.analysis.evaluation import open_run_dir, play_trial
+
     rd = open_run_dir(path)
     run = rd.runs[0] if run is None else run
     if run not in rd.runs:

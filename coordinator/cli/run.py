@@ -1,32 +1,38 @@
 """``dgaps run``: learning runs of a scenario, written to a run directory.
 
 Core objects: ``add_arguments`` (the flags), ``scenario_from_args`` (the
-scenario file with --modules and --set applied), ``run_local_runs`` (R runs of
-the in-process engine over the cores, with a progress bar),
+scenario file with --modules and --set applied), ``claim_out`` (an --out
+that holds a run is refused unless --resume or --force), ``run_local_runs``
+(R runs of the in-process engine over the cores, with progress),
 ``run_zenoh_runs`` (R runs over zenoh, one after the other, each N module
 processes plus a coordinator; ``coordinator.runtime.launcher``; faults from the
 scenario's ``[faults]`` and ``coordinator.cli.fault_flags``; ``--resume``
 continues runs whose coordinator died), ``report_lines`` (what a zenoh run's
 faults and rejected messages were, printed after the run) and ``main``.
+
+The engine, the launcher, numpy and matplotlib are imported inside the
+functions that use them, so that ``dgaps run --help`` stays fast.
+A zenoh run of more than ``ZENOH_UNASKED_EPISODES`` episodes needs an
+explicit --episodes (docs/runtime.md, "How long a zenoh run takes").
 """
 
 import argparse
+import json
 import multiprocessing as mp
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from coordinator.cli import fault_flags
-from coordinator.runtime import fault_plan
-from coordinator import results
-from coordinator.analysis import tensorboard
-from coordinator.cli.progress import progress_bar
-from coordinator.engine.local import run_local
-from coordinator.runtime.journal import load_state
-from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, LaunchOptions, LaunchResult, launch_run
-from scenarios.loader import CONDITIONS, Faults, Scenario, load, replace, resized, with_overrides
+from coordinator.cli.errors import UserError
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import Faults, Scenario, load, replace, resized, shown_source, with_overrides
+
+ZENOH_UNASKED_EPISODES = 2000
+"""A zenoh run of more episodes than this must say --episodes (the shipped scenarios' 100 000 take about a day)."""
+ZENOH_MODULE_STEP_S = 3.3e-4
+"""Wall seconds per module per time step of a zenoh run, for the estimate before one starts: measured on the
+2-core machine (the README's main job, 15 modules, dgaps-like conditions; exchanges such as agree-rc's add more)."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,6 +50,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tensorboard", type=Path, metavar="DIR",
                    help="also write TensorBoard event files, DIR/<condition>/run-<r> (needs the tensorboard extra)")
     p.add_argument("--workers", type=int, metavar="W", help="worker processes for --runs (default: the number of cores)")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue the run in --out: finished runs are kept, missing ones started; over zenoh a "
+                            "run whose coordinator died continues from its last checkpoint")
+    again.add_argument("--force", action="store_true",
+                       help="replace the run in --out: its runs, tables, summary, plots and renders are removed first")
     z = p.add_argument_group("--engine zenoh")
     z.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file for every process (default: peer mode on loopback)")
     z.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
@@ -52,9 +64,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="modules and coordinator save their state every K episodes, so that --resume loses "
                         "nothing (default: 1; 0: only at the end, no resume)")
     z.add_argument("--record-actions", action="store_true", help="write run-<r>/actions.npy (episodes x T x N)")
-    z.add_argument("--resume", action="store_true",
-                   help="continue the runs in --out whose coordinator died, from their last checkpoint "
-                        "(finished runs are kept, missing ones started)")
     z.add_argument("--reply-timeout", type=float, default=None, metavar="SECONDS",
                    help="a module that takes longer to answer is lost: how soon a hang is seen (default: 5)")
     z.add_argument("--round-timeout", type=float, default=None, metavar="SECONDS",
@@ -62,9 +71,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     fault_flags.add_arguments(p.add_argument_group("faults (--engine zenoh; docs/faults.md)"))
 
 
-def scenario_from_args(args) -> Scenario:
-    from coordinator.cli.main import UserError
+def _asked_for_episodes(args) -> bool:
+    """The command line chose the episode budget (--episodes, or --set episode.episodes=...)."""
+    return args.episodes is not None or any(o.partition("=")[0].strip() == "episode.episodes" for o in args.overrides)
 
+
+def zenoh_estimate_s(scenario: Scenario) -> float:
+    """Rough wall seconds of one zenoh run of the scenario, from ZENOH_MODULE_STEP_S (start-up not included)."""
+    return scenario.episode.episodes * scenario.episode.steps * scenario.robot.modules * ZENOH_MODULE_STEP_S
+
+
+def scenario_from_args(args) -> Scenario:
     scenario = with_overrides(load(args.scenario), args.overrides)
     if args.modules is not None:
         if args.modules < 1:
@@ -78,7 +95,7 @@ def scenario_from_args(args) -> Scenario:
         raise UserError(f"--runs must be at least 1, got {args.runs}")
     zenoh_flags = [flag for flag, given in (("--zenoh-config", args.zenoh_config is not None), ("--connect", args.connect),
                                             ("--checkpoint-every", args.checkpoint_every is not None),
-                                            ("--record-actions", args.record_actions), ("--resume", args.resume),
+                                            ("--record-actions", args.record_actions),
                                             ("--reply-timeout", args.reply_timeout is not None),
                                             ("--round-timeout", args.round_timeout is not None)) if given]
     zenoh_flags += fault_flags.given(args)
@@ -94,6 +111,8 @@ def scenario_from_args(args) -> Scenario:
         if args.engine != "zenoh":
             raise UserError("[faults] needs --engine zenoh (the local engine injects no faults); "
                             "remove the section or add --engine zenoh")
+        from coordinator.runtime import fault_plan
+
         sc = scenario
         try:
             fault_plan.plan(sc.faults, args.seed, 0, sc.robot.modules, sc.episode.episodes, sc.episode.steps)
@@ -103,12 +122,50 @@ def scenario_from_args(args) -> Scenario:
         raise UserError(f"--zenoh-config {args.zenoh_config}: no such file")
     if args.seed < 0:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
+    episodes = scenario.episode.episodes
+    if args.engine == "zenoh" and episodes > ZENOH_UNASKED_EPISODES and not _asked_for_episodes(args):
+        from coordinator.cli.progress import duration
+
+        raise UserError(f"{scenario.scenario.name} asks for {episodes} episodes a run; over zenoh that is roughly "
+                        f"{duration(zenoh_estimate_s(scenario))} a run on a 2-core machine; say --episodes N "
+                        f"(e.g. --episodes 400) or use --engine local, which computes the same run in minutes")
     return scenario
+
+
+def claim_out(out: Path, plan: dict, *, resume: bool, force: bool) -> None:
+    """Make out ready for a run with this plan (results.PLAN_FILE): UserError, nothing touched, when it holds a
+    run and neither --resume nor --force says what to do, or --resume meets a run made otherwise."""
+    from coordinator import results
+
+    plan = json.loads(json.dumps(plan))  # as it reads back: tuples as lists
+    held = results.run_entries(out)
+    if held and not (resume or force):
+        names = ", ".join(p.name for p in held[:4]) + (", ..." if len(held) > 4 else "")
+        raise UserError(f"{out} already holds a run ({names}); add --resume to continue it, --force to replace it, "
+                        f"or choose another --out")
+    if held and resume:
+        old = results.read_plan(out)
+        if old is None:
+            raise UserError(f"--resume: {out} has no readable {results.PLAN_FILE} to check the settings against; "
+                            f"use --force to replace it or another --out")
+        for key in ("condition", "seed"):
+            if old.get(key) != plan[key]:
+                raise UserError(f"--resume: {out} was run with {key} {old.get(key)!r}, not {plan[key]!r}")
+        for section, values in plan["settings"].items():
+            for key, value in values.items():
+                was = old.get("settings", {}).get(section, {}).get(key)
+                if was != value:
+                    raise UserError(f"--resume: {out} was run with {section}.{key} = {was!r}, not {value!r}; "
+                                    f"give the run's own settings")
+    if held and force:
+        results.clear_run(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results.write_plan(out, plan)
 
 
 # ---------------------------------------------------------------------------
 # Parallel runs: each worker runs whole learning runs and reports progress on a
-# queue, so one bar in the parent shows all of them.
+# queue, so one progress display in the parent shows all of them.
 
 _progress_queue = None
 
@@ -119,23 +176,29 @@ def _init_worker(queue) -> None:
 
 
 def _one_run(scenario: Scenario, condition: str, seed: int, run: int, out: Path) -> int:
+    from coordinator import results
+    from coordinator.engine.local import run_local
+
     result = run_local(scenario, condition, seed=seed, run=run,
-                       progress=lambda k: _progress_queue.put(k) if _progress_queue is not None else None)
+                       progress=lambda dx: _progress_queue.put(dx) if _progress_queue is not None else None)
     results.write_run(out, run, result)
     return run
 
 
 def run_local_runs(scenario: Scenario, condition: str, seed: int, runs: list[int], out: Path,
-                   workers: int | None = None, label: str | None = None, every: float | None = None) -> None:
-    """Run the given run indices of the local engine into out, with one progress bar
-    (off a terminal, a line every `every` seconds, or none)."""
+                   workers: int | None = None, label: str | None = None) -> None:
+    """Run the given run indices of the local engine into out, with one progress display."""
+    from coordinator import results
+    from coordinator.cli.progress import Progress
+    from coordinator.engine.local import run_local
+
     total = scenario.episode.episodes * len(runs)
     workers = max(1, min(workers or mp.cpu_count(), len(runs)))
-    bar = progress_bar(total, label or condition, every=every)
+    bar = Progress(total, label or condition)
     try:
         if workers == 1:
             for r in runs:
-                result = run_local(scenario, condition, seed=seed, run=r, progress=bar.update)
+                result = run_local(scenario, condition, seed=seed, run=r, progress=bar.episodes)
                 results.write_run(out, r, result)
             return
         ctx = mp.get_context("spawn")
@@ -145,13 +208,13 @@ def run_local_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
             pending = [pool.apply_async(_one_run, (scenario, condition, seed, r, out)) for r in runs]
             while pending:
                 while not queue.empty():
-                    bar.update(queue.get())
+                    bar.episodes(queue.get())
                 for job in [j for j in pending if j.ready()]:
                     job.get()  # a failed run stops the others
                     pending.remove(job)
                 time.sleep(0.1)
             while not queue.empty():
-                bar.update(queue.get())
+                bar.episodes(queue.get())
             pool.close()
         finally:
             # On success the workers are idle; on error or interrupt they are
@@ -162,14 +225,24 @@ def run_local_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
         bar.close()
 
 
+ESTIMATE_AFTER = 10
+"""A zenoh run prints its estimated time once this many episodes are done."""
+
+
 def run_zenoh_runs(scenario: Scenario, condition: str, seed: int, runs: list[int], out: Path,
-                   options: LaunchOptions, label: str | None = None,
-                   resume: set[int] = frozenset()) -> list[LaunchResult]:
-    """Run the given run indices over zenoh, one after the other, with one progress bar (resume: those to continue)."""
-    bar = progress_bar(scenario.episode.episodes * len(runs), label or condition)
+                   options: "LaunchOptions", label: str | None = None,
+                   resume: set[int] = frozenset()) -> list["LaunchResult"]:
+    """Run the given run indices over zenoh, one after the other, with one progress display (resume: those to
+    continue); the estimated time is printed after the first ESTIMATE_AFTER episodes."""
+    from coordinator import results
+    from coordinator.cli.progress import JournalProgress, Progress
+    from coordinator.runtime.launcher import launch_run
+
+    bar = Progress(scenario.episode.episodes * len(runs), label or condition,
+                   estimate_after=min(ESTIMATE_AFTER, scenario.episode.episodes))
     try:
-        return [launch_run(scenario, condition, seed=seed, run=r, out=out, options=options, progress=bar.update,
-                           resume=r in resume)
+        return [launch_run(scenario, condition, seed=seed, run=r, out=out, options=options,
+                           progress=JournalProgress(results.run_dir(out, r), bar), resume=r in resume)
                 for r in runs]
     finally:
         bar.close()
@@ -177,7 +250,8 @@ def run_zenoh_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
 
 def resumable(out: Path, scenario: Scenario, condition: str, seed: int, runs: list[int]) -> tuple[list[int], set[int]]:
     """(runs still to do, those of them to continue from a checkpoint); UserError if out holds another run."""
-    from coordinator.cli.main import UserError
+    from coordinator import results
+    from coordinator.runtime.journal import load_state
 
     todo, cont = [], set()
     for r in runs:
@@ -205,7 +279,7 @@ def _lost_text(event: dict) -> str:
     return f"module {event['module']} lost in episode {event['episode']} step {event['step']} ({event['how']}{seen})"
 
 
-def report_lines(run: int, res: LaunchResult) -> list[str]:
+def report_lines(run: int, res: "LaunchResult") -> list[str]:
     """A zenoh run's faults and rejected messages, a line each, for the terminal."""
     lines = []
     for ev in res.faults.get("events", []):
@@ -224,13 +298,15 @@ def report_lines(run: int, res: LaunchResult) -> list[str]:
 
 def summarize(out: Path, scenario: Scenario, condition: str, seed: int, runs: list[int],
               wall: float, engine: str, extra: dict | None = None) -> dict:
+    from coordinator import results
+
     final = {}
     for r in runs:
         dx = results.read_metrics(results.run_dir(out, r) / "metrics.csv")["dx"]
         final[str(r)] = float(results.smoothed(dx)[-1])
     summary = {
         "scenario": scenario.scenario.name,
-        "scenario_file": scenario.source,
+        "scenario_file": shown_source(scenario.source),
         "settings": scenario.to_dict(),
         "condition": condition,
         "engine": engine,
@@ -240,29 +316,30 @@ def summarize(out: Path, scenario: Scenario, condition: str, seed: int, runs: li
         "versions": results.versions(),
         "wall_time_s": round(wall, 3),
         "final_smoothed_dx": final,
-        "final_smoothed_dx_mean": float(np.mean(list(final.values()))),
+        "final_smoothed_dx_mean": sum(final.values()) / len(final),
         **(extra or {}),
     }
     results.write_summary(out, summary)
     return summary
 
 
-CURVE_FILE = "learning-curve.png"
-"""The run directory's plot: smoothed dx per episode, mean and s.e. over runs."""
-
-
 def main(args) -> int:
+    from coordinator import results
+    from coordinator.analysis import tensorboard
+
     scenario = scenario_from_args(args)
     if args.tensorboard:
         tensorboard.require_writer()
     condition = args.condition or scenario.scenario.condition
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    claim_out(out, {"condition": condition, "seed": args.seed, "engine": args.engine, "settings": scenario.to_dict()},
+              resume=args.resume, force=args.force)
     runs = list(range(args.runs))
+    finished = results.finished_runs(out) if args.resume else set()
     start = time.perf_counter()
     extra = None
     if args.engine == "zenoh":
-        from coordinator.cli.main import UserError
+        from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, LaunchOptions
 
         defaults = LaunchOptions()
         options = LaunchOptions(
@@ -289,7 +366,9 @@ def main(args) -> int:
                  "faults": {str(r): res.faults for r, res in zip(todo, launched)},
                  "rejected": {str(r): res.timing.get("rejected", {}) for r, res in zip(todo, launched)}}
     else:
-        run_local_runs(scenario, condition, args.seed, runs, out, args.workers)
+        todo = [r for r in runs if r not in finished]
+        if todo:
+            run_local_runs(scenario, condition, args.seed, todo, out, args.workers)
     wall = time.perf_counter() - start
     results.assemble(out, runs)
     summary = summarize(out, scenario, condition, args.seed, runs, wall, args.engine, extra)
@@ -299,8 +378,10 @@ def main(args) -> int:
 
     curve_figure([load_condition(out, condition, runs)],
                  f"{scenario.scenario.name}, {condition}, {args.engine} engine, seed {args.seed}",
-                 out / CURVE_FILE)
+                 out / results.CURVE_FILE)
     finals = ", ".join(f"{v:.2f}" for v in summary["final_smoothed_dx"].values())
-    print(f"{scenario.scenario.name} {condition}: {len(runs)} run(s) x {scenario.episode.episodes} episodes "
-          f"in {wall:.1f} s; final smoothed dx per run: {finals}; written to {out} (learning curve: {CURVE_FILE})")
+    kept = f" ({len(runs) - len(todo)} kept from before)" if len(todo) < len(runs) else ""
+    print(f"{scenario.scenario.name} {condition}: {len(runs)} run(s) x {scenario.episode.episodes} episodes{kept} "
+          f"in {wall:.1f} s; final smoothed dx per run: {finals}; written to {out} "
+          f"(learning curve: {results.CURVE_FILE})")
     return 0

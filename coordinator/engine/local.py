@@ -261,9 +261,9 @@ def run_local(
     run: int = 0,
     episodes: int | None = None,
     record_actions: bool = False,
-    progress: Callable[[int], None] | None = None,
+    progress: Callable[[np.ndarray], None] | None = None,
 ) -> RunResult:
-    """One learning run of scenario under condition; progress(k) after every k episodes."""
+    """One learning run of scenario under condition; progress(dx) after every chunk, with the chunk's dx."""
     if condition not in CONDITIONS:
         raise ValueError(f"unknown condition {condition!r} (known: {', '.join(CONDITIONS)})")
     rule = CONDITIONS[condition]
@@ -306,7 +306,7 @@ def run_local(
             actions[sl] if record_actions else actions, agreed[sl] if record_actions else agreed, record_actions,
         )
         if progress is not None:
-            progress(k)
+            progress(dx[sl])
     return RunResult(
         dx=dx, alpha=alphas, beta=betas, moves=moves, rounds=rounds,
         theta=theta[0] if rule.shared else theta,
