@@ -36,7 +36,7 @@ def test_run_logs_one_tensorboard_run_per_run_with_the_metrics(tmp_path):
     assert scalars[("agree-rc/run-0", "rounds")]["value"].max() > 0  # agree-rc exchanges: rounds are logged
     # Again into the same folder: the run's events are replaced, not doubled.
     assert main(["run", "locomotion-15", "--condition", "agree-rc", "--modules", "6", "--episodes", "40",
-                 "--workers", "1", "--out", str(out), "--tensorboard", str(tb)]) == 0
+                 "--workers", "1", "--out", str(out), "--force", "--tensorboard", str(tb)]) == 0
     assert len(list((tb / "agree-rc" / "run-0").iterdir())) == 1
     assert len(_scalars(tb)[("agree-rc/run-0", "dx")]) == 40
 

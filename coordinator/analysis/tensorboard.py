@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from coordinator import results
+from coordinator.analysis.errors import AnalysisError
 
 TAGS = {
     "dx": "centre-of-mass displacement of the episode",
@@ -38,13 +39,11 @@ EVENT_PREFIX = "events"
 
 
 def require_writer() -> None:
-    """Raise UserError naming the extra to install when tensorboardX is missing."""
+    """Raise AnalysisError naming the extra to install when tensorboardX is missing."""
     try:
         import tensorboardX  # noqa: F401
     except ImportError:
-        from coordinator.cli.main import UserError
-
-        raise UserError("--tensorboard needs tensorboardX: pip install -e '.[tensorboard]'") from None
+        raise AnalysisError("--tensorboard needs tensorboardX: pip install -e '.[tensorboard]'") from None
 
 
 def log_run_dir(out: Path, logdir: Path, name: str, runs: list[int]) -> list[Path]:
