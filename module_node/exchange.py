@@ -74,7 +74,6 @@ import numpy as np
 from protocol import experience
 from protocol.experience import TABLE_SHAPE
 from protocol import messages as m
-from protocol.messages import COORDINATOR_ID
 from protocol.errors import MisuseError
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Agreement

@@ -2,7 +2,12 @@
 
 It reads like DESIGN.md sections 1 and 2 and is what the fast engine (and the
 zenoh runtime) must reproduce exactly, for the conditions without exchanges.
+``lost = (i, e, t)``: module i dies as step t of episode e begins; from then
+on it is an inert block (it occupies its cell, decides nothing, learns
+nothing), and dx stays the mean over every module.
 """
+
+from typing import NamedTuple
 
 import numpy as np
 
@@ -12,7 +17,15 @@ from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.loader import Scenario
 
 
-def reference_run(scenario: Scenario, condition: str, seed: int, run: int, episodes: int):
+class ReferenceRun(NamedTuple):
+    """What the reference driver gives: per-episode dx, the actions (episodes x T x N, -1: none), final theta."""
+
+    dx: np.ndarray
+    actions: np.ndarray
+    theta: np.ndarray
+
+
+def reference_run(scenario: Scenario, condition: str, seed: int, run: int, episodes: int, lost=None):
     n, width, steps = scenario.robot.modules, scenario.robot.width, scenario.episode.steps
     lr = scenario.learning
     alpha_s = Schedule(lr.alpha_start, lr.alpha_end, lr.alpha_decay)
@@ -30,7 +43,10 @@ def reference_run(scenario: Scenario, condition: str, seed: int, run: int, episo
         start = lat.positions
         beta = beta_s(e)
         counts = np.zeros((n, 256, 9))
-        actions = np.zeros((steps, n), dtype=np.int64)
+        actions = np.full((steps, n), -1, dtype=np.int64)
+
+        def live(i):
+            return lost is None or i != lost[0] or (e, t) < lost[1:]
 
         def decide(i):
             o = lat.observe(i)
@@ -43,12 +59,14 @@ def reference_run(scenario: Scenario, condition: str, seed: int, run: int, episo
         for t in range(steps):
             order = np.argsort(coord.random(n), kind="mergesort")
             if sync:
-                chosen = [decide(i) for i in range(n)]
+                chosen = [decide(i) if live(i) else None for i in range(n)]
                 for i in order:
-                    lat.apply(int(i), chosen[i])
+                    if live(i):
+                        lat.apply(int(i), chosen[i])
             else:
                 for i in order:
-                    lat.apply(int(i), decide(int(i)))
+                    if live(int(i)):
+                        lat.apply(int(i), decide(int(i)))
         rewards = (lat.positions - start)[:, 0].astype(float)
         dx = rewards.mean()
         alpha = alpha_s(e)
@@ -59,10 +77,10 @@ def reference_run(scenario: Scenario, condition: str, seed: int, run: int, episo
         else:
             for i in range(n):
                 r = rewards[i] if condition == "dgaps" else dx
-                if r == 0.0:
+                if r == 0.0 or (lost is not None and i == lost[0] and e >= lost[1]):
                     continue
                 for o in np.flatnonzero(counts[i].sum(axis=1)):
                     update_row(theta[i, o], counts[i, o], alpha * r, beta, scratch)
         all_dx.append(dx)
         all_actions.append(actions)
-    return np.array(all_dx), np.array(all_actions), theta[0] if shared else theta
+    return ReferenceRun(np.array(all_dx), np.array(all_actions), theta[0] if shared else theta)

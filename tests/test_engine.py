@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from coordinator.checks import assert_same_run
 from coordinator.engine.local import run_local
 from scenarios.loader import load, replace
 from tests.reference import reference_run
@@ -20,11 +21,9 @@ def small(schedule: str, modules: int = 6, width: int = 2, steps: int = 12):
 @pytest.mark.parametrize("condition", ["dgaps", "dgaps-mean", "central"])
 def test_engine_equals_reference_driver(condition, schedule):
     scenario = small(schedule)
-    ref_dx, ref_actions, ref_theta = reference_run(scenario, condition, seed=3, run=1, episodes=25)
+    ref = reference_run(scenario, condition, seed=3, run=1, episodes=25)
     res = run_local(scenario, condition, seed=3, run=1, episodes=25, record_actions=True)
-    assert np.array_equal(res.actions, ref_actions)
-    assert np.array_equal(res.dx, ref_dx)
-    assert np.abs(res.theta - ref_theta).max() < 1e-12
+    assert_same_run(res, ref, theta_tol=1e-12)  # actions, dx; theta
     assert np.abs(res.theta).max() > 0  # it learned something
 
 

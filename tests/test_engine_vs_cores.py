@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from coordinator.engine import exchange_math as xm
-from coordinator.engine.local import condition_params, grid_origin, initial_state, run_local
+from coordinator.checks import assert_same_run
+from coordinator.engine.local import RunResult, condition_params, grid_origin, initial_state, run_local
 from coordinator.runtime.exchange_clock import ClockTiming, clock_for
 from coordinator.physics.lattice import Lattice, initial_cells
 from protocol.streams import coordinator_stream, gossip_stream, module_streams
@@ -131,10 +132,9 @@ def test_engine_equals_cores(condition, update):
     s = scenario(update)
     res = run_local(s, condition, seed=11, run=2, episodes=EPISODES, record_actions=True)
     got, theta, rejected = drive(s, condition, seed=11, run=2)
-    assert np.array_equal(got["actions"], res.actions)
-    assert np.abs(got["agreed"] - res.agreed).max() < 1e-9
-    assert np.array_equal(got["rounds"], res.rounds)
+    cores = RunResult(dx=None, alpha=None, beta=None, moves=None, rounds=got["rounds"], theta=theta,
+                      actions=got["actions"], agreed=got["agreed"])
+    assert_same_run(cores, res, theta_tol=1e-9, agreed_tol=1e-9)  # actions, rounds; theta, agreed rewards
     assert got["counts_err"].max() < 1e-9
-    assert np.abs(theta - res.theta).max() < 1e-9
     assert np.abs(res.theta).max() > 0.1  # it learned: the comparison is not of zeros
     assert rejected == 0  # no loss, no duplicates: every message was welcome

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.engine.local import run_local
 from coordinator.runtime.launcher import LaunchError, LaunchOptions, launch_run, scenario_toml
 from coordinator.results import read_metrics
@@ -63,17 +64,10 @@ def assert_gone(pids, marker: str) -> None:
     assert processes_mentioning(marker) == []
 
 
-def assert_same_run(out: Path, scenario, condition: str, seed: int) -> None:
+def assert_zenoh_run_is_local(out: Path, scenario, condition: str, seed: int) -> None:
     local = run_local(scenario, condition, seed=seed, record_actions=True)
-    actions = np.load(out / "run-0" / "actions.npy")
-    metrics = read_metrics(out / "run-0" / "metrics.csv")
-    theta = np.load(out / "run-0" / "theta.npy")
-    assert actions.shape == local.actions.shape
-    assert np.array_equal(actions, local.actions)
-    assert np.array_equal(metrics["dx"], local.dx)
-    assert np.array_equal(metrics["moves"], local.moves)
-    assert theta.shape == local.theta.shape
-    np.testing.assert_allclose(theta, local.theta, rtol=0, atol=1e-9)
+    # actions, dx, moves; theta (rounds: real time closes the flood's rounds)
+    assert_same_run(run_of_dir(out / "run-0"), local, theta_tol=1e-9, ignore=("rounds",))
 
 
 CONDITIONS = ["dgaps", "central", "dgaps-mean", "agree-end", "agree-rc", "flood-id", "agree-step"]
@@ -84,7 +78,7 @@ CONDITIONS = ["dgaps", "central", "dgaps-mean", "agree-end", "agree-rc", "flood-
 def test_zenoh_run_is_the_local_run(tmp_path, condition, schedule):
     scenario = small(schedule)
     result = launch_run(scenario, condition, seed=11, run=0, out=tmp_path, options=OPTIONS)
-    assert_same_run(tmp_path, scenario, condition, seed=11)
+    assert_zenoh_run_is_local(tmp_path, scenario, condition, seed=11)
     assert result.timing["episodes"] == EPISODES
     if schedule == "synchronous":
         assert result.timing["reasks_per_step"] == 0
@@ -144,8 +138,8 @@ def test_two_runs_on_one_zenoh_network_do_not_hear_each_other(tmp_path):
     assert not isinstance(b, Exception), b
     assert {a.run_id, b.run_id} <= seen  # they really shared the network
     assert a.run_id != b.run_id
-    assert_same_run(tmp_path / "a", scenario, "dgaps", seed=1)
-    assert_same_run(tmp_path / "b", scenario, "dgaps", seed=2)
+    assert_zenoh_run_is_local(tmp_path / "a", scenario, "dgaps", seed=1)
+    assert_zenoh_run_is_local(tmp_path / "b", scenario, "dgaps", seed=2)
     assert_gone(a.pids + b.pids, str(tmp_path))
 
 

@@ -1,8 +1,9 @@
 """A run's faults, resolved: which module, which episode and step, for how long.
 
-Core objects: ``PlannedFault`` (one fault with every random choice made) and
+Core objects: ``PlannedFault`` (one fault with every random choice made),
 ``plan`` (the scenario's ``[faults]`` events resolved with the run's fault
-stream, ``protocol.streams.fault_stream``). Random fields are drawn in event
+stream, ``protocol.streams.fault_stream``) and ``FaultScript`` (the plan as
+the coordinator executes it: due, undone, cut off, done). Random fields are drawn in event
 order, module then episode then step, so the same seed gives the same plan.
 A step of T (the episode's length) means the episode's end: after its moves,
 when the end-of-episode exchange starts (docs/faults.md).
@@ -12,6 +13,9 @@ from dataclasses import dataclass
 
 from protocol.streams import fault_stream
 from scenarios.loader import Faults
+
+PROCESS_FAULTS = ("kill", "hang", "kill-coordinator")
+"""Fault kinds the launcher carries out (signals, restarts)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,3 +64,40 @@ def plan(faults: Faults, seed: int, run: int, modules: int, episodes: int, steps
             until=episode + e.duration if e.duration > 0 else None, group=tuple(e.group),
         ))
     return out
+
+
+class FaultScript:
+    """The plan as the coordinator executes it: what is due when, what is done, who is cut off."""
+
+    def __init__(self, plan):
+        self.plan = tuple(plan)
+        self.done: set[int] = set()
+        """Indices of the faults already carried out (or skipped)."""
+
+    @property
+    def needs_launcher(self) -> bool:
+        """Some fault acts on processes (kill, hang, kill-coordinator): only a launcher can do it."""
+        return any(f.kind in PROCESS_FAULTS for f in self.plan)
+
+    def due(self, episode: int, step: int) -> list[tuple[int, PlannedFault]]:
+        """The faults not yet done planned for this episode and step (step T: the episode's end); now done."""
+        out = [(k, f) for k, f in enumerate(self.plan) if (f.episode, f.step) == (episode, step) and k not in self.done]
+        self.done.update(k for k, _ in out)
+        return out
+
+    def undone_at(self, episode: int) -> list[tuple[int, PlannedFault]]:
+        """The faults undone at the start of this episode (restart, continue, heal)."""
+        return [(k, f) for k, f in enumerate(self.plan) if f.until == episode and f.kind != "kill-coordinator"]
+
+    def cut(self, episode: int, step: int) -> frozenset:
+        """The modules cut off by a partition active at this episode and step."""
+        cut: set[int] = set()
+        for f in self.plan:
+            if f.kind == "partition" and (f.episode, f.step) <= (episode, step) and (f.until is None or episode < f.until):
+                cut |= set(f.group)
+        return frozenset(cut)
+
+    def resume(self, episodes_done: int, events: list[dict]) -> None:
+        """A resumed run: what was due before its first episode is done, and a coordinator kill never twice."""
+        self.done = {k for k, f in enumerate(self.plan) if (f.episode, f.step) < (episodes_done, 0)}
+        self.done |= {ev["fault"] for ev in events if ev.get("kind") == "kill-coordinator" and ev.get("fault") is not None}

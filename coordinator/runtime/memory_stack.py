@@ -1,0 +1,230 @@
+"""A whole distributed run in memory: the coordinator's core and N module nodes, messages as bytes, virtual time.
+
+Core objects: ``MemoryStack`` (one run: ``run`` to the end, or ``run_until``
+a checkpoint; ``kill`` a module; ``result``) and ``Saved`` (a module's
+checkpoint in memory). It wires ``coordinator.runtime.coordinator_core``
+to one ``module_node.node.ModuleNode`` per module, each with its
+``Learner`` and its exchange core made as a module process makes them
+(``module_node.exchange.make_core``, the run's streams of
+``protocol.streams``), with no process, socket or file: the coordinator's
+``Send`` reaches one node, its ``Broadcast`` every node, a node's outgoing
+message the module or the coordinator it names. Every message is encoded
+and decoded on the way (``protocol.messages``), so the wire form is
+exercised.
+
+Delivery is as over zenoh with one subscription per receiver: each link
+(sender, receiver) is FIFO, and which link delivers next is drawn from a
+seeded ``random.Random``, so the interleaving varies but is reproducible.
+Time is virtual: it moves only when nothing is in flight, to the earliest
+deadline of the core or wakeup of a node (gossip's activations); the core's
+timeouts then fire only where a module really is silent. A killed module
+(``kill``, or ``kill_at`` a step) receives nothing from then on and the
+core gets its ``ModuleGone``; its theta is its last checkpoint's, as in a
+zenoh run. Checkpoints (``checkpoint_every``) and the core's effects (rows,
+states, events, log lines) are kept in memory; ``resume`` starts a stack
+from them, as ``--resume`` does from files.
+"""
+
+import random
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from coordinator.engine.local import RunResult
+from coordinator.runtime.coordinator_core import CoordinatorConfig, CoordinatorCore
+from coordinator.runtime.effects import (
+    AskLauncher, Broadcast, Log, ModuleGone, Received, Record, Row, SaveState, Say, Send, Timer)
+from module_node.exchange import make_core
+from module_node.learner import Learner
+from module_node.node import ModuleNode, Outgoing
+from protocol import messages as m
+from protocol.experience import TABLE_SHAPE
+from protocol.streams import gossip_stream, module_stream
+
+PID = 1
+"""The process id every in-memory module says in its Hello."""
+
+
+@dataclass(frozen=True, slots=True)
+class Saved:
+    """A module's checkpoint, in memory."""
+
+    episodes_done: int
+    """Episodes it had learned from."""
+    theta: np.ndarray
+    """Its theta then."""
+    gossip: dict
+    """Its gossip stream's state then."""
+
+
+class MemoryStack:
+    """The run of `cfg` (a CoordinatorConfig) in memory; `seed` draws the delivery order."""
+
+    def __init__(self, cfg: CoordinatorConfig, *, seed: int = 0, gossip_interval: float = 1.0, clock_first: bool = False,
+                 saved: dict[int, Saved] | None = None, kill_at: tuple[int, int, int] | None = None):
+        self.cfg = cfg
+        self.clock_first = clock_first
+        """The coordinator's links deliver first whenever they hold something (flood-id: every tick lands
+        before the round's first flood, the order the engine's rounds assume)."""
+        self.core = CoordinatorCore(cfg)
+        self.n = self.core.n
+        self.rng = random.Random(seed)
+        self.now = 0.0
+        self.kill_at = kill_at
+        """(module, episode, step): the module dies as that step's ObserveAll goes out."""
+        self.links: dict[tuple[int, int], deque[bytes]] = {}
+        self.dead: set[int] = set()
+        self.saved: dict[int, Saved] = dict(saved or {})
+        self.rows: list[Row] = []
+        self.states: list[dict] = []
+        self.events: list[dict] = []
+        self.lines: list[str] = []
+        """What the core said (launcher lines) and logged, in order."""
+        self.gossip = {}
+        """Module -> its gossip stream (kept for its checkpoints)."""
+        self.nodes = {i: self._node(i, gossip_interval) for i in range(self.n)}
+        self._gone: ModuleGone | None = None  # a kill_at death, told to the core after the broadcast
+        self._started = False
+
+    def _node(self, i: int, gossip_interval: float) -> ModuleNode:
+        c = self.cfg
+        start = self.saved.get(i)
+        gossip = gossip_stream(c.seed, c.run, i)
+        if start is not None:
+            gossip.bit_generator.state = start.gossip
+        core = make_core(c.condition, i, c.scenario.agreement, gossip_rng=gossip, gossip_interval=gossip_interval)
+        learner = Learner(module_stream(c.seed, c.run, i), None if start is None else start.theta)
+        self.gossip[i] = gossip
+        return ModuleNode(i, c.condition, learner, core, episodes_done=0 if start is None else start.episodes_done)
+
+    @classmethod
+    def resume(cls, cfg: CoordinatorConfig, before: "MemoryStack", **kw) -> "MemoryStack":
+        """A new stack continuing `before`'s run from its latest coordinator checkpoint and the modules' ones."""
+        state = before.states[-1]
+        p = state["episodes_done"]
+        saved = {i: before.saved_at(i, p) for i in range(before.n)}
+        stack = cls(cfg, saved={i: s for i, s in saved.items() if s is not None}, **kw)
+        events = [ev for ev in before.events if CoordinatorCore.kept_event(p)(ev)]
+        rows = [[str(cfg.run), str(r.episode), repr(r.alpha), repr(r.beta), repr(r.dx), str(r.moves), str(r.rounds)]
+                for r in before.rows[:p]]
+        stack._apply(stack.core.resume(state, rows, events))
+        return stack
+
+    def saved_at(self, i: int, episodes_done: int) -> Saved | None:
+        s = self.saved.get(i)
+        return s if s is not None and s.episodes_done == episodes_done else None
+
+    # -- driving ----------------------------------------------------------------------------
+    def run(self, limit: int = 50_000_000) -> RunResult:
+        """Play the run to its end; its result."""
+        self.run_until(lambda: self.core.done, limit)
+        return self.result()
+
+    def run_until(self, stop, limit: int = 50_000_000) -> None:
+        """Deliver and move time until stop() holds."""
+        if not self._started:
+            self._started = True
+            self._apply(self.core.start(self.now))
+            for i in range(self.n):
+                self._from_node(i, [self.nodes[i].hello(PID)])
+        for _ in range(limit):
+            if stop():
+                return
+            busy = sorted(k for k, q in self.links.items() if q)
+            if self.clock_first and any(src == m.COORDINATOR_ID for src, _ in busy):
+                busy = [k for k in busy if k[0] == m.COORDINATOR_ID]
+            if busy:
+                self._deliver(*busy[self.rng.randrange(len(busy))])
+            else:
+                self._advance()
+        raise RuntimeError(f"no end after {limit} deliveries")
+
+    def kill(self, i: int) -> None:
+        """Module i dies: it gets nothing more, and the coordinator sees its liveliness go."""
+        self.dead.add(i)
+        self._apply(self.core.handle(ModuleGone(i), self.now))
+
+    def result(self) -> RunResult:
+        """The run's result (a killed module's theta: its last checkpoint's, zero if none)."""
+        thetas = []
+        for i in range(self.n):
+            if i in self.dead:
+                s = self.saved.get(i)
+                thetas.append(np.zeros(TABLE_SHAPE) if s is None else s.theta)
+            else:
+                thetas.append(self.nodes[i].learner.theta)
+        return self.core.result(thetas)
+
+    # -- moving messages -------------------------------------------------------------------
+    def _put(self, src: int, dst: int, msg: m.Message) -> None:
+        if dst not in self.dead:
+            self.links.setdefault((src, dst), deque()).append(m.encode(msg))
+
+    def _apply(self, effects) -> None:
+        for effect in effects:
+            if isinstance(effect, Send):
+                self._put(m.COORDINATOR_ID, effect.module, effect.message)
+            elif isinstance(effect, Broadcast):
+                msg = effect.message
+                if self.kill_at is not None and isinstance(msg, m.ObserveAll) and \
+                        (msg.episode, msg.step) == self.kill_at[1:] and self.kill_at[0] not in self.dead:
+                    self.kill_at, victim = None, self.kill_at[0]
+                    self.dead.add(victim)
+                    self._gone = ModuleGone(victim)
+                for i in range(self.n):
+                    self._put(m.COORDINATOR_ID, i, msg)
+            elif isinstance(effect, Row):
+                self.rows.append(effect)
+            elif isinstance(effect, SaveState):
+                self.states.append(effect.state)
+            elif isinstance(effect, Record):
+                self.events.append(effect.event)
+            elif isinstance(effect, Say | Log):
+                self.lines.append(effect.line if isinstance(effect, Say) else effect.text)
+            elif isinstance(effect, AskLauncher):
+                raise RuntimeError("the in-memory stack has no launcher")
+        if self._gone is not None:
+            gone, self._gone = self._gone, None
+            self._apply(self.core.handle(gone, self.now))
+
+    def _deliver(self, src: int, dst: int) -> None:
+        msg = m.decode(self.links[(src, dst)].popleft())
+        if dst in self.dead:
+            return  # in flight when it died
+        if dst == m.COORDINATOR_ID:
+            self._apply(self.core.handle(Received(msg), self.now))
+            return
+        node = self.nodes[dst]
+        out = node.handle(msg, self.now)
+        if node.stopped is not None:
+            # What the module process does on Shutdown: its theta is kept, then it says Bye.
+            out = [*out, Outgoing(m.COORDINATOR_ID, m.Bye(module=dst, reason=node.stopped))]
+        self._from_node(dst, out)
+
+    def _from_node(self, i: int, outgoing) -> None:
+        node = self.nodes[i]
+        k = self.cfg.checkpoint_every
+        if k and node.episodes_done % k == 0 and node.episodes_done > 0 and self.saved_at(i, node.episodes_done) is None:
+            # Saved before UpdateDone goes out, as the module process does.
+            self.saved[i] = Saved(node.episodes_done, node.learner.theta.copy(), self.gossip[i].bit_generator.state)
+        if node.wants_hello:
+            node.wants_hello = False
+            outgoing = [*outgoing, node.hello(PID)]
+        for out in outgoing:
+            self._put(i, out.to, out.message)
+
+    def _advance(self) -> None:
+        """Nothing in flight: move time to the next deadline or wakeup and act on it."""
+        due = [n.wakeup for i, n in self.nodes.items() if i not in self.dead and n.wakeup is not None]
+        if self.core.deadline is not None:
+            due.append(self.core.deadline)
+        if not due:
+            raise RuntimeError("stuck: nothing in flight and no deadline")
+        self.now = max(self.now, min(due))
+        for i in sorted(self.nodes):
+            node = self.nodes[i]
+            if i not in self.dead and node.wakeup is not None and node.wakeup <= self.now:
+                self._from_node(i, node.poll(self.now))
+        if self.core.deadline is not None and self.core.deadline <= self.now and not any(self.links.values()):
+            self._apply(self.core.handle(Timer(), self.now))
