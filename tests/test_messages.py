@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 from protocol import experience as E
 from protocol import messages as M
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
-from tests.mutations import MUTATIONS, mutate
+from protocol.mutation import mutate
+from tests.mutations import MUTATIONS
 
 FAST = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -31,6 +31,7 @@ COMMANDS = {
     "faults": ("coordinator.cli.faults", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
     "bench": ("coordinator.cli.bench", "print the engine's module-steps per second"),
     "bench-zenoh": ("coordinator.cli.bench_zenoh", "print the zenoh runtime's round trip, step and episode times"),
+    "fuzz": ("coordinator.cli.fuzz", "hostile input at volume: every decoder, and a live run that must not learn from it"),
 }
 
 

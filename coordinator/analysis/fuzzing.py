@@ -1,0 +1,307 @@
+"""Hostile input at volume: seeded streams of bad bytes, every decoder over them, the tally.
+
+Core objects: ``examples`` (one valid message of every kind, placements,
+experience payloads of every scheme), ``HostileInputs`` (a seeded stream of
+``(class, bytes)``: random bytes, byte-mutated encodings, mutated msgpack
+fields, sealed and mutated envelopes, and ``SHAPES``, the pathological
+constructions: oversized payloads, deep msgpack nesting, huge declared
+lengths), ``DECODERS``, ``Tally`` (outcomes by decoder and reason, crashes,
+the slowest input of each class) and ``reason_of`` (a reject's reason).
+
+What counts as a crash: any exception other than ``ProtocolError`` out of a
+decoder, or an accepted input that breaks the decoder's promise (a message
+that does not re-encode to itself, a count table that is not 256 x 9,
+finite and non-negative). A reject's reason is the envelope's ``reason``
+where it has one, else the error text's first two clauses with numbers and
+quoted text blanked out (``Act.action: N outside N..N``), so that reasons
+form a short list. ``dgaps fuzz`` drives it (``coordinator.cli.fuzz``).
+"""
+
+import bisect
+import re
+import time
+import typing
+from collections import Counter
+from dataclasses import dataclass, field, fields
+
+import msgpack
+import numpy as np
+
+from protocol import experience
+from protocol import messages as m
+from protocol import placement
+from protocol.envelope import Seal
+from protocol.errors import MAX_PAYLOAD, ProtocolError
+from protocol.mutation import mutate, random_edits
+
+DECODERS = ("envelope", "message", "placement", "experience")
+"""Every decoder a receiving process runs on bytes from the network."""
+CLASSES = ("random bytes", "mutated message", "mutated fields", "mutated placement", "mutated experience",
+           "mutated envelope", "sealed mutated message", "shape")
+"""The kinds of hostile input ``HostileInputs`` draws (a shape's class is ``shape: <its name>``)."""
+WEIGHTS = (0.15, 0.25, 0.15, 0.07, 0.15, 0.1, 0.1, 0.03)
+"""How often each class is drawn."""
+KEPT_CRASHES = 5
+"""Crashing inputs kept for the report (all are counted)."""
+
+
+# ---------------------------------------------------------------------------
+# Valid examples to mutate
+
+
+def _history(rng: np.random.Generator) -> np.ndarray:
+    t = int(rng.integers(1, 60))
+    return np.stack([rng.integers(0, 256, t), rng.integers(0, 9, t)], axis=1)
+
+
+def _payload(rng: np.random.Generator) -> bytes:
+    scheme = experience.SCHEMES[int(rng.integers(len(experience.SCHEMES)))]
+    history = _history(rng)
+    if scheme in ("dense", "sparse", "rle") and rng.random() < 0.5:
+        return experience.encode(experience.counts_from_history(history) / 3, scheme)  # averaged: float64 mode
+    return experience.encode(history, scheme)
+
+
+def _value(rng: np.random.Generator, kind) -> object:
+    """A valid value of a field of python type kind (small ids, actions and observations fit every check)."""
+    if kind is int:
+        return int(rng.integers(1, 9))
+    if kind is float:
+        return float(np.round(rng.exponential(3), 3))  # non-negative: fits NonNegReal too
+    if kind is bool:
+        return bool(rng.random() < 0.5)
+    if kind is str:
+        return "r" * int(rng.integers(0, 20))
+    if kind is bytes:
+        return _payload(rng)
+    return [int(x) for x in rng.permutation(9)[:int(rng.integers(1, 7))]]  # list[int]: distinct ids
+
+
+def examples(rng: np.random.Generator, per_kind: int = 8) -> dict[str, list[bytes]]:
+    """Valid encodings to mutate: "message" (per_kind of every kind), "placement", "experience"."""
+    out = {"message": [], "placement": [], "experience": []}
+    for cls in m.KINDS.values():
+        hints = typing.get_type_hints(cls)
+        for _ in range(per_kind):
+            out["message"].append(m.encode(cls(**{f.name: _value(rng, hints[f.name]) for f in fields(cls)})))
+    for _ in range(per_kind * 4):
+        faces = tuple(int(x) for x in rng.choice([placement.NO_FACE, 1, 2, 3, 4, 5, 6, 7, 8], 4, replace=False))
+        out["placement"].append(placement.encode(placement.Placement(
+            episode=int(rng.integers(0, 10**6)), step=int(rng.integers(0, 100)), module=0, faces=faces,
+            parity=(int(rng.integers(2)), int(rng.integers(2))), displacement=int(rng.integers(-1, 2)))))
+        out["experience"].append(_payload(rng))
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Pathological shapes: what a decoder must refuse in bounded time and memory
+
+_HUGE = (b"\xdd\xff\xff\xff\xff", b"\xdf\xff\xff\xff\xff", b"\xdb\xff\xff\xff\xff", b"\xc6\xff\xff\xff\xff",
+         b"\xc9\xff\xff\xff\xff\x01", b"\xdc\xff\xff", b"\xde\xff\xff")  # array32/map32/str32/bin32/ext32/array16/map16
+
+
+def _in_field(raw: bytes) -> bytes:
+    """An Act map of kind and version plus one more field "x" holding the raw msgpack bytes raw."""
+    head = msgpack.packb({"kind": "act", "version": m.PROTOCOL_VERSION})
+    return bytes([head[0] + 1]) + head[1:] + b"\xa1x" + raw
+
+
+def _shapes() -> list[tuple[str, bytes]]:
+    big = bytes(MAX_PAYLOAD + 1)
+    kind_act = {"kind": "act", "version": m.PROTOCOL_VERSION}
+    out = [
+        ("oversized envelope", b"DG\x01\x10" + big),
+        ("oversized message", b"\xc6" + (MAX_PAYLOAD + 1).to_bytes(4, "big") + big),
+        ("oversized experience", b"\x15" + big),
+        ("message at MAX_PAYLOAD", msgpack.packb({**kind_act, "pad": bytes(MAX_PAYLOAD - 64)})),
+        ("deep array nesting", b"\x91" * 100_000 + b"\xc0"),
+        ("deep map nesting", b"\x81\xa1k" * 50_000 + b"\xc0"),
+        ("deep nesting in a field", _in_field(b"\x91" * 10_000 + b"\xc0")),
+        ("65 keys", msgpack.packb({f"k{i}": i for i in range(65)})),
+        ("65537 observations", msgpack.packb({"kind": "observe_all", "version": m.PROTOCOL_VERSION, "episode": 0,
+                                              "step": 0, "observations": [0] * 65537})),
+        ("int beyond 64 bits", msgpack.packb({**kind_act, "episode": 2**64 - 1, "step": 0, "module": 0,
+                                              "action": 0})),
+        ("experience varint 2**63 entries", b"\x12\x00" + b"\xff" * 8 + b"\x7f"),
+        ("experience history T = 2**62", b"\x13" + b"\xff" * 8 + b"\x3f"),
+        ("experience 2**60 observations", b"\x15\x00" + b"\xff" * 8 + b"\x0f"),
+        ("experience gamma 64 zero bits", b"\x15\x00\x01\x05" + b"\x00" * 9),
+        ("empty", b""),
+    ]
+    for header in _HUGE:
+        out.append((f"declared length {header[:1].hex()}", header + b"\x00" * 8))
+        out.append((f"declared length {header[:1].hex()} in a field", _in_field(header + b"\x00" * 8)))
+    return out
+
+
+SHAPES = tuple(name for name, _ in _shapes())
+"""The pathological constructions, by name."""
+
+# msgpack values a mutated field takes: boundaries, wrong types, nesting.
+_FIELD_VALUES = (None, True, False, -1, 0, 8, 9, 255, 256, 65535, 65536, 2**63 - 1, 2**64 - 1, -(2**63),
+                 float("nan"), float("inf"), -0.0, 1.5, 1e308, "", "act", "x" * 5000, b"", b"\x15\x00\x00",
+                 b"\x13\x00", b"\x15\x00\x01\x00\x80", [], [1, 2], [-2], [1, 1], [[1]], {"a": 1}, list(range(300)))
+
+
+# ---------------------------------------------------------------------------
+# The stream
+
+
+class HostileInputs:
+    """A seeded stream of (class, bytes): draw() one; sealed inputs use seal (a Seal of the fuzzer's own)."""
+
+    def __init__(self, rng: np.random.Generator, seal: Seal):
+        self.rng = rng
+        self.seal = seal
+        self.valid = examples(rng)
+        self._shapes = _shapes()
+        self._cum = (np.cumsum(WEIGHTS) / sum(WEIGHTS)).tolist()
+        self._uniforms: list[float] = []
+
+    def _uniform(self) -> float:
+        # Drawn in blocks: one numpy call per input costs more than the decoders.
+        if not self._uniforms:
+            self._uniforms = self.rng.random(4096).tolist()
+        return self._uniforms.pop()
+
+    def _pick(self, items):
+        return items[int(self._uniform() * len(items))]
+
+    def _mutated(self, data: bytes) -> bytes:
+        return mutate(data, random_edits(self.rng))
+
+    def _fields(self) -> bytes:
+        wire = msgpack.unpackb(self._pick(self.valid["message"]))
+        for _ in range(1 + int(self._uniform() * 3)):
+            op = int(self._uniform() * 4)
+            keys = list(wire)
+            if op == 0 and keys:
+                wire[self._pick(keys)] = self._pick(_FIELD_VALUES)
+            elif op == 1 and keys:
+                del wire[self._pick(keys)]
+            elif op == 2:
+                wire["f" * (1 + int(self._uniform() * 5))] = self._pick(_FIELD_VALUES)
+            else:
+                wire["kind"] = self._pick(list(m.KINDS))
+        return msgpack.packb(wire, use_bin_type=True)
+
+    def draw(self) -> tuple[str, bytes]:
+        cls = CLASSES[bisect.bisect_right(self._cum, self._uniform())]
+        if cls == "random bytes":
+            return cls, self.rng.bytes(int(self._uniform() * 200))
+        if cls == "mutated message":
+            return cls, self._mutated(self._pick(self.valid["message"]))
+        if cls == "mutated fields":
+            return cls, self._fields()
+        if cls == "mutated placement":
+            return cls, self._mutated(self._pick(self.valid["placement"]))
+        if cls == "mutated experience":
+            return cls, self._mutated(self._pick(self.valid["experience"]))
+        if cls == "mutated envelope":
+            return cls, self._mutated(self.seal.seal(self._pick(self.valid["message"])))
+        if cls == "sealed mutated message":
+            return cls, self.seal.seal(self._mutated(self._pick(self.valid["message"])))
+        name, data = self._pick(self._shapes)
+        return f"shape: {name}", data
+
+
+# ---------------------------------------------------------------------------
+# Decoding and counting
+
+_NUMBER = re.compile(r"-?\d+(\.\d+)?(e[-+]?\d+)?|0x[0-9a-f]+")
+_QUOTED = re.compile(r"b?'[^']*'|b?\"[^\"]*\"")
+
+
+_REASONS_KEPT = 4096
+_reasons: dict[str, str] = {}  # error text -> reason, for the texts seen last (most repeat)
+
+
+def reason_of(exc: ProtocolError) -> str:
+    """A reject's reason: exc.reason, else its text's first two clauses with numbers and quotes blanked."""
+    reason = getattr(exc, "reason", None)
+    if reason is not None:
+        return reason
+    text = str(exc)
+    reason = _reasons.get(text)
+    if reason is None:
+        if len(_reasons) >= _REASONS_KEPT:
+            _reasons.clear()
+        head = ": ".join(text.split(": ")[:2])
+        reason = _reasons[text] = _NUMBER.sub("N", _QUOTED.sub("'…'", head))[:80]
+    return reason
+
+
+def _check_message(data: bytes) -> None:
+    msg = m.decode(data)
+    if m.decode(m.encode(msg)) != msg:
+        raise AssertionError(f"{msg.kind} does not re-encode to itself")
+
+
+def _check_placement(data: bytes) -> None:
+    msg = placement.decode(data)
+    if placement.decode(placement.encode(msg)) != msg:
+        raise AssertionError("placement does not re-encode to itself")
+
+
+def _check_experience(data: bytes) -> None:
+    table = experience.decode(data)
+    if table.shape != (256, 9) or not (np.isfinite(table).all() and (table >= 0).all()):
+        raise AssertionError("experience decoded to an invalid table")
+
+
+@dataclass
+class Tally:
+    """What every decoder did with the inputs: outcomes by (decoder, reason), crashes, time."""
+
+    outcomes: Counter = field(default_factory=Counter)
+    """(decoder, "accepted" or a reject reason or "crash: <type>") -> count."""
+    classes: Counter = field(default_factory=Counter)
+    """Inputs drawn per class."""
+    crashes: list = field(default_factory=list)
+    """The first KEPT_CRASHES crashes: (class, decoder, error, input hex prefix)."""
+    slowest: dict = field(default_factory=dict)
+    """class -> (seconds, input size) of its slowest input through every decoder."""
+
+    @property
+    def inputs(self) -> int:
+        return sum(self.classes.values())
+
+    @property
+    def crash_count(self) -> int:
+        return sum(n for (_, outcome), n in self.outcomes.items() if outcome.startswith("crash"))
+
+    def _run(self, cls: str, decoder: str, check, data: bytes):
+        """check(data)'s value, counting the outcome; None if it rejected or crashed."""
+        try:
+            value = check(data)
+        except ProtocolError as exc:
+            self.outcomes[decoder, reason_of(exc)] += 1
+            return None
+        except Exception as exc:  # a crash: exactly what the fuzzer is looking for
+            self.outcomes[decoder, f"crash: {type(exc).__name__}"] += 1
+            if len(self.crashes) < KEPT_CRASHES:
+                self.crashes.append((cls, decoder, f"{type(exc).__name__}: {exc}"[:200], data[:64].hex()))
+            return None
+        self.outcomes[decoder, "accepted"] += 1
+        return value
+
+    def feed(self, cls: str, data: bytes, seal: Seal) -> None:
+        """Run data through every decoder (an envelope that opens: its body through the message decoders too)."""
+        t0 = time.perf_counter()
+        self.classes[cls] += 1
+        body = self._run(cls, "envelope", seal.open, data)
+        for each in (data,) if body is None else (data, body):
+            self._run(cls, "message", _check_message, each)
+            self._run(cls, "placement", _check_placement, each)
+        self._run(cls, "experience", _check_experience, data)
+        dt = time.perf_counter() - t0
+        if dt > self.slowest.get(cls, (0.0, 0))[0]:
+            self.slowest[cls] = (dt, len(data))
+
+    def to_dict(self) -> dict:
+        by_decoder: dict = {}
+        for (decoder, outcome), n in sorted(self.outcomes.items()):
+            by_decoder.setdefault(decoder, {})[outcome] = n
+        return {"inputs": self.inputs, "classes": dict(sorted(self.classes.items())), "crashes": self.crash_count,
+                "crash_samples": self.crashes, "outcomes": by_decoder,
+                "slowest_ms": {c: {"ms": round(s * 1e3, 3), "bytes": n} for c, (s, n) in sorted(self.slowest.items())}}

@@ -1,0 +1,254 @@
+"""``dgaps fuzz``: hostile input at volume, through every decoder and into a live run.
+
+Core objects: ``add_arguments``, ``fuzz_decoders`` (the in-process part:
+``coordinator.analysis.fuzzing``'s stream through every decoder, with a
+progress bar), ``HostilePeer`` (a zenoh peer on the live run's network: it
+learns the run id from the keys it hears, captures genuine sealed messages
+and publishes hostile ones on the run's keys), ``fuzz_live`` (a real zenoh
+run with a hostile peer beside it, checked against the clean run of the same
+seed) and ``main``.
+
+Of ``--messages N``, the share ``--live`` is published into the live run
+(random and mutated bytes, mutated captured envelopes, messages sealed with
+a stranger's key or for another run, verbatim replays of captured genuine
+envelopes) and the rest goes through every decoder in this process. It
+passes when no decoder crashed, no process of the live run crashed (exit
+status, no traceback in a log) and the live run equals the clean run (dx
+of every episode, theta): nothing hostile was learned from. Exit status 0
+then, 1 otherwise. Printed: inputs per second, rejects by decoder and
+reason, the slowest input of each kind, peak RSS; ``--json`` prints it all.
+"""
+
+import json
+import resource
+import secrets
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from coordinator.analysis.fuzzing import HostileInputs, Tally
+from coordinator.cli.progress import progress_bar
+from coordinator.engine.local import run_local
+from coordinator.results import read_metrics, run_dir
+from coordinator.runtime.launcher import LaunchError, LaunchOptions, launch_run
+from protocol.envelope import Seal
+from protocol.mutation import mutate, random_edits
+from protocol.transport_zenoh import Delivery, ZenohOptions, ZenohTransport, free_loopback_endpoint
+from scenarios.loader import CONDITIONS, load, replace, resized
+
+CAPTURED = 2000
+"""Genuine envelopes the hostile peer keeps to mutate and replay."""
+LIVE_KINDS = ("hostile input", "mutated capture", "stranger's key", "another run", "replay")
+"""What the hostile peer publishes, in turn."""
+TOP_REASONS = 8
+"""Reasons printed per decoder (--json has all)."""
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--messages", type=int, default=100_000, metavar="N", help="hostile inputs in all (default: 100000)")
+    p.add_argument("--live", type=float, default=0.02, metavar="SHARE",
+                   help="share of them published into a live zenoh run (default: 0.02; 0: no live run)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the inputs and of the live run (default: 0)")
+    p.add_argument("--scenario", default="locomotion-15", help="the live run's scenario (default: locomotion-15)")
+    p.add_argument("--modules", type=int, default=6, metavar="N", help="the live run's modules (default: 6)")
+    p.add_argument("--episodes", type=int, default=20, metavar="E", help="the live run's episodes (default: 20)")
+    p.add_argument("--steps", type=int, default=15, metavar="T", help="the live run's episode length (default: 15)")
+    p.add_argument("--condition", choices=CONDITIONS, default="agree-end", help="the live run's condition (default: agree-end)")
+    p.add_argument("--rate", type=float, default=2000.0, metavar="PER_S",
+                   help="messages per second the hostile peer publishes at most (default: 2000)")
+    p.add_argument("--out", type=Path, default=Path("runs/fuzz"), metavar="DIR",
+                   help="the live run's directory and fuzz.json (default: runs/fuzz)")
+    p.add_argument("--json", action="store_true", help="print the whole result as JSON")
+
+
+def fuzz_decoders(count: int, seed: int, every: float | None = 10.0) -> dict:
+    """count inputs of the seeded stream through every decoder: the tally, rate and peak RSS."""
+    seal = Seal("fuzz", secrets.token_bytes(32))
+    inputs = HostileInputs(np.random.default_rng([seed, 0]), seal)
+    tally = Tally()
+    bar = progress_bar(count, "fuzz", unit="msg", every=every)
+    t0 = time.perf_counter()
+    try:
+        done = 0
+        while done < count:
+            block = min(1000, count - done)
+            for _ in range(block):
+                tally.feed(*inputs.draw(), seal)
+            done += block
+            bar.update(block)
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - t0
+    return {**tally.to_dict(), "seconds": round(seconds, 2), "per_s": round(count / seconds, 1) if seconds else None,
+            "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+
+
+class HostilePeer:
+    """A zenoh peer listening on endpoint that attacks the first run it hears (of modules modules): count messages, at most rate/s."""
+
+    def __init__(self, endpoint: str, modules: int, count: int, rate: float, seed: int):
+        self.endpoint, self.modules, self.count, self.rate = endpoint, modules, count, rate
+        self.rng = np.random.default_rng([seed, 1])
+        self.stop = threading.Event()
+        self.run_id: str | None = None
+        self.sent: Counter[str] = Counter()
+        self.captured: list[tuple[str, bytes]] = []
+        self.error: str | None = None
+        self._thread = threading.Thread(target=self._attack, name="hostile-peer", daemon=True)
+        self._me = ZenohTransport(ZenohOptions(listen=(endpoint,)), "dgaps/**")
+        self._thread.start()
+
+    def _hear(self, timeout: float) -> bool:
+        """Take one delivery (learn the run id, capture the envelope); False if none came."""
+        event = self._me.recv(timeout)
+        if isinstance(event, Delivery) and event.key.startswith("dgaps/"):
+            self.run_id = self.run_id or event.key.split("/")[1]
+            if len(self.captured) < CAPTURED:
+                self.captured.append((event.key, event.payload))
+        return event is not None
+
+    def _attack(self) -> None:
+        try:
+            while self.run_id is None and not self.stop.is_set():
+                self._hear(0.1)
+            if self.run_id is None:
+                return
+            prefix = f"dgaps/{self.run_id}"
+            keys = [f"{prefix}/coord/in", f"{prefix}/mod/*/all"] + [
+                f"{prefix}/mod/{j}/{kind}" for j in range(self.modules) for kind in ("x", "ctl", "place")]
+            stranger = Seal(self.run_id, secrets.token_bytes(32))  # the right run id, not the run's key
+            inputs = HostileInputs(self.rng, stranger)
+            other = Seal("0123456789abcdef", secrets.token_bytes(32))
+            t0 = time.monotonic()
+            k = 0
+            while k < self.count and not self.stop.is_set():
+                while len(self.captured) < CAPTURED and self._hear(0):
+                    pass
+                what = LIVE_KINDS[k % len(LIVE_KINDS)]
+                key, data = self._one(what, keys, inputs, stranger, other)
+                self._me.send(key, data)
+                self.sent[what] += 1
+                k += 1
+                ahead = k / self.rate - (time.monotonic() - t0)
+                if ahead > 0:
+                    self.stop.wait(ahead)
+        except Exception as exc:  # reported, not raised: the run must still be stopped and checked
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    def _one(self, what: str, keys: list[str], inputs: HostileInputs, stranger: Seal, other: Seal):
+        pick = lambda items: items[int(self.rng.integers(len(items)))]  # noqa: E731
+        if what == "replay" and self.captured:
+            return pick(self.captured)
+        if what == "mutated capture" and self.captured:
+            key, data = pick(self.captured)
+            return key, mutate(data, random_edits(self.rng))
+        body = pick(inputs.valid["message"])
+        if what == "stranger's key":
+            return pick(keys), stranger.seal(body)
+        if what == "another run":
+            return pick(keys), other.seal(body)
+        return pick(keys), inputs.draw()[1]
+
+    def close(self) -> None:
+        self.stop.set()
+        self._thread.join(30)
+        self._me.close()
+
+
+def _logged_tracebacks(directory: Path) -> list[str]:
+    return sorted(p.name for p in (directory / "logs").glob("*.log") if "Traceback" in p.read_text(errors="replace"))
+
+
+def fuzz_live(count: int, args) -> dict:
+    """A real zenoh run with a HostilePeer publishing count messages into it, against the clean run."""
+    scenario = resized(load(args.scenario), args.modules)
+    scenario = replace(scenario, "episode", episodes=args.episodes, steps=args.steps)
+    endpoint = free_loopback_endpoint()
+    peer = HostilePeer(endpoint, args.modules, count, args.rate, args.seed)
+    out = Path(args.out)
+    failure = None
+    t0 = time.perf_counter()
+    try:
+        result = launch_run(scenario, args.condition, seed=args.seed, run=0, out=out,
+                            options=LaunchOptions(connect=(endpoint,), start_timeout=60.0))
+    except LaunchError as exc:
+        result, failure = None, str(exc).splitlines()[0]
+    finally:
+        peer.close()
+    seconds = time.perf_counter() - t0
+    live = {"published": sum(peer.sent.values()), "published_by_kind": dict(peer.sent), "captured": len(peer.captured),
+            "run_id_found": peer.run_id is not None and result is not None and peer.run_id == result.run_id,
+            "seconds": round(seconds, 2), "peer_error": peer.error, "failure": failure,
+            "children_peak_rss_mib": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, 1)}
+    if result is None:
+        return {**live, "crashes": 1, "equal_to_clean_run": False}
+    clean = run_local(scenario, args.condition, seed=args.seed)
+    rd = run_dir(out, 0)
+    dx_equal = bool(np.array_equal(read_metrics(rd / "metrics.csv")["dx"], clean.dx))
+    theta_diff = float(np.abs(np.load(rd / "theta.npy") - clean.theta).max())
+    rejected = Counter()
+    for reasons in result.timing["rejected"].values():
+        rejected.update(reasons)
+    tracebacks = _logged_tracebacks(rd)
+    exits = result.faults.get("module_exits", {})
+    return {**live, "crashes": len(tracebacks) + len(exits), "tracebacks": tracebacks, "exits": exits,
+            "equal_to_clean_run": dx_equal and theta_diff <= 1e-9, "dx_equal": dx_equal, "theta_max_diff": theta_diff,
+            "rejected": dict(rejected.most_common()), "rejected_by_process": result.timing["rejected"]}
+
+
+def _print(report: dict) -> None:
+    d = report["decoders"]
+    print(f"in-process: {d['inputs']} inputs through every decoder in {d['seconds']} s "
+          f"({d['per_s']:.0f} inputs/s), crashes: {d['crashes']}, peak RSS {d['peak_rss_mib']} MiB")
+    for decoder, outcomes in d["outcomes"].items():
+        top = sorted(outcomes.items(), key=lambda kv: -kv[1])
+        print(f"  {decoder:<10} " + ", ".join(f"{r}: {n}" for r, n in top[:TOP_REASONS])
+              + (f", ... ({len(top) - TOP_REASONS} more reasons)" if len(top) > TOP_REASONS else ""))
+    slow = max(d["slowest_ms"].items(), key=lambda kv: kv[1]["ms"])
+    print(f"  slowest input: {slow[1]['ms']} ms ({slow[0]}, {slow[1]['bytes']} bytes)")
+    for sample in d["crash_samples"]:
+        print(f"  CRASH {sample}")
+    live = report.get("live")
+    if live is not None:
+        print(f"live run: {live['published']} published in {live['seconds']} s "
+              f"({', '.join(f'{k}: {n}' for k, n in live['published_by_kind'].items())}); "
+              f"crashes: {live['crashes']}; equal to the clean run: {'yes' if live['equal_to_clean_run'] else 'NO'}")
+        if live.get("rejected"):
+            print("  rejected: " + ", ".join(f"{r}: {n}" for r, n in live["rejected"].items()))
+        for key in ("failure", "peer_error"):
+            if live.get(key):
+                print(f"  {key}: {live[key]}")
+    print("PASS" if report["pass"] else "FAIL")
+
+
+def main(args) -> int:
+    from coordinator.cli.main import UserError
+
+    if args.messages < 1:
+        raise UserError(f"--messages must be at least 1, got {args.messages}")
+    if not 0 <= args.live <= 1:
+        raise UserError(f"--live must lie in 0..1, got {args.live:g}")
+    for flag in ("modules", "episodes", "steps"):
+        if getattr(args, flag) < 1:
+            raise UserError(f"--{flag} must be at least 1, got {getattr(args, flag)}")
+    if not args.rate > 0:
+        raise UserError(f"--rate must be positive, got {args.rate:g}")
+    if args.seed < 0:
+        raise UserError(f"--seed must be non-negative, got {args.seed}")
+    live_count = round(args.messages * args.live)
+    report = {"messages": args.messages, "seed": args.seed,
+              "decoders": fuzz_decoders(args.messages - live_count, args.seed)}
+    if live_count:
+        report["live"] = fuzz_live(live_count, args)
+    report["pass"] = report["decoders"]["crashes"] == 0 and (
+        live_count == 0 or (report["live"]["crashes"] == 0 and report["live"]["equal_to_clean_run"]))
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "fuzz.json").write_text(json.dumps(report, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print(report)
+    return 0 if report["pass"] else 1
