@@ -229,7 +229,7 @@ def run_module(cfg: ModuleConfig) -> int:
     origin = {} if start is None else {"episodes_done": start.episodes_done, "sha256": checkpoint.sha256_of(learner.theta)}
     transport = ZenohTransport(cfg.zenoh, keys.module_subscription(cfg.module),
                                watch=keys.coordinator_token, token=keys.module_token(cfg.module),
-                               seal=Seal(cfg.run_id, key), impairment=impairment)
+                               seal=Seal(cfg.run_id, key, sender=cfg.module), impairment=impairment)
     rejected: Counter[str] = Counter(counted.get("rejected", {}))
     saved_at = node.episodes_done
 

@@ -187,7 +187,7 @@ class ZenohTransport:
         if self._seal is None:
             return Delivery(key, data)
         try:
-            return Delivery(key, self._seal.open(data))
+            return Delivery(key, self._seal.open(data, key))
         except ProtocolError as exc:
             self.rejected[exc.reason] += 1
             total = sum(self.rejected.values())
@@ -226,7 +226,7 @@ class ZenohTransport:
     def send(self, key: str, data: bytes, *, impaired: bool = False) -> None:
         """Publish data on key (sealed, if the transport seals); through the impairment if impaired."""
         if self._seal is not None:
-            data = self._seal.seal(data)
+            data = self._seal.seal(data, key)
         if impaired and self.impairment is not None:
             with self._due:
                 self.impairment.send((key, data), time.monotonic())

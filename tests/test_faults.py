@@ -58,21 +58,24 @@ def with_events(scenario, *events: dict):
 
 
 def test_envelope_opens_only_this_runs_sealed_messages():
-    seal = Seal("run1", b"k" * 32)
+    key = "dgaps/run1/mod/1/x"
+    seal = Seal("run1", b"k" * 32, sender=2)
+    receiver = Seal("run1", b"k" * 32, sender=1)
     body = m.encode(m.Hello(module=1, pid=5))
-    assert seal.open(seal.seal(body)) == body
+    assert receiver.open(seal.seal(body, key), key) == body
     cases = {
-        "foreign run": Seal("run2", b"k" * 32).seal(body),
-        "forged": Seal("run1", b"x" * 32).seal(body),
+        "foreign run": Seal("run2", b"k" * 32, sender=2).seal(body, key),
+        "forged": Seal("run1", b"x" * 32, sender=2).seal(body, key),
         "malformed envelope": body,
-        "oversized": b"DG\x01" + bytes(MAX_PAYLOAD + 600),
+        "oversized": b"DG\x02" + bytes(MAX_PAYLOAD + 600),
     }
-    tampered = bytearray(seal.seal(body))
+    tampered = bytearray(seal.seal(body, key))
     tampered[-1] ^= 1
     cases["forged "] = bytes(tampered)
+    cases["forged  "] = seal.seal(body, "dgaps/run1/mod/3/x")  # sealed for another receiver's key
     for reason, data in cases.items():
         with pytest.raises(ProtocolError) as info:
-            seal.open(data)
+            receiver.open(data, key)
         assert info.value.reason == reason.strip()
 
 
@@ -364,8 +367,8 @@ def _hostile(endpoint: str, stop: threading.Event, found: dict) -> None:
             return
         run = found["run"]
         prefix = f"dgaps/{run}"
-        stranger = Seal(run, os.urandom(32))  # the right run id, not the run's key
-        other_run = Seal("0123456789abcdef", os.urandom(32))
+        stranger = Seal(run, os.urandom(32), sender=0)  # the right run id, not the run's key
+        other_run = Seal("0123456789abcdef", os.urandom(32), sender=0)
         lies = [m.encode(msg) for msg in (
             m.RewardShare(episode=e, round=r, sender=j, value=1e6) for e in range(8) for r in range(3) for j in range(N))]
         lies += [m.encode(m.Act(episode=e, step=0, module=j, action=8)) for e in range(8) for j in range(N)]
@@ -378,10 +381,10 @@ def _hostile(endpoint: str, stop: threading.Event, found: dict) -> None:
             key = keys[k % len(keys)]
             lie = lies[k % len(lies)]
             for data in (os.urandom(40), msgpack.packb({"kind": "act", "version": 1}), lie,
-                         stranger.seal(lie), other_run.seal(lie), b"DG\x01\x10" + os.urandom(20)):
+                         stranger.seal(lie, key), other_run.seal(lie, key), b"DG\x02\x10" + os.urandom(20)):
                 me.send(key, data)
             if k % 200 == 0:
-                me.send(key, b"DG\x01" + os.urandom(MAX_PAYLOAD + 1024))
+                me.send(key, b"DG\x02" + os.urandom(MAX_PAYLOAD + 1024))
             found["sent"] = found.get("sent", 0) + 1
             k += 1
             time.sleep(0.005)

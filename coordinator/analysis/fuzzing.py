@@ -30,7 +30,7 @@ import numpy as np
 from protocol import experience
 from protocol import messages as m
 from protocol import placement
-from protocol.envelope import Seal
+from protocol.envelope import MAGIC, Seal
 from protocol.errors import MAX_PAYLOAD, ProtocolError
 from protocol.mutation import mutate, random_edits
 
@@ -41,6 +41,8 @@ CLASSES = ("random bytes", "mutated message", "mutated fields", "mutated placeme
 """The kinds of hostile input ``HostileInputs`` draws (a shape's class is ``shape: <its name>``)."""
 WEIGHTS = (0.15, 0.25, 0.15, 0.07, 0.15, 0.1, 0.1, 0.03)
 """How often each class is drawn."""
+FUZZ_KEY = "dgaps/fuzz/mod/0/x"
+"""The zenoh key the in-process inputs are sealed for and opened on."""
 KEPT_CRASHES = 5
 """Crashing inputs kept for the report (all are counted)."""
 
@@ -106,11 +108,11 @@ def _in_field(raw: bytes) -> bytes:
     return bytes([head[0] + 1]) + head[1:] + b"\xa1x" + raw
 
 
-def _shapes() -> list[tuple[str, bytes]]:
+def shapes() -> list[tuple[str, bytes]]:
     big = bytes(MAX_PAYLOAD + 1)
     kind_act = {"kind": "act", "version": m.PROTOCOL_VERSION}
     out = [
-        ("oversized envelope", b"DG\x01\x10" + big),
+        ("oversized envelope", MAGIC + b"\x10" + big),
         ("oversized message", b"\xc6" + (MAX_PAYLOAD + 1).to_bytes(4, "big") + big),
         ("oversized experience", b"\x15" + big),
         ("message at MAX_PAYLOAD", msgpack.packb({**kind_act, "pad": bytes(MAX_PAYLOAD - 64)})),
@@ -134,7 +136,7 @@ def _shapes() -> list[tuple[str, bytes]]:
     return out
 
 
-SHAPES = tuple(name for name, _ in _shapes())
+SHAPES = tuple(name for name, _ in shapes())
 """The pathological constructions, by name."""
 
 # msgpack values a mutated field takes: boundaries, wrong types, nesting.
@@ -154,7 +156,7 @@ class HostileInputs:
         self.rng = rng
         self.seal = seal
         self.valid = examples(rng)
-        self._shapes = _shapes()
+        self.shapes = shapes()
         self._cum = (np.cumsum(WEIGHTS) / sum(WEIGHTS)).tolist()
         self._uniforms: list[float] = []
 
@@ -198,10 +200,10 @@ class HostileInputs:
         if cls == "mutated experience":
             return cls, self._mutated(self._pick(self.valid["experience"]))
         if cls == "mutated envelope":
-            return cls, self._mutated(self.seal.seal(self._pick(self.valid["message"])))
+            return cls, self._mutated(self.seal.seal(self._pick(self.valid["message"]), FUZZ_KEY))
         if cls == "sealed mutated message":
-            return cls, self.seal.seal(self._mutated(self._pick(self.valid["message"])))
-        name, data = self._pick(self._shapes)
+            return cls, self.seal.seal(self._mutated(self._pick(self.valid["message"])), FUZZ_KEY)
+        name, data = self._pick(self.shapes)
         return f"shape: {name}", data
 
 
@@ -289,7 +291,7 @@ class Tally:
         """Run data through every decoder (an envelope that opens: its body through the message decoders too)."""
         t0 = time.perf_counter()
         self.classes[cls] += 1
-        body = self._run(cls, "envelope", seal.open, data)
+        body = self._run(cls, "envelope", lambda d: seal.open(d, FUZZ_KEY), data)
         for each in (data,) if body is None else (data, body):
             self._run(cls, "message", _check_message, each)
             self._run(cls, "placement", _check_placement, each)

@@ -66,7 +66,7 @@ def add_arguments(p) -> None:
 
 def fuzz_decoders(count: int, seed: int, every: float | None = 10.0) -> dict:
     """count inputs of the seeded stream through every decoder: the tally, rate and peak RSS."""
-    seal = Seal("fuzz", secrets.token_bytes(32))
+    seal = Seal("fuzz", secrets.token_bytes(32), sender=0)
     inputs = HostileInputs(np.random.default_rng([seed, 0]), seal)
     tally = Tally()
     bar = progress_bar(count, "fuzz", unit="msg", every=every)
@@ -96,6 +96,7 @@ class HostilePeer:
         self.run_id: str | None = None
         self.sent: Counter[str] = Counter()
         self.captured: list[tuple[str, bytes]] = []
+        self._own: set[int] = set()  # hashes of what it published: its own puts come back to it
         self.error: str | None = None
         self._thread = threading.Thread(target=self._attack, name="hostile-peer", daemon=True)
         self._me = ZenohTransport(ZenohOptions(listen=(endpoint,)), "dgaps/**")
@@ -106,7 +107,7 @@ class HostilePeer:
         event = self._me.recv(timeout)
         if isinstance(event, Delivery) and event.key.startswith("dgaps/"):
             self.run_id = self.run_id or event.key.split("/")[1]
-            if len(self.captured) < CAPTURED:
+            if len(self.captured) < CAPTURED and hash(event.payload) not in self._own:
                 self.captured.append((event.key, event.payload))
         return event is not None
 
@@ -119,9 +120,9 @@ class HostilePeer:
             prefix = f"dgaps/{self.run_id}"
             keys = [f"{prefix}/coord/in", f"{prefix}/mod/*/all"] + [
                 f"{prefix}/mod/{j}/{kind}" for j in range(self.modules) for kind in ("x", "ctl", "place")]
-            stranger = Seal(self.run_id, secrets.token_bytes(32))  # the right run id, not the run's key
+            stranger = Seal(self.run_id, secrets.token_bytes(32), sender=0)  # the right run id, not the run's key
             inputs = HostileInputs(self.rng, stranger)
-            other = Seal("0123456789abcdef", secrets.token_bytes(32))
+            other = Seal("0123456789abcdef", secrets.token_bytes(32), sender=0)
             t0 = time.monotonic()
             k = 0
             while k < self.count and not self.stop.is_set():
@@ -129,6 +130,7 @@ class HostilePeer:
                     pass
                 what = LIVE_KINDS[k % len(LIVE_KINDS)]
                 key, data = self._one(what, keys, inputs, stranger, other)
+                self._own.add(hash(data))
                 self._me.send(key, data)
                 self.sent[what] += 1
                 k += 1
@@ -145,12 +147,12 @@ class HostilePeer:
         if what == "mutated capture" and self.captured:
             key, data = pick(self.captured)
             return key, mutate(data, random_edits(self.rng))
-        body = pick(inputs.valid["message"])
+        key, body = pick(keys), pick(inputs.valid["message"])
         if what == "stranger's key":
-            return pick(keys), stranger.seal(body)
+            return key, stranger.seal(body, key)
         if what == "another run":
-            return pick(keys), other.seal(body)
-        return pick(keys), inputs.draw()[1]
+            return key, other.seal(body, key)
+        return key, inputs.draw()[1]
 
     def close(self) -> None:
         self.stop.set()

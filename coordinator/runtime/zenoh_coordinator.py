@@ -256,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     try:
-        transport, listening = _open(args, keys, Seal(args.run_id, key))
+        transport, listening = _open(args, keys, Seal(args.run_id, key, sender=COORDINATOR))
     except (ValueError, ConnectionError) as exc:
         log.error("%s", exc)
         return 2
