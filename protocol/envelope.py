@@ -12,8 +12,9 @@ coordinator), the sender's incarnation (8 bytes: microseconds since the
 epoch when its process made its Seal), its sequence number (8 bytes, 0, 1,
 2, ... over everything it sends), a 16-byte keyed BLAKE2b tag over (run id,
 the zenoh key the message is published on, sender, incarnation, sequence,
-body), then the body (a ``protocol.messages`` message). ``open`` checks, in this order, size (``MAX_PAYLOAD`` plus the
-header), form, run id, tag, then freshness, and raises ``ProtocolError``
+body), then the body (a ``protocol.messages`` message). ``open`` checks,
+in this order, size (``MAX_PAYLOAD`` plus the header), form, run id, tag,
+then freshness, and raises ``ProtocolError``
 with ``reason`` set to one of ``REASONS``: the receiving process counts that
 reason and drops the message.
 

@@ -11,8 +11,7 @@ import tracemalloc
 
 import pytest
 
-from coordinator.analysis.fuzzing import CLASSES, DECODERS, SHAPES, Tally, shapes
-from coordinator.cli.fuzz import fuzz_decoders
+from coordinator.analysis.fuzzing import CLASSES, DECODERS, SHAPES, Tally, fuzz_decoders, shapes
 from coordinator.cli.main import main
 from protocol import experience
 from protocol.envelope import Seal
@@ -41,7 +40,7 @@ def test_every_pathological_shape_is_refused_by_every_decoder_in_bounded_memory(
 
 
 def test_a_slice_of_the_stream_crashes_no_decoder_and_counts_every_reject():
-    report = fuzz_decoders(4000, seed=1, every=None)
+    report = fuzz_decoders(4000, seed=1)
     assert report["crashes"] == 0 and report["inputs"] == 4000
     drawn = {c.split(":")[0] for c in report["classes"]}
     assert drawn == set(CLASSES)

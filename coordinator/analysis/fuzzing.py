@@ -1,12 +1,14 @@
 """Hostile input at volume: seeded streams of bad bytes, every decoder over them, the tally.
 
-Core objects: ``examples`` (one valid message of every kind, placements,
-experience payloads of every scheme), ``HostileInputs`` (a seeded stream of
+Core objects: ``examples`` (valid messages of every kind, experience
+payloads of every scheme), ``HostileInputs`` (a seeded stream of
 ``(class, bytes)``: random bytes, byte-mutated encodings, mutated msgpack
 fields, sealed and mutated envelopes, and ``SHAPES``, the pathological
 constructions: oversized payloads, deep msgpack nesting, huge declared
 lengths), ``DECODERS``, ``Tally`` (outcomes by decoder and reason, crashes,
-the slowest input of each class) and ``reason_of`` (a reject's reason).
+the slowest input of each class), ``reason_of`` (a reject's reason) and
+``fuzz_decoders`` (N inputs of the stream through every decoder: the tally,
+the rate, peak RSS).
 
 What counts as a crash: any exception other than ``ProtocolError`` out of a
 decoder, or an accepted input that breaks the decoder's promise (a message
@@ -19,6 +21,8 @@ form a short list. ``dgaps fuzz`` drives it (``coordinator.cli.fuzz``).
 
 import bisect
 import re
+import resource
+import secrets
 import time
 import typing
 from collections import Counter
@@ -29,17 +33,16 @@ import numpy as np
 
 from protocol import experience
 from protocol import messages as m
-from protocol import placement
 from protocol.envelope import MAGIC, Seal
-from protocol.errors import MAX_PAYLOAD, ProtocolError
+from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
 from protocol.mutation import mutate, random_edits
 
-DECODERS = ("envelope", "message", "placement", "experience")
+DECODERS = ("envelope", "message", "experience")
 """Every decoder a receiving process runs on bytes from the network."""
-CLASSES = ("random bytes", "mutated message", "mutated fields", "mutated placement", "mutated experience",
-           "mutated envelope", "sealed mutated message", "shape")
+CLASSES = ("random bytes", "mutated message", "mutated fields", "mutated experience", "mutated envelope",
+           "sealed mutated message", "shape")
 """The kinds of hostile input ``HostileInputs`` draws (a shape's class is ``shape: <its name>``)."""
-WEIGHTS = (0.15, 0.25, 0.15, 0.07, 0.15, 0.1, 0.1, 0.03)
+WEIGHTS = (0.15, 0.3, 0.17, 0.15, 0.1, 0.1, 0.03)
 """How often each class is drawn."""
 FUZZ_KEY = "dgaps/fuzz/mod/0/x"
 """The zenoh key the in-process inputs are sealed for and opened on."""
@@ -64,35 +67,40 @@ def _payload(rng: np.random.Generator) -> bytes:
     return experience.encode(history, scheme)
 
 
-def _value(rng: np.random.Generator, kind) -> object:
-    """A valid value of a field of python type kind (small ids, actions and observations fit every check)."""
-    if kind is int:
-        return int(rng.integers(1, 9))
-    if kind is float:
-        return float(np.round(rng.exponential(3), 3))  # non-negative: fits NonNegReal too
+def _value(rng: np.random.Generator, kind, check) -> object:
+    """A value of python type kind that passes check (small numbers: ids, actions, observations and counts fit)."""
     if kind is bool:
         return bool(rng.random() < 0.5)
     if kind is str:
         return "r" * int(rng.integers(0, 20))
     if kind is bytes:
         return _payload(rng)
-    return [int(x) for x in rng.permutation(9)[:int(rng.integers(1, 7))]]  # list[int]: distinct ids
+    if kind is float:
+        return float(np.round(rng.exponential(3), 3))  # non-negative: fits NonNegReal too
+    if kind is int:
+        return int(rng.integers(max(check.lo, -1), min(check.hi, 8) + 1))
+    item = check.item  # a list of ints: distinct ones, as many as it takes
+    pool = np.arange(max(item.lo, 0), min(item.hi, 8) + 1)
+    n = int(rng.integers(check.min_len, min(check.max_len, len(pool)) + 1))
+    return [int(x) for x in rng.permutation(pool)[:n]]
+
+
+def _message(rng: np.random.Generator, cls) -> bytes:
+    """A valid encoding of a random cls (drawn again where a check across fields refuses it)."""
+    kinds, checks = typing.get_type_hints(cls), typing.get_type_hints(cls, include_extras=True)
+    for _ in range(100):
+        values = {f.name: _value(rng, kinds[f.name], checks[f.name].__metadata__[0]) for f in fields(cls)}
+        try:
+            return m.encode(cls(**values))
+        except MisuseError:
+            continue
+    raise AssertionError(f"no valid {cls.__name__} drawn in 100 tries")
 
 
 def examples(rng: np.random.Generator, per_kind: int = 8) -> dict[str, list[bytes]]:
-    """Valid encodings to mutate: "message" (per_kind of every kind), "placement", "experience"."""
-    out = {"message": [], "placement": [], "experience": []}
-    for cls in m.KINDS.values():
-        hints = typing.get_type_hints(cls)
-        for _ in range(per_kind):
-            out["message"].append(m.encode(cls(**{f.name: _value(rng, hints[f.name]) for f in fields(cls)})))
-    for _ in range(per_kind * 4):
-        faces = tuple(int(x) for x in rng.choice([placement.NO_FACE, 1, 2, 3, 4, 5, 6, 7, 8], 4, replace=False))
-        out["placement"].append(placement.encode(placement.Placement(
-            episode=int(rng.integers(0, 10**6)), step=int(rng.integers(0, 100)), module=0, faces=faces,
-            parity=(int(rng.integers(2)), int(rng.integers(2))), displacement=int(rng.integers(-1, 2)))))
-        out["experience"].append(_payload(rng))
-    return out
+    """Valid encodings to mutate: "message" (per_kind of every kind), "experience"."""
+    return {"message": [_message(rng, cls) for cls in m.KINDS.values() for _ in range(per_kind)],
+            "experience": [_payload(rng) for _ in range(per_kind * 4)]}
 
 
 # ---------------------------------------------------------------------------
@@ -195,8 +203,6 @@ class HostileInputs:
             return cls, self._mutated(self._pick(self.valid["message"]))
         if cls == "mutated fields":
             return cls, self._fields()
-        if cls == "mutated placement":
-            return cls, self._mutated(self._pick(self.valid["placement"]))
         if cls == "mutated experience":
             return cls, self._mutated(self._pick(self.valid["experience"]))
         if cls == "mutated envelope":
@@ -237,12 +243,6 @@ def _check_message(data: bytes) -> None:
     msg = m.decode(data)
     if m.decode(m.encode(msg)) != msg:
         raise AssertionError(f"{msg.kind} does not re-encode to itself")
-
-
-def _check_placement(data: bytes) -> None:
-    msg = placement.decode(data)
-    if placement.decode(placement.encode(msg)) != msg:
-        raise AssertionError("placement does not re-encode to itself")
 
 
 def _check_experience(data: bytes) -> None:
@@ -294,7 +294,6 @@ class Tally:
         body = self._run(cls, "envelope", lambda d: seal.open(d, FUZZ_KEY), data)
         for each in (data,) if body is None else (data, body):
             self._run(cls, "message", _check_message, each)
-            self._run(cls, "placement", _check_placement, each)
         self._run(cls, "experience", _check_experience, data)
         dt = time.perf_counter() - t0
         if dt > self.slowest.get(cls, (0.0, 0))[0]:
@@ -307,3 +306,22 @@ class Tally:
         return {"inputs": self.inputs, "classes": dict(sorted(self.classes.items())), "crashes": self.crash_count,
                 "crash_samples": self.crashes, "outcomes": by_decoder,
                 "slowest_ms": {c: {"ms": round(s * 1e3, 3), "bytes": n} for c, (s, n) in sorted(self.slowest.items())}}
+
+
+def fuzz_decoders(count: int, seed: int, progress=None) -> dict:
+    """count inputs of the seeded stream through every decoder; progress(k) per k done. The tally, rate, peak RSS."""
+    seal = Seal("fuzz", secrets.token_bytes(32), sender=0)
+    inputs = HostileInputs(np.random.default_rng([seed, 0]), seal)
+    tally = Tally()
+    t0 = time.perf_counter()
+    done = 0
+    while done < count:
+        block = min(1000, count - done)
+        for _ in range(block):
+            tally.feed(*inputs.draw(), seal)
+        done += block
+        if progress is not None:
+            progress(block)
+    seconds = time.perf_counter() - t0
+    return {**tally.to_dict(), "seconds": round(seconds, 2), "per_s": round(count / seconds, 1) if seconds else None,
+            "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}

@@ -1,12 +1,9 @@
 """``dgaps fuzz``: hostile input at volume, through every decoder and into a live run.
 
-Core objects: ``add_arguments``, ``fuzz_decoders`` (the in-process part:
-``coordinator.analysis.fuzzing``'s stream through every decoder, with a
-progress bar), ``HostilePeer`` (a zenoh peer on the live run's network: it
-learns the run id from the keys it hears, captures genuine sealed messages
-and publishes hostile ones on the run's keys), ``fuzz_live`` (a real zenoh
-run with a hostile peer beside it, checked against the clean run of the same
-seed) and ``main``.
+Core objects: ``add_arguments``, ``fuzz_live`` (a real zenoh run with a
+``coordinator.runtime.hostile_peer.HostilePeer`` beside it, checked against
+the clean run of the same seed) and ``main``; the in-process part is
+``coordinator.analysis.fuzzing.fuzz_decoders``.
 
 Of ``--messages N``, the share ``--live`` is published into the live run
 (random and mutated bytes, mutated captured envelopes, messages sealed with
@@ -17,32 +14,18 @@ status, no traceback in a log) and the live run equals the clean run (dx
 of every episode, theta): nothing hostile was learned from. Exit status 0
 then, 1 otherwise. Printed: inputs per second, rejects by decoder and
 reason, the slowest input of each kind, peak RSS; ``--json`` prints it all.
+numpy, zenoh and the launcher are imported when the command runs.
 """
 
 import json
 import resource
-import secrets
-import threading
 import time
 from collections import Counter
 from pathlib import Path
 
-import numpy as np
+from coordinator.cli.errors import UserError
+from scenarios.conditions import CONDITIONS
 
-from coordinator.analysis.fuzzing import HostileInputs, Tally
-from coordinator.cli.progress import progress_bar
-from coordinator.engine.local import run_local
-from coordinator.results import read_metrics, run_dir
-from coordinator.runtime.launcher import LaunchError, LaunchOptions, launch_run
-from protocol.envelope import Seal
-from protocol.mutation import mutate, random_edits
-from protocol.transport_zenoh import Delivery, ZenohOptions, ZenohTransport, free_loopback_endpoint
-from scenarios.loader import CONDITIONS, load, replace, resized
-
-CAPTURED = 2000
-"""Genuine envelopes the hostile peer keeps to mutate and replay."""
-LIVE_KINDS = ("hostile input", "mutated capture", "stranger's key", "another run", "replay")
-"""What the hostile peer publishes, in turn."""
 TOP_REASONS = 8
 """Reasons printed per decoder (--json has all)."""
 
@@ -64,108 +47,21 @@ def add_arguments(p) -> None:
     p.add_argument("--json", action="store_true", help="print the whole result as JSON")
 
 
-def fuzz_decoders(count: int, seed: int, every: float | None = 10.0) -> dict:
-    """count inputs of the seeded stream through every decoder: the tally, rate and peak RSS."""
-    seal = Seal("fuzz", secrets.token_bytes(32), sender=0)
-    inputs = HostileInputs(np.random.default_rng([seed, 0]), seal)
-    tally = Tally()
-    bar = progress_bar(count, "fuzz", unit="msg", every=every)
-    t0 = time.perf_counter()
-    try:
-        done = 0
-        while done < count:
-            block = min(1000, count - done)
-            for _ in range(block):
-                tally.feed(*inputs.draw(), seal)
-            done += block
-            bar.update(block)
-    finally:
-        bar.close()
-    seconds = time.perf_counter() - t0
-    return {**tally.to_dict(), "seconds": round(seconds, 2), "per_s": round(count / seconds, 1) if seconds else None,
-            "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
-
-
-class HostilePeer:
-    """A zenoh peer listening on endpoint that attacks the first run it hears (of modules modules): count messages, at most rate/s."""
-
-    def __init__(self, endpoint: str, modules: int, count: int, rate: float, seed: int):
-        self.endpoint, self.modules, self.count, self.rate = endpoint, modules, count, rate
-        self.rng = np.random.default_rng([seed, 1])
-        self.stop = threading.Event()
-        self.run_id: str | None = None
-        self.sent: Counter[str] = Counter()
-        self.captured: list[tuple[str, bytes]] = []
-        self._own: set[int] = set()  # hashes of what it published: its own puts come back to it
-        self.error: str | None = None
-        self._thread = threading.Thread(target=self._attack, name="hostile-peer", daemon=True)
-        self._me = ZenohTransport(ZenohOptions(listen=(endpoint,)), "dgaps/**")
-        self._thread.start()
-
-    def _hear(self, timeout: float) -> bool:
-        """Take one delivery (learn the run id, capture the envelope); False if none came."""
-        event = self._me.recv(timeout)
-        if isinstance(event, Delivery) and event.key.startswith("dgaps/"):
-            self.run_id = self.run_id or event.key.split("/")[1]
-            if len(self.captured) < CAPTURED and hash(event.payload) not in self._own:
-                self.captured.append((event.key, event.payload))
-        return event is not None
-
-    def _attack(self) -> None:
-        try:
-            while self.run_id is None and not self.stop.is_set():
-                self._hear(0.1)
-            if self.run_id is None:
-                return
-            prefix = f"dgaps/{self.run_id}"
-            keys = [f"{prefix}/coord/in", f"{prefix}/mod/*/all"] + [
-                f"{prefix}/mod/{j}/{kind}" for j in range(self.modules) for kind in ("x", "ctl", "place")]
-            stranger = Seal(self.run_id, secrets.token_bytes(32), sender=0)  # the right run id, not the run's key
-            inputs = HostileInputs(self.rng, stranger)
-            other = Seal("0123456789abcdef", secrets.token_bytes(32), sender=0)
-            t0 = time.monotonic()
-            k = 0
-            while k < self.count and not self.stop.is_set():
-                while len(self.captured) < CAPTURED and self._hear(0):
-                    pass
-                what = LIVE_KINDS[k % len(LIVE_KINDS)]
-                key, data = self._one(what, keys, inputs, stranger, other)
-                self._own.add(hash(data))
-                self._me.send(key, data)
-                self.sent[what] += 1
-                k += 1
-                ahead = k / self.rate - (time.monotonic() - t0)
-                if ahead > 0:
-                    self.stop.wait(ahead)
-        except Exception as exc:  # reported, not raised: the run must still be stopped and checked
-            self.error = f"{type(exc).__name__}: {exc}"
-
-    def _one(self, what: str, keys: list[str], inputs: HostileInputs, stranger: Seal, other: Seal):
-        pick = lambda items: items[int(self.rng.integers(len(items)))]  # noqa: E731
-        if what == "replay" and self.captured:
-            return pick(self.captured)
-        if what == "mutated capture" and self.captured:
-            key, data = pick(self.captured)
-            return key, mutate(data, random_edits(self.rng))
-        key, body = pick(keys), pick(inputs.valid["message"])
-        if what == "stranger's key":
-            return key, stranger.seal(body, key)
-        if what == "another run":
-            return key, other.seal(body, key)
-        return key, inputs.draw()[1]
-
-    def close(self) -> None:
-        self.stop.set()
-        self._thread.join(30)
-        self._me.close()
-
-
 def _logged_tracebacks(directory: Path) -> list[str]:
     return sorted(p.name for p in (directory / "logs").glob("*.log") if "Traceback" in p.read_text(errors="replace"))
 
 
 def fuzz_live(count: int, args) -> dict:
     """A real zenoh run with a HostilePeer publishing count messages into it, against the clean run."""
+    import numpy as np
+
+    from coordinator.engine.local import run_local
+    from coordinator.results import read_metrics, run_dir
+    from coordinator.runtime.hostile_peer import HostilePeer
+    from coordinator.runtime.launcher import LaunchError, LaunchOptions, launch_run
+    from protocol.transport_zenoh import free_loopback_endpoint
+    from scenarios.loader import load, replace, resized
+
     scenario = resized(load(args.scenario), args.modules)
     scenario = replace(scenario, "episode", episodes=args.episodes, steps=args.steps)
     endpoint = free_loopback_endpoint()
@@ -227,7 +123,8 @@ def _print(report: dict) -> None:
 
 
 def main(args) -> int:
-    from coordinator.cli.main import UserError
+    from coordinator.analysis.fuzzing import fuzz_decoders
+    from coordinator.cli.progress import Progress
 
     if args.messages < 1:
         raise UserError(f"--messages must be at least 1, got {args.messages}")
@@ -241,8 +138,12 @@ def main(args) -> int:
     if args.seed < 0:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
     live_count = round(args.messages * args.live)
-    report = {"messages": args.messages, "seed": args.seed,
-              "decoders": fuzz_decoders(args.messages - live_count, args.seed)}
+    bar = Progress(args.messages - live_count, "fuzz", unit="msg")
+    try:
+        decoders = fuzz_decoders(args.messages - live_count, args.seed, bar.update)
+    finally:
+        bar.close()
+    report = {"messages": args.messages, "seed": args.seed, "decoders": decoders}
     if live_count:
         report["live"] = fuzz_live(live_count, args)
     report["pass"] = report["decoders"]["crashes"] == 0 and (

@@ -256,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     try:
-        transport, listening = _open(args, keys, Seal(args.run_id, key, sender=COORDINATOR))
+        transport, listening = _open(args, keys, Seal(args.run_id, key, sender=COORDINATOR_ID))
     except (ValueError, ConnectionError) as exc:
         log.error("%s", exc)
         return 2
