@@ -56,6 +56,7 @@ from protocol import messages as m
 from protocol.envelope import Seal, run_key
 from protocol.errors import ProtocolError
 from protocol.keys import Keys, check_run_id
+from protocol.messages import COORDINATOR_ID
 from protocol.transport_zenoh import (
     LOOPBACK_ANY_PORT, Presence, ZenohOptions, ZenohTransport, free_loopback_endpoint)
 from scenarios.conditions import CONDITIONS
