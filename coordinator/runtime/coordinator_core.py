@@ -70,8 +70,7 @@ import numpy as np
 from coordinator.engine.local import RunResult
 from coordinator.physics.lattice import initial_cells
 from coordinator.runtime.effects import (
-    AskLauncher, Broadcast, Effect, Event, LauncherAnswer, Log, Malformed, ModuleGone, Received, Record, Row,
-    RunAborted, SaveState, Say, Send, Timer, Wait)
+    Broadcast, Effect, Event, Log, Record, Row, RunAborted, SaveState, Say, Send, Wait)
 from coordinator.runtime.exchange_clock import ClockTiming, clock_for
 from coordinator.runtime.fault_plan import FaultScript
 from coordinator.runtime.phases import episode, finish, hellos
@@ -115,10 +114,6 @@ class CoordinatorConfig:
     """Continue the run from its checkpoint (``CoordinatorCore.resume``)."""
     plan: tuple = field(default_factory=tuple)
     """The run's resolved faults (coordinator.runtime.fault_plan.PlannedFault), executed at their episode and step."""
-
-
-def _sender(msg) -> int | None:
-    return getattr(msg, "module", getattr(msg, "sender", None))
 
 
 class Membership:
@@ -286,11 +281,7 @@ class CoordinatorCore:
 
     def fault_report(self, notes: dict) -> dict:
         """The plan, what happened (faults.json) and the modules' injected impairment."""
-        impair = {str(i): n["impairment"] for i, n in notes.items() if "impairment" in n}
-        return {"plan": [f.to_dict() for f in self.faults.plan], "events": self.events,
-                "lost_at_end": sorted(self.members.lost), "impairment": impair,
-                "round_timeouts": {str(e): n for e, n in sorted(self.tally.round_timeouts.items())},
-                "origins": {str(i): n["origin"] for i, n in notes.items() if n.get("origin")}}
+        return self.faults.report(self.events, sorted(self.members.lost), self.tally.round_timeouts, notes)
 
     # -- effects ------------------------------------------------------------------------
     def send(self, module: int, msg: m.Message) -> None:
@@ -338,80 +329,6 @@ class CoordinatorCore:
                 self._out.append(Say(f"progress {e + 1}"))
                 self._last_progress = self.now
         yield from finish(self)
-
-    def poll(self, deadline: float | None) -> Wait:
-        """One valid message from a live module, or None (the deadline passed, or an event handled here)."""
-        event = yield deadline
-        if isinstance(event, Timer):
-            return None
-        if isinstance(event, ModuleGone):
-            if 0 <= event.module < self.n:
-                self.lose(event.module, "liveliness")
-            return None
-        if isinstance(event, Malformed):
-            self.reject("malformed message", event.detail)
-            return None
-        if not isinstance(event, Received):
-            raise MisuseError(f"{type(event).__name__} while no launcher answer is awaited")
-        msg = event.message
-        i = _sender(msg)
-        if i is None or not 0 <= i < self.n:
-            self.reject("unknown sender", f"{msg.kind} from {i}")
-            return None
-        if isinstance(msg, m.Hello):
-            if i in self.members.lost:
-                self.members.hellos[i] = msg.pid
-                # It takes part from the next episode's start on.
-                self.send(i, m.Neighbours(episode=self.episode + (1 if self.started else 0), module=i,
-                                         neighbours=[], round=0))
-            else:
-                self.reject("duplicate", f"Hello from module {i}, which takes part")
-            return None
-        if i not in self.members.live:
-            self.reject("from a lost module", f"{msg.kind} from module {i}")
-            return None
-        self.last_heard[i] = self.now
-        return msg
-
-    def collect(self, what: str, cls, episode: int, expected, step: int | None = None) -> Wait:
-        """One message of type cls for this episode (and step) from every live module in expected.
-
-        A module that does not answer within reply_timeout is lost (and left out of the result)."""
-        got: dict[int, m.Message] = {}
-        deadline = self.now + self.cfg.reply_timeout
-        want = set(expected) & self.members.live
-        while True:
-            want &= self.members.live
-            if want <= got.keys():
-                return got
-            if self.now >= deadline:
-                for i in sorted(want - got.keys()):
-                    self.lose(i, "timeout", f"no {what} in {self.cfg.reply_timeout:g} s")
-                continue
-            msg = yield from self.poll(deadline)
-            if msg is None:
-                continue
-            sender = _sender(msg)
-            if (type(msg) is cls and msg.episode == episode and sender in want and sender not in got
-                    and (step is None or msg.step == step)):
-                got[sender] = msg
-            elif isinstance(msg, m.RoundDone) and msg.episode == episode:
-                self.tally.late += 1  # a report for a round the clock already closed
-            elif getattr(msg, "episode", episode) < episode:
-                self.reject("stale", f"{msg.kind} of episode {msg.episode} during {episode}")
-            else:
-                self.reject("unexpected", f"{msg.kind} while waiting for {what}")
-
-    def ask(self, index: int, action: str, module: int) -> Wait:
-        """Ask the launcher to act; the time it was done, or None (recorded as not done)."""
-        self._out.append(AskLauncher(index, action, module))
-        answer = yield None
-        if not isinstance(answer, LauncherAnswer) or answer.index != index:
-            raise MisuseError(f"the driver must answer AskLauncher {index} first, got {answer!r}")
-        if answer.done_at is None:
-            self.record({"event": "not done", "fault": index, "action": action, "module": module,
-                          "episode": self.episode, "why": answer.why})
-        return answer.done_at
 
     # -- losing modules -------------------------------------------------------------------
     def lose(self, i: int, how: str, detail: str = "") -> None:

@@ -101,3 +101,10 @@ class FaultScript:
         """A resumed run: what was due before its first episode is done, and a coordinator kill never twice."""
         self.done = {k for k, f in enumerate(self.plan) if (f.episode, f.step) < (episodes_done, 0)}
         self.done |= {ev["fault"] for ev in events if ev.get("kind") == "kill-coordinator" and ev.get("fault") is not None}
+
+    def report(self, events: list[dict], lost_at_end: list[int], round_timeouts: dict, notes: dict) -> dict:
+        """faults.json: the plan, what happened, the rounds closed by a timeout, the modules' impairment and origins."""
+        impair = {str(i): n["impairment"] for i, n in notes.items() if "impairment" in n}
+        return {"plan": [f.to_dict() for f in self.plan], "events": events, "lost_at_end": lost_at_end,
+                "impairment": impair, "round_timeouts": {str(e): n for e, n in sorted(round_timeouts.items())},
+                "origins": {str(i): n["origin"] for i, n in notes.items() if n.get("origin")}}

@@ -2,8 +2,10 @@
 
 Core objects: ``hellos`` (wait for every module's Hello), ``episode`` (one
 episode: faults undone and due, the steps, the end of episode, every
-UpdateDone), ``finish`` (Shutdown, every Bye) and ``placements`` (the
-Placement of every live module). Each phase is a generator over a
+UpdateDone), ``finish`` (Shutdown, every Bye), the waits they are made of
+(``poll``: the next valid message, ``collect``: one reply from each module,
+``ask``: the launcher's answer) and ``placements`` (the Placement of every
+live module). Each phase is a generator over a
 ``coordinator.runtime.coordinator_core.CoordinatorCore``: it yields the
 deadline it waits for and receives the next event (``effects.Wait``), and
 sends by appending effects to the core; the core's docstring says what each
@@ -15,9 +17,11 @@ import logging
 import numpy as np
 
 from coordinator.physics.lattice import Lattice
-from coordinator.runtime.effects import Malformed, ModuleGone, Received, RunAborted, Wait
+from coordinator.runtime.effects import (
+    AskLauncher, LauncherAnswer, Malformed, ModuleGone, Received, RunAborted, Timer, Wait)
 from protocol import experience
 from protocol import messages as m
+from protocol.errors import MisuseError
 
 _FACES = ((0, 1), (1, 0), (0, -1), (-1, 0))  # N, E, S, W
 TOTAL_SCHEME = "sparse"
@@ -44,6 +48,86 @@ def placements(lattice: Lattice, episode: int, step: int, displacement, live=Non
         for i in members
         for x, y in (pos[i],)
     ]
+
+
+# -- waiting ----------------------------------------------------------------------------
+def _sender(msg) -> int | None:
+    return getattr(msg, "module", getattr(msg, "sender", None))
+
+
+def poll(core, deadline: float | None) -> Wait:
+    """One valid message from a live module, or None (the deadline passed, or an event handled here)."""
+    event = yield deadline
+    if isinstance(event, Timer):
+        return None
+    if isinstance(event, ModuleGone):
+        if 0 <= event.module < core.n:
+            core.lose(event.module, "liveliness")
+        return None
+    if isinstance(event, Malformed):
+        core.reject("malformed message", event.detail)
+        return None
+    if not isinstance(event, Received):
+        raise MisuseError(f"{type(event).__name__} while no launcher answer is awaited")
+    msg = event.message
+    i = _sender(msg)
+    if i is None or not 0 <= i < core.n:
+        core.reject("unknown sender", f"{msg.kind} from {i}")
+        return None
+    if isinstance(msg, m.Hello):
+        if i in core.members.lost:
+            core.members.hellos[i] = msg.pid
+            # It takes part from the next episode's start on.
+            core.send(i, m.Neighbours(episode=core.episode + (1 if core.started else 0), module=i,
+                                     neighbours=[], round=0))
+        else:
+            core.reject("duplicate", f"Hello from module {i}, which takes part")
+        return None
+    if i not in core.members.live:
+        core.reject("from a lost module", f"{msg.kind} from module {i}")
+        return None
+    core.last_heard[i] = core.now
+    return msg
+
+def collect(core, what: str, cls, episode: int, expected, step: int | None = None) -> Wait:
+    """One message of type cls for this episode (and step) from every live module in expected.
+
+    A module that does not answer within reply_timeout is lost (and left out of the result)."""
+    got: dict[int, m.Message] = {}
+    deadline = core.now + core.cfg.reply_timeout
+    want = set(expected) & core.members.live
+    while True:
+        want &= core.members.live
+        if want <= got.keys():
+            return got
+        if core.now >= deadline:
+            for i in sorted(want - got.keys()):
+                core.lose(i, "timeout", f"no {what} in {core.cfg.reply_timeout:g} s")
+            continue
+        msg = yield from poll(core, deadline)
+        if msg is None:
+            continue
+        sender = _sender(msg)
+        if (type(msg) is cls and msg.episode == episode and sender in want and sender not in got
+                and (step is None or msg.step == step)):
+            got[sender] = msg
+        elif isinstance(msg, m.RoundDone) and msg.episode == episode:
+            core.tally.late += 1  # a report for a round the clock already closed
+        elif getattr(msg, "episode", episode) < episode:
+            core.reject("stale", f"{msg.kind} of episode {msg.episode} during {episode}")
+        else:
+            core.reject("unexpected", f"{msg.kind} while waiting for {what}")
+
+def ask(core, index: int, action: str, module: int) -> Wait:
+    """Ask the launcher to act; the time it was done, or None (recorded as not done)."""
+    core._out.append(AskLauncher(index, action, module))
+    answer = yield None
+    if not isinstance(answer, LauncherAnswer) or answer.index != index:
+        raise MisuseError(f"the driver must answer AskLauncher {index} first, got {answer!r}")
+    if answer.done_at is None:
+        core.record({"event": "not done", "fault": index, "action": action, "module": module,
+                      "episode": core.episode, "why": answer.why})
+    return answer.done_at
 
 
 # -- start and end ---------------------------------------------------------------------
@@ -133,7 +217,7 @@ def episode(core, e: int) -> Wait:
         rounds = yield from _exchange(core, e)
     core.exchange_round = None
     core.tally.rounds[e] = rounds
-    yield from core.collect("UpdateDone", m.UpdateDone, e, core.members.live)
+    yield from collect(core, "UpdateDone", m.UpdateDone, e, core.members.live)
     core.tally.episode_seconds.append(core.now - t0)
 
 
@@ -144,7 +228,7 @@ def _play_step(core, lattice: Lattice, e: int, t: int) -> Wait:
     order = np.argsort(core.rng.random(core.n), kind="mergesort")
     observations = [lattice.observe(i) if i in live else -1 for i in range(core.n)]
     core.broadcast(m.ObserveAll(episode=e, step=t, observations=observations))
-    acts = yield from core.collect("Act", m.Act, e, live, step=t)
+    acts = yield from collect(core, "Act", m.Act, e, live, step=t)
     moves = 0
     for i in order.tolist():
         if i not in acts or i not in live:
@@ -156,7 +240,7 @@ def _play_step(core, lattice: Lattice, e: int, t: int) -> Wait:
                 # An earlier move of this step changed what i sees: ask again.
                 core.tally.reasks += 1
                 core.send(i, m.Observe(episode=e, step=t, module=i, observation=o))
-                again = yield from core.collect("Act", m.Act, e, (i,), step=t)
+                again = yield from collect(core, "Act", m.Act, e, (i,), step=t)
                 if i not in again:
                     continue
                 a = again[i].action
@@ -170,7 +254,7 @@ def _play_step(core, lattice: Lattice, e: int, t: int) -> Wait:
 
 def _central(core, e: int, dx: float) -> Wait:
     """Sum the live modules' counters and send the total back (the central oracle)."""
-    shares = yield from core.collect("ExperienceShare", m.ExperienceShare, e, core.members.live)
+    shares = yield from collect(core, "ExperienceShare", m.ExperienceShare, e, core.members.live)
     total = np.zeros(experience.TABLE_SHAPE)
     for i in sorted(shares):
         total += m.experience_of(shares[i])
@@ -204,7 +288,7 @@ def _exchange(core, e: int, first_round: int = 0) -> Wait:
         if silent:
             continue
         quiet = min(core.last_heard[i] for i in clock.live) + timeout
-        msg = yield from core.poll(quiet if clock.deadline is None else min(clock.deadline, quiet))
+        msg = yield from poll(core, quiet if clock.deadline is None else min(clock.deadline, quiet))
         if msg is None:
             continue
         if isinstance(msg, m.RoundDone) and msg.episode == e:
@@ -227,12 +311,12 @@ def _inject(core, e: int, t: int) -> Wait:
             continue
         if f.kind == "kill-coordinator":
             core.record(base)  # durable before the kill: a resumed run never repeats it
-            yield from core.ask(k, "kill-coordinator", -1)
+            yield from ask(core, k, "kill-coordinator", -1)
             raise RunAborted("the launcher did not kill the coordinator as planned")
         if f.module not in core.members.live:
             core.record({**base, "event": "skipped", "why": "the module is already lost"})
             continue
-        done_at = yield from core.ask(k, "kill" if f.kind == "kill" else "stop", f.module)
+        done_at = yield from ask(core, k, "kill" if f.kind == "kill" else "stop", f.module)
         if done_at is not None:
             core.injected[f.module] = (k, done_at)
             core.record({**base, "at": done_at})
@@ -247,7 +331,7 @@ def _undo(core, e: int) -> Wait:
         if f.module not in core.members.lost:
             continue  # e.g. it was skipped
         action = "restart" if f.kind == "kill" else "cont"
-        done_at = yield from core.ask(k, action, f.module)
+        done_at = yield from ask(core, k, action, f.module)
         if done_at is not None:
             core.record({"event": "restarted" if action == "restart" else "continued", "fault": k,
                           "module": f.module, "episode": e, "at": done_at})
@@ -260,7 +344,7 @@ def _await_hello(core, i: int, why: str) -> Wait:
         if core.now >= deadline:
             core.record({"event": "did not rejoin", "module": i, "episode": core.episode, "why": why})
             return False
-        msg = yield from core.poll(deadline)
+        msg = yield from poll(core, deadline)
         if msg is not None:
             core.reject("unexpected", f"{msg.kind} between episodes")
     return True
