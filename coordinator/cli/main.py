@@ -32,6 +32,7 @@ COMMANDS = {
     "bench": ("coordinator.cli.bench", "print the engine's module-steps per second"),
     "bench-zenoh": ("coordinator.cli.bench_zenoh", "print the zenoh runtime's round trip, step and episode times"),
     "fuzz": ("coordinator.cli.fuzz", "hostile input at volume: every decoder, and a live run that must not learn from it"),
+    "router": ("coordinator.cli.router", "a zenoh router for one host of a run over several hosts"),
 }
 
 
