@@ -3,8 +3,8 @@
 Core objects: ``Seal`` (one process's sealing in one run: ``seal(body,
 key)`` and ``open(data, key)``), ``stamp_of`` (who sent an envelope, as its
 header claims: for tools that watch a run), ``run_key`` (the run's secret
-from the environment, ``RUN_KEY_ENV``), ``REASONS`` (the reasons ``open``
-rejects with) and ``WINDOW``.
+from the environment, ``RUN_KEY_ENV``), ``parse_run_key`` (the hex form's
+check), ``REASONS`` (the reasons ``open`` rejects with) and ``WINDOW``.
 
 Wire form: ``MAGIC`` (3 bytes), the run id's length (1 byte), the run id
 (ASCII), the sender (4 bytes, signed big-endian: a module id, -1 the
@@ -68,17 +68,22 @@ MAX_OVERHEAD = 512
 """Bytes an envelope may add to a body of at most MAX_PAYLOAD."""
 
 
+def parse_run_key(text: str, where: str = RUN_KEY_ENV) -> bytes:
+    """The key written as hex in text (from `where`: the variable or a key file); ValueError if unusable."""
+    try:
+        key = bytes.fromhex(text.strip())
+    except ValueError:
+        raise ValueError(f"{where} must be hex digits") from None
+    if not 16 <= len(key) <= 64:
+        raise ValueError(f"{where} must be 16 to 64 bytes (32 to 128 hex digits), got {len(key)}")
+    return key
+
+
 def run_key(run_id: str) -> tuple[bytes, bool]:
     """(key, authenticated): the run key from RUN_KEY_ENV, else one derived from the run id."""
     text = os.environ.get(RUN_KEY_ENV)
     if text:
-        try:
-            key = bytes.fromhex(text)
-        except ValueError:
-            raise ValueError(f"{RUN_KEY_ENV} must be hex digits") from None
-        if not 16 <= len(key) <= 64:
-            raise ValueError(f"{RUN_KEY_ENV} must be 16 to 64 bytes (32 to 128 hex digits), got {len(key)}")
-        return key, True
+        return parse_run_key(text), True
     return hashlib.blake2b(run_id.encode(), person=b"dgaps-run-id").digest()[:32], False
 
 

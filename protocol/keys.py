@@ -20,6 +20,13 @@ Layout, for run id R and module id i:
 - ``dgaps/R/live/coord`` and ``dgaps/R/live/mod/i``: liveliness tokens; the
   coordinator watches ``dgaps/R/live/mod/*``, every module watches the
   coordinator's token.
+
+A run over several hosts (docs/deployment.md) adds, for host name H:
+
+- ``dgaps/R/host/H/ctl``: launcher -> host agent H (HostRun, HostOrder, Shutdown);
+- ``dgaps/R/hosts/in``: host agents -> launcher (HostHello, HostAck, ModuleExit);
+- ``dgaps/R/live/host/H`` and ``dgaps/R/live/launcher``: liveliness tokens;
+  the launcher watches ``dgaps/R/live/host/*``, every agent the launcher's.
 """
 
 import re
@@ -91,3 +98,26 @@ class Keys:
             return None
         tail = key[len(head):]
         return int(tail) if tail.isdigit() else None
+
+    def host_control(self, host: str) -> str:
+        return f"{self.prefix}/host/{host}/ctl"
+
+    @property
+    def hosts_inbox(self) -> str:
+        return f"{self.prefix}/hosts/in"
+
+    def host_token(self, host: str) -> str:
+        return f"{self.prefix}/live/host/{host}"
+
+    @property
+    def host_tokens(self) -> str:
+        return f"{self.prefix}/live/host/*"
+
+    @property
+    def launcher_token(self) -> str:
+        return f"{self.prefix}/live/launcher"
+
+    def host_of_token(self, key: str) -> str | None:
+        """The host name of a host agent's liveliness token key of this run, or None for any other key."""
+        head = f"{self.prefix}/live/host/"
+        return key[len(head):] if key.startswith(head) and "/" not in key[len(head):] else None

@@ -4,7 +4,9 @@ Core objects: one frozen dataclass per message kind (``Hello``,
 ``EpisodeStart``, ``Observe``, ``ObserveAll``, ``Act``, ``Neighbours``,
 ``EpisodeEnd``, ``RoundTick``, ``RewardShare``, ``ExperienceShare``,
 ``Flood``, ``Gossip``, ``RoundDone``, ``UpdateDone``, ``Bye``, ``Shutdown``,
-``Placement``),
+``Placement``,
+and the host agents' ``HostHello``, ``HostRun``, ``HostOrder``, ``HostAck``,
+``ModuleExit``),
 ``Message`` (their union), ``KINDS`` (wire kind -> class), ``encode``,
 ``decode``, ``expect`` and ``experience_of`` (the counts of an experience
 field, decoded once).
@@ -32,10 +34,13 @@ once.
 Beyond the design brief's base list: ``Placement`` (a module's four faces,
 with empty ones, its cell parity and its displacement in one step, which the
 exchange cores need and ``Neighbours`` cannot say).
+The host agents' kinds are beyond it too (runs over several hosts,
+docs/deployment.md).
 """
 
 import math
 import numbers
+import re
 from dataclasses import dataclass, fields
 from typing import Annotated, ClassVar, get_type_hints
 
@@ -52,6 +57,10 @@ COORDINATOR_ID = -1
 """The coordinator's id: the sender of its messages and the address of messages for it (modules are 0..N-1)."""
 MAX_MODULES = 1 << 16  # bounds ids and list lengths
 MAX_TEXT = 4096  # UTF-8 bytes in a reason string
+HOST_NAME = re.compile(r"[0-9a-z][0-9a-z_-]{0,31}")
+"""A host's name in a run over several hosts (a key element, so no '/')."""
+HOST_ACTIONS = ("start", "kill", "stop", "cont", "restart")
+"""What a host agent does to one of its modules (``HostOrder.action``; docs/deployment.md)."""
 DECODED_KEPT = 64
 """Experience payloads whose decoded counts ``experience_of`` keeps (the latest checked)."""
 INT_MAX = 2**63 - 1  # msgpack's signed range; larger ints are rejected
@@ -127,6 +136,11 @@ class _Bool:
 
 @dataclass(frozen=True, slots=True)
 class _Text:
+    pattern: re.Pattern | None = None
+    """The whole text must match it (None: any text)."""
+    choices: tuple[str, ...] = ()
+    """The text must be one of these (empty: any text)."""
+
     def check(self, v):
         if not isinstance(v, str):
             raise _Invalid(f"expected str, got {type(v).__name__}")
@@ -136,7 +150,29 @@ class _Text:
             raise _Invalid("not encodable as UTF-8") from None
         if size > MAX_TEXT:
             raise _Invalid(f"{size} bytes, at most {MAX_TEXT}")
+        if self.pattern is not None and not self.pattern.fullmatch(v):
+            raise _Invalid(f"{v[:64]!r} does not match {self.pattern.pattern}")
+        if self.choices and v not in self.choices:
+            raise _Invalid(f"{v[:64]!r} is not one of {', '.join(self.choices)}")
         return v
+
+
+@dataclass(frozen=True, slots=True)
+class _TextList:
+    max_len: int = 256
+
+    def check(self, v):
+        if not isinstance(v, (list, tuple)):
+            raise _Invalid(f"expected list of str, got {type(v).__name__}")
+        if len(v) > self.max_len:
+            raise _Invalid(f"length {len(v)} above {self.max_len}")
+        out = []
+        for i, x in enumerate(v):
+            try:
+                out.append(_Text().check(x))
+            except _Invalid as exc:
+                raise _Invalid(f"[{i}]: {exc}") from None
+        return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,6 +244,10 @@ IdList = Annotated[list[int], _IntList(_Int(0, MAX_MODULES - 1), unique=True)]
 Faces = Annotated[list[int], _IntList(_Int(NO_FACE, MAX_MODULES - 1), min_len=4, max_len=4, unique=True)]
 Parity = Annotated[list[int], _IntList(_Int(0, 1), min_len=2, max_len=2)]
 Displacement = Annotated[int, _Int(-1, 1)]
+HostName = Annotated[str, _Text(pattern=HOST_NAME)]
+HostAction = Annotated[str, _Text(choices=HOST_ACTIONS)]
+TextList = Annotated[list[str], _TextList()]
+ExitStatus = Annotated[int, _Int(-255, 255)]
 
 KINDS: dict[str, type] = {}
 _SPECS: dict[type, tuple[tuple[str, object], ...]] = {}
@@ -444,11 +484,75 @@ class Placement:
         return None
 
 
+# Host agents (a run over several hosts; coordinator.runtime.host_agent): between
+# the launcher of ``dgaps run --hosts`` and the agent that owns a host's modules.
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class HostHello:
+    """Host agent -> launcher at start-up, repeated until answered: its name, its modules, its process id."""
+
+    kind: ClassVar[str] = "host_hello"
+    host: HostName
+    modules: IdList
+    pid: PositiveInt
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class HostRun:
+    """Launcher -> host agent: the flags every module process of the run gets (the agent adds its own)."""
+
+    kind: ClassVar[str] = "host_run"
+    host: HostName
+    flags: TextList
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class HostOrder:
+    """Launcher -> host agent: do ``action`` (HOST_ACTIONS) to ``module``; ``index`` numbers the orders."""
+
+    kind: ClassVar[str] = "host_order"
+    host: HostName
+    index: NonNegInt
+    action: HostAction
+    module: ModuleId
+    from_checkpoint: Text
+    """start: '' (from scratch), 'latest' or a number of episodes (module_node --from-checkpoint)."""
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class HostAck:
+    """Host agent -> launcher: order ``index`` done at ``done_at`` (its wall clock, s), or not, and why."""
+
+    kind: ClassVar[str] = "host_ack"
+    host: HostName
+    index: NonNegInt
+    done: Flag
+    done_at: NonNegReal
+    reason: Text
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class ModuleExit:
+    """Host agent -> launcher: a module process it started has exited with ``status`` (-N: signal N)."""
+
+    kind: ClassVar[str] = "module_exit"
+    host: HostName
+    module: ModuleId
+    status: ExitStatus
+
+
 _WITH_EXPERIENCE = (ExperienceShare, Flood, Gossip)
 
 Message = (
     Hello | EpisodeStart | Observe | ObserveAll | Act | Neighbours | EpisodeEnd | RoundTick
     | RewardShare | ExperienceShare | Flood | Gossip | RoundDone | UpdateDone | Bye | Shutdown | Placement
+    | HostHello | HostRun | HostOrder | HostAck | ModuleExit
 )
 
 

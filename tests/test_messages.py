@@ -30,6 +30,7 @@ sender = st.integers(-1, M.MAX_MODULES - 1)
 real = st.floats(allow_nan=False, allow_infinity=False) | st.integers(-(2**53), 2**53)  # ints are exact as floats
 nonneg_real = st.floats(min_value=0.0, allow_nan=False, allow_infinity=False)
 text = st.text(max_size=40)
+host = st.from_regex(M.HOST_NAME, fullmatch=True)
 
 
 @st.composite
@@ -66,13 +67,19 @@ STRATEGIES = {
             parity=parity, displacement=d),
         nonneg, small, module, st.lists(module, min_size=4, max_size=4, unique=True),
         st.lists(st.integers(0, 1), min_size=2, max_size=2), st.integers(-1, 1)),
+    M.HostHello: st.builds(M.HostHello, host=host, modules=st.lists(module, max_size=6, unique=True), pid=st.integers(1, 2**31)),
+    M.HostRun: st.builds(M.HostRun, host=host, flags=st.lists(text, max_size=8)),
+    M.HostOrder: st.builds(M.HostOrder, host=host, index=small, action=st.sampled_from(M.HOST_ACTIONS), module=module,
+                           from_checkpoint=text),
+    M.HostAck: st.builds(M.HostAck, host=host, index=small, done=st.booleans(), done_at=nonneg_real, reason=text),
+    M.ModuleExit: st.builds(M.ModuleExit, host=host, module=module, status=st.integers(-255, 255)),
 }
 messages = st.one_of(*STRATEGIES.values())
 
 
 def test_every_kind_has_a_strategy():
     assert set(STRATEGIES) == set(M.KINDS.values())
-    assert len(M.KINDS) == 17
+    assert len(M.KINDS) == 22
 
 
 def wire(msg) -> dict:

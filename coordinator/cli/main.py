@@ -33,6 +33,8 @@ COMMANDS = {
     "bench-zenoh": ("coordinator.cli.bench_zenoh", "print the zenoh runtime's round trip, step and episode times"),
     "fuzz": ("coordinator.cli.fuzz", "hostile input at volume: every decoder, and a live run that must not learn from it"),
     "router": ("coordinator.cli.router", "a zenoh router for one host of a run over several hosts"),
+    "host": ("coordinator.cli.host", "the host agent of one host of a run over several hosts: starts, watches, stops its modules"),
+    "key": ("coordinator.cli.key", "write a fresh run key file (mode 600) for a run over several hosts"),
 }
 
 
