@@ -20,10 +20,6 @@ import zenoh
 
 from protocol.transport_zenoh import ZenohOptions, zenoh_config
 
-DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
-"""Where a router listens when told nothing: zenoh's own port, every interface (as zenohd)."""
-
-
 def resolved_endpoint(endpoint: str) -> str:
     """endpoint itself, or for tcp/HOST:0 tcp/HOST:PORT with a port of HOST that was free a moment ago."""
     proto, _, address = endpoint.partition("/")
@@ -42,7 +38,7 @@ def resolved_endpoint(endpoint: str) -> str:
 class Router:
     """One zenoh router session: listens on ``listen``, connects to ``connect`` (other hosts' routers)."""
 
-    def __init__(self, listen: tuple[str, ...] = (DEFAULT_LISTEN,), connect: tuple[str, ...] = (),
+    def __init__(self, listen: tuple[str, ...], connect: tuple[str, ...] = (),
                  config_file: str | None = None):
         self.endpoints = tuple(resolved_endpoint(e) for e in listen)
         """The endpoints it listens on (ports resolved)."""

@@ -8,11 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from coordinator.runtime.host_agent import HostAgentConfig, run_host_agent
-from coordinator.runtime.hosts_file import parse_ids
-from protocol.key_file import key_from
-from protocol.keys import check_run_id
-from protocol.messages import HOST_NAME
+from coordinator.cli.errors import UserError
 
 
 def add_arguments(p) -> None:
@@ -32,7 +28,12 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
-    from coordinator.cli.main import UserError
+    # Imported here: protocol.messages loads the compiled codec (numba), which --help does not need.
+    from coordinator.runtime.host_agent import HostAgentConfig, run_host_agent
+    from coordinator.runtime.hosts_file import parse_ids
+    from protocol.key_file import key_from
+    from protocol.keys import check_run_id
+    from protocol.messages import HOST_NAME
 
     try:
         check_run_id(args.run_id)

@@ -7,6 +7,7 @@ it to ``dgaps run --key-file`` and ``dgaps host --key-file``.
 
 from pathlib import Path
 
+from coordinator.cli.errors import UserError
 from protocol.key_file import write_new_key
 
 
@@ -15,8 +16,6 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
-    from coordinator.cli.main import UserError
-
     try:
         write_new_key(args.file)
     except FileExistsError:

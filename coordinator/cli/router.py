@@ -10,8 +10,10 @@ prints ``stopped`` and exits 0.
 
 import threading
 
-from protocol.router import DEFAULT_LISTEN, Router
+from coordinator.cli.errors import UserError
 
+DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
+"""Where a router listens when told nothing: zenoh's own port, every interface (as zenohd)."""
 WATCH_INTERVAL = 0.25
 """Seconds between looks at the routers it is connected to."""
 
@@ -27,7 +29,7 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
-    from coordinator.cli.main import UserError
+    from protocol.router import Router  # zenoh: only when a router is started
 
     try:
         router = Router(tuple(args.listen or (DEFAULT_LISTEN,)), tuple(args.connect), args.zenoh_config)

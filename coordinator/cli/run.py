@@ -69,6 +69,42 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     z.add_argument("--round-timeout", type=float, default=None, metavar="SECONDS",
                    help="an exchange round waits this long for a missing report (default: 1)")
     fault_flags.add_arguments(p.add_argument_group("faults (--engine zenoh; docs/faults.md)"))
+    h = p.add_argument_group("several hosts (--engine zenoh; docs/deployment.md)")
+    h.add_argument("--hosts", type=Path, metavar="FILE",
+                   help="TOML hosts file: the modules each host agent (dgaps host) runs, the coordinator host's router")
+    h.add_argument("--run-id", metavar="ID", help="the run's id, as every dgaps host was given it (needed with --hosts)")
+    h.add_argument("--key-file", type=Path, metavar="FILE",
+                   help="the run key (dgaps key FILE; mode 600), as every host has it; default: DGAPS_RUN_KEY "
+                        "(one of them needed with --hosts)")
+
+
+def hosts_options(args, scenario: Scenario) -> dict:
+    """The LaunchOptions fields of --hosts, --run-id and --key-file, checked; UserError naming what is wrong."""
+    from coordinator.runtime.hosts_file import load_hosts
+    from protocol.key_file import key_from
+    from protocol.keys import check_run_id
+
+    try:
+        key = key_from(args.key_file)
+        if args.run_id is not None:
+            check_run_id(args.run_id)
+        if args.hosts is None:
+            return {"run_id": args.run_id, "run_key": key}
+        hosts = load_hosts(args.hosts)
+        hosts.check(scenario.robot.modules)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    for flag, given in (("--connect", args.connect), ("--zenoh-config", args.zenoh_config is not None)):
+        if given:
+            raise UserError(f"{flag} cannot be combined with --hosts (the hosts file's [coordinator] connect says "
+                            f"where the coordinator joins)")
+    if args.run_id is None:
+        raise UserError("--hosts needs --run-id ID, the id every dgaps host of the run was started with")
+    if key is None:
+        raise UserError("--hosts needs the run key every host has: --key-file FILE or DGAPS_RUN_KEY")
+    if args.runs != 1:
+        raise UserError("--hosts runs one run per command (the host agents serve one run id): use --runs 1")
+    return {"hosts": hosts, "run_id": args.run_id, "run_key": key}
 
 
 def _asked_for_episodes(args) -> bool:
@@ -97,7 +133,9 @@ def scenario_from_args(args) -> Scenario:
                                             ("--checkpoint-every", args.checkpoint_every is not None),
                                             ("--record-actions", args.record_actions),
                                             ("--reply-timeout", args.reply_timeout is not None),
-                                            ("--round-timeout", args.round_timeout is not None)) if given]
+                                            ("--round-timeout", args.round_timeout is not None),
+                                            ("--hosts", args.hosts is not None), ("--run-id", args.run_id is not None),
+                                            ("--key-file", args.key_file is not None)) if given]
     zenoh_flags += fault_flags.given(args)
     if args.engine != "zenoh" and zenoh_flags:
         raise UserError(f"{zenoh_flags[0]} needs --engine zenoh")
@@ -330,6 +368,7 @@ def main(args) -> int:
     scenario = scenario_from_args(args)
     if args.tensorboard:
         tensorboard.require_writer()
+    several = hosts_options(args, scenario) if args.engine == "zenoh" else {}
     condition = args.condition or scenario.scenario.condition
     out: Path = args.out
     claim_out(out, {"condition": condition, "seed": args.seed, "engine": args.engine, "settings": scenario.to_dict()},
@@ -346,7 +385,7 @@ def main(args) -> int:
             zenoh_config=args.zenoh_config, connect=tuple(args.connect), record_actions=args.record_actions,
             checkpoint_every=1 if args.checkpoint_every is None else args.checkpoint_every,
             reply_timeout=args.reply_timeout or defaults.reply_timeout,
-            round_timeout=args.round_timeout or defaults.round_timeout)
+            round_timeout=args.round_timeout or defaults.round_timeout, **several)
         todo, cont = resumable(out, scenario, condition, args.seed, runs) if args.resume else (runs, set())
         if args.resume and args.record_actions and cont:
             raise UserError("--record-actions cannot be combined with --resume (the actions before the crash are gone)")

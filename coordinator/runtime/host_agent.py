@@ -249,7 +249,11 @@ class _Modules:
                                                   preexec_fn=_die_with(os.getpid()))
 
     def signal(self, module: int, sig: int) -> None:
-        self.procs[module].send_signal(sig)
+        """Send sig to module's process; after SIGKILL, wait until it is gone (a restart may follow at once)."""
+        proc = self.procs[module]
+        proc.send_signal(sig)
+        if sig == signal.SIGKILL:
+            proc.wait(self.cfg.stop_timeout)
 
     def exits(self) -> list[tuple[int, int]]:
         """(module, status) of every process that exited since the last call."""
@@ -261,8 +265,15 @@ class _Modules:
                 out.append((i, rc))
         return out
 
-    def stop_all(self, timeout: float) -> None:
-        """SIGCONT and terminate every live process, wait up to timeout, kill the rest; reap all."""
+    def stop_all(self, timeout: float, grace: float) -> None:
+        """Give every live process grace seconds to exit by itself (after a Shutdown of the coordinator it
+        saves and says Bye), then SIGCONT and terminate it, wait up to timeout, kill the rest; reap all."""
+        deadline = time.monotonic() + grace
+        for proc in self.procs.values():
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
         for proc in self.procs.values():
             for sig in (signal.SIGCONT, signal.SIGTERM):
                 try:
@@ -300,7 +311,7 @@ def run_host_agent(cfg: HostAgentConfig, out=sys.stdout) -> int:
             status = _serve(cfg, core, modules, transport, keys, out)
             return status
         finally:
-            modules.stop_all(cfg.stop_timeout)
+            modules.stop_all(cfg.stop_timeout, grace=cfg.stop_timeout if status == 0 else 0.0)
             for i, rc in modules.exits():
                 log.info("module %d exited with status %d", i, rc)
             transport.close()

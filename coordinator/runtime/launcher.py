@@ -47,6 +47,8 @@ from pathlib import Path
 from coordinator import results
 from protocol import files
 from coordinator.runtime.fault_control import ack_line, parse_request
+from coordinator.runtime.hosts_file import HostsPlan
+from coordinator.runtime.remote_hosts import HostsError, RemoteHosts
 from coordinator.runtime.journal import EVENTS_FILE, JOURNAL_FILE, STATE_FILE
 from coordinator.runtime.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
 from module_node import checkpoint
@@ -86,6 +88,12 @@ class LaunchOptions:
     """The interpreter that runs the coordinator."""
     module_command: tuple[str, ...] | None = None
     """The command that starts a module, before its flags (default: python -m module_node)."""
+    hosts: HostsPlan | None = None
+    """Several hosts: where each module runs and the coordinator host's router (None: every process here)."""
+    run_id: str | None = None
+    """The run's id (with hosts: the one the host agents were given); None: a fresh random one."""
+    run_key: str | None = None
+    """The run key, hex (with hosts: the one the host agents have); None: a fresh random one."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -310,7 +318,11 @@ def launch_run(
     resume: continue the run already in out/run-<run>/ from its checkpoints (its coordinator died)."""
     warm_caches()
     _warm_physics()
-    run_id = new_run_id()
+    hosts = options.hosts
+    if hosts is not None:
+        hosts.check(scenario.robot.modules)
+    run_id = options.run_id or new_run_id()
+    run_key = options.run_key or secrets.token_hex(32)
     run_dir = results.run_dir(Path(out), run)
     logs = run_dir / "logs"
     if not resume:
@@ -321,14 +333,27 @@ def launch_run(
     network: list[str] = []
     if options.zenoh_config is not None:
         network += ["--zenoh-config", options.zenoh_config]
-    for e in options.connect:
+    for e in options.connect if hosts is None else hosts.connect:
         network += ["--connect", e]
     embedded = not network
-    children = _Children(options.stop_timeout, {RUN_KEY_ENV: secrets.token_hex(32)})
+    children = _Children(options.stop_timeout, {RUN_KEY_ENV: run_key})
     lines: queue.SimpleQueue = queue.SimpleQueue()
     restarts: list[dict] = []
+    agreement = [arg for key, value in scenario.to_dict()["agreement"].items()
+                 for arg in ("--agreement", f"{key}={_toml_value(value)}")]
+    # What every module process is told, here or by a host agent (which adds its own run id, id, directory, network).
+    module_flags = ["--seed", str(seed), "--run", str(run), "--condition", condition,
+                    "--start-timeout", repr(options.start_timeout), "--checkpoint-every", str(options.checkpoint_every),
+                    *agreement, *_impairment_flags(scenario)]
+    remote: RemoteHosts | None = None
     t0 = time.perf_counter()
     try:
+        if hosts is not None:
+            remote = RemoteHosts(hosts, run_id, bytes.fromhex(run_key), module_flags, options.start_timeout)
+            try:
+                remote.wait_ready(options.start_timeout)
+            except HostsError as exc:
+                raise LaunchError(str(exc)) from None
         coord_argv = [
             options.python, "-m", "coordinator.runtime.zenoh_coordinator", str(scenario_file),
             "--run-id", run_id, "--condition", condition, "--seed", str(seed), "--run", str(run),
@@ -348,14 +373,15 @@ def launch_run(
                  "expect": None, "resume": None, "killed": None}
         modules: dict[int, subprocess.Popen] = {}
         module_cmd = list(options.module_command or (options.python, "-m", "module_node"))
-        agreement = [arg for key, value in scenario.to_dict()["agreement"].items()
-                     for arg in ("--agreement", f"{key}={_toml_value(value)}")]
 
         def start_module(i: int, from_checkpoint: str | None, name: str) -> None:
+            if remote is not None and hosts.host_of(i) is not None:
+                done_at, why = remote.order("start", i, from_checkpoint or "")
+                if done_at is None:
+                    raise LaunchError(f"{name} did not start on host {hosts.host_of(i)}: {why}", children.pids)
+                return
             connect = ["--connect", state["listening"][0]] if embedded else network
-            argv = [*module_cmd, "--run-id", run_id, "--module", str(i), "--seed", str(seed), "--run", str(run),
-                    "--condition", condition, "--run-dir", str(run_dir), "--start-timeout", repr(options.start_timeout),
-                    "--checkpoint-every", str(options.checkpoint_every), *agreement, *_impairment_flags(scenario),
+            argv = [*module_cmd, "--run-id", run_id, "--module", str(i), "--run-dir", str(run_dir), *module_flags,
                     *connect]
             if from_checkpoint is not None:
                 argv += ["--from-checkpoint", from_checkpoint]
@@ -366,6 +392,16 @@ def launch_run(
             if action == "kill-coordinator":
                 state["killed"] = time.time()
                 children.signal(coord, signal.SIGKILL)
+                return
+            if remote is not None and hosts.host_of(i) is not None:
+                done_at, why = remote.order(action, i)
+                if done_at is not None and action == "restart":
+                    ckpt = checkpoint.load(run_dir, i)
+                    restarts.append({"module": i, "fault": index, "host": hosts.host_of(i),
+                                     "episodes_done": None if ckpt is None else ckpt.episodes_done,
+                                     "sha256": None if ckpt is None else ckpt.sha256})
+                coord.stdin.write(ack_line(index, done_at, why).encode())
+                coord.stdin.flush()
                 return
             proc = modules.get(i)
             if action == "restart" or (action == "cont" and (proc is None or proc.pid not in children.stopped)):
@@ -411,6 +447,11 @@ def launch_run(
                 state["episodes"] = k
 
         def check(phase: str) -> None:
+            if remote is not None:
+                remote.poll()
+                why = None if state["ready"] else remote.failure()
+                if why is not None:
+                    raise LaunchError(f"{why} {phase}", children.pids)
             failed = children.first_failure(modules_too=not state["ready"])
             if failed is not None:
                 name, rc, log_path = failed
@@ -450,9 +491,15 @@ def launch_run(
         faults = json.loads((run_dir / FAULTS_FILE).read_text())
         faults["restarts"] = restarts
         faults["module_exits"] = children.exits()
+        if remote is not None:
+            remote.poll()
+            faults["module_exits"].update({f"module {i}": rc for i, rc in remote.exits.items() if rc != 0})
+            faults["hosts_lost"] = {h: at for h, at in remote.lost_hosts.items()}
         return LaunchResult(run_id=run_id, wall_s=time.perf_counter() - t0, pids=children.pids, timing=timing,
                             faults=faults)
     finally:
+        if remote is not None:
+            remote.close()
         children.stop_all()
 
 
