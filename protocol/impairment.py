@@ -5,7 +5,9 @@ transport. ``send(payload, now)`` takes a message (any object: the zenoh
 transport passes (key, bytes)); ``due(now)`` returns the payloads to put on
 the wire now, in order; ``next_due()`` says when to ask again. Draws come
 from the generator passed in (a seeded stream), so an impaired run is
-reproducible in what it drops and duplicates.
+reproducible in what it drops and duplicates. ``latency_ms`` is a fixed
+delay every message gets on top, in order: a link's latency, which is what
+``coordinator.runtime.delay_line`` applies to a byte stream between hosts.
 """
 
 import heapq
@@ -19,14 +21,16 @@ REORDER_HOLD_S = 0.005
 
 class Impairment:
     def __init__(self, rng: np.random.Generator, loss: float = 0.0, duplicate: float = 0.0,
-                 delay_ms: float = 0.0, reorder: float = 0.0):
+                 delay_ms: float = 0.0, reorder: float = 0.0, latency_ms: float = 0.0):
         for name, p in (("loss", loss), ("duplicate", duplicate), ("reorder", reorder)):
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"{name} probability {p} outside 0..1")
-        if delay_ms < 0:
-            raise ValueError(f"delay_ms {delay_ms} is negative")
+        for name, ms in (("delay_ms", delay_ms), ("latency_ms", latency_ms)):
+            if ms < 0:
+                raise ValueError(f"{name} {ms} is negative")
         self._rng = rng
         self.loss, self.duplicate, self.delay_s, self.reorder = loss, duplicate, delay_ms / 1000.0, reorder
+        self.latency_s = latency_ms / 1000.0
         self._queue: list[tuple[float, int, bytes]] = []
         self._held: tuple[float, bytes] | None = None
         self._seq = itertools.count()
@@ -34,7 +38,7 @@ class Impairment:
 
     @property
     def active(self) -> bool:
-        return bool(self.loss or self.duplicate or self.delay_s or self.reorder)
+        return bool(self.loss or self.duplicate or self.delay_s or self.reorder or self.latency_s)
 
     def _push(self, at: float, payload: bytes) -> None:
         heapq.heappush(self._queue, (at, next(self._seq), payload))
@@ -46,7 +50,7 @@ class Impairment:
         if lose < self.loss:
             self.dropped += 1
             return
-        at = now + lag * self.delay_s
+        at = now + self.latency_s + lag * self.delay_s
         if hold < self.reorder and self._held is None:
             self.reordered += 1
             self._held = (now + REORDER_HOLD_S, payload)

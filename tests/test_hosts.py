@@ -121,11 +121,11 @@ def test_the_host_agent_core_does_only_its_own_modules_orders():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["run", "locomotion-15", "--engine", "zenoh", "--hosts", "/nonexistent.toml", "--run-id", "r1"], "No such file"),
-    (["run", "locomotion-15", "--hosts", "HOSTS"], "--hosts needs --engine zenoh"),
-    (["run", "locomotion-15", "--engine", "zenoh", "--hosts", "HOSTS", "--key-file", "KEY"], "needs --run-id"),
-    (["run", "locomotion-15", "--engine", "zenoh", "--hosts", "HOSTS", "--run-id", "r1"], "needs the run key"),
-    (["run", "locomotion-15", "--engine", "zenoh", "--hosts", "HOSTS", "--run-id", "r1", "--key-file", "KEY",
+    (["run", "locomotion-15", "--episodes", "2", "--engine", "zenoh", "--hosts", "/nonexistent.toml", "--run-id", "r1"], "No such file"),
+    (["run", "locomotion-15", "--episodes", "2", "--hosts", "HOSTS"], "--hosts needs --engine zenoh"),
+    (["run", "locomotion-15", "--episodes", "2", "--engine", "zenoh", "--hosts", "HOSTS", "--key-file", "KEY"], "needs --run-id"),
+    (["run", "locomotion-15", "--episodes", "2", "--engine", "zenoh", "--hosts", "HOSTS", "--run-id", "r1"], "needs the run key"),
+    (["run", "locomotion-15", "--episodes", "2", "--engine", "zenoh", "--hosts", "HOSTS", "--run-id", "r1", "--key-file", "KEY",
       "--connect", "tcp/127.0.0.1:1"], "--connect cannot be combined with --hosts"),
     (["host", "--run-id", "r1", "--name", "b", "--modules", "0-2", "--connect", "tcp/127.0.0.1:1", "--out", "OUT"],
      "no run key"),

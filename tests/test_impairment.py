@@ -28,6 +28,17 @@ def test_loss_rate_and_reproducibility():
     assert dropped(1) == (d, delivered)
 
 
+def test_a_fixed_latency_delays_every_message_by_it_in_order():
+    imp = Impairment(np.random.default_rng(3), latency_ms=5.0)
+    assert imp.active
+    for k in range(20):
+        imp.send(bytes([k]), now=k * 0.001)
+    assert imp.due(0.0049) == []
+    assert imp.due(0.0155) == [bytes([k]) for k in range(11)]
+    assert imp.next_due() == pytest.approx(0.016)
+    assert imp.due(1.0) == [bytes([k]) for k in range(11, 20)]
+
+
 def test_duplicates_delays_and_reordering():
     imp = Impairment(np.random.default_rng(2), duplicate=1.0)
     imp.send(b"a", 0.0)
