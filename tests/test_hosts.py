@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.cli.main import main
+from coordinator.engine.local import run_local
 from coordinator.results import read_metrics
 from coordinator.runtime.host_agent import HostAgentCore, Signal, Start, StopAll, check_module_flags
 from coordinator.runtime.hosts_file import load_hosts, parse_ids
@@ -33,7 +35,6 @@ from protocol.errors import ProtocolError
 from protocol.key_file import read_key, write_new_key
 from scenarios.loader import load, replace, with_overrides
 from tests.test_faults import replay
-from tests.test_zenoh_runtime import assert_same_run
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -185,7 +186,8 @@ def test_a_run_over_three_namespace_hosts_is_the_local_run(hosts, tmp_path, cond
     t0 = time.perf_counter()
     run = hosts.launch(tmp_path / "out", small(["--condition", condition]))
     assert run.finish(RUN_TIMEOUT) == 0, (tmp_path / "out" / "run-0" / "logs" / "coordinator.log").read_text()[-2000:]
-    assert_same_run(tmp_path / "out", scenario(), condition, seed=0)
+    local = run_local(scenario(), condition, seed=0, record_actions=True)
+    assert_same_run(run_of_dir(tmp_path / "out" / "run-0"), local, theta_tol=1e-9)  # rounds too: equal here
     timing = json.loads((tmp_path / "out" / "run-0" / "timing.json").read_text())
     for host in PLACEMENT:
         assert run.lines[host].seen[-1] == f"host {host} stopped (status 0)"

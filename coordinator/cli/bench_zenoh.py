@@ -1,7 +1,9 @@
 """``dgaps bench-zenoh``: what the zenoh runtime costs, in one table.
 
 Core objects: ``add_arguments``, ``main`` and ``pingpong`` (one side of the
-floor measurement; ``python -m coordinator.cli.bench_zenoh ping|pong ...``).
+floor measurement; ``python -m coordinator.cli.bench_zenoh ping|pong ENDPOINT
+COUNT [router]``, ``router``: both sides connect to a router there, as
+``dgaps bench-hosts`` measures a host link).
 
 It prints: the zenoh round trip between two processes through the same
 adapter the runtime uses (the floor), then the coordinator's time per step
@@ -35,12 +37,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pings", type=int, default=2000, metavar="K", help="ping-pong round trips timed (default: 2000)")
 
 
-def pingpong(role: str, endpoint: str, count: int) -> int:
-    """One side of the floor: 'ping' listens, times count round trips and prints median and p99 (us)."""
+def pingpong(role: str, endpoint: str, count: int, through_router: bool = False) -> int:
+    """One side of the floor: 'ping' listens (or, through_router, both connect to a router at endpoint),
+    times count round trips and prints median and p99 (us)."""
     from protocol.transport_zenoh import Delivery, ZenohOptions, ZenohTransport
 
     me, other = ("ping", "pong") if role == "ping" else ("pong", "ping")
-    options = ZenohOptions(listen=(endpoint,)) if role == "ping" else ZenohOptions(connect=(endpoint,))
+    listening = role == "ping" and not through_router
+    options = ZenohOptions(listen=(endpoint,)) if listening else ZenohOptions(connect=(endpoint,))
     t = ZenohTransport(options, PING_KEY.format(role=me))
     key = PING_KEY.format(role=other)
     payload = bytes(64)
@@ -141,4 +145,4 @@ def main(args) -> int:
 
 if __name__ == "__main__":
     role, endpoint, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    sys.exit(pingpong(role, endpoint, count))
+    sys.exit(pingpong(role, endpoint, count, through_router=sys.argv[4:] == ["router"]))

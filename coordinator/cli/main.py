@@ -32,6 +32,7 @@ COMMANDS = {
     "bench": ("coordinator.cli.bench", "print the engine's module-steps per second"),
     "bench-zenoh": ("coordinator.cli.bench_zenoh", "print the zenoh runtime's round trip, step and episode times"),
     "fuzz": ("coordinator.cli.fuzz", "hostile input at volume: every decoder, and a live run that must not learn from it"),
+    "bench-hosts": ("coordinator.cli.bench_hosts", "print what a host link's latency costs a run over several hosts (root)"),
     "router": ("coordinator.cli.router", "a zenoh router for one host of a run over several hosts"),
     "host": ("coordinator.cli.host", "the host agent of one host of a run over several hosts: starts, watches, stops its modules"),
     "key": ("coordinator.cli.key", "write a fresh run key file (mode 600) for a run over several hosts"),

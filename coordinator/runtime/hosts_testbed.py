@@ -7,8 +7,10 @@ run key file and a hosts file; ``launch`` starts the host agents and
 ``Launched``.
 
 Host ``a`` holds the bridge, its router, the launcher and the coordinator;
-every other host its router (connected to a's) and a host agent with the
-modules the placement gives it. Every process is started with the same
+every other host its router (connected to a's, directly or, with
+``latency_ms``, through a ``coordinator.runtime.delay_line`` on host a: a
+link of that one-way latency) and a host agent with the modules the
+placement gives it. Every process is started with the same
 commands a person types on real hosts (docs/deployment.md), through ``ip
 netns exec``. The routers listen on their host's address and on loopback,
 port 7447 (each namespace has ports of its own), and the processes of a
@@ -63,9 +65,11 @@ class Launched:
 class HostsTestbed:
     """Namespace hosts 'a' (coordinator) and `placement`'s (host -> modules), with a router each, under tmp."""
 
-    def __init__(self, tmp: Path, placement: dict[str, tuple[int, ...]]):
+    def __init__(self, tmp: Path, placement: dict[str, tuple[int, ...]], latency_ms: float | None = None):
         self.tmp = Path(tmp)
         self.placement = placement
+        self.latency_ms = latency_ms
+        """With a value: each host's router reaches a's through a delay line of this one-way latency."""
         self.net = Testbed(("a", *placement))
         self.key_file = self.tmp / "run.key"
         self.hosts_file = self.tmp / "hosts.toml"
@@ -95,10 +99,10 @@ class HostsTestbed:
             lines += ["", "[[hosts]]", f'name = "{host}"', f"modules = {list(modules)}"]
         self.hosts_file.write_text("\n".join(lines) + "\n")
         a = self.net.first
-        for label, h in self.net.hosts.items():
+        for k, (label, h) in enumerate(self.net.hosts.items()):
             argv = [*DGAPS, "router", "--listen", f"tcp/{h.address}:{ROUTER_PORT}", "--listen", LOCAL_ROUTER]
             if label != a.label:
-                argv += ["--connect", self.router_endpoint()]
+                argv += ["--connect", self.router_endpoint() if self.latency_ms is None else self._delay_line(k)]
             with self.log(f"router-{label}") as log:
                 proc = self.net.start(label, argv, log=log)
             self.routers[label] = proc
@@ -106,6 +110,17 @@ class HostsTestbed:
         others = len(self.net.hosts) - 1
         self.router_lines[a.label].wait_for(lambda line: line.startswith("routers ") and
                                             len(line.split()) - 1 == others, ROUTER_TIMEOUT)
+
+    def _delay_line(self, k: int) -> str:
+        """Start the delay line of the k-th host's link on host a; the endpoint that host's router connects to."""
+        a = self.net.first
+        port = ROUTER_PORT + k
+        argv = [sys.executable, "-m", "coordinator.runtime.delay_line", "--listen", f"{a.address}:{port}",
+                "--to", f"127.0.0.1:{ROUTER_PORT}", "--latency-ms", repr(self.latency_ms)]
+        with self.log(f"delay-line-{k}") as log:
+            proc = self.net.start(a.label, argv, log=log)
+        Lines(proc.stdout).wait_for(lambda line: line == "relaying", ROUTER_TIMEOUT)
+        return f"tcp/{a.address}:{port}"
 
     def router_endpoint(self) -> str:
         """Where the other hosts' routers connect to host a's."""
