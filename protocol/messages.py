@@ -55,6 +55,9 @@ NO_FACE = -1
 """``Placement.faces`` entry of a free face (or ground, or a dead module)."""
 COORDINATOR_ID = -1
 """The coordinator's id: the sender of its messages and the address of messages for it (modules are 0..N-1)."""
+
+LAUNCHER_ID = -2
+"""The sender id of the launcher of a run over several hosts (it talks to the host agents)."""
 MAX_MODULES = 1 << 16  # bounds ids and list lengths
 MAX_TEXT = 4096  # UTF-8 bytes in a reason string
 HOST_NAME = re.compile(r"[0-9a-z][0-9a-z_-]{0,31}")
@@ -79,6 +82,11 @@ _UNPACK_ERRORS = (ValueError, TypeError, OverflowError, RecursionError, MemoryEr
 
 class _Invalid(Exception):
     """A field check failed; the caller turns it into Protocol- or MisuseError."""
+
+
+def host_agent_id(modules) -> int:
+    """The sender id of the host agent of these modules: -3 - the lowest (hosts have disjoint modules)."""
+    return -3 - min(modules)
 
 
 # --------------------------------------------------------------------------

@@ -303,7 +303,7 @@ def run_host_agent(cfg: HostAgentConfig, out=sys.stdout) -> int:
         modules = _Modules(cfg, network)
         transport = ZenohTransport(ZenohOptions(config_file=config, connect=cfg.connect), keys.host_control(cfg.host),
                                    watch=keys.launcher_token, token=keys.host_token(cfg.host),
-                                   seal=Seal(cfg.run_id, key))
+                                   seal=Seal(cfg.run_id, key, sender=m.host_agent_id(cfg.modules)))
         print(f"host {cfg.host} joined run {cfg.run_id}: modules {' '.join(map(str, cfg.modules))}", file=out,
               flush=True)
         status = 1

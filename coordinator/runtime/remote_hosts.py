@@ -44,7 +44,7 @@ class RemoteHosts:
         self.order_timeout = order_timeout
         self.transport = ZenohTransport(ZenohOptions(connect=plan.connect), self.keys.hosts_inbox,
                                         watch=self.keys.host_tokens, token=self.keys.launcher_token,
-                                        seal=Seal(run_id, key))
+                                        seal=Seal(run_id, key, sender=m.LAUNCHER_ID))
         self.hello: dict[str, int] = {}
         """Host -> the agent's pid, for every agent that said HostHello."""
         self.exits: dict[int, int] = {}
