@@ -4,7 +4,7 @@ Core objects: ``LatticeRobotEnv`` (a ``pettingzoo.ParallelEnv``),
 ``parallel_env(**kwargs)`` (one) and ``env(**kwargs)`` (its AEC form through
 PettingZoo's own ``parallel_to_aec``). Agents are ``"module_0"`` ...; each
 observes its 8-neighbour byte (``Discrete(256)``) and acts in ``Discrete(9)``
-(NOP and the eight moves, DESIGN.md 1); an illegal move leaves it in place.
+(NOP and the eight moves, docs/model.md); an illegal move leaves it in place.
 
 It is the engine's world, not a copy: the moves are
 ``coordinator.physics.rules``, the start grid is ``coordinator.engine.local``'s

@@ -1,4 +1,4 @@
-"""Synchronous averaging rounds, one module's side (agree-end, agree-rc; DESIGN.md 3).
+"""Synchronous averaging rounds, one module's side (agree-end, agree-rc; docs/model.md, "The conditions").
 
 Core objects: ``AveragingCore`` (the state machine), ``partner_face`` (the
 pairwise matching rule, compiled, shared with the fast engine) and

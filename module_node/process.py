@@ -73,7 +73,7 @@ class ModuleConfig:
     run: int
     """Run index r (selects the module's stream (r, 1, i))."""
     condition: str
-    """Learning condition (DESIGN.md 3)."""
+    """Learning condition (scenarios/conditions.py)."""
     run_dir: Path
     """The run's directory; theta goes to RUN_DIR/modules/."""
     zenoh: ZenohOptions

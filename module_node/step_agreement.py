@@ -1,4 +1,4 @@
-"""Per-step reward agreement, one module's side (agree-step; DESIGN.md 3).
+"""Per-step reward agreement, one module's side (agree-step; docs/model.md, "The conditions").
 
 Core object: ``StepAgreementCore``. Interface: ``module_node.exchange``;
 semantics: docs/agreement.md.

@@ -50,7 +50,7 @@ class Condition:
     label: str
     """Name of the condition's output folder and its line in figures."""
     condition: str
-    """The learning condition (DESIGN.md 3)."""
+    """The learning condition (scenarios/conditions.py)."""
     overrides: dict = field(default_factory=dict)
     """Scenario values changed for this condition: section -> {key: value}."""
 

@@ -47,7 +47,7 @@ class ScenarioInfo:
     description: str = ""
     """One line for people."""
     condition: str = "agree-rc"
-    """Default condition (DESIGN.md 3) when the command line names none."""
+    """Default condition (scenarios/conditions.py) when the command line names none."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -278,6 +278,7 @@ def test_progress_off_a_terminal_is_a_line_with_smoothed_dx_rate_and_time_left()
     p.close()
     lines = log.getvalue().splitlines()
     assert len(lines) == 3
+    assert "rate not known yet" in lines[0] and "left" not in lines[0]  # one report says nothing of the pace
     assert lines[1].startswith("job: 200/300 ep (67 %), smoothed dx 3.00, ")  # the latest 100 episodes
     assert "ep/s" in lines[1] and "elapsed" in lines[1] and "left" in lines[1]
 
@@ -295,7 +296,7 @@ def test_progress_estimates_once_after_the_first_episodes():
     p = Progress(100, "zenoh", every=1e9, estimate_after=10, stream=log)
     for _ in range(12):
         p.episodes([0.0])
-    assert log.getvalue().count("should take about") == 1
+    assert log.getvalue().count("at that pace the 100 take about") == 1
 
 
 def test_journal_progress_reads_whole_rows_once(tmp_path):

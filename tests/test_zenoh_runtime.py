@@ -269,7 +269,7 @@ def test_dgaps_run_engine_zenoh_writes_what_the_local_engine_writes(tmp_path, ca
     common = ["run", "locomotion-15", "--modules", "4", "--episodes", "5", "--runs", "2", "--condition", "dgaps-mean"]
     assert main([*common, "--engine", "zenoh", "--out", str(tmp_path / "z")]) == 0
     err = capsys.readouterr().err  # off a terminal: the estimate after the first episodes, the last progress line
-    assert err.count("should take about") == 1 and "dgaps-mean: 10/10 ep (100 %), smoothed dx " in err
+    assert err.count("at that pace the 10 take about") == 1 and "dgaps-mean: 10/10 ep (100 %), smoothed dx " in err
     assert main([*common, "--engine", "local", "--out", str(tmp_path / "l")]) == 0
     assert (tmp_path / "z" / "metrics.csv").read_bytes() == (tmp_path / "l" / "metrics.csv").read_bytes()
     summary = json.loads((tmp_path / "z" / "summary.json").read_text())

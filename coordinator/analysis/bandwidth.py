@@ -1,4 +1,4 @@
-"""Bandwidth of the agreement exchanges, counted at the transport (DESIGN.md section 6).
+"""Bandwidth of the agreement exchanges, counted at the transport (docs/model.md, "Measurements").
 
 Core objects: ``CountingBus`` (the in-memory bus, logging every message it
 carries with its size on the wire), ``wire_size``, ``PlayedEpisode`` /

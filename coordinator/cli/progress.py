@@ -13,7 +13,7 @@ A line off a terminal reads, for example::
 Smoothed dx is the mean of the latest ``results.WINDOW`` episodes reported,
 whichever runs they came from (runs in parallel interleave). The rate is
 counted from the first report, so a start-up before the first episode does
-not dilute it.
+not dilute it (and is unknown until a second report).
 """
 
 import os
@@ -64,10 +64,11 @@ class Progress:
         """Mean dx of the latest episodes reported, None before any."""
         return sum(self.recent) / len(self.recent) if self.recent else None
 
-    def rate(self, now: float) -> float:
-        """Units per second since the first report (or since the start, before a second report)."""
-        t0, n0 = self.first if self.first is not None and now > self.first[0] and self.n > self.first[1] else (self.start, 0)
-        return (self.n - n0) / (now - t0) if now > t0 else 0.0
+    def rate(self, now: float) -> float | None:
+        """Units per second since the first report; None until a second report says how fast it goes."""
+        if self.first is None or now <= self.first[0] or self.n <= self.first[1]:
+            return None
+        return (self.n - self.first[1]) / (now - self.first[0])
 
     def update(self, k: int = 1) -> None:
         """k more units done."""
@@ -93,17 +94,17 @@ class Progress:
 
     def line(self, now: float) -> str:
         rate = self.rate(now)
-        left = f"about {duration((self.total - self.n) / rate)} left" if rate > 0 else "time left not known yet"
+        speed = "rate not known yet" if rate is None else f"{rate:.1f} {self.unit}/s"
+        left = "" if rate is None else f", about {duration((self.total - self.n) / rate)} left"
         dx = "" if self.smoothed_dx is None else f", smoothed dx {self.smoothed_dx:.2f}"
         return (f"{self.desc}: {self.n}/{self.total} {self.unit} ({100 * self.n / max(1, self.total):.0f} %){dx}, "
-                f"{rate:.1f} {self.unit}/s, {duration(now - self.start)} elapsed, {left}")
+                f"{speed}, {duration(now - self.start)} elapsed{left}")
 
     def estimate(self, now: float) -> str:
-        rate = self.rate(now)
-        each = 1.0 / rate if rate > 0 else float("nan")
-        return (f"{self.desc}: {self.n} {self.unit} done, {each:.2f} s each; the {self.total} should take about "
-                f"{duration(self.total / rate) if rate > 0 else '?'} after start-up (about "
-                f"{duration((self.total - self.n) / rate) if rate > 0 else '?'} from now)")
+        rate = self.rate(now) or self.n / max(now - self.start, 1e-9)
+        return (f"{self.desc}: {self.n} {self.unit} done, {1 / rate:.2f} s each; at that pace the {self.total} take "
+                f"about {duration(self.total / rate)} after start-up ({duration((self.total - self.n) / rate)} from "
+                f"now; later episodes can be slower, as a learning robot moves more)")
 
     def _say(self, text: str) -> None:
         if self.bar is not None:

@@ -30,9 +30,10 @@ from scenarios.loader import Faults, Scenario, load, replace, resized, shown_sou
 
 ZENOH_UNASKED_EPISODES = 2000
 """A zenoh run of more episodes than this must say --episodes (the shipped scenarios' 100 000 take about a day)."""
-ZENOH_MODULE_STEP_S = 3.3e-4
-"""Wall seconds per module per time step of a zenoh run, for the estimate before one starts: measured on the
-2-core machine (the README's main job, 15 modules, dgaps-like conditions; exchanges such as agree-rc's add more)."""
+ZENOH_MODULE_STEP_S = 7e-4
+"""Wall seconds per module per time step of a zenoh run, for the estimate before one starts: the README's main
+job measured on the 2-core machine (15 modules, central, about 210 s for 400 x 50 steps after start-up, under
+load); exchanges such as agree-rc's add more."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

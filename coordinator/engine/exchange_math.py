@@ -1,4 +1,4 @@
-"""Exchanges as the fast engine computes them (DESIGN.md 3, docs/agreement.md).
+"""Exchanges as the fast engine computes them (docs/model.md and docs/agreement.md).
 
 Core objects: the condition codes (``DGAPS`` ... ``CENTRAL``, each row's
 ``code`` in ``scenarios.conditions.CONDITIONS``), ``pack_params`` (the agreement settings as a float

@@ -3,9 +3,10 @@
 Core objects: ``Bus`` (links, virtual time, delivery), ``faces`` (every
 module's N, E, S, W neighbours on a ``Lattice``) and ``exchange`` (one
 end-of-episode exchange: start every core and the clock, run to the end,
-collect the results). It is the deterministic transport of DESIGN.md
-section 5: the agreement tests drive the cores over it, and ``dgaps
-bandwidth`` (``coordinator.analysis.bandwidth``) counts the bytes it carries.
+collect the results). It is the in-memory transport the design asks for
+beside zenoh, for deterministic tests: the agreement tests drive the cores
+over it, and ``dgaps bandwidth`` (``coordinator.analysis.bandwidth``) counts
+the bytes it carries.
 
 Every message is encoded to bytes when sent and decoded when delivered
 (``protocol.messages``), so the wire form is exercised; ``wire=False``
