@@ -12,6 +12,7 @@ host agent killed) leave a finished run with every episode counted once.
 The testbed removes its namespaces, links and processes whatever happens.
 """
 
+import asyncio
 import json
 import os
 import signal
@@ -26,6 +27,7 @@ from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.cli.main import main
 from coordinator.engine.local import run_local
 from coordinator.results import read_metrics
+from coordinator.runtime.delay_line import DelayLine
 from coordinator.runtime.host_agent import HostAgentCore, Signal, Start, StopAll, check_module_flags
 from coordinator.runtime.hosts_file import load_hosts, parse_ids
 from coordinator.runtime.hosts_testbed import HostsTestbed
@@ -119,6 +121,34 @@ def test_the_host_agent_core_does_only_its_own_modules_orders():
     assert isinstance(refused[0], StopAll) and "--run-dir is the host agent's to set" in refused[0].reason
     with pytest.raises(ValueError, match="condition"):
         check_module_flags(["--seed", "1", "--condition", "nonsense"])
+
+
+def test_a_delay_line_holds_every_byte_back_by_its_latency_each_way_and_keeps_the_stream_whole():
+    async def go():
+        async def echo(reader, writer):
+            while data := await reader.read(1 << 16):
+                writer.write(data)
+                await writer.drain()
+            writer.close()
+
+        target = await asyncio.start_server(echo, "127.0.0.1", 0)
+        line = DelayLine(("127.0.0.1", 0), target.sockets[0].getsockname()[:2], latency_ms=30.0)
+        relay = await asyncio.start_server(line._relay, "127.0.0.1", 0)
+        reader, writer = await asyncio.open_connection(*relay.sockets[0].getsockname()[:2])
+        payload = os.urandom(300_000)
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        writer.write(payload)
+        got = await asyncio.wait_for(reader.readexactly(len(payload)), 30.0)
+        elapsed = loop.time() - t0
+        writer.close()
+        for server in (relay, target):
+            server.close()
+        return got == payload, elapsed
+
+    whole, elapsed = asyncio.run(go())
+    assert whole
+    assert elapsed >= 0.060  # 30 ms there, 30 ms back, never less
 
 
 @pytest.mark.parametrize("argv, message", [

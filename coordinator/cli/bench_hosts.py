@@ -6,10 +6,11 @@ namespace testbed of tests/test_hosts.py (``coordinator.runtime.hosts_testbed``;
 the coordinator on host a, the modules split over hosts b and c), with a
 ``coordinator.runtime.delay_line`` on each host link, measures the zenoh
 round trip from host a to host b through the routers and the link (the
-floor), and runs ``dgaps`` under both schedules and ``agree-rc`` (the
-scenario's schedule). It prints a row per run, as it finishes: the
-coordinator's median step and episode times (``timing.json``), re-asks per
-step, exchange rounds per episode and the time per round. docs/deployment.md
+floor), and runs ``dgaps`` under both schedules, ``agree-rc`` and
+``flood-id`` (the scenario's schedule). It prints a row per run, as it finishes: the
+coordinator's mean step and episode times (``timing.json``; means, because
+the re-asks of the sequential schedule fall on some steps only), re-asks per
+step, exchange rounds per episode and the end of an episode per round. docs/deployment.md
 gives the model these numbers fit and what they mean for 1000 modules.
 """
 
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from coordinator.cli.errors import UserError
 
-ROWS = (("dgaps", "synchronous"), ("dgaps", "sequential"), ("agree-rc", None))
+ROWS = (("dgaps", "synchronous"), ("dgaps", "sequential"), ("agree-rc", None), ("flood-id", None))
 """The runs at every latency: condition, schedule (None: the scenario's)."""
 STEPS = 50
 
@@ -93,10 +94,10 @@ def main(args) -> int:
                         return 1
                     tm = json.loads((out / "run-0" / "timing.json").read_text())
                     rounds = statistics.median(read_metrics(out / "run-0" / "metrics.csv")["rounds"])
-                    step, episode = tm["step_ms_median"], tm["episode_ms_median"]
+                    step, episode = tm["step_ms_mean"], tm["episode_ms_mean"]
                     per_round = (episode - STEPS * step) / rounds if rounds else float("nan")
                     print(f"{ms:10g} {floor:12.2f} {condition:<9} {schedule:<12} {step:8.2f} {episode:10.1f} "
                           f"{tm['reasks_per_step']:11.2f} {rounds:7.0f} {per_round:8.2f}", flush=True)
-    print("step ms, episode ms: the coordinator's medians; round ms: (episode - T x step) / rounds, the cost of one "
-          "exchange round; floor: zenoh round trip host a <-> host b through both routers and the link")
+    print("step ms, episode ms: the coordinator's means; round ms: (episode - T x step) / rounds, the end of an "
+          "episode per exchange round; floor: median zenoh round trip host a <-> host b through both routers and the link")
     return 0

@@ -78,8 +78,11 @@ class DelayLine:
         except OSError:
             writer.close()
             return
-        await asyncio.gather(_pump(reader, up_writer, self.latency_ms), _pump(up_reader, writer, self.latency_ms),
-                             return_exceptions=True)
+        try:
+            await asyncio.gather(_pump(reader, up_writer, self.latency_ms), _pump(up_reader, writer, self.latency_ms),
+                                 return_exceptions=True)
+        except asyncio.CancelledError:
+            pass  # the line is stopping: its connections end with it
 
     async def serve(self, ready=None) -> None:
         server = await asyncio.start_server(self._relay, *self.listen)
