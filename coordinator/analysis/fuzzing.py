@@ -72,7 +72,11 @@ def _value(rng: np.random.Generator, kind, check) -> object:
     if kind is bool:
         return bool(rng.random() < 0.5)
     if kind is str:
-        return "r" * int(rng.integers(0, 20))
+        if check.choices:  # e.g. HostOrder.action
+            return check.choices[int(rng.integers(len(check.choices)))]
+        return "r" * int(rng.integers(0 if check.pattern is None else 1, 20))  # "r..." fits a host name's pattern
+    if typing.get_args(kind) == (str,):  # a list of texts (HostRun.flags)
+        return ["r" * int(rng.integers(0, 20)) for _ in range(int(rng.integers(0, 4)))]
     if kind is bytes:
         return _payload(rng)
     if kind is float:

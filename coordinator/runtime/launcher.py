@@ -7,8 +7,8 @@ stop every child), ``LaunchResult``, ``LaunchError``, ``CoordinatorKilled``
 (a Scenario as TOML text, written to ``run-<r>/scenario.toml`` for the
 coordinator).
 
-Children are started with subprocess (never forked after zenoh is open; the
-launcher itself opens no zenoh session), each in its own session so that
+Children are started with subprocess (never forked after zenoh is open; on
+one machine the launcher opens no zenoh session), each in its own session so that
 Ctrl-C reaches the launcher alone, which then stops them. Every child it
 started is stopped before ``launch_run`` returns or raises: terminate, wait
 up to ``stop_timeout``, kill. Each child's stderr goes to
@@ -28,6 +28,11 @@ Network: with neither a zenoh config file nor connect endpoints, the
 coordinator listens on a free loopback port and the modules connect to it
 (the embedded default). Otherwise every process gets the config file and the
 connect endpoints, and they meet on that network (e.g. a router per host).
+Several hosts (``LaunchOptions.hosts``, docs/deployment.md): the modules of
+each host of the hosts file are started, signalled and stopped by that
+host's agent on the launcher's orders (``coordinator.runtime.remote_hosts``,
+the one zenoh session the launcher then opens); the run id and key are the
+ones the agents were given.
 """
 
 import json
@@ -494,7 +499,7 @@ def launch_run(
         if remote is not None:
             remote.poll()
             faults["module_exits"].update({f"module {i}": rc for i, rc in remote.exits.items() if rc != 0})
-            faults["hosts_lost"] = {h: at for h, at in remote.lost_hosts.items()}
+            faults["hosts_lost"] = dict(remote.lost_hosts)
         return LaunchResult(run_id=run_id, wall_s=time.perf_counter() - t0, pids=children.pids, timing=timing,
                             faults=faults)
     finally:

@@ -127,8 +127,8 @@ class RemoteHosts:
 
     def failure(self) -> str | None:
         """What went wrong on the hosts (a module exited with a non-zero status, an agent went away), or None."""
-        for host, at in self.lost_hosts.items():
-            return f"the host agent of {host} went away"
+        if self.lost_hosts:
+            return f"the host agent of {next(iter(self.lost_hosts))} went away"
         for i, status in sorted(self.exits.items()):
             if status != 0:
                 return f"module {i} on host {self.plan.host_of(i)} exited with status {status}"
