@@ -22,7 +22,9 @@ a number: a run resumed after its coordinator died). SIGCONT (a hung module
 continued) makes it say Hello again, to rejoin (docs/faults.md).
 
 Exit status: 0 after a Shutdown (theta saved); 1 when the coordinator went
-away or went silent for ``idle_timeout`` seconds, or the start failed.
+away or went silent for ``idle_timeout`` seconds, the launcher went away
+(``module_node.parent``: looked at every second), or the start failed (no
+answer ``start_timeout`` seconds after the process started).
 """
 
 import argparse
@@ -42,6 +44,7 @@ from module_node.exchange import make_core
 from module_node.averaging import partner_face
 from module_node.learner import Learner, warm_kernels
 from module_node.node import ModuleNode
+from module_node.parent import CHECK_EVERY, LauncherWatch
 from protocol.messages import COORDINATOR_ID
 from protocol import experience
 from protocol import messages as m
@@ -91,7 +94,7 @@ class ModuleConfig:
     hello_interval: float = 0.2
     """Seconds between Hellos until the coordinator answers."""
     start_timeout: float = 120.0
-    """Give up when the coordinator has not answered a Hello in this many seconds."""
+    """Give up when the coordinator has not answered a Hello this many seconds after the process started."""
     idle_timeout: float = 300.0
     """Give up when nothing arrives for this many seconds (a hung coordinator)."""
 
@@ -196,6 +199,8 @@ def warm_caches() -> None:
 
 def run_module(cfg: ModuleConfig) -> int:
     """The module process's life; returns its exit status."""
+    started = time.monotonic()  # the start timeout counts from here, whatever the start-up waits for
+    launcher = LauncherWatch()
     keys = Keys(cfg.run_id)
     key, authenticated = run_key(cfg.run_id)
     if not authenticated:
@@ -264,21 +269,27 @@ def run_module(cfg: ModuleConfig) -> int:
             else:
                 transport.send(keys.module_exchange(out.to), data, impaired=True)
 
+    def check_alive(now: float) -> None:
+        """ModuleFailed if the launcher is gone, or the coordinator never answered within the start timeout."""
+        if launcher.gone():
+            raise ModuleFailed("the launcher went away")
+        if not node.registered and now - started > cfg.start_timeout:
+            raise ModuleFailed(f"no answer from the coordinator in {cfg.start_timeout:g} s")
+
     # A hung module that is continued asks to rejoin; SimpleQueue.put is safe in a handler.
     signal.signal(signal.SIGCONT, lambda signum, frame: transport.post("continued"))
     try:
-        transport.wait_matching(keys.coordinator_inbox, cfg.start_timeout)
-        start_time = time.monotonic()
+        while not transport.wait_matching(keys.coordinator_inbox, min(CHECK_EVERY, cfg.start_timeout)):
+            check_alive(time.monotonic())
         send([node.hello(os.getpid())])
-        next_hello = start_time + cfg.hello_interval
-        last_heard = start_time
+        next_hello = time.monotonic() + cfg.hello_interval
+        last_heard = time.monotonic()
         while node.stopped is None:
             now = time.monotonic()
+            check_alive(now)
             if node.wakeup is not None and node.wakeup <= now:
                 send(node.poll(now))  # gossip's own activations
             if not node.registered:
-                if now - start_time > cfg.start_timeout:
-                    raise ModuleFailed(f"no answer from the coordinator in {cfg.start_timeout:g} s")
                 if now >= next_hello:
                     send([node.hello(os.getpid())])
                     next_hello = now + cfg.hello_interval
@@ -289,7 +300,7 @@ def run_module(cfg: ModuleConfig) -> int:
                 wait = cfg.idle_timeout - (now - last_heard)
                 if node.wakeup is not None:
                     wait = min(wait, max(0.0, node.wakeup - now))
-            event = transport.recv(wait)
+            event = transport.recv(min(wait, CHECK_EVERY))
             if event is None:
                 continue
             if isinstance(event, Wakeup):

@@ -347,3 +347,15 @@ def test_a_summary_names_a_shipped_scenario_by_name(tmp_path):
     text = (out / "summary.json").read_text()
     assert json.loads(text)["scenario_file"] == "locomotion-15"
     assert str(SCENARIO_DIR.parent) not in text
+
+
+@pytest.mark.parametrize("command", [["run", "locomotion-15", "--engine", "zenoh", "--episodes", "2"],
+                                     ["run", "locomotion-15", "--episodes", "2"], ["faults", "locomotion-15"],
+                                     ["experiment", "exact-mean"], ["fuzz"]])
+@pytest.mark.parametrize("where", ["/proc/nope", "a-file/x"])
+def test_an_impossible_or_unwritable_out_is_one_line_and_exit_2(tmp_path, capsys, command, where):
+    (tmp_path / "a-file").write_text("not a directory")
+    out = where if where.startswith("/") else str(tmp_path / where)
+    assert main([*command, "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--out {out}: cannot write there" in err, err

@@ -266,7 +266,7 @@ class Tally:
     crashes: list = field(default_factory=list)
     """The first KEPT_CRASHES crashes: (class, decoder, error, input hex prefix)."""
     slowest: dict = field(default_factory=dict)
-    """class -> (seconds, input size) of its slowest input through every decoder."""
+    """class -> (CPU seconds, input size) of its slowest input through every decoder."""
 
     @property
     def inputs(self) -> int:
@@ -293,13 +293,13 @@ class Tally:
 
     def feed(self, cls: str, data: bytes, seal: Seal) -> None:
         """Run data through every decoder (an envelope that opens: its body through the message decoders too)."""
-        t0 = time.perf_counter()
+        t0 = time.thread_time()  # CPU time: what the input costs, not what the scheduler did meanwhile
         self.classes[cls] += 1
         body = self._run(cls, "envelope", lambda d: seal.open(d, FUZZ_KEY), data)
         for each in (data,) if body is None else (data, body):
             self._run(cls, "message", _check_message, each)
         self._run(cls, "experience", _check_experience, data)
-        dt = time.perf_counter() - t0
+        dt = time.thread_time() - t0
         if dt > self.slowest.get(cls, (0.0, 0))[0]:
             self.slowest[cls] = (dt, len(data))
 

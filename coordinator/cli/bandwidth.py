@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.cli.errors import UserError, writable_dir
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario, load, with_overrides
 
@@ -58,7 +58,7 @@ def main(args) -> int:
     if unknown:
         raise UserError(f"--exchange {unknown[0]}: not one of {', '.join(bw.EXCHANGES)}")
     exchanges = tuple(dict.fromkeys(args.exchange or bw.EXCHANGES))
-    args.out.mkdir(parents=True, exist_ok=True)
+    writable_dir(args.out)
     train = Progress(args.episodes, f"train {args.condition}")
     swap = Progress(2 * args.sample * len(exchanges), "exchanges", unit="exchange")
     try:

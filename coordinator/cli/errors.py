@@ -1,12 +1,27 @@
 """The CLI's error for bad input from the person at the keyboard.
 
-Core object: ``UserError``. ``coordinator.cli.main`` prints it (and the
-scenario, experiment and analysis errors) as one line and exits with status 2.
+Core objects: ``UserError`` and ``writable_dir`` (an output directory
+checked before any work). ``coordinator.cli.main`` prints a UserError (and
+the scenario, experiment and analysis errors) as one line and exits with
+status 2.
 It has a module of its own so that command modules can raise it without
 importing the entry point (``python -m coordinator.cli.main`` would otherwise
 hold two copies of the class).
 """
 
+import tempfile
+from pathlib import Path
+
 
 class UserError(Exception):
     """Bad input from the person at the keyboard: printed as one line, exit status 2."""
+
+
+def writable_dir(path: Path, flag: str = "--out") -> None:
+    """Make directory path (and its parents) and write a file in it; UserError naming flag if that fails."""
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise UserError(f"{flag} {path}: cannot write there ({exc.strerror or exc})") from None

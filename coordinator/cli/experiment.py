@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.cli.errors import UserError, writable_dir
 from coordinator.cli.run import run_local_runs, summarize
 from scenarios.experiment import EXPERIMENT_DIR, Condition, Experiment, load_experiment, shipped_experiments
 from scenarios.conditions import CONDITIONS
@@ -200,9 +200,11 @@ def main(args) -> int:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
     if args.tensorboard:
         tensorboard.require_writer()
+    out = args.out or Path("runs") / exp.name
+    writable_dir(out)
     run_experiment(
         exp,
-        args.out or Path("runs") / exp.name,
+        out,
         runs=args.runs or exp.runs,
         episodes=args.episodes,
         seed=exp.seed if args.seed is None else args.seed,

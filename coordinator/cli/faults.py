@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.cli.errors import UserError, writable_dir
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario, load, replace, resized, with_overrides
 
@@ -158,6 +158,7 @@ def main(args) -> int:
             raise UserError(f"{flag} must be positive, got {value:g}")
     if args.seed < 0:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
+    writable_dir(args.out)
     scenario = replace(scenario, "episode", episodes=args.episodes)
     scenario = replace(scenario, "agreement", max_rounds=min(scenario.agreement.max_rounds, MAX_ROUNDS))
     scenario = replace(scenario, "faults", loss=0.0, duplicate=0.0, delay_ms=0.0, reorder=0.0, events=[])

@@ -23,7 +23,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.cli.errors import UserError, writable_dir
 from scenarios.conditions import CONDITIONS
 
 TOP_REASONS = 8
@@ -137,6 +137,7 @@ def main(args) -> int:
         raise UserError(f"--rate must be positive, got {args.rate:g}")
     if args.seed < 0:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
+    writable_dir(args.out)
     live_count = round(args.messages * args.live)
     bar = Progress(args.messages - live_count, "fuzz", unit="msg")
     try:
@@ -148,7 +149,6 @@ def main(args) -> int:
         report["live"] = fuzz_live(live_count, args)
     report["pass"] = report["decoders"]["crashes"] == 0 and (
         live_count == 0 or (report["live"]["crashes"] == 0 and report["live"]["equal_to_clean_run"]))
-    Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "fuzz.json").write_text(json.dumps(report, indent=2) + "\n")
     if args.json:
         print(json.dumps(report, indent=2))

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from coordinator.cli import fault_flags
-from coordinator.cli.errors import UserError
+from coordinator.cli.errors import UserError, writable_dir
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Faults, Scenario, load, replace, resized, shown_source, with_overrides
 
@@ -372,6 +372,7 @@ def main(args) -> int:
     several = hosts_options(args, scenario) if args.engine == "zenoh" else {}
     condition = args.condition or scenario.scenario.condition
     out: Path = args.out
+    writable_dir(out)
     claim_out(out, {"condition": condition, "seed": args.seed, "engine": args.engine, "settings": scenario.to_dict()},
               resume=args.resume, force=args.force)
     runs = list(range(args.runs))

@@ -11,7 +11,11 @@ Children are started with subprocess (never forked after zenoh is open; on
 one machine the launcher opens no zenoh session), each in its own session so that
 Ctrl-C reaches the launcher alone, which then stops them. Every child it
 started is stopped before ``launch_run`` returns or raises: terminate, wait
-up to ``stop_timeout``, kill. Each child's stderr goes to
+up to ``stop_timeout``, kill; SIGINT and SIGTERM are held while a child is
+started and registered and while the children are stopped, and a last
+sweep kills any child of this process with the run id on its command line.
+Children get the launcher's pid (``module_node.parent``) and stop by
+themselves within a second of the launcher's death. Each child's stderr goes to
 ``run-<r>/logs/<name>.log``; a failure quotes the tail of the failing log.
 
 Faults (docs/faults.md): the coordinator asks for signals and restarts
@@ -45,6 +49,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +63,7 @@ from coordinator.runtime.journal import EVENTS_FILE, JOURNAL_FILE, STATE_FILE
 from coordinator.runtime.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
 from module_node import checkpoint
 from coordinator.physics.lattice import Lattice
+from module_node.parent import LAUNCHER_PID_ENV
 from module_node.process import warm_caches
 from protocol.envelope import RUN_KEY_ENV
 from protocol.keys import new_run_id
@@ -173,23 +179,49 @@ def scenario_toml(scenario: Scenario) -> str:
 # Children
 
 
-class _Children:
-    """The processes this launcher started, and their stopping."""
+@contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM until the block is done, then act on the first that came.
 
-    def __init__(self, stop_timeout: float, env: dict):
+    A Ctrl-C raised between the fork of a child and its registration would
+    leave that child running unknown to stop_all; one raised inside
+    stop_all would leave the rest running. Only the main thread has signal
+    handlers; elsewhere (a launcher run in a thread) nothing is held.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    came: list[int] = []
+    held = (signal.SIGINT, signal.SIGTERM)
+    before = {sig: signal.signal(sig, lambda signum, frame: came.append(signum)) for sig in held}
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+        if came:
+            signal.raise_signal(came[0])
+
+
+class _Children:
+    """The processes this launcher started (all with ``marker`` on their command line), and their stopping."""
+
+    def __init__(self, stop_timeout: float, env: dict, marker: str):
         self.stop_timeout = stop_timeout
+        self.marker = marker
         self.procs: list[tuple[str, subprocess.Popen, Path]] = []
         # The person's own zenoh runtime setting wins over ours.
-        self.env = {**SMALL_RUNTIME, **os.environ, **env}
+        self.env = {**SMALL_RUNTIME, **os.environ, **env, LAUNCHER_PID_ENV: str(os.getpid())}
         self.stopped: set[int] = set()
         """Pids sent SIGSTOP and not continued."""
 
     def start(self, name: str, argv: list[str], log_path: Path, stdout=subprocess.DEVNULL,
               stdin=subprocess.DEVNULL) -> subprocess.Popen:
-        with open(log_path, "ab") as log_file:
+        assert self.marker in argv, "stop_all finds strays by the marker on their command line"
+        with _signals_held(), open(log_path, "ab") as log_file:
             proc = subprocess.Popen(argv, stdin=stdin, stdout=stdout, stderr=log_file,
                                     start_new_session=True, env=self.env)
-        self.procs.append((name, proc, log_path))
+            self.procs.append((name, proc, log_path))
         return proc
 
     @property
@@ -241,7 +273,19 @@ class _Children:
         return True
 
     def stop_all(self) -> None:
-        """Terminate every live child, wait a bounded time, kill the rest; reap all."""
+        """Terminate every live child, wait a bounded time, kill the rest and any stray; reap all.
+
+        Signals are held meanwhile: a second Ctrl-C must not cut the stop short."""
+        with _signals_held():
+            self._stop_all()
+            for pid in _strays(self.marker, {p.pid for _, p, _ in self.procs}):
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                    os.waitpid(pid, 0)
+                except (ProcessLookupError, ChildProcessError):
+                    pass
+
+    def _stop_all(self) -> None:
         self.kill_stopped()
         for _, proc, _ in self.procs:
             if proc.poll() is None:
@@ -268,6 +312,22 @@ class _Children:
                         stream.close()
                     except OSError:
                         pass
+
+
+def _strays(marker: str, known: set[int]) -> list[int]:
+    """Live children of this process, not in known, with marker on their command line."""
+    me, found = os.getpid(), []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) in known:
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if int(stat[1]) == me and stat[0] != "Z" and marker.encode() in cmd:
+            found.append(int(entry))
+    return found
 
 
 def _tail(path: Path) -> str:
@@ -341,7 +401,7 @@ def launch_run(
     for e in options.connect if hosts is None else hosts.connect:
         network += ["--connect", e]
     embedded = not network
-    children = _Children(options.stop_timeout, {RUN_KEY_ENV: run_key})
+    children = _Children(options.stop_timeout, {RUN_KEY_ENV: run_key}, run_id)
     lines: queue.SimpleQueue = queue.SimpleQueue()
     restarts: list[dict] = []
     agreement = [arg for key, value in scenario.to_dict()["agreement"].items()

@@ -33,7 +33,6 @@ done), ``lost I HOW``, ``fault ...`` requests, ``done``.
 import argparse
 import json
 import logging
-import os
 import signal
 import sys
 import time
@@ -51,6 +50,7 @@ from coordinator.runtime.exchange_clock import ClockTiming
 from coordinator.runtime.fault_control import FaultControl
 from coordinator.runtime.journal import EventLog, Journal, load_state, save_state
 from module_node import checkpoint
+from module_node.parent import CHECK_EVERY, LauncherWatch
 from protocol import experience, files
 from protocol import messages as m
 from protocol.envelope import Seal, run_key
@@ -85,7 +85,7 @@ class ZenohCoordinator:
         self.journal = Journal(self.run_dir, cfg.run)
         self.events = EventLog(self.run_dir)
         self._control_keys = [self.keys.module_control(i) for i in range(self.core.n)]
-        self._parent = os.getppid()
+        self._launcher = LauncherWatch()
 
     def prepare(self) -> None:
         """Open the journal and the event log: fresh, or (resume) from the checkpoint."""
@@ -110,10 +110,11 @@ class ZenohCoordinator:
         """Drive the core to the run's end: events in, effects out."""
         self._carry_out(self.core.start(time.time()))
         while not self.core.done:
-            if os.getppid() != self._parent:
+            if self._launcher.gone():
                 raise RunAborted("the launcher went away")
             deadline = self.core.deadline
-            event = self._next_event(None if deadline is None else max(0.0, deadline - time.time()))
+            wait = CHECK_EVERY if deadline is None else min(CHECK_EVERY, max(0.0, deadline - time.time()))
+            event = self._next_event(wait)
             self._carry_out(self.core.handle(event, time.time()))
 
     def _next_event(self, timeout: float | None):

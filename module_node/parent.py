@@ -1,0 +1,29 @@
+"""Whether the launcher that started this process is still there.
+
+Core objects: ``LAUNCHER_PID_ENV`` (the launcher puts its pid there for its
+children), ``LauncherWatch`` (``gone()``) and ``CHECK_EVERY``.
+
+A child whose launcher died (SIGKILL, a crash) is re-parented, so its
+parent pid changes. Reading the parent pid only once the child is running
+misses a launcher that died during the child's start-up (the child would
+take its new parent for the launcher and wait out its timeouts, up to
+minutes); the pid in the environment says which parent to expect. Without
+it (a process started by hand) the parent at start counts.
+"""
+
+import os
+
+LAUNCHER_PID_ENV = "DGAPS_LAUNCHER_PID"
+CHECK_EVERY = 1.0
+"""Seconds a process waits at most between two looks at its launcher."""
+
+
+class LauncherWatch:
+    """The launcher this process expects as its parent."""
+
+    def __init__(self):
+        text = os.environ.get(LAUNCHER_PID_ENV, "")
+        self.pid = int(text) if text.isdigit() else os.getppid()
+
+    def gone(self) -> bool:
+        return os.getppid() != self.pid
