@@ -1,22 +1,26 @@
-"""A module's checkpoint on disk: theta and what it covers, in two generations.
+"""A module's checkpoint on disk: theta and what it covers, in three generations.
 
 Core objects: ``Checkpoint`` (theta, episodes completed, the module's stream
 states and counters, where its process started from), ``save``, ``load``,
-``sha256_of`` and ``theta_path``.
+``forget_after``, ``sha256_of``, ``theta_path`` and ``GENERATIONS``.
 
 Files, in ``RUN_DIR/modules/``: ``module-<i>.npy`` (theta) and
 ``module-<i>.json`` (the note: episodes completed, the SHA-256 of the .npy
 bytes, stream states, rejected-message and impairment counters), and the
-previous generation as ``module-<i>.prev.npy`` / ``.prev.json``. Each file is
+two before it as ``module-<i>.prev.npy`` / ``.prev.json`` and
+``.prev2.npy`` / ``.prev2.json``. Each file is
 written atomically (temporary name, rename; fsync only with ``sync``, which
 the module asks for at the end of its run: fsyncing 2 files per module per
 episode cost about 20 ms an episode at N = 6 here, and a rename already
 survives any process crash; an OS crash may cost the last generations). A
-new generation first renames the current pair to ``.prev`` (so a coordinator
-that died after some modules had already saved its next episode can still
-resume from the episode it completed; docs/faults.md), and a note names its
-array by hash, so a crash between the renames never pairs a note with the
-wrong theta: ``load`` matches notes and arrays by hash.
+new generation first shifts the older ones down (``.prev`` to ``.prev2``,
+the current pair to ``.prev``), so a coordinator that died after some
+modules had already saved its next episode can still resume from the
+episode it completed, and a resume can fall back one generation further when
+a file of the newest common one is damaged (docs/faults.md); a note names
+its array by hash, so a crash between the renames never pairs a note with
+the wrong theta: ``load`` matches notes and arrays by hash, so a truncated
+or altered array, or a note that does not parse, is no checkpoint at all.
 """
 
 import hashlib
@@ -31,6 +35,8 @@ import numpy as np
 from protocol import files
 
 MODULES_DIR = "modules"
+GENERATIONS = ("", ".prev", ".prev2")
+"""File name infixes of the generations, newest first."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,14 +101,14 @@ def save(run_dir: Path, module: int, ckpt: Checkpoint, sync: bool = False) -> No
     array.parent.mkdir(parents=True, exist_ok=True)
     current = _note(note_path)
     if current is not None and current["episodes_done"] != ckpt.episodes_done:
-        prev_array, prev_note = _pair(run_dir, module, ".prev")
         # Unlink first: on ext4 a rename over an existing file forces the renamed file's data out
         # (auto_da_alloc), which made a save 4 to 6 times slower with 15 modules saving at once.
-        prev_array.unlink(missing_ok=True)
-        prev_note.unlink(missing_ok=True)
-        if array.exists():
-            os.replace(array, prev_array)
-        os.replace(note_path, prev_note)
+        for path in _pair(run_dir, module, GENERATIONS[-1]):
+            path.unlink(missing_ok=True)
+        for older, newer in zip(GENERATIONS[:0:-1], GENERATIONS[-2::-1]):
+            for src, dst in zip(_pair(run_dir, module, newer), _pair(run_dir, module, older)):
+                if src.exists():
+                    os.replace(src, dst)
     data = _npy(ckpt.theta)
     _write(array, data, sync)
     note = {"module": module, "episodes_done": ckpt.episodes_done, "sha256": hashlib.sha256(data).hexdigest(),
@@ -113,7 +119,7 @@ def save(run_dir: Path, module: int, ckpt: Checkpoint, sync: bool = False) -> No
 def load(run_dir: Path, module: int, episodes_done: int | None = None) -> Checkpoint | None:
     """The checkpoint covering `episodes_done` episodes (None: the latest), or None if there is no such one."""
     arrays = {}
-    for generation in ("", ".prev"):
+    for generation in GENERATIONS:
         path = _pair(run_dir, module, generation)[0]
         try:
             data = path.read_bytes()
@@ -121,7 +127,7 @@ def load(run_dir: Path, module: int, episodes_done: int | None = None) -> Checkp
             continue
         arrays[hashlib.sha256(data).hexdigest()] = data
     best = None
-    for generation in ("", ".prev"):
+    for generation in GENERATIONS:
         note = _note(_pair(run_dir, module, generation)[1])
         if note is None or note.get("sha256") not in arrays:
             continue
@@ -134,3 +140,13 @@ def load(run_dir: Path, module: int, episodes_done: int | None = None) -> Checkp
     theta = np.load(io.BytesIO(arrays[best["sha256"]]))
     return Checkpoint(theta=theta, episodes_done=best["episodes_done"], streams=best.get("streams", {}),
                       counters=best.get("counters", {}), origin=best.get("origin", {}), sha256=best["sha256"])
+
+
+def forget_after(run_dir: Path, module: int, episodes_done: int) -> None:
+    """Remove the generations that cover more than episodes_done episodes (a resume went back before them)."""
+    for generation in GENERATIONS:
+        array, note_path = _pair(run_dir, module, generation)
+        note = _note(note_path)
+        if note is not None and note["episodes_done"] > episodes_done:
+            array.unlink(missing_ok=True)
+            note_path.unlink(missing_ok=True)

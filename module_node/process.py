@@ -176,6 +176,9 @@ def _starting_point(cfg: ModuleConfig) -> Checkpoint | None:
     ckpt = checkpoint.load(cfg.run_dir, cfg.module, episodes)
     if ckpt is None and episodes is not None:
         raise ModuleFailed(f"no checkpoint of module {cfg.module} covering {episodes} episodes in {cfg.run_dir}")
+    if episodes is not None:
+        # A resume from these episodes: generations after them belong to a future that will be played again.
+        checkpoint.forget_after(cfg.run_dir, cfg.module, episodes)
     if ckpt is None:
         log.warning("no checkpoint to restart from: starting from scratch")
     return ckpt

@@ -287,20 +287,27 @@ def run_zenoh_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
         bar.close()
 
 
-def resumable(out: Path, scenario: Scenario, condition: str, seed: int, runs: list[int]) -> tuple[list[int], set[int]]:
-    """(runs still to do, those of them to continue from a checkpoint); UserError if out holds another run."""
+def resumable(out: Path, scenario: Scenario, condition: str, seed: int,
+              runs: list[int]) -> tuple[list[int], set[int], dict[int, str]]:
+    """(runs still to do, those of them to continue from a checkpoint, a line for each that falls back to an
+    older generation); UserError if out holds another run, or a run with checkpoints none of which is whole."""
     from coordinator import results
-    from coordinator.runtime.journal import load_state
+    from coordinator.runtime.journal import state_files
+    from coordinator.runtime.resume_point import resume_point
 
-    todo, cont = [], set()
+    todo, cont, notes = [], set(), {}
     for r in runs:
         d = results.run_dir(out, r)
         if (d / "metrics.csv").exists():
             continue
         todo.append(r)
-        state = load_state(d)
-        if state is None:
-            continue
+        if not state_files(d):
+            continue  # stopped before its first checkpoint: it starts again
+        try:
+            point = resume_point(d, r, scenario.robot.modules)
+        except ValueError as exc:
+            raise UserError(f"--resume: {exc}") from None
+        state = point.state
         saved = load(d / "scenario.toml")
         if saved.to_dict() != scenario.to_dict():
             diff = next(f"{sec}.{key}" for sec, vals in scenario.to_dict().items()
@@ -309,8 +316,10 @@ def resumable(out: Path, scenario: Scenario, condition: str, seed: int, runs: li
         for key, want in (("condition", condition), ("seed", seed)):
             if state[key] != want:
                 raise UserError(f"--resume: {d} was run with {key} {state[key]!r}, not {want!r}")
+        if point.notice() is not None:
+            notes[r] = point.notice()
         cont.add(r)
-    return todo, cont
+    return todo, cont, notes
 
 
 def _lost_text(event: dict) -> str:
@@ -388,7 +397,9 @@ def main(args) -> int:
             checkpoint_every=1 if args.checkpoint_every is None else args.checkpoint_every,
             reply_timeout=args.reply_timeout or defaults.reply_timeout,
             round_timeout=args.round_timeout or defaults.round_timeout, **several)
-        todo, cont = resumable(out, scenario, condition, args.seed, runs) if args.resume else (runs, set())
+        todo, cont, notes = resumable(out, scenario, condition, args.seed, runs) if args.resume else (runs, set(), {})
+        for r, note in notes.items():
+            print(f"dgaps run: run {r}: {note}", file=sys.stderr)
         if args.resume and args.record_actions and cont:
             raise UserError("--record-actions cannot be combined with --resume (the actions before the crash are gone)")
         try:

@@ -3,8 +3,9 @@
 Core objects: ``Journal`` (``run-<r>/episodes.csv``: one metrics row per
 completed episode, appended and fdatasync'ed), ``recover_rows`` (the complete
 rows of a journal: a torn last line and anything after a bad row dropped),
-``save_state`` / ``load_state`` (``run-<r>/coordinator.json``, the
-coordinator's checkpoint, written atomically) and ``EventLog``
+``save_state`` / ``state_files`` / ``load_states`` / ``load_state`` (``run-<r>/coordinator.json``,
+the coordinator's checkpoint, written atomically, and the generation before
+it, ``coordinator.prev.json``) and ``EventLog``
 (``run-<r>/faults.jsonl``: what was injected and what was seen, one JSON
 object a line, appended and fdatasync'ed).
 
@@ -25,6 +26,7 @@ from protocol import files
 
 JOURNAL_FILE = "episodes.csv"
 STATE_FILE = "coordinator.json"
+PREV_STATE_FILE = "coordinator.prev.json"
 EVENTS_FILE = "faults.jsonl"
 
 
@@ -83,15 +85,39 @@ class Journal:
         _append(self.path, ",".join(map(str, row)) + "\n")
 
 
+def _state(path: Path) -> dict | None:
+    try:
+        state = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return state if isinstance(state, dict) and isinstance(state.get("episodes_done"), int) else None
+
+
 def save_state(run_dir: Path, state: dict) -> None:
-    files.atomic_write_bytes(Path(run_dir) / STATE_FILE, (json.dumps(state) + "\n").encode())
+    """The coordinator's checkpoint; the one it replaces (of other episodes) becomes the previous generation."""
+    current, prev = Path(run_dir) / STATE_FILE, Path(run_dir) / PREV_STATE_FILE
+    old = _state(current)
+    if old is not None and old["episodes_done"] != state["episodes_done"]:
+        prev.unlink(missing_ok=True)  # see module_node.checkpoint: a rename over a file costs a flush on ext4
+        os.replace(current, prev)
+    files.atomic_write_bytes(current, (json.dumps(state) + "\n").encode())
+
+
+def state_files(run_dir: Path) -> dict[str, dict | None]:
+    """The coordinator checkpoint files that exist in run_dir, name -> their state (None: damaged)."""
+    return {name: _state(Path(run_dir) / name) for name in (STATE_FILE, PREV_STATE_FILE)
+            if (Path(run_dir) / name).exists()}
+
+
+def load_states(run_dir: Path) -> list[dict]:
+    """The intact coordinator checkpoints of run_dir, newest first (a file that does not parse is left out)."""
+    return sorted((s for s in state_files(run_dir).values() if s is not None), key=lambda s: -s["episodes_done"])
 
 
 def load_state(run_dir: Path) -> dict | None:
-    try:
-        return json.loads((Path(run_dir) / STATE_FILE).read_text())
-    except FileNotFoundError:
-        return None
+    """The newest intact coordinator checkpoint, or None."""
+    states = load_states(run_dir)
+    return states[0] if states else None
 
 
 class EventLog:

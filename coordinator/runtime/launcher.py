@@ -59,7 +59,7 @@ from protocol import files
 from coordinator.runtime.fault_control import ack_line, parse_request
 from coordinator.runtime.hosts_file import HostsPlan
 from coordinator.runtime.remote_hosts import HostsError, RemoteHosts
-from coordinator.runtime.journal import EVENTS_FILE, JOURNAL_FILE, STATE_FILE
+from coordinator.runtime.journal import EVENTS_FILE, JOURNAL_FILE, PREV_STATE_FILE, STATE_FILE
 from coordinator.runtime.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
 from module_node import checkpoint
 from coordinator.physics.lattice import Lattice
@@ -71,7 +71,7 @@ from protocol.transport_zenoh import SMALL_RUNTIME
 from scenarios.loader import SECTIONS, Scenario
 
 LOG_TAIL_LINES = 15
-RUN_STATE = (JOURNAL_FILE, STATE_FILE, EVENTS_FILE, FAULTS_FILE, TIMING_FILE, ACTIONS_FILE, "metrics.csv", "theta.npy")
+RUN_STATE = (JOURNAL_FILE, STATE_FILE, PREV_STATE_FILE, EVENTS_FILE, FAULTS_FILE, TIMING_FILE, ACTIONS_FILE, "metrics.csv", "theta.npy")
 """Files of a run directory that a fresh run removes (with modules/)."""
 
 
@@ -547,7 +547,9 @@ def launch_run(
             pump(0.1)
         children.kill_stopped()
         if not children.wait_all(options.stop_timeout + options.reply_timeout):
-            raise LaunchError("processes did not exit after the run", children.pids)
+            running = [(name, proc.pid, log) for name, proc, log in children.procs if proc.poll() is None]
+            raise LaunchError("processes did not exit after the run: " + "; ".join(
+                f"{name} (pid {pid}), {log}:\n{_tail(log)}" for name, pid, log in running), children.pids)
         failed = children.first_failure(modules_too=False)
         if failed is not None:
             raise LaunchError(f"{failed[0]} exited with status {failed[1]} at the end; {failed[2]}:\n"

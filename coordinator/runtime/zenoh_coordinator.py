@@ -48,7 +48,8 @@ from coordinator.runtime.effects import (
     SaveState, Say, Send, Timer)
 from coordinator.runtime.exchange_clock import ClockTiming
 from coordinator.runtime.fault_control import FaultControl
-from coordinator.runtime.journal import EventLog, Journal, load_state, save_state
+from coordinator.runtime.journal import EventLog, Journal, save_state
+from coordinator.runtime.resume_point import resume_point
 from module_node import checkpoint
 from module_node.parent import CHECK_EVERY, LauncherWatch
 from protocol import experience, files
@@ -94,17 +95,16 @@ class ZenohCoordinator:
             self.journal.start(0)
             self.events.start()
             return
-        state = load_state(self.run_dir)
-        if state is None:
-            raise RunAborted(f"--resume: {self.run_dir} has no coordinator checkpoint "
-                             f"(the run needs --checkpoint-every K)")
-        p = self.core.check_resume(state)
         try:
-            rows = self.journal.start(p)
+            point = resume_point(self.run_dir, self.cfg.run, self.core.n)
         except ValueError as exc:
-            raise RunAborted(f"--resume: {exc}") from None
+            raise RunAborted(f"--resume: {exc} (the run needs --checkpoint-every K)") from None
+        if point.notice() is not None:
+            log.warning("%s", point.notice())
+        p = self.core.check_resume(point.state)
+        rows = self.journal.start(p)
         self.events.start(self.core.kept_event(p))
-        self._carry_out(self.core.resume(state, rows, self.events.events))
+        self._carry_out(self.core.resume(point.state, rows, self.events.events))
 
     def run(self) -> None:
         """Drive the core to the run's end: events in, effects out."""

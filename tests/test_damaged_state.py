@@ -1,0 +1,108 @@
+"""Damaged state: a resume falls back, for every process together, to the newest generation all hold intact.
+
+One zenoh run (4 modules, checkpoints every 2 episodes) is stopped by a
+planned coordinator kill in episode 7; copies of its directory are damaged
+one file kind at a time (a torn journal row, a truncated theta, a note
+that does not parse, a missing theta, a coordinator checkpoint that does not
+parse) and resumed with ``dgaps run --resume``: each says in one line what
+it fell back to and ends equal to the uninterrupted run (the local engine's,
+which the zenoh run equals). Damage that leaves no common generation is
+one line, exit 2, and changes no file.
+"""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coordinator.cli.main import main
+from coordinator.engine.local import run_local
+from coordinator.results import read_metrics
+from coordinator.runtime.journal import JOURNAL_FILE, STATE_FILE
+from module_node import checkpoint
+from scenarios.loader import load, replace, resized
+from tests.test_zenoh_runtime import processes_mentioning
+
+pytestmark = pytest.mark.timeout(400)
+
+MODULES, EPISODES, STEPS, EVERY = 4, 10, 6, 2
+FLAGS = ["run", "locomotion-15", "--engine", "zenoh", "--modules", str(MODULES), "--episodes", str(EPISODES),
+         "--set", f"episode.steps={STEPS}", "--condition", "dgaps", "--checkpoint-every", str(EVERY), "--seed", "3"]
+
+
+def generation(run_dir: Path, module: int, episodes: int) -> tuple[Path, Path]:
+    """The (theta, note) files of module's checkpoint of `episodes` episodes."""
+    for infix in checkpoint.GENERATIONS:
+        note = run_dir / checkpoint.MODULES_DIR / f"module-{module}{infix}.json"
+        if note.exists() and json.loads(note.read_text())["episodes_done"] == episodes:
+            return note.with_suffix(".npy"), note
+    raise AssertionError(f"module {module} has no generation of {episodes} episodes")
+
+
+def tear_journal(run: Path) -> None:
+    lines = (run / JOURNAL_FILE).read_text().splitlines(keepends=True)
+    (run / JOURNAL_FILE).write_text("".join(lines[:6]) + lines[6][:9])  # header, rows 0-4, half of row 5
+
+
+def truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[:100])
+
+
+DAMAGE = {
+    "torn journal row": tear_journal,
+    "truncated theta": lambda run: truncate(generation(run, 0, 6)[0]),
+    "note that does not parse": lambda run: generation(run, 1, 6)[1].write_text('{"episodes_done": 6, '),
+    "missing theta": lambda run: generation(run, 2, 6)[0].unlink(),
+    "coordinator checkpoint that does not parse": lambda run: (run / STATE_FILE).write_text("\x00garbage"),
+}
+
+
+@pytest.fixture(scope="module")
+def killed(tmp_path_factory) -> Path:
+    """A run directory whose coordinator was killed in episode 7 (checkpoints of 6 and 4 episodes)."""
+    out = tmp_path_factory.mktemp("damaged") / "killed"
+    assert main([*FLAGS, "--fault", "kill-coordinator:episode=7,step=3", "--out", str(out)]) == 1
+    assert processes_mentioning(str(out)) == []
+    return out
+
+
+def reference():
+    scenario = replace(resized(load("locomotion-15"), MODULES), "episode", episodes=EPISODES, steps=STEPS)
+    return run_local(scenario, "dgaps", seed=3)
+
+
+@pytest.mark.parametrize("damage", [None, *DAMAGE])
+def test_a_resume_falls_back_to_the_newest_generation_every_process_holds(killed, tmp_path, capsys, damage):
+    out = tmp_path / "out"
+    shutil.copytree(killed, out)
+    if damage is not None:
+        DAMAGE[damage](out / "run-0")
+    capsys.readouterr()
+    assert main([*FLAGS, "--fault", "kill-coordinator:episode=7,step=3", "--out", str(out), "--resume"]) == 0
+    err = capsys.readouterr().err
+    notices = [line for line in err.splitlines() if "resuming from episode" in line]
+    if damage is None:
+        assert notices == []
+    else:
+        assert len(notices) == 1 and "resuming from episode 4," in notices[0], err
+    ref = reference()
+    assert np.array_equal(read_metrics(out / "run-0" / "metrics.csv")["dx"], ref.dx)
+    assert np.array_equal(np.load(out / "run-0" / "theta.npy"), ref.theta)
+    assert processes_mentioning(str(out)) == []
+
+
+def test_damage_that_leaves_no_common_generation_is_one_line_and_changes_nothing(killed, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(killed, out)
+    run = out / "run-0"
+    truncate(generation(run, 0, 6)[0])
+    truncate(generation(run, 0, 4)[0])
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    assert main([*FLAGS, "--fault", "kill-coordinator:episode=7,step=3", "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no generation is held intact by every process" in err[0], err
+    assert "module 0 holds no intact checkpoint" in err[0]
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
