@@ -23,7 +23,7 @@ from tests.test_zenoh_runtime import processes_mentioning
 
 pytestmark = pytest.mark.timeout(300)
 
-BUDGET_S = 40.0
+BUDGET_S = 30.0
 """Seconds of tries after the first, unsignalled run that measures when each phase comes (at least one per phase)."""
 
 
