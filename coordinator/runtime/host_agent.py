@@ -51,6 +51,7 @@ from pathlib import Path
 
 from coordinator import results
 from module_node import process as module_process
+from module_node.parent import LAUNCHER_PID_ENV
 from protocol import messages as m
 from protocol.envelope import RUN_KEY_ENV, Seal, parse_run_key
 from protocol.errors import ProtocolError
@@ -232,7 +233,8 @@ class _Modules:
         self.cfg = cfg
         self.network = network
         self.procs: dict[int, subprocess.Popen] = {}
-        self.env = {**SMALL_RUNTIME, **os.environ, RUN_KEY_ENV: cfg.run_key}
+        # The agent is its modules' launcher: they stop by themselves if it dies (module_node.parent).
+        self.env = {**SMALL_RUNTIME, **os.environ, RUN_KEY_ENV: cfg.run_key, LAUNCHER_PID_ENV: str(os.getpid())}
 
     def start(self, flags: list[str], run: int, module: int, from_checkpoint: str) -> None:
         run_dir = results.run_dir(self.cfg.out, run)
