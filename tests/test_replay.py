@@ -8,6 +8,7 @@ messages are refused while the new process rejoins.
 """
 
 import threading
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -83,9 +84,10 @@ class Replayer:
                 with self.lock:
                     self.captured.append((event.key, event.payload, stamp))
 
-    def incarnations(self, sender: int) -> list[int]:
+    def incarnations(self, sender: int) -> dict[int, int]:
+        """incarnation -> messages captured of it, of sender."""
         with self.lock:
-            return sorted({s[1] for _, _, s in self.captured if s[0] == sender})
+            return Counter(s[1] for _, _, s in self.captured if s[0] == sender)
 
     def replay(self, keep=lambda stamp: True) -> int:
         with self.lock:
@@ -144,9 +146,11 @@ def test_after_a_restart_the_old_incarnations_messages_are_refused_and_the_new_o
     peer, stop, done = Replayer(endpoint), threading.Event(), []
 
     def old_incarnation():
-        """Once the restarted process has spoken: the killed one's messages."""
+        """Once the restarted process has said a few things (so the coordinator heard it): the killed one's messages."""
         seen = peer.incarnations(victim)
-        return None if len(seen) < 2 else lambda stamp: stamp[0] == victim and stamp[1] == seen[0]
+        if len(seen) < 2 or seen[max(seen)] < 5:
+            return None
+        return lambda stamp: stamp[0] == victim and stamp[1] == min(seen)
 
     t = threading.Thread(target=_replay_while_running, args=(peer, stop, old_incarnation, done))
     t.start()
