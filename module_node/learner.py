@@ -89,9 +89,13 @@ class Learner:
 
     def update(self, reward: float, counts: np.ndarray | None = None) -> None:
         """theta += alpha * reward * (C - C_o pi), with this episode's own counters unless given."""
-        step = self.alpha * reward
+        self.apply(self.alpha, self.beta, reward, self.counts() if counts is None else counts)
+
+    def apply(self, alpha: float, beta: float, reward: float, counts: np.ndarray) -> None:
+        """The update of an episode with its alpha and beta (central: one this module missed, caught up)."""
+        step = alpha * reward
         if step == 0.0:
             return
-        c = self.counts() if counts is None else np.asarray(counts, dtype=np.float64)
+        c = np.asarray(counts, dtype=np.float64)
         for o in np.flatnonzero(c.sum(axis=1)):
-            update_row(self.theta[o], c[o], step, self.beta, self._scratch)
+            update_row(self.theta[o], c[o], step, beta, self._scratch)

@@ -105,7 +105,7 @@ class ModuleNode:
 
     def hello(self, pid: int) -> Outgoing:
         """The Hello to send (again, until the coordinator's Neighbours arrives)."""
-        return Outgoing(COORDINATOR_ID, m.Hello(module=self.module, pid=pid))
+        return Outgoing(COORDINATOR_ID, m.Hello(module=self.module, pid=pid, episodes_done=self.episodes_done))
 
     @property
     def wakeup(self) -> float | None:
@@ -147,6 +147,8 @@ class ModuleNode:
             return self._episode_end(msg, now)
         if isinstance(msg, m.ExperienceShare):
             return self._central_update(msg)
+        if isinstance(msg, m.SharedUpdate):
+            return self._catch_up(msg)
         if isinstance(msg, m.Neighbours):
             self._check_mine(msg.module, msg)
             if msg.episode == self._episode and self.core is not None and self.core.episode == msg.episode:
@@ -235,6 +237,17 @@ class ModuleNode:
                           f"summed counters for episode {msg.episode} were not asked for")
         self.learner.update(msg.reward, experience.decode(msg.experience))
         return self._done(msg.episode)
+
+    def _catch_up(self, msg: m.SharedUpdate) -> list[Outgoing]:
+        """One missed update of the shared theta, in order; nothing to report (the coordinator waits for none)."""
+        if not self.rule.shared:
+            raise _refuse("unexpected", f"SharedUpdate: {self.condition} shares no theta")
+        if msg.episode != self.episodes_done:
+            raise _refuse("stale" if msg.episode < self.episodes_done else "early",
+                          f"SharedUpdate of episode {msg.episode}, the next missed is {self.episodes_done}")
+        self.learner.apply(msg.alpha, msg.beta, msg.reward, m.experience_of(msg))
+        self.episodes_done = msg.episode + 1
+        return []
 
     def _done(self, episode: int) -> list[Outgoing]:
         self.episodes_done = episode + 1

@@ -3,8 +3,8 @@
 Core objects: one frozen dataclass per message kind (``Hello``,
 ``EpisodeStart``, ``Observe``, ``ObserveAll``, ``Act``, ``Neighbours``,
 ``EpisodeEnd``, ``RoundTick``, ``RewardShare``, ``ExperienceShare``,
-``Flood``, ``Gossip``, ``RoundDone``, ``UpdateDone``, ``Bye``, ``Shutdown``,
-``Placement``,
+``Flood``, ``Gossip``, ``SharedUpdate``, ``RoundDone``, ``UpdateDone``,
+``Bye``, ``Shutdown``, ``Placement``,
 and the host agents' ``HostHello``, ``HostRun``, ``HostOrder``, ``HostAck``,
 ``ModuleExit``),
 ``Message`` (their union), ``KINDS`` (wire kind -> class), ``encode``,
@@ -278,11 +278,13 @@ def _message(cls):
 @_message
 @dataclass(frozen=True, slots=True)
 class Hello:
-    """Module -> coordinator at start-up: module id and OS process id."""
+    """Module -> coordinator at start-up (and to rejoin): module id, OS process id, episodes learned from."""
 
     kind: ClassVar[str] = "hello"
     module: ModuleId
     pid: PositiveInt
+    episodes_done: NonNegInt
+    """Updates its theta has had: where a rejoining module's copy of central's shared theta stands."""
 
 
 @_message
@@ -424,6 +426,23 @@ class Gossip:
 
 @_message
 @dataclass(frozen=True, slots=True)
+class SharedUpdate:
+    """Coordinator -> a module rejoining under central: one update of the shared theta it missed.
+
+    The update of ``episode`` as every module that took part applied it: that
+    episode's alpha and beta, dx and the summed counters of the modules.
+    """
+
+    kind: ClassVar[str] = "shared_update"
+    episode: NonNegInt
+    alpha: NonNegReal
+    beta: NonNegReal
+    reward: Real
+    experience: ExperienceBytes
+
+
+@_message
+@dataclass(frozen=True, slots=True)
 class RoundDone:
     """Module -> coordinator: finished ``round``; ``converged`` as it sees it."""
 
@@ -555,12 +574,12 @@ class ModuleExit:
     status: ExitStatus
 
 
-_WITH_EXPERIENCE = (ExperienceShare, Flood, Gossip)
+_WITH_EXPERIENCE = (ExperienceShare, Flood, Gossip, SharedUpdate)
 
 Message = (
     Hello | EpisodeStart | Observe | ObserveAll | Act | Neighbours | EpisodeEnd | RoundTick
-    | RewardShare | ExperienceShare | Flood | Gossip | RoundDone | UpdateDone | Bye | Shutdown | Placement
-    | HostHello | HostRun | HostOrder | HostAck | ModuleExit
+    | RewardShare | ExperienceShare | Flood | Gossip | SharedUpdate | RoundDone | UpdateDone | Bye | Shutdown
+    | Placement | HostHello | HostRun | HostOrder | HostAck | ModuleExit
 )
 
 

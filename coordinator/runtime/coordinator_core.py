@@ -50,7 +50,9 @@ asked nothing, is nobody's face and learns nothing. A loss during an
 exchange is taken out of the clock, and its neighbours get a loss notice
 (``Neighbours`` of the running episode) that takes effect from the next
 round. A lost module that says Hello again rejoins at the next episode's
-start. The fault plan (``coordinator.runtime.fault_plan.FaultScript``) is
+start; under central it first gets, as ``SharedUpdate``s, the updates of
+the shared theta it missed (its Hello says how many it has), so that it acts
+on the current shared policy. The fault plan (``coordinator.runtime.fault_plan.FaultScript``) is
 executed at its episode and step: partitions in the Placements, the rest
 asked of the launcher (``AskLauncher``, answered by a ``LauncherAnswer``).
 Every completed episode gives a ``Row``, every ``checkpoint_every`` episodes a
@@ -124,32 +126,33 @@ class Membership:
         self.live: set[int] = set(range(n))
         self.lost: dict[int, dict] = {}
         """Lost module -> how and when it was lost."""
-        self.ever_lost: set[int] = set()
-        self.hellos: dict[int, int] = {}
-        """Lost module -> pid of its Hello since the loss."""
+        self.behind: set[int] = set()
+        """Modules whose copy of a shared theta (central) missed updates: lost, and not caught up since."""
+        self.hellos: dict[int, m.Hello] = {}
+        """Lost module -> its Hello since the loss."""
 
     def lose(self, i: int, info: dict) -> None:
         self.live.discard(i)
-        self.ever_lost.add(i)
+        self.behind.add(i)
         self.lost[i] = info
 
-    def readmit(self) -> list[tuple[int, dict]]:
-        """Lost modules that said Hello since take part again: (id, how it was lost) each."""
+    def readmit(self) -> list[tuple[int, dict, m.Hello]]:
+        """Lost modules that said Hello since take part again: (id, how it was lost, its Hello) each."""
         back = []
         for i in sorted(self.hellos):
-            del self.hellos[i]
+            hello = self.hellos.pop(i)
             if i in self.lost:
                 self.live.add(i)
-                back.append((i, self.lost.pop(i)))
+                back.append((i, self.lost.pop(i), hello))
         return back
 
     def state(self) -> dict:
-        return {"lost": {str(i): v for i, v in self.lost.items()}, "ever_lost": sorted(self.ever_lost)}
+        return {"lost": {str(i): v for i, v in self.lost.items()}, "behind": sorted(self.behind)}
 
     def restore(self, state: dict) -> None:
         self.lost = {int(i): v for i, v in state["lost"].items()}
         self.live = set(range(self.n)) - set(self.lost)
-        self.ever_lost = set(state["ever_lost"])
+        self.behind = set(state["behind"])
 
 
 class CoordinatorCore:
@@ -177,6 +180,8 @@ class CoordinatorCore:
         self.k = sc.agreement.step_exchanges
         self.tally = Tally(self.episodes, self.steps, self.n, cfg.record_actions)
         self.members = Membership(self.n)
+        self.shared_updates: dict[int, m.SharedUpdate] = {}
+        """central: every episode's update of the shared theta since this coordinator began (for catch-ups)."""
         self.events: list[dict] = []
         """The fault events so far (also given out as Record effects)."""
         self.first_episode = 0
@@ -260,8 +265,8 @@ class CoordinatorCore:
     def result(self, thetas: list[np.ndarray]) -> RunResult:
         """The run's result from every module's final theta (a lost one's: its last saved)."""
         if self.rule.shared:
-            # Modules that were ever lost missed updates of the shared theta: their copies differ.
-            steady = [i for i in range(self.n) if i not in self.members.ever_lost]
+            # Modules lost and not caught up since missed updates of the shared theta: their copies differ.
+            steady = [i for i in range(self.n) if i not in self.members.behind]
             if not steady:
                 raise RunAborted("central: every module was lost at some point; no copy of the shared theta is whole")
             if any(not np.array_equal(thetas[steady[0]], thetas[i]) for i in steady[1:]):

@@ -1,7 +1,7 @@
 """A whole distributed run in memory: the coordinator's core and N module nodes, messages as bytes, virtual time.
 
 Core objects: ``MemoryStack`` (one run: ``run`` to the end, or ``run_until``
-a checkpoint; ``kill`` a module; ``result``) and ``Saved`` (a module's
+a checkpoint; ``kill`` a module, ``restart`` it; ``result``) and ``Saved`` (a module's
 checkpoint in memory). It wires ``coordinator.runtime.coordinator_core``
 to one ``module_node.node.ModuleNode`` per module, each with its
 ``Learner`` and its exchange core made as a module process makes them
@@ -26,7 +26,7 @@ from them, as ``--resume`` does from files.
 """
 
 import random
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +39,7 @@ from module_node.exchange import make_core
 from module_node.learner import Learner
 from module_node.node import ModuleNode, Outgoing
 from protocol import messages as m
+from protocol.errors import ProtocolError
 from protocol.experience import TABLE_SHAPE
 from protocol.streams import gossip_stream, module_stream
 
@@ -79,21 +80,24 @@ class MemoryStack:
         self.rows: list[Row] = []
         self.states: list[dict] = []
         self.events: list[dict] = []
+        self.rejected: dict[int, Counter] = {i: Counter() for i in range(self.n)}
+        """What each node refused, by reason (a restarted one refuses the episode it joined in)."""
         self.lines: list[str] = []
         """What the core said (launcher lines) and logged, in order."""
         self.gossip = {}
         """Module -> its gossip stream (kept for its checkpoints)."""
-        self.nodes = {i: self._node(i, gossip_interval) for i in range(self.n)}
+        self.gossip_interval = gossip_interval
+        self.nodes = {i: self._node(i) for i in range(self.n)}
         self._gone: ModuleGone | None = None  # a kill_at death, told to the core after the broadcast
         self._started = False
 
-    def _node(self, i: int, gossip_interval: float) -> ModuleNode:
+    def _node(self, i: int) -> ModuleNode:
         c = self.cfg
         start = self.saved.get(i)
         gossip = gossip_stream(c.seed, c.run, i)
         if start is not None:
             gossip.bit_generator.state = start.gossip
-        core = make_core(c.condition, i, c.scenario.agreement, gossip_rng=gossip, gossip_interval=gossip_interval)
+        core = make_core(c.condition, i, c.scenario.agreement, gossip_rng=gossip, gossip_interval=self.gossip_interval)
         learner = Learner(module_stream(c.seed, c.run, i), None if start is None else start.theta)
         self.gossip[i] = gossip
         return ModuleNode(i, c.condition, learner, core, episodes_done=0 if start is None else start.episodes_done)
@@ -144,6 +148,12 @@ class MemoryStack:
         """Module i dies: it gets nothing more, and the coordinator sees its liveliness go."""
         self.dead.add(i)
         self._apply(self.core.handle(ModuleGone(i), self.now))
+
+    def restart(self, i: int) -> None:
+        """Killed module i comes back as a new node from its last checkpoint and says Hello."""
+        self.dead.discard(i)
+        self.nodes[i] = self._node(i)
+        self._from_node(i, [self.nodes[i].hello(PID)])
 
     def result(self) -> RunResult:
         """The run's result (a killed module's theta: its last checkpoint's, zero if none)."""
@@ -196,7 +206,11 @@ class MemoryStack:
             self._apply(self.core.handle(Received(msg), self.now))
             return
         node = self.nodes[dst]
-        out = node.handle(msg, self.now)
+        try:
+            out = node.handle(msg, self.now)
+        except ProtocolError as exc:  # counted and dropped, as the module process does
+            self.rejected[dst][exc.reason] += 1
+            return
         if node.stopped is not None:
             # What the module process does on Shutdown: its theta is kept, then it says Bye.
             out = [*out, Outgoing(m.COORDINATOR_ID, m.Bye(module=dst, reason=node.stopped))]

@@ -76,7 +76,7 @@ def poll(core, deadline: float | None) -> Wait:
         return None
     if isinstance(msg, m.Hello):
         if i in core.members.lost:
-            core.members.hellos[i] = msg.pid
+            core.members.hellos[i] = msg
             # It takes part from the next episode's start on.
             core.send(i, m.Neighbours(episode=core.episode + (1 if core.started else 0), module=i,
                                      neighbours=[], round=0))
@@ -258,8 +258,10 @@ def _central(core, e: int, dx: float) -> Wait:
     total = np.zeros(experience.TABLE_SHAPE)
     for i in sorted(shares):
         total += m.experience_of(shares[i])
-    core.broadcast(m.ExperienceShare(episode=e, round=0, sender=m.COORDINATOR_ID, reward=dx,
-                                      experience=experience.encode(total, TOTAL_SCHEME)))
+    payload = experience.encode(total, TOTAL_SCHEME)
+    core.broadcast(m.ExperienceShare(episode=e, round=0, sender=m.COORDINATOR_ID, reward=dx, experience=payload))
+    core.shared_updates[e] = m.SharedUpdate(episode=e, alpha=float(core.alphas[e] * core.scale),
+                                            beta=float(core.betas[e]), reward=dx, experience=payload)
 
 
 # -- exchanges -----------------------------------------------------------------------------
@@ -351,8 +353,22 @@ def _await_hello(core, i: int, why: str) -> Wait:
 
 
 def _readmit(core) -> None:
-    """Lost modules that said Hello since take part again, from this episode."""
-    for i, info in core.members.readmit():
+    """Lost modules that said Hello since take part again, from this episode (central: caught up first)."""
+    for i, info, hello in core.members.readmit():
         core.last_heard[i] = core.now
-        core.record({"event": "rejoined", "module": i, "episode": core.episode, "lost_in_episode": info["episode"]})
+        event = {"event": "rejoined", "module": i, "episode": core.episode, "lost_in_episode": info["episode"]}
+        if core.rule.shared:
+            event["caught_up_from"] = _catch_up(core, i, hello.episodes_done)
+        core.record(event)
         core.log(logging.INFO, f"module {i} rejoins in episode {core.episode}")
+
+
+def _catch_up(core, i: int, episodes_done: int) -> int | None:
+    """Send module i the shared updates it missed, in order; the first one sent, or None if some are not held."""
+    missed = range(episodes_done, core.episode)
+    if any(e not in core.shared_updates for e in missed):
+        return None  # from before this coordinator began (a resumed run): its copy stays behind
+    for e in missed:
+        core.send(i, core.shared_updates[e])
+    core.members.behind.discard(i)
+    return episodes_done
