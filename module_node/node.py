@@ -33,8 +33,10 @@ notice (a face neighbour died or hung): the core exchanges only with the
 listed ones from the notice's round on. An ``ObserveAll`` that marks this
 module dead (-1) means the coordinator counts it lost (it was hung, or too
 slow): the node sets ``wants_hello`` once per episode, and the process says
-Hello again to rejoin. A node made from a checkpoint starts at
-``episodes_done``. Every ``ProtocolError`` it raises has a ``reason`` (one of
+Hello again to rejoin (its Hello says ``episodes_done``). Under central a
+rejoining node gets the shared updates it missed as ``SharedUpdate``s, one
+per episode in order, and applies them with their own alpha and beta. A
+node made from a checkpoint starts at ``episodes_done``. Every ``ProtocolError`` it raises has a ``reason`` (one of
 ``REJECT_REASONS``) for the process's counters.
 """
 

@@ -61,7 +61,7 @@ def test_envelope_opens_only_this_runs_sealed_messages():
     key = "dgaps/run1/mod/1/x"
     seal = Seal("run1", b"k" * 32, sender=2)
     receiver = Seal("run1", b"k" * 32, sender=1)
-    body = m.encode(m.Hello(module=1, pid=5))
+    body = m.encode(m.Hello(module=1, pid=5, episodes_done=0))
     assert receiver.open(seal.seal(body, key), key) == body
     cases = {
         "foreign run": Seal("run2", b"k" * 32, sender=2).seal(body, key),

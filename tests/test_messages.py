@@ -45,7 +45,7 @@ def experiences(draw):
 
 
 STRATEGIES = {
-    M.Hello: st.builds(M.Hello, module=module, pid=st.integers(1, 2**31)),
+    M.Hello: st.builds(M.Hello, module=module, pid=st.integers(1, 2**31), episodes_done=nonneg),
     M.EpisodeStart: st.builds(M.EpisodeStart, episode=nonneg, alpha=nonneg_real, beta=nonneg_real, steps=st.integers(1, 10**4)),
     M.Observe: st.builds(M.Observe, episode=nonneg, step=small, module=module, observation=st.integers(0, 255)),
     M.ObserveAll: st.builds(M.ObserveAll, episode=nonneg, step=small, observations=st.lists(st.integers(-1, 255), min_size=1, max_size=40)),
@@ -57,6 +57,8 @@ STRATEGIES = {
     M.ExperienceShare: st.builds(M.ExperienceShare, episode=nonneg, round=small, sender=sender, reward=real, experience=experiences()),
     M.Flood: st.builds(M.Flood, episode=nonneg, sender=sender, origin=module, reward=real, experience=experiences()),
     M.Gossip: st.builds(M.Gossip, episode=nonneg, seq=small, sender=sender, s_reward=real, weight=nonneg_real, experience=experiences()),
+    M.SharedUpdate: st.builds(M.SharedUpdate, episode=nonneg, alpha=nonneg_real, beta=nonneg_real, reward=real,
+                              experience=experiences()),
     M.RoundDone: st.builds(M.RoundDone, episode=nonneg, round=small, module=module, converged=st.booleans(), value=real),
     M.UpdateDone: st.builds(M.UpdateDone, episode=nonneg, module=module),
     M.Bye: st.builds(M.Bye, module=module, reason=text),
@@ -79,7 +81,7 @@ messages = st.one_of(*STRATEGIES.values())
 
 def test_every_kind_has_a_strategy():
     assert set(STRATEGIES) == set(M.KINDS.values())
-    assert len(M.KINDS) == 22
+    assert len(M.KINDS) == 23
 
 
 def wire(msg) -> dict:
