@@ -55,7 +55,7 @@ def test_a_slice_of_the_stream_crashes_no_decoder_and_counts_every_reject():
 
 def test_dgaps_fuzz_into_a_live_run_learns_nothing_and_counts_every_reject(tmp_path, capsys):
     out = tmp_path / "fuzz"
-    rc = main(["fuzz", "--messages", "3000", "--live", "0.5", "--episodes", "20", "--rate", "2000",
+    rc = main(["fuzz", "--messages", "3000", "--live", "0.5", "--episodes", "20", "--rate", "500",
                "--out", str(out), "--json"])
     report = json.loads(capsys.readouterr().out)
     assert rc == 0 and report["pass"]

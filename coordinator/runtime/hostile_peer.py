@@ -1,8 +1,9 @@
 """A hostile zenoh peer beside a live run: it listens, captures genuine envelopes, and attacks the run's keys.
 
 Core objects: ``HostilePeer`` (listen on an endpoint the run's processes
-connect to; learn the run id from the first key heard; publish ``count``
-messages, at most ``rate`` a second, cycling through ``LIVE_KINDS``),
+connect to; learn the run id from the first key heard; capture a first
+batch of genuine envelopes (``FIRST_CAPTURE``); publish ``count`` messages,
+at most ``rate`` a second, cycling through ``LIVE_KINDS``, capturing on),
 ``LIVE_KINDS`` and ``CAPTURED``. Used by ``dgaps fuzz``
 (``coordinator.cli.fuzz``).
 
@@ -29,6 +30,8 @@ from protocol.transport_zenoh import Delivery, ZenohOptions, ZenohTransport
 
 CAPTURED = 2000
 """Genuine envelopes the peer keeps to mutate and replay."""
+FIRST_CAPTURE = (200, 5.0)
+"""Before it publishes anything: this many envelopes captured, or this many seconds after hearing the run."""
 LIVE_KINDS = ("hostile input", "mutated capture", "stranger's key", "another run", "replay")
 """What the peer publishes, in turn."""
 
@@ -68,6 +71,9 @@ class HostilePeer:
                 self._hear(0.1)
             if self.run_id is None:
                 return
+            until = time.monotonic() + FIRST_CAPTURE[1]
+            while len(self.captured) < FIRST_CAPTURE[0] and time.monotonic() < until and not self.stop.is_set():
+                self._hear(0.05)
             prefix = f"dgaps/{self.run_id}"
             keys = [f"{prefix}/coord/in", f"{prefix}/mod/*/all"] + [
                 f"{prefix}/mod/{j}/{kind}" for j in range(self.modules) for kind in ("x", "ctl", "place")]
@@ -88,6 +94,8 @@ class HostilePeer:
                 ahead = k / self.rate - (time.monotonic() - t0)
                 if ahead > 0:
                     self.stop.wait(ahead)
+            while not self.stop.is_set():  # done: go on capturing (and draining its queue) until closed
+                self._hear(0.1)
         except Exception as exc:  # reported, not raised: the run must still be stopped and checked
             self.error = f"{type(exc).__name__}: {exc}"
 
