@@ -98,6 +98,8 @@ class ModuleNode:
         self.registered = False
         self.stopped: str | None = None
         self.episodes_done = episodes_done
+        self.learned: list[list[int]] = []
+        """The episodes whose update its theta has had, as [first, last] runs (kept in its checkpoints)."""
         self.wants_hello = False
         """The coordinator counts this module lost: say Hello again (the process clears it)."""
         self._episode = episodes_done - 1
@@ -248,11 +250,18 @@ class ModuleNode:
             raise _refuse("stale" if msg.episode < self.episodes_done else "early",
                           f"SharedUpdate of episode {msg.episode}, the next missed is {self.episodes_done}")
         self.learner.apply(msg.alpha, msg.beta, msg.reward, m.experience_of(msg))
-        self.episodes_done = msg.episode + 1
+        self._learned(msg.episode)
         return []
 
-    def _done(self, episode: int) -> list[Outgoing]:
+    def _learned(self, episode: int) -> None:
         self.episodes_done = episode + 1
+        if self.learned and self.learned[-1][1] == episode - 1:
+            self.learned[-1][1] = episode
+        else:
+            self.learned.append([episode, episode])
+
+    def _done(self, episode: int) -> list[Outgoing]:
+        self._learned(episode)
         return [Outgoing(COORDINATOR_ID, m.UpdateDone(episode=episode, module=self.module))]
 
     # -- checks ----------------------------------------------------------------

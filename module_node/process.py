@@ -233,6 +233,7 @@ def run_module(cfg: ModuleConfig) -> int:
     learner = Learner(module_stream(cfg.seed, cfg.run, cfg.module), None if start is None else start.theta)
     node = ModuleNode(cfg.module, cfg.condition, learner, core,
                       episodes_done=0 if start is None else start.episodes_done)
+    node.learned = [list(r) for r in counted.get("learned", [])]  # what its checkpoint's theta has learned from
     # Where it started: the theta the learner holds, hashed as a checkpoint file would be (equal to the file's iff equal).
     origin = {} if start is None else {"episodes_done": start.episodes_done, "sha256": checkpoint.sha256_of(learner.theta)}
     transport = ZenohTransport(cfg.zenoh, keys.module_subscription(cfg.module),
@@ -243,7 +244,7 @@ def run_module(cfg: ModuleConfig) -> int:
 
     def counters() -> dict:
         every = rejected + transport.rejected + (core.rejected if core is not None else Counter())
-        out = {"rejected": dict(sorted(every.items()))}
+        out = {"rejected": dict(sorted(every.items())), "learned": node.learned}
         if transport.impairment is not None:
             im = transport.impairment
             out["impairment"] = {"dropped": im.dropped, "duplicated": im.duplicated, "reordered": im.reordered}

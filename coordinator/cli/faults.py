@@ -29,13 +29,18 @@ from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario, load, replace, resized, with_overrides
 
 MAX_ROUNDS = 30
+STORM_CONDITIONS = ("central", "agree-end", "agree-rc")
+"""The conditions a storm runs, unless --condition names one."""
 
 
 def add_arguments(p) -> None:
     p.add_argument("scenario", help="scenario TOML file (or a shipped one's name, e.g. locomotion-15)")
     p.add_argument("--episodes", type=int, default=12, metavar="N", help="episodes per run (default: 12)")
     p.add_argument("--modules", type=int, metavar="N", help="resize the robot to N modules (default: the scenario's)")
-    p.add_argument("--condition", choices=CONDITIONS, default="agree-end", help="learning condition (default: agree-end)")
+    p.add_argument("--condition", choices=CONDITIONS,
+                   help=f"learning condition (default: agree-end; with --storm: {', '.join(STORM_CONDITIONS)})")
+    p.add_argument("--storm", type=int, metavar="K",
+                   help="instead of the battery: K faults from a seeded mix over one run per condition (docs/faults.md)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: 0)")
     p.add_argument("--out", type=Path, default=Path("runs/faults"), metavar="DIR",
                    help="where the runs go, one directory each (default: runs/faults)")
@@ -129,6 +134,78 @@ def run_battery(base: Scenario, condition: str, seed: int, out: Path, options: "
     return rows
 
 
+def run_storm(base: Scenario, conditions, count: int, seed: int, out: Path, options: "LaunchOptions",
+              say=lambda text: None, progress=None) -> list[dict]:
+    """One run per condition with `count` faults of the storm mix (the same plan for each); a row each."""
+    import numpy as np
+
+    from coordinator import results
+    from coordinator.cli.progress import JournalProgress
+    from coordinator.engine.local import run_local
+    from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, launch_run
+    from coordinator.runtime.storm import check_run, storm_events
+    from scenarios.conditions import CONDITIONS as RULES
+
+    n, episodes = base.robot.modules, base.episode.episodes
+    events = storm_events(np.random.default_rng([seed, 7]), count, n, episodes, base.episode.steps)
+    stormy = replace(base, "faults", events=events)
+    kinds = {}
+    for ev in events:
+        name = "kill + restart" if ev["kind"] == "kill" and ev["duration"] else ev["kind"]
+        kinds[name] = kinds.get(name, 0) + 1
+    rows = []
+    for condition in conditions:
+        d = out / f"storm-{condition}"
+        say(f"storm of {len(events)} faults, {condition} ...")
+        follow = None if progress is None else JournalProgress(results.run_dir(d, 0), progress)
+        t0 = time.perf_counter()
+        finished = True
+        try:
+            try:
+                launch_run(stormy, condition, seed=seed, run=0, out=d, options=options, progress=follow)
+            except CoordinatorKilled:
+                launch_run(stormy, condition, seed=seed, run=0, out=d, options=options, resume=True, progress=follow)
+        except LaunchError as exc:
+            say(f"storm, {condition}: failed: {str(exc).splitlines()[0]}")
+            finished = False
+        row = {"condition": condition, "faults": len(events), "kinds": kinds, "finished": finished,
+               "wall_s": round(time.perf_counter() - t0, 1)}
+        rd = results.run_dir(d, 0)
+        if finished:
+            faults = json.loads((rd / "faults.json").read_text())
+            happened = faults["events"]
+            row.update(check_run(rd, happened, n, episodes, RULES[condition].shared))
+            row["lost"] = sum(ev["event"] == "lost" for ev in happened)
+            row["rejoined"] = sum(ev["event"] == "rejoined" for ev in happened)
+            clean = run_local(base, condition, seed=seed).dx
+            fifth = max(1, len(clean) // 5)
+            row["clean_gain"] = float(clean[-fifth:].mean() - clean[:fifth].mean())
+        rows.append(row)
+    return rows
+
+
+def storm_ok(row: dict) -> bool:
+    return (row["finished"] and row["episodes_once"] and row["learned_only_taking_part"] and row["gain"] > 0
+            and not row["left"])
+
+
+def storm_table(rows: list[dict]) -> str:
+    head = ("condition", "faults", "lost", "rejoined", "finished", "episodes once", "learned only taking part",
+            "gain", "clean gain", "left", "wall s")
+    body = []
+    for r in rows:
+        done = r["finished"]
+        yes = lambda v: "-" if not done else ("yes" if v else "NO")  # noqa: E731
+        body.append((r["condition"], str(r["faults"]), str(r.get("lost", "-")), str(r.get("rejoined", "-")),
+                     "yes" if done else "NO", yes(r.get("episodes_once")), yes(r.get("learned_only_taking_part")),
+                     f"{r['gain']:+.3f}" if done else "-", f"{r['clean_gain']:+.3f}" if done else "-",
+                     str(len(r["left"])) if done else "-", f"{r['wall_s']:.1f}"))
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
+    lines = ["  ".join(str(x).ljust(w) for x, w in zip(line, widths)) for line in (head, *body)]
+    kinds = ", ".join(f"{k} {v}" for k, v in rows[0]["kinds"].items()) if rows else ""
+    return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:], f"(the storm: {kinds})"])
+
+
 def table(rows: list[dict]) -> str:
     head = ("fault", "seen (ms)", "by", "finished", "episodes lost", "twice", "mean dx", "clean mean dx", "wall s")
     body = []
@@ -166,12 +243,26 @@ def main(args) -> int:
                             start_timeout=120.0)
     say = (lambda text: print(text, file=sys.stderr, flush=True))
     say(f"dgaps faults: {scenario.scenario.name}, {scenario.robot.modules} modules, T = {scenario.episode.steps}, "
-        f"{args.episodes} episodes, {args.condition}, seed {args.seed}, reply timeout {args.reply_timeout:g} s, "
+        f"{args.episodes} episodes, {args.condition or 'agree-end'}{f', a storm of {args.storm}' if args.storm else ''}, seed {args.seed}, reply timeout {args.reply_timeout:g} s, "
         f"round timeout {args.round_timeout:g} s, max_rounds {scenario.agreement.max_rounds}")
     t0 = time.perf_counter()
+    if args.storm is not None:
+        if args.storm < 1:
+            raise UserError(f"--storm must be at least 1, got {args.storm}")
+        if args.episodes < 6 or scenario.robot.modules < 3:
+            raise UserError("--storm needs at least 6 --episodes and 3 modules")
+        conditions = STORM_CONDITIONS if args.condition is None else (args.condition,)
+        progress = Progress(args.episodes * len(conditions), "storm")
+        try:
+            rows = run_storm(scenario, conditions, args.storm, args.seed, args.out, options, say, progress)
+        finally:
+            progress.close()
+        print(json.dumps(rows, indent=2) if args.json else storm_table(rows))
+        return 0 if all(storm_ok(r) for r in rows) else 1
+    condition = args.condition or "agree-end"
     progress = Progress(args.episodes * len(battery_scenarios(scenario)), "faults")
     try:
-        rows = run_battery(scenario, args.condition, args.seed, args.out, options, say, progress)
+        rows = run_battery(scenario, condition, args.seed, args.out, options, say, progress)
     finally:
         progress.close()
     if args.json:
