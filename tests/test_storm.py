@@ -1,0 +1,62 @@
+"""Storms (``dgaps faults --storm``): the seeded plan, the checks, and a small storm on real processes.
+
+The small storm: 10 faults (restarts, hangs, partitions, a coordinator kill
+that is resumed) over one 40-episode agree-end run of 6 modules, checked
+from the run's own files: every episode once, no module learned from an
+episode it did not take part in, a rising curve, no process left.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from coordinator.cli.main import main
+from coordinator.runtime.storm import QUIET_END, storm_events, took_part
+from tests.test_zenoh_runtime import processes_mentioning
+
+pytestmark = pytest.mark.timeout(400)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_storm_plan_has_one_coordinator_kill_and_one_fault_per_module_at_a_time(seed):
+    n, episodes, steps = 15, 200, 50
+    events = storm_events(np.random.default_rng(seed), 60, n, episodes, steps)
+    assert [ev["kind"] for ev in events].count("kill-coordinator") == 1
+    assert 40 <= len(events) <= 60
+    assert all(ev["episode"] < episodes - QUIET_END and 0 <= ev["step"] <= steps for ev in events)
+    held: dict[int, int] = {}
+    for ev in events:
+        if ev["kind"] in ("kill", "hang"):
+            i = ev["module"]
+            assert ev["episode"] >= held.get(i, 0), (i, ev)  # back (and one more episode) before its next fault
+            held[i] = 10**9 if ev["duration"] == 0 else ev["episode"] + ev["duration"] + 2
+    assert sum(1 for ev in events if ev["kind"] == "kill" and ev["duration"] == 0) <= n // 3
+
+
+def test_took_part_follows_losses_and_rejoins():
+    events = [{"event": "lost", "module": 1, "episode": 3}, {"event": "rejoined", "module": 1, "episode": 6},
+              {"event": "lost", "module": 2, "episode": 8}, {"event": "injected", "module": 0, "episode": 1}]
+    part = took_part(events, 3, 10)
+    assert part[0].all()
+    assert part[1].tolist() == [True] * 4 + [False] * 2 + [True] * 4  # lost in 3: it was there when 3 began
+    assert part[2].tolist() == [True] * 9 + [False]
+
+
+def test_a_small_storm_over_agree_end_is_clean(tmp_path, capsys):
+    out = tmp_path / "storm"
+    rc = main(["faults", "locomotion-15", "--modules", "6", "--episodes", "40", "--set", "episode.steps=15",
+               "--set", "learning.alpha_start=0.5", "--set", "learning.alpha_end=0.5", "--storm", "10",
+               "--condition", "agree-end", "--out", str(out), "--json"])
+    [row] = json.loads(capsys.readouterr().out)
+    assert rc == 0, row
+    assert row["finished"] and row["episodes_once"] and row["learned_only_taking_part"] and row["left"] == []
+    assert row["faults"] == 10 and row["kinds"]["kill-coordinator"] == 1
+    assert row["lost"] >= 3 and row["rejoined"] >= 3
+    assert row["gain"] > 0
+    assert processes_mentioning(str(out)) == []
+
+
+def test_bad_storm_flags_are_one_line_errors(tmp_path, capsys):
+    assert main(["faults", "locomotion-15", "--storm", "0", "--out", str(tmp_path)]) == 2
+    assert "--storm must be at least 1" in capsys.readouterr().err
