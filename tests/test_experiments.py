@@ -187,12 +187,11 @@ def test_tiny_experiment_writes_its_report_and_resumes(tmp_path, monkeypatch, ca
     assert json.loads((out / "locomotion-15" / "dgaps" / "summary.json").read_text())["episodes"] == 50
 
 
-def test_a_condition_the_engine_lacks_is_one_error_before_any_run(tmp_path, monkeypatch, capsys):
+def test_an_unknown_condition_is_one_error_and_touches_no_out(tmp_path, capsys):
     spec = tmp_path / "tiny.toml"
-    spec.write_text(TINY)
-    monkeypatch.setattr(experiment_cmd, "CONDITIONS", ("dgaps",))
+    spec.write_text(TINY.replace('condition = "central"', 'condition = "nope"', 1))
     assert main(["experiment", str(spec), "--out", str(tmp_path / "o")]) == 2
-    assert "condition central is not in the engine yet" in capsys.readouterr().err
+    assert "'nope'" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

@@ -27,7 +27,6 @@ from pathlib import Path
 from coordinator.cli.errors import UserError, writable_dir
 from coordinator.cli.run import run_local_runs, summarize
 from scenarios.experiment import EXPERIMENT_DIR, Condition, Experiment, load_experiment, shipped_experiments
-from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario, shown_source
 
 MANIFEST = "experiment.json"
@@ -139,10 +138,6 @@ def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | Non
     from coordinator.analysis.statistics import mean_se
     from protocol import files
 
-    missing = sorted({c.condition for c in exp.conditions} - set(CONDITIONS))
-    if missing:
-        raise UserError(f"{exp.source}: condition {missing[0]} is not in the engine yet "
-                        f"(it has: {', '.join(CONDITIONS)})")
     cells = plan(exp, out, episodes)
     if (out / MANIFEST).exists() and not (resume or force):
         raise UserError(f"{out} already holds an experiment ({MANIFEST}); add --resume to continue it, "
