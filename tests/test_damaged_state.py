@@ -10,6 +10,7 @@ which the zenoh run equals). Damage that leaves no common generation is
 one line, exit 2, and changes no file.
 """
 
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -32,12 +33,21 @@ FLAGS = ["run", "locomotion-15", "--engine", "zenoh", "--modules", str(MODULES),
          "--set", f"episode.steps={STEPS}", "--condition", "dgaps", "--checkpoint-every", str(EVERY), "--seed", "3"]
 
 
-def generation(run_dir: Path, module: int, episodes: int) -> tuple[Path, Path]:
-    """The (theta, note) files of module's checkpoint of `episodes` episodes."""
+def generation(run_dir: Path, module: int, episodes: int) -> tuple[list[Path], Path]:
+    """The theta files holding module's checkpoint of `episodes` episodes, and its note.
+
+    Thetas are found by the note's hash, as the loader finds them: generations before any learning hold
+    the same theta, and a module stopped while it rotated its generations leaves a note beside the array
+    of another one; to damage a checkpoint is to damage every file that holds it.
+    """
+    folder = run_dir / checkpoint.MODULES_DIR
     for infix in checkpoint.GENERATIONS:
-        note = run_dir / checkpoint.MODULES_DIR / f"module-{module}{infix}.json"
+        note = folder / f"module-{module}{infix}.json"
         if note.exists() and json.loads(note.read_text())["episodes_done"] == episodes:
-            return note.with_suffix(".npy"), note
+            digest = json.loads(note.read_text())["sha256"]
+            arrays = [a for a in folder.glob(f"module-{module}.*npy") if hashlib.sha256(a.read_bytes()).hexdigest() == digest]
+            assert arrays, f"module {module}'s generation of {episodes} episodes has no theta"
+            return arrays, note
     raise AssertionError(f"module {module} has no generation of {episodes} episodes")
 
 
@@ -46,15 +56,16 @@ def tear_journal(run: Path) -> None:
     (run / JOURNAL_FILE).write_text("".join(lines[:6]) + lines[6][:9])  # header, rows 0-4, half of row 5
 
 
-def truncate(path: Path) -> None:
-    path.write_bytes(path.read_bytes()[:100])
+def truncate(paths: list[Path]) -> None:
+    for path in paths:
+        path.write_bytes(path.read_bytes()[:100])
 
 
 DAMAGE = {
     "torn journal row": tear_journal,
     "truncated theta": lambda run: truncate(generation(run, 0, 6)[0]),
     "note that does not parse": lambda run: generation(run, 1, 6)[1].write_text('{"episodes_done": 6, '),
-    "missing theta": lambda run: generation(run, 2, 6)[0].unlink(),
+    "missing theta": lambda run: [path.unlink() for path in generation(run, 2, 6)[0]],
     "coordinator checkpoint that does not parse": lambda run: (run / STATE_FILE).write_text("\x00garbage"),
 }
 
@@ -97,8 +108,7 @@ def test_damage_that_leaves_no_common_generation_is_one_line_and_changes_nothing
     out = tmp_path / "out"
     shutil.copytree(killed, out)
     run = out / "run-0"
-    truncate(generation(run, 0, 6)[0])
-    truncate(generation(run, 0, 4)[0])
+    truncate(generation(run, 0, 6)[0] + generation(run, 0, 4)[0])
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     capsys.readouterr()
     assert main([*FLAGS, "--fault", "kill-coordinator:episode=7,step=3", "--out", str(out), "--resume"]) == 2

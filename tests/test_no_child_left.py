@@ -94,8 +94,11 @@ def test_signals_at_random_moments_of_start_up_run_and_shutdown_leave_no_process
             _stop(proc)
         left = processes_mentioning(str(out))
         assert left == [], (tries, name, at, sig, left)
-        # 130: interrupted; killed by the signal itself: before the handlers are set, or a second one at exit.
-        assert rc in (0, 130, -signal.SIGINT, -signal.SIGTERM), (tries, name, rc, proc.stderr.read())
+        # 130: interrupted; killed by the signal itself: before the handlers are set, or a second one at exit;
+        # 1 with CPython's own "Fatal Python error: init_...": a SIGINT while the interpreter itself starts.
+        err = proc.stderr.read()
+        assert rc in (0, 130, -signal.SIGINT, -signal.SIGTERM) or (rc == 1 and b"Fatal Python error: init_" in err), \
+            (tries, name, rc, err)
         aimed.append((name, round(at, 2), rc))
         tries += 1
     assert sum(rc == 130 for _, _, rc in aimed) >= len(windows) - 1, aimed  # the signals came before the end
