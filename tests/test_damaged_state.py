@@ -24,7 +24,7 @@ from coordinator.results import read_metrics
 from coordinator.runtime.journal import JOURNAL_FILE, STATE_FILE
 from module_node import checkpoint
 from scenarios.loader import load, replace, resized
-from tests.test_zenoh_runtime import processes_mentioning
+from coordinator.runtime.launcher import processes_mentioning
 
 pytestmark = pytest.mark.timeout(400)
 

@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.test_zenoh_runtime import processes_mentioning
+from coordinator.runtime.launcher import processes_mentioning
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -13,7 +13,7 @@ import pytest
 
 from coordinator.cli.main import main
 from coordinator.runtime.storm import QUIET_END, storm_events, took_part
-from tests.test_zenoh_runtime import processes_mentioning
+from coordinator.runtime.launcher import processes_mentioning
 
 pytestmark = pytest.mark.timeout(400)
 

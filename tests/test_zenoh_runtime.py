@@ -21,7 +21,7 @@ import pytest
 
 from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.engine.local import run_local
-from coordinator.runtime.launcher import LaunchError, LaunchOptions, launch_run, scenario_toml
+from coordinator.runtime.launcher import LaunchError, LaunchOptions, launch_run, processes_mentioning, scenario_toml
 from coordinator.results import read_metrics
 from module_node import checkpoint
 from scenarios.loader import load, load_text, replace, with_overrides
@@ -39,22 +39,6 @@ def small(schedule: str, episodes: int = EPISODES, steps: int = STEPS):
     s = replace(s, "episode", episodes=episodes, steps=steps, schedule=schedule)
     # Fewer averaging rounds keep the exchange conditions quick; both engines use the same limit.
     return with_overrides(s, ["agreement.max_rounds=12"])
-
-
-def processes_mentioning(text: str) -> list[int]:
-    """Live pids whose command line contains text (zombies excluded)."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit() or int(entry) == os.getpid():
-            continue
-        try:
-            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if text in cmd and state != "Z":
-            found.append(int(entry))
-    return found
 
 
 def assert_gone(pids, marker: str) -> None:

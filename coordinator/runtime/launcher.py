@@ -3,7 +3,8 @@
 Core objects: ``LaunchOptions``, ``launch_run`` (one learning run: start the
 processes, follow the coordinator's progress, carry out its fault requests,
 stop every child), ``LaunchResult``, ``LaunchError``, ``CoordinatorKilled``
-(a planned coordinator kill happened: resume the run) and ``scenario_toml``
+(a planned coordinator kill happened: resume the run), ``processes_mentioning``
+(what is left of a run, by its directory on command lines) and ``scenario_toml``
 (a Scenario as TOML text, written to ``run-<r>/scenario.toml`` for the
 coordinator).
 
@@ -314,20 +315,28 @@ class _Children:
                         pass
 
 
-def _strays(marker: str, known: set[int]) -> list[int]:
-    """Live children of this process, not in known, with marker on their command line."""
-    me, found = os.getpid(), []
+def _processes():
+    """(pid, parent pid, command line words) of every live process but this one (zombies left out)."""
     for entry in os.listdir("/proc"):
-        if not entry.isdigit() or int(entry) in known:
+        if not entry.isdigit() or int(entry) == os.getpid():
             continue
         try:
             stat = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
-            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
+            argv = Path(f"/proc/{entry}/cmdline").read_bytes().decode(errors="replace").split("\0")
         except OSError:
             continue
-        if int(stat[1]) == me and stat[0] != "Z" and marker.encode() in cmd:
-            found.append(int(entry))
-    return found
+        if stat[0] != "Z":
+            yield int(entry), int(stat[1]), argv
+
+
+def processes_mentioning(text: str) -> list[int]:
+    """Live pids whose command line contains text (a run's directory, its run id)."""
+    return [pid for pid, _, argv in _processes() if text in " ".join(argv)]
+
+
+def _strays(marker: str, known: set[int]) -> list[int]:
+    """Live children of this process, not in known, with the word marker on their command line."""
+    return [pid for pid, parent, argv in _processes() if parent == os.getpid() and pid not in known and marker in argv]
 
 
 def _tail(path: Path) -> str:

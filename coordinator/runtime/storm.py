@@ -26,12 +26,12 @@ first fifth); and no process with the run directory on its command line is
 left.
 """
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from coordinator import results
+from coordinator.runtime.launcher import processes_mentioning
 from module_node import checkpoint
 
 STORM_KINDS = ("kill + restart", "kill", "hang", "partition")
@@ -89,22 +89,6 @@ def _runs(ranges) -> set[int]:
     return {e for first, last in ranges for e in range(first, last + 1)}
 
 
-def _left(marker: str) -> list[int]:
-    """Live processes with marker on their command line."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if marker in cmd and state != "Z":
-            found.append(int(entry))
-    return found
-
-
 def check_run(run_dir: Path, events: list[dict], modules: int, episodes: int, shared: bool) -> dict:
     """What a storm asserts of its finished run in run_dir (events: faults.json's events)."""
     rows = results.read_metrics(run_dir / "metrics.csv")
@@ -121,4 +105,4 @@ def check_run(run_dir: Path, events: list[dict], modules: int, episodes: int, sh
     fifth = max(1, len(dx) // 5)
     return {"episodes_once": sorted(done) == list(range(episodes)) and len(set(done)) == len(done),
             "learned_only_taking_part": not wrong, "learned_outside": {str(i): v[:10] for i, v in wrong.items()},
-            "gain": float(dx[-fifth:].mean() - dx[:fifth].mean()), "left": _left(str(run_dir))}
+            "gain": float(dx[-fifth:].mean() - dx[:fifth].mean()), "left": processes_mentioning(str(run_dir))}
