@@ -18,10 +18,18 @@ class UserError(Exception):
 
 
 def writable_dir(path: Path, flag: str = "--out") -> None:
-    """Make directory path (and its parents) and write a file in it; UserError naming flag if that fails."""
+    """UserError naming flag unless directory path can be made and written in (what the probe made is removed)."""
+    path = Path(path)
+    made = [p for p in (path, *path.parents) if not p.exists()]
     try:
-        Path(path).mkdir(parents=True, exist_ok=True)
+        path.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=path):
             pass
     except OSError as exc:
         raise UserError(f"{flag} {path}: cannot write there ({exc.strerror or exc})") from None
+    finally:
+        for p in made:  # deepest first: a command that fails later on other input leaves no empty folder
+            try:
+                p.rmdir()
+            except OSError:
+                pass
