@@ -70,6 +70,7 @@ class Replayer:
     def __init__(self, endpoint: str, limit: int = 3000):
         self.me = ZenohTransport(ZenohOptions(listen=(endpoint,)), "dgaps/**")
         self.captured: list[tuple[str, bytes, tuple]] = []
+        self.sent: set[int] = set()  # hashes of what it published: its own puts come back to it
         self.limit = limit
         self.stop = threading.Event()
         self.lock = threading.Lock()
@@ -80,7 +81,7 @@ class Replayer:
         while not self.stop.is_set():
             event = self.me.recv(0.1)
             stamp = stamp_of(event.payload) if isinstance(event, Delivery) else None
-            if stamp is not None and len(self.captured) < self.limit:
+            if stamp is not None and len(self.captured) < self.limit and hash(event.payload) not in self.sent:
                 with self.lock:
                     self.captured.append((event.key, event.payload, stamp))
 
@@ -93,6 +94,7 @@ class Replayer:
         with self.lock:
             chosen = [(k, d) for k, d, s in self.captured if keep(s)]
         for key, data in chosen:
+            self.sent.add(hash(data))
             self.me.send(key, data)
         return len(chosen)
 
@@ -110,7 +112,7 @@ def small(episodes: int):
 
 def _replay_while_running(peer: Replayer, stop: threading.Event, choose, done: list) -> None:
     """Replay what choose() picks of what was captured so far, again and again, until the run ends."""
-    while not stop.wait(0.3):
+    while not stop.wait(0.05):
         keep = choose()
         if keep is not None:
             done.append(peer.replay(keep))
@@ -140,7 +142,7 @@ def test_replayed_genuine_messages_change_nothing_and_are_counted(tmp_path):
 
 def test_after_a_restart_the_old_incarnations_messages_are_refused_and_the_new_one_rejoins(tmp_path):
     victim = 2
-    scenario = replace(small(8), "faults", events=[
+    scenario = replace(small(30), "faults", events=[
         {"kind": "kill", "module": victim, "episode": 2, "step": 3, "duration": 2}])
     endpoint = free_loopback_endpoint()
     peer, stop, done = Replayer(endpoint), threading.Event(), []
@@ -166,6 +168,6 @@ def test_after_a_restart_the_old_incarnations_messages_are_refused_and_the_new_o
     rejoined = [ev for ev in result.faults["events"] if ev["event"] == "rejoined"]
     assert [(ev["module"], ev["episode"]) for ev in rejoined] == [(victim, 4)]
     assert result.faults["lost_at_end"] == []
-    assert read_metrics(tmp_path / "run-0" / "metrics.csv")["episode"].tolist() == list(range(8))
+    assert read_metrics(tmp_path / "run-0" / "metrics.csv")["episode"].tolist() == list(range(30))
     assert result.timing["rejected"]["coordinator"].get("old incarnation", 0) > 0
     assert_gone(result.pids, str(tmp_path))
