@@ -3,8 +3,9 @@
 Core objects: ``policy`` (the Boltzmann table), ``sample`` (the one-uniform
 sampling rule), ``gaps_update`` (the once-per-episode update from counters)
 and ``Schedule`` (the linear alpha/beta schedules). The compiled kernels
-``policy_row``, ``sample_row`` and ``update_row`` are the single copies used
-by the fast engine and by every module process.
+``policy_row``, ``sample_row`` and ``update_row`` (with ``update_row_with``,
+its second half, for a caller that has the row's policy already) are the
+single copies used by the fast engine and by every module process.
 """
 
 from dataclasses import dataclass
@@ -13,7 +14,7 @@ import numpy as np
 from protocol.jit import njit
 
 
-@njit
+@njit(leaf=True)
 def policy_row(theta_row, beta, out):
     """pi(o, .) into out: exp(beta * theta) normalised, row maximum subtracted."""
     m = theta_row[0]
@@ -28,7 +29,7 @@ def policy_row(theta_row, beta, out):
         out[a] /= total
 
 
-@njit
+@njit(leaf=True)
 def sample_row(probs, u):
     """The first a with u < cumsum(probs)[a]; the last action if rounding leaves none."""
     c = 0.0
@@ -42,14 +43,27 @@ def sample_row(probs, u):
 @njit
 def update_row(theta_row, counts_row, step, beta, scratch):
     """theta[o,a] += step * (C[o,a] - C[o] pi(o,a)) for one row; step = alpha * R."""
-    c_o = 0.0
-    for a in range(counts_row.shape[0]):
-        c_o += counts_row[a]
+    c_o = row_total(counts_row)
     if c_o == 0.0:
         return
     policy_row(theta_row, beta, scratch)
+    update_row_with(theta_row, counts_row, c_o, step, scratch)
+
+
+@njit(leaf=True)
+def row_total(counts_row):
+    """C[o]: the row's counts summed in action order."""
+    c_o = 0.0
     for a in range(counts_row.shape[0]):
-        theta_row[a] += step * (counts_row[a] - c_o * scratch[a])
+        c_o += counts_row[a]
+    return c_o
+
+
+@njit(leaf=True)
+def update_row_with(theta_row, counts_row, c_o, step, probs):
+    """update_row for a row whose total c_o = C[o] and policy pi(o, .) (this theta, this beta) are known."""
+    for a in range(counts_row.shape[0]):
+        theta_row[a] += step * (counts_row[a] - c_o * probs[a])
 
 
 def policy(theta: np.ndarray, beta: float) -> np.ndarray:

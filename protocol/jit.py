@@ -37,6 +37,16 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = str(base / _source_hash())
 
 
-def njit(fn):
-    """numba.njit with the on-disk cache."""
-    return numba.njit(cache=True)(fn)
+def njit(fn=None, *, leaf: bool = False):
+    """numba.njit with the on-disk cache; ``@njit(leaf=True)`` for the helpers of hot loops.
+
+    numba counts references to the arrays that compiled functions pass each
+    other (an atomic add and subtract per array per call); in the engine's
+    innermost loops that counting took a third of the time. A leaf allocates
+    no array and calls only leaves, so it is compiled without numba's
+    reference counting (``_nrt=False``); its callers pass it the arrays.
+    """
+    def wrap(f):
+        return numba.njit(cache=True, _nrt=not leaf)(f)
+
+    return wrap if fn is None else wrap(fn)

@@ -220,3 +220,56 @@ def test_random_rollouts_keep_the_invariants(modules, width, ground, moves):
         for j in range(modules):
             assert lat.observe(j) == reference_observation(after, ground, j)
         assert np.abs(after - before).sum() == (2 if moved and a % 2 == 0 else int(moved))
+
+
+RING = [rules.ACTION_NAMES[k] for k in range(1, 9)]  # ring bit k-1 is direction k
+
+
+def test_ring_keeps_exactly_when_the_face_neighbours_meet_within_the_ring():
+    # Every one of the 256 rings (the centre left out): the table says the
+    # face neighbours stay joined iff a search through set ring cells finds it.
+    for m in range(256):
+        cells = {D[RING[b]] for b in range(8) if m >> b & 1}
+        faces = [D[d] for d in ("N", "E", "S", "W") if D[d] in cells]
+        joined = True
+        if faces:
+            seen, todo = {faces[0]}, [faces[0]]
+            while todo:
+                p = todo.pop()
+                for d in ("N", "E", "S", "W"):
+                    q = add(p, D[d])
+                    if q in cells and q not in seen:
+                        seen.add(q)
+                        todo.append(q)
+            joined = all(f in seen for f in faces)
+        assert rules.RING_KEEPS[m] == joined, m
+
+
+@st.composite
+def polyominoes(draw):
+    """A face-connected set of cells grown one random face neighbour at a time, from (0, 0)."""
+    cells = [(0, 0)]
+    for _ in range(draw(st.integers(1, 24))):
+        base = cells[draw(st.integers(0, len(cells) - 1))]
+        c = add(base, D[draw(st.sampled_from(["N", "E", "S", "W"]))])
+        if c not in cells and c[1] >= 0:
+            cells.append(c)
+    return cells
+
+
+@settings(max_examples=150, deadline=None)
+@given(cells=polyominoes(), ground=st.booleans())
+def test_every_move_of_any_shape_is_judged_as_a_full_search_judges_it(cells, ground):
+    # The local shortcuts and the race of searches against the plain definition,
+    # on shapes with holes, bridges and long arms that rollouts seldom reach.
+    lat = Lattice(cells, ground=ground)
+    pos = lat.positions
+    for i in range(len(cells)):
+        for a in range(1, 9):
+            legal = reference_legal(pos, ground, i, a)
+            assert lat.is_legal(i, a) == legal, (cells, i, a)
+            # The engine's path, from the observation, moves exactly then.
+            grid, at = lat._grid.copy(), lat._pos.copy()
+            scratch = np.empty(len(cells), dtype=np.bool_), np.empty(len(cells), dtype=np.int64)
+            assert rules.apply_observed(grid, at, i, a, lat.observe(i), *scratch) == legal, (cells, i, a)
+            assert (at[i] - lat._pos[i]).tolist() == ([int(rules.DX[a]), int(rules.DY[a])] if legal else [0, 0])

@@ -20,9 +20,12 @@ first, then the face neighbours in N, E, S, W order), so the agreed rewards
 are bit for bit the cores' ones and the counters agree to rounding.
 
 Faces: ``faces[i, f]`` is the live module on face f (0 N, 1 E, 2 S, 3 W) of
-live module i, or -1. Pairwise matchings use lattice-coordinate parity
+live module i, or -1; ``neighbourhood`` compacts them into the arrays the
+rounds read (``mix_round``, whose vectors carry a pad slot, ``PAD``).
+Pairwise matchings use lattice-coordinate parity
 (``module_node.averaging.partner_face``, the one copy of the rule):
-``origin`` is the grid cell of lattice (0, 0).
+``origin`` is the grid cell of lattice (0, 0). docs/engine.md says why each
+shortcut here gives the plain computation's bits.
 """
 
 import numpy as np
@@ -40,6 +43,8 @@ DGAPS, DGAPS_MEAN, AGREE_STEP, AGREE_END, AGREE_RC, FLOOD_ID, GOSSIP, CENTRAL = 
 P_PAIRWISE, P_TOLERANCE, P_MAX_ROUNDS, P_STEP_EXCHANGES, P_FLOOD_TIMEOUT, P_GOSSIP_ROUNDS = range(6)
 
 _FACES = (rules.N, rules.E, rules.S, rules.W)
+PAD = -0.0
+"""The value in the pad slot of mix_round's vectors: x + PAD == x for every double x."""
 
 
 def pack_params(*, pairwise, tolerance, max_rounds, step_exchanges, flood_timeout, gossip_rounds) -> np.ndarray:
@@ -57,7 +62,7 @@ def pack_params(*, pairwise, tolerance, max_rounds, step_exchanges, flood_timeou
 # Neighbourhoods
 
 
-@njit
+@njit(leaf=True)
 def live_faces(grid, pos, live, faces):
     """Fill faces (N x 4) with the live face neighbours of every live module (-1: none)."""
     n = pos.shape[0]
@@ -75,38 +80,72 @@ def live_faces(grid, pos, live, faces):
                 faces[i, f] = c - 1
 
 
+@njit
+def neighbourhood(faces, live, pos, origin):
+    """(nbr, deg, partner) for the rounds: nbr[i, :deg[i]] are i's live face
+    neighbours in N, E, S, W order, the rest N (the pad slot, see mix_round);
+    partner[m, i] is i's partner in pairwise matching m (rounds r with
+    r & 3 == m), or -1."""
+    n = faces.shape[0]
+    nbr = np.empty((n, 4), dtype=np.int64)
+    deg = np.empty(n, dtype=np.int64)
+    partner = np.empty((4, n), dtype=np.int64)
+    neighbourhood_into(faces, live, pos, origin, nbr, deg, partner)
+    return nbr, deg, partner
+
+
+@njit(leaf=True)
+def neighbourhood_into(faces, live, pos, origin, nbr, deg, partner):
+    """neighbourhood into the caller's arrays."""
+    n = faces.shape[0]
+    for i in range(n):
+        deg[i] = 0
+        for r in range(4):
+            partner[r, i] = -1
+        if not live[i]:
+            continue
+        for f in range(4):
+            if faces[i, f] >= 0:
+                nbr[i, deg[i]] = faces[i, f]
+                deg[i] += 1
+        for r in range(4):
+            partner[r, i] = faces[i, partner_face(r, (pos[i, 0] - origin[0]) & 1, (pos[i, 1] - origin[1]) & 1)]
+    for i in range(n):
+        for f in range(deg[i], 4):
+            nbr[i, f] = n  # the pad slot of a padded vector
+
+
 # ---------------------------------------------------------------------------
 # One synchronous round of averaging
 
 
+@njit(leaf=True)
+def mix_round(v, nbr, deg, partner, live, pairwise, r, new_v):
+    """new_v = v after round r; v and new_v are padded: N values, then PAD in slot N.
+
+    A neighbour sum runs over all four slots of nbr, the missing neighbours
+    reading the pad: adding -0.0 leaves every double as it is (even +0.0),
+    so the sum is bit for bit the one over the neighbours alone, without a
+    branch; a module that is not live has no neighbours and divides by 1.
+    """
+    n = nbr.shape[0]
+    if pairwise:
+        for i in range(n):
+            j = partner[r & 3, i]
+            new_v[i] = v[i] if j < 0 or not live[i] else (v[i] + v[j]) / 2.0
+    else:
+        for i in range(n):
+            new_v[i] = ((((v[i] + v[nbr[i, 0]]) + v[nbr[i, 1]]) + v[nbr[i, 2]]) + v[nbr[i, 3]]) / (1.0 + deg[i])
+    new_v[n] = PAD
+
+
 @njit
-def mix_round(v, faces, live, pos, origin, pairwise, r, new_v):
-    """new_v = v after round r: every column of v (N x K) averaged the same way."""
-    n, width = v.shape
-    for i in range(n):
-        if not live[i]:
-            new_v[i, :] = v[i, :]
-            continue
-        if pairwise:
-            f = partner_face(r, (pos[i, 0] - origin[0]) & 1, (pos[i, 1] - origin[1]) & 1)
-            j = faces[i, f]
-            if j < 0:
-                new_v[i, :] = v[i, :]
-            else:
-                for k in range(width):
-                    new_v[i, k] = (v[i, k] + v[j, k]) / 2.0
-            continue
-        c = 0
-        for f in range(4):
-            if faces[i, f] >= 0:
-                c += 1
-        for k in range(width):
-            t = v[i, k]
-            for f in range(4):
-                j = faces[i, f]
-                if j >= 0:
-                    t += v[j, k]
-            new_v[i, k] = t / (1.0 + c)
+def padded(x):
+    """x with the pad slot appended (mix_round's vectors)."""
+    v = np.empty(x.shape[0] + 1)
+    v[:-1] = x
+    v[-1] = PAD
+    return v
 
 
 @njit
@@ -115,46 +154,66 @@ def average(grid, pos, origin, live, pairwise, tolerance, max_rounds, x, with_m,
     n = x.shape[0]
     faces = np.empty((n, 4), dtype=np.int64)
     live_faces(grid, pos, live, faces)
+    nbr, deg, partner = neighbourhood(faces, live, pos, origin)
     need = PAIRWISE_STREAK if pairwise else 1
-    streak = np.zeros(n, dtype=np.int64)
-    v = np.empty((n, 1))
-    v[:, 0] = x
-    new_v = np.empty_like(v)
+    v = padded(x)
+    rounds = _rounds(v, np.empty(n + 1), np.zeros(n, dtype=np.int64), nbr, deg, partner, live, pairwise,
+                     tolerance, max_rounds, need)
+    x[:] = v[:n]
+    if with_m:
+        mixing_matrix(nbr, deg, partner, live, pairwise, rounds, m)
+    return rounds
+
+
+@njit(leaf=True)
+def _rounds(x, spare, streak, nbr, deg, partner, live, pairwise, tolerance, max_rounds, need):
+    """average's rounds on the padded x in place (spare: scratch of its size, streak: zeros). Returns the rounds."""
+    n = nbr.shape[0]
+    v, new_v = x, spare
     rounds = 0
     while rounds < max_rounds:
-        mix_round(v, faces, live, pos, origin, pairwise, rounds, new_v)
+        mix_round(v, nbr, deg, partner, live, pairwise, rounds, new_v)
         done = True
-        for i in range(n):
-            if not live[i]:
-                continue
-            if abs(new_v[i, 0] - v[i, 0]) < tolerance:
-                streak[i] += 1
-            else:
-                streak[i] = 0
-            if streak[i] < need:
-                done = False
+        if need == 1:  # no streaks to keep: one pass that the compiler can vectorise
+            for i in range(n):
+                done &= abs(new_v[i] - v[i]) < tolerance or not live[i]
+        else:
+            for i in range(n):
+                if not live[i]:
+                    continue
+                if abs(new_v[i] - v[i]) < tolerance:
+                    streak[i] += 1
+                else:
+                    streak[i] = 0
+                if streak[i] < need:
+                    done = False
         v, new_v = new_v, v
         rounds += 1
         if done:
             break
-    x[:] = v[:, 0]
-    if with_m:
-        mixing_matrix(faces, live, pos, origin, pairwise, rounds, m)
+    if rounds & 1:
+        for i in range(n):
+            x[i] = spare[i]
     return rounds
 
 
 @njit
-def _round_matrix(faces, live, pos, origin, pairwise, r):
-    """W with x(after round r) = W x(before): one round as a matrix."""
-    n = faces.shape[0]
-    w = np.eye(n)
-    probe = np.empty((n, n))
-    mix_round(w, faces, live, pos, origin, pairwise, r, probe)
-    return probe
+def _round_matrix(nbr, deg, partner, live, pairwise, r):
+    """W with x(after round r) = W x(before): one round as a matrix, column k the round of e_k."""
+    n = nbr.shape[0]
+    w = np.empty((n, n))
+    e = padded(np.zeros(n))
+    col = np.empty(n + 1)
+    for k in range(n):
+        e[k] = 1.0
+        mix_round(e, nbr, deg, partner, live, pairwise, r, col)
+        w[:, k] = col[:n]
+        e[k] = 0.0
+    return w
 
 
 @njit
-def mixing_matrix(faces, live, pos, origin, pairwise, rounds, m):
+def mixing_matrix(nbr, deg, partner, live, pairwise, rounds, m):
     """m = the product of rounds 0 .. rounds-1 as a matrix, by repeated squaring.
 
     Averaging is linear, so this is what the rounds do to the identity matrix
@@ -162,14 +221,14 @@ def mixing_matrix(faces, live, pos, origin, pairwise, rounds, m):
     Pairwise rounds repeat with period 4: m = W_{q-1}..W_0 (W_3 W_2 W_1 W_0)^c.
     """
     if pairwise:
-        base = _round_matrix(faces, live, pos, origin, pairwise, 0)
+        base = _round_matrix(nbr, deg, partner, live, pairwise, 0)
         for r in range(1, 4):
-            base = _round_matrix(faces, live, pos, origin, pairwise, r) @ base
+            base = _round_matrix(nbr, deg, partner, live, pairwise, r) @ base
         cycles, rest = rounds // 4, rounds % 4
     else:
-        base = _round_matrix(faces, live, pos, origin, pairwise, 0)
+        base = _round_matrix(nbr, deg, partner, live, pairwise, 0)
         cycles, rest = rounds, 0
-    acc = np.eye(faces.shape[0])
+    acc = np.eye(nbr.shape[0])
     while cycles:
         if cycles & 1:
             acc = acc @ base
@@ -177,20 +236,22 @@ def mixing_matrix(faces, live, pos, origin, pairwise, rounds, m):
         if cycles:
             base = base @ base
     for r in range(rest):
-        acc = _round_matrix(faces, live, pos, origin, pairwise, r) @ acc
+        acc = _round_matrix(nbr, deg, partner, live, pairwise, r) @ acc
     m[:, :] = acc
 
 
-@njit
-def step_exchange(grid, pos, origin, live, pairwise, first_round, k, x, faces, new_x):
+@njit(leaf=True)
+def step_exchange(grid, pos, origin, live, pairwise, first_round, k, x, faces, new_x, nbr, deg, partner):
     """agree-step: rounds first_round .. first_round + k - 1 on the configuration now.
 
-    x and new_x are N x 1 (new_x and faces are scratch).
+    x and new_x are padded (N + 1; new_x, faces and the neighbourhood arrays are scratch).
     """
     live_faces(grid, pos, live, faces)
+    neighbourhood_into(faces, live, pos, origin, nbr, deg, partner)
     for j in range(k):
-        mix_round(x, faces, live, pos, origin, pairwise, first_round + j, new_x)
-        x[:, :] = new_x
+        mix_round(x, nbr, deg, partner, live, pairwise, first_round + j, new_x)
+        for i in range(x.shape[0]):
+            x[i] = new_x[i]
 
 
 # ---------------------------------------------------------------------------
@@ -242,6 +303,43 @@ def flood(grid, pos, live, timeout, max_rounds, rewards, agreed, mix):
 
 
 @njit
+def time_order(times, order):
+    """order = the indices of times (all >= 0) by time, ties in index order: a stable argsort.
+
+    A bucket sort: bucket int(t * scale) is monotone in t, so after a stable
+    counting pass by bucket only entries of one bucket (about one each) can
+    be out of order, and an insertion sort within buckets, stable too, puts
+    them right; the result is exactly ``np.argsort(times, kind="mergesort")``.
+    """
+    size = times.shape[0]
+    if size == 0:
+        return
+    top = times.max()
+    scale = (size - 1) / top if top > 0.0 else 0.0
+    start = np.zeros(size + 1, dtype=np.int64)
+    bucket = np.empty(size, dtype=np.int64)
+    for k in range(size):
+        b = min(int(times[k] * scale), size - 1)
+        bucket[k] = b
+        start[b + 1] += 1
+    for b in range(size):
+        start[b + 1] += start[b]
+    fill = start[:size].copy()
+    for k in range(size):
+        order[fill[bucket[k]]] = k
+        fill[bucket[k]] += 1
+    for b in range(size):
+        for p in range(start[b] + 1, start[b + 1]):
+            k = order[p]
+            t = times[k]
+            q = p
+            while q > start[b] and times[order[q - 1]] > t:
+                order[q] = order[q - 1]
+                q -= 1
+            order[q] = k
+
+
+@njit
 def gossip(grid, pos, live, rewards, u, agreed, mix):
     """Push-sum with u (N x 2 x G: delays, partner choices) for this episode. Returns G.
 
@@ -254,36 +352,29 @@ def gossip(grid, pos, live, rewards, u, agreed, mix):
     g = u.shape[2]
     faces = np.empty((n, 4), dtype=np.int64)
     live_faces(grid, pos, live, faces)
+    nbr, deg, _ = neighbourhood(faces, live, pos, np.zeros(2, dtype=np.int64))
     times = np.empty(n * g)
+    module = np.empty(n * g, dtype=np.int64)  # activation idx = i * g + k is module i's k-th
+    choice = np.empty(n * g)
     for i in range(n):
         c = 0.0
         for k in range(g):
             c += u[i, 0, k]
             times[i * g + k] = c
-    order = np.argsort(times, kind="mergesort")
+            module[i * g + k] = i
+            choice[i * g + k] = u[i, 1, k]
+    order = np.empty(n * g, dtype=np.int64)
+    time_order(times, order)
     s = rewards.copy()
     w = np.ones(n)
     m = np.zeros((n, n))
     for i in range(n):
         m[i, i] = 1.0
     for idx in order:
-        i = idx // g
-        if not live[i]:
+        i = module[idx]
+        if not live[i] or deg[i] == 0:
             continue
-        deg = 0
-        for f in range(4):
-            if faces[i, f] >= 0:
-                deg += 1
-        if deg == 0:
-            continue
-        pick = int(u[i, 1, idx % g] * deg)
-        j = -1
-        for f in range(4):
-            if faces[i, f] >= 0:
-                if pick == 0:
-                    j = faces[i, f]
-                    break
-                pick -= 1
+        j = nbr[i, int(choice[idx] * deg[i])]
         half = s[i] * 0.5
         s[i] = half
         s[j] += half

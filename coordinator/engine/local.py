@@ -24,7 +24,7 @@ from coordinator.engine import exchange_math as xm
 from coordinator.physics import rules
 from coordinator.physics.lattice import initial_cells
 from protocol.streams import coordinator_stream, gossip_stream, module_streams
-from module_node.gaps import Schedule, policy_row, sample_row, update_row
+from module_node.gaps import Schedule, policy_row, row_total, sample_row, update_row_with
 from protocol.experience import TABLE_SHAPE
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario
@@ -92,39 +92,85 @@ def play_episode(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, his
     each step the live modules act in ascending key order).
     """
     n = pos.shape[0]
-    no_x = np.zeros((n, 1))
-    return play_steps(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live,
-                      0, False, np.zeros(2, dtype=np.int64), no_x)
+    owner = np.zeros(n, dtype=np.int64) if shared else np.arange(n)
+    probs, stamp = policy_cache(theta.shape[0])
+    return play_steps(grid, pos, theta, owner, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live,
+                      0, False, np.zeros(2, dtype=np.int64), np.zeros((n, 1)), probs, stamp, 1, play_scratch(n))
 
 
 @njit
-def play_steps(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live,
-               step_k, pairwise, origin, step_x):
+def policy_cache(tables):
+    """An empty policy cache for ``cached_policy``: (probs, stamp) per table and row (stamp 0: never)."""
+    return (np.empty((tables, rules.N_OBSERVATIONS, rules.N_ACTIONS)),
+            np.zeros((tables, rules.N_OBSERVATIONS), dtype=np.int64))
+
+
+@njit
+def play_scratch(n):
+    """play_steps' working arrays for N modules, allocated once by its caller."""
+    return (np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
+            np.empty((n, 4), dtype=np.int64), np.empty(n + 1), np.empty(n + 1), np.empty((n, 4), dtype=np.int64),
+            np.empty(n, dtype=np.int64), np.empty((4, n), dtype=np.int64),
+            np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.int64))
+
+
+@njit(leaf=True)
+def act_order(keys, order):
+    """order = the indices of keys in ascending order, ties in index order (a stable argsort).
+
+    An insertion sort: for the few keys of one step it beats a general sort,
+    and it is stable, so it gives exactly ``np.argsort(keys, kind="mergesort")``.
+    """
+    for k in range(keys.shape[0]):
+        j = k
+        v = keys[k]
+        while j > 0 and keys[order[j - 1]] > v:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = k
+
+
+@njit(leaf=True)
+def cached_policy(theta, k, o, beta, probs, stamp, now):
+    """Make probs[k, o] pi of theta[k, o] at beta, once per episode (stamp[k, o] == now: it is already)."""
+    if stamp[k, o] != now:
+        policy_row(theta[k, o], beta, probs[k, o])
+        stamp[k, o] = now
+
+
+@njit(leaf=True)
+def play_steps(grid, pos, theta, owner, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live,
+               step_k, pairwise, origin, step_x, probs, stamp, now, scratch):
     """play_episode, plus agree-step when step_k > 0: step_x (N x 1) starts at 0,
-    gains each module's x-displacement of a step, then step_k exchanges."""
+    gains each module's x-displacement of a step, then step_k exchanges.
+
+    Module i decides with theta[owner[i]] (a table bitwise equal to its own);
+    probs/stamp/now are the episode's policy cache (``cached_policy``): theta
+    does not change within an episode, so each row's policy is computed once.
+    scratch is ``play_scratch(N)``.
+    """
+    chosen, order, before, faces, x, new_x, nbr, deg, partner, seen, stack = scratch
     n = pos.shape[0]
     steps = u_dec.shape[1]
-    probs = np.empty(rules.N_ACTIONS)
-    chosen = np.empty(n, dtype=np.int64)
     moves = 0
-    before = pos[:, 0].copy()
-    faces = np.empty((n, 4), dtype=np.int64)
-    new_x = np.empty((n, 1))
+    for i in range(n):
+        before[i] = pos[i, 0]
     if step_k > 0:
-        step_x[:, :] = 0.0
+        for i in range(n):
+            step_x[i, 0] = 0.0
     for t in range(steps):
-        order = np.argsort(u_perm[t], kind="mergesort")
+        act_order(u_perm[t], order)
         if synchronous:
             for i in range(n):
                 if live[i]:
                     o = rules.observe(grid, pos, i)
-                    policy_row(theta[0 if shared else i, o], beta, probs)
-                    chosen[i] = sample_row(probs, u_dec[i, t])
+                    cached_policy(theta, owner[i], o, beta, probs, stamp, now)
+                    chosen[i] = sample_row(probs[owner[i], o], u_dec[i, t])
                     hist_o[i, t] = o
                     hist_a[i, t] = chosen[i]
             for k in range(n):
                 i = order[k]
-                if live[i] and rules.apply_move(grid, pos, i, chosen[i]):
+                if live[i] and rules.apply_move_with(grid, pos, i, chosen[i], seen, stack):
                     moves += 1
         else:
             for k in range(n):
@@ -132,26 +178,33 @@ def play_steps(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, hist_
                 if not live[i]:
                     continue
                 o = rules.observe(grid, pos, i)
-                policy_row(theta[0 if shared else i, o], beta, probs)
-                a = sample_row(probs, u_dec[i, t])
+                cached_policy(theta, owner[i], o, beta, probs, stamp, now)
+                a = sample_row(probs[owner[i], o], u_dec[i, t])
                 hist_o[i, t] = o
                 hist_a[i, t] = a
-                if rules.apply_move(grid, pos, i, a):
+                if rules.apply_observed(grid, pos, i, a, o, seen, stack):
                     moves += 1
         if step_k > 0:
             for i in range(n):
                 if live[i]:
                     step_x[i, 0] += pos[i, 0] - before[i]
                     before[i] = pos[i, 0]
-            xm.step_exchange(grid, pos, origin, live, pairwise, t * step_k, step_k, step_x, faces, new_x)
+                x[i] = step_x[i, 0]
+            x[n] = xm.PAD
+            xm.step_exchange(grid, pos, origin, live, pairwise, t * step_k, step_k, x, faces, new_x, nbr, deg, partner)
+            for i in range(n):
+                step_x[i, 0] = x[i]
     return moves
 
 
-@njit
-def learn(theta_i, hist_o, hist_a, weights, live, step, beta, counts, rows, seen, scratch):
+@njit(leaf=True)
+def learn(theta_i, hist_o, hist_a, weights, live, step, beta, counts, rows, seen, scratch, probs, stamp, now):
     """theta_i += step * (C - C_o pi) with C = sum_j weights[j] C_j from the histories.
 
-    counts (256 x 9), rows (256) and seen (256) are scratch, left clean.
+    counts (256 x 9), rows (256) and seen (256) are scratch, left clean; rows[:r]
+    keeps the r rows touched, which it returns. probs/stamp/now are the cache
+    of a table bitwise equal to theta_i before this update (rows found there
+    need no new policy).
     """
     n, steps = hist_o.shape
     nrows = 0
@@ -168,21 +221,52 @@ def learn(theta_i, hist_o, hist_a, weights, live, step, beta, counts, rows, seen
                 nrows += 1
     for r in range(nrows):
         o = rows[r]
-        if step != 0.0:
-            update_row(theta_i[o], counts[o], step, beta, scratch)
-        counts[o, :] = 0.0
+        c_o = row_total(counts[o])
+        if step != 0.0 and c_o != 0.0:
+            if stamp[o] == now:
+                update_row_with(theta_i[o], counts[o], c_o, step, probs[o])
+            else:
+                policy_row(theta_i[o], beta, scratch)
+                update_row_with(theta_i[o], counts[o], c_o, step, scratch)
+        for a in range(counts.shape[1]):
+            counts[o, a] = 0.0
         seen[o] = False
+    return nrows
+
+
+@njit(leaf=True)
+def _owners(same, owner):
+    """owner[i]: the first module of i's run of bitwise-equal tables (same[i]: theta[i] equals theta[i - 1])."""
+    for i in range(owner.shape[0]):
+        owner[i] = owner[i - 1] if i > 0 and same[i] else i
+
+
+@njit(leaf=True)
+def _same_inputs(mix, i, step, last_step):
+    """Whether module i learns from what module i - 1 just learned from (weights and step)."""
+    if step != last_step:
+        return False
+    for j in range(mix.shape[1]):
+        if mix[i, j] != mix[i - 1, j]:
+            return False
+    return True
 
 
 @njit
 def run_chunk(
     cond, theta, init_grid, init_pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas, betas,
-    scale, params, dx_out, moves_out, rounds_out, actions_out, agreed_out, record,
+    scale, params, dx_out, moves_out, rounds_out, actions_out, agreed_out, record, same,
 ):
     """Play and learn len(alphas) episodes; theta is updated in place.
 
-    u_gossip is episodes x N x 2 x G (gossip only; G = 0 otherwise); scale
-    multiplies alpha (the scenario's alpha_scale where the condition is scaled, else 1).
+    u_dec is N x episodes x T, u_perm episodes x T x N, u_gossip N x episodes
+    x 2 x G (gossip only; G = 0 otherwise), each with room for at least
+    len(alphas) episodes; scale multiplies alpha (the scenario's alpha_scale
+    where the condition is scaled, else 1). same
+    (N, carried from chunk to chunk) marks tables bitwise equal to the previous
+    module's: such modules share their policy cache, and when one learns from
+    exactly what its predecessor learned from it copies the updated rows
+    (flood-id: every module learns the same from the same tables).
     """
     n = init_pos.shape[0]
     steps = u_dec.shape[2]
@@ -200,12 +284,20 @@ def run_chunk(
     rows = np.empty(rules.N_OBSERVATIONS, dtype=np.int64)
     seen = np.zeros(rules.N_OBSERVATIONS, dtype=np.bool_)
     scratch = np.empty(rules.N_ACTIONS)
+    owner = np.zeros(n, dtype=np.int64)
+    ones = np.ones(n)
+    eye = np.zeros(n)
+    probs, stamp = policy_cache(theta.shape[0])
+    work = play_scratch(n)
     for e in range(alphas.shape[0]):
+        now = e + 1
+        if not shared:
+            _owners(same, owner)
         grid = init_grid.copy()
         pos = init_pos.copy()
         beta = betas[e]
-        moves = play_steps(grid, pos, theta, shared, beta, synchronous, u_dec[e], u_perm[e], hist_o, hist_a, live,
-                           step_k, pairwise, origin, step_x)
+        moves = play_steps(grid, pos, theta, owner, beta, synchronous, u_dec[:, e], u_perm[e], hist_o, hist_a, live,
+                           step_k, pairwise, origin, step_x, probs, stamp, now, work)
         for i in range(n):
             rewards[i] = float(pos[i, 0] - init_pos[i, 0])
         dx = rewards.mean()
@@ -213,7 +305,7 @@ def run_chunk(
         moves_out[e] = moves
         # Each condition gives per-module rewards and counter weights.
         own_counters, rounds = xm.end_of_episode(
-            cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip[e], agreed, mix)
+            cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip[:, e], agreed, mix)
         rounds_out[e] = rounds + steps * step_k
         if record:
             for i in range(n):
@@ -222,18 +314,32 @@ def run_chunk(
                     actions_out[e, t, i] = hist_a[i, t]
         alpha = alphas[e] * scale
         if shared:
-            learn(theta[0], hist_o, hist_a, np.ones(n), live, alpha * dx, beta, counts, rows, seen, scratch)
+            learn(theta[0], hist_o, hist_a, ones, live, alpha * dx, beta, counts, rows, seen, scratch,
+                  probs[0], stamp[0], now)
             continue
-        eye = np.zeros(n)
+        nrows = 0
+        last = np.nan  # the step of module i - 1 when it learned this episode
         for i in range(n):
             if not live[i]:
+                same[i] = False
+                last = np.nan
                 continue
-            if own_counters:
-                eye[i] = 1.0
-                learn(theta[i], hist_o, hist_a, eye, live, alpha * agreed[i], beta, counts, rows, seen, scratch)
-                eye[i] = 0.0
+            step = alpha * agreed[i]
+            k = owner[i]
+            if i > 0 and same[i] and not own_counters and _same_inputs(mix, i, step, last):
+                for r in range(nrows):
+                    theta[i, rows[r]] = theta[i - 1, rows[r]]
             else:
-                learn(theta[i], hist_o, hist_a, mix[i], live, alpha * agreed[i], beta, counts, rows, seen, scratch)
+                same[i] = False
+                if own_counters:
+                    eye[i] = 1.0
+                    nrows = learn(theta[i], hist_o, hist_a, eye, live, step, beta, counts, rows, seen, scratch,
+                                  probs[k], stamp[k], now)
+                    eye[i] = 0.0
+                else:
+                    nrows = learn(theta[i], hist_o, hist_a, mix[i], live, step, beta, counts, rows, seen, scratch,
+                                  probs[k], stamp[k], now)
+            last = step
 
 
 # ---------------------------------------------------------------------------
@@ -289,21 +395,28 @@ def run_local(
     agreed = np.zeros((total, n)) if record_actions else np.zeros((1, 1))
     alphas = alpha_s.values(0, total)
     betas = beta_s.values(0, total)
+    same = np.ones(n, dtype=np.bool_)  # every table starts at zero
+    # Module-major buffers, reused chunk after chunk, filled by each stream in its draw order.
+    chunk = min(CHUNK, total)
+    u_dec = np.empty((n, chunk, steps))
+    u_perm = np.empty((chunk, steps, n))
+    u_gossip = np.empty((n, chunk, 2, gossip_rounds))
     for first in range(0, total, CHUNK):
         k = min(CHUNK, total - first)
         # Decisions: module i's stream, one double per decision, in time order.
-        u_dec = np.stack([r.random(k * steps).reshape(k, steps) for r in mod_rngs], axis=1)
+        for i, r in enumerate(mod_rngs):
+            r.random(out=u_dec[i, :k].reshape(-1))
         # Order keys: N doubles per step from the coordinator's stream.
-        u_perm = coord_rng.random(k * steps * n).reshape(k, steps, n)
+        coord_rng.random(out=u_perm[:k].reshape(-1))
         # Gossip: module i's stream, per episode G delays then G partner choices.
-        u_gossip = np.zeros((k, n, 2, 0))
-        if gossip_rounds:
-            u_gossip = np.stack([r.random(k * 2 * gossip_rounds).reshape(k, 2, gossip_rounds) for r in gossip_rngs], axis=1)
+        for i, r in enumerate(gossip_rngs):
+            r.random(out=u_gossip[i, :k].reshape(-1))
         sl = slice(first, first + k)
         run_chunk(
             rule.code, theta, grid, pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas[sl], betas[sl],
             lr.alpha_scale if rule.scaled else 1.0, params, dx[sl], moves[sl], rounds[sl],
             actions[sl] if record_actions else actions, agreed[sl] if record_actions else agreed, record_actions,
+            same,
         )
         if progress is not None:
             progress(dx[sl])
