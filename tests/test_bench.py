@@ -9,7 +9,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_bench_against_a_checkout_prints_both_times_and_the_ratio(capsys):
     # This very checkout stands in for "another" one: the child imports it from the path given.
-    code = main(["bench", "--episodes", "200", "--condition", "central", "--condition", "dgaps", "--against", str(ROOT)])
+    code = main(["bench", "--episodes", "200", "--condition", "central", "--condition", "dgaps",
+                 "--env-episodes", "0", "--against", str(ROOT)])
     out = capsys.readouterr().out.splitlines()
     assert code == 0
     assert out[1].split() == ["condition", "seconds", "module-steps/s", "episodes/s", "other", "s", "speed-up"]
