@@ -16,7 +16,7 @@ from coordinator.cli.main import UserError, main
 from coordinator.engine.local import RunResult, run_local
 from coordinator.analysis.evaluation import evaluate_dir, open_run_dir, play_trial, scenario_from_settings
 from coordinator.cli.run import summarize
-from coordinator.analysis.statistics import format_p, kruskal, learning_speed, mean_se
+from coordinator.analysis.statistics import format_p, kruskal, learning_speed, mean_se, posthoc
 from scenarios.experiment import ExperimentError, load_experiment, shipped_experiments
 from scenarios.loader import ScenarioError, load, replace
 
@@ -154,6 +154,7 @@ def test_tiny_experiment_writes_its_report_and_resumes(tmp_path, monkeypatch, ca
     st = json.loads((out / "statistics.json").read_text())["locomotion-15"]
     assert st["kruskal_speed"]["text"] in report and "chi2(1, 20) = 9.99" in report
     assert st["kruskal_speed"]["df"] == 1 and st["kruskal_speed"]["n"] == 4
+    assert st["posthoc_speed"][0]["text"] in report
     assert "| dgaps | 2 x 60 |" in report and "10 ± 0.0" in report
     assert "From `tiny.toml`:" in report and json.loads((out / "experiment.json").read_text())["source"] == "tiny.toml"
     assert len(st["conditions"]["dgaps"]["non_gait"]) == 2
@@ -284,6 +285,19 @@ def test_kruskal_is_scipys_and_printed_as_the_seed_does():
     assert kruskal({"a": [1, 1], "b": [1, 1]}).text == "chi2(1, 4) undefined: every value is the same"
     with pytest.raises(ValueError):
         kruskal({"a": [1, 2]})
+
+
+def test_posthoc_is_scipys_mann_whitney_with_holms_adjustment():
+    pairs = posthoc(TABLE)
+    assert [(q.a, q.b) for q in pairs] == [("dgaps", "dgaps-mean"), ("dgaps", "agree-end"), ("dgaps-mean", "agree-end")]
+    raw = [stats.mannwhitneyu(TABLE[q.a], TABLE[q.b], alternative="two-sided").pvalue for q in pairs]
+    assert [q.p for q in pairs] == pytest.approx(raw)
+    ranked = sorted(raw)  # Holm by hand: 3 p, 2 p, 1 p in ascending order, kept monotone
+    holm = {ranked[0]: 3 * ranked[0], ranked[1]: max(3 * ranked[0], 2 * ranked[1]),
+            ranked[2]: max(3 * ranked[0], 2 * ranked[1], ranked[2])}
+    assert [q.p_holm for q in pairs] == pytest.approx([min(1.0, holm[p]) for p in raw])
+    assert pairs[0].text.startswith("dgaps vs dgaps-mean: U = 25.0,")
+    assert posthoc({"a": [1, 1], "b": [1, 1]})[0].p_holm == 1.0
 
 
 @pytest.mark.parametrize("p, text", [(3.2e-7, "p < 1e-6"), (4e-6, "p < 1e-5"), (0.0002, "p = 0.0002"),

@@ -24,7 +24,7 @@ from matplotlib.figure import Figure
 
 from coordinator import results
 from protocol import files
-from coordinator.analysis.statistics import curve_band, kruskal, learning_speed, mean_se
+from coordinator.analysis.statistics import curve_band, kruskal, learning_speed, mean_se, posthoc
 from scenarios.experiment import EXPERIMENT_DIR, Experiment
 from scenarios.loader import shown_source
 
@@ -112,8 +112,11 @@ def scenario_statistics(conditions: list[ConditionData]) -> dict:
         per[c.label] = entry
     out = {"conditions": per}
     if len(conditions) >= 2:
-        k = kruskal({label: e["speed"] for label, e in per.items()})
+        speeds = {label: e["speed"] for label, e in per.items()}
+        k = kruskal(speeds)
         out["kruskal_speed"] = {"h": k.h, "p": k.p, "df": k.df, "n": k.n, "text": k.text}
+        out["posthoc_speed"] = [{"a": q.a, "b": q.b, "u": q.u, "p": q.p, "p_holm": q.p_holm, "text": q.text}
+                                for q in posthoc(speeds)]
     return out
 
 
@@ -129,6 +132,8 @@ def _scenario_section(exp: Experiment, name: str, stats: dict) -> list[str]:
         ours = stats["kruskal_speed"]["text"]
         seed_text = ref.kruskal if ref and ref.kruskal else "not reported"
         lines += [f"Speed of learning, Kruskal-Wallis across the conditions: **ours {ours}**; seed {seed_text}.", ""]
+        lines += ["Post hoc, every pair (two-sided Mann-Whitney U on the speeds, Holm-adjusted): "
+                  + "; ".join(q["text"] for q in stats["posthoc_speed"]) + ".", ""]
     lines += [
         "| condition | runs x episodes | final smoothed dx | speed of learning: median (mean ± s.e.) "
         "| non-gait of trials, ours | non-gait of 10, seed |",

@@ -5,7 +5,8 @@ Core objects: ``mean_se`` (mean and standard error of the mean),
 runs), ``learning_speed`` (first episode whose smoothed dx exceeds 90% of
 the run's own maximum smoothed dx), ``Kruskal`` / ``kruskal`` (the
 Kruskal-Wallis test over groups, printed as ``chi2(df, n) = H, p``) and
-``format_p``.
+``format_p``, and ``posthoc`` (pairwise two-sided Mann-Whitney U tests after a
+Kruskal-Wallis test, Holm-adjusted).
 """
 
 import math
@@ -95,3 +96,42 @@ def kruskal(groups: Mapping[str, Sequence[float]]) -> Kruskal:
         return Kruskal(math.nan, math.nan, len(values) - 1, n)
     h, p = stats.kruskal(*values)
     return Kruskal(float(h), float(p), len(values) - 1, n)
+
+
+@dataclass(frozen=True, slots=True)
+class Pairwise:
+    """One pair of groups after a Kruskal-Wallis test."""
+
+    a: str
+    b: str
+    u: float
+    """Mann-Whitney U of group a against group b."""
+    p: float
+    """Two-sided p, unadjusted."""
+    p_holm: float
+    """p after Holm's step-down adjustment over all pairs."""
+
+    @property
+    def text(self) -> str:
+        return f"{self.a} vs {self.b}: U = {self.u:.1f}, {format_p(self.p_holm)} (Holm)"
+
+
+def posthoc(groups: Mapping[str, Sequence[float]]) -> list[Pairwise]:
+    """Every pair's two-sided Mann-Whitney U test (scipy), p adjusted by Holm's method over the pairs."""
+    names = list(groups)
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+    raw = []
+    for a, b in pairs:
+        x, y = np.asarray(groups[a], dtype=np.float64), np.asarray(groups[b], dtype=np.float64)
+        if np.all(np.concatenate([x, y]) == x[0]):  # all tied: U is half of all pairs, no evidence
+            raw.append((x.size * y.size / 2.0, 1.0))
+            continue
+        r = stats.mannwhitneyu(x, y, alternative="two-sided")
+        raw.append((float(r.statistic), float(r.pvalue)))
+    # Holm: the k-th smallest p (from 0) times (m - k), kept monotone, at most 1.
+    order = sorted(range(len(raw)), key=lambda i: raw[i][1])
+    adjusted, running = [0.0] * len(raw), 0.0
+    for k, i in enumerate(order):
+        running = max(running, min(1.0, (len(raw) - k) * raw[i][1]))
+        adjusted[i] = running
+    return [Pairwise(a, b, u, p, q) for (a, b), (u, p), q in zip(pairs, raw, adjusted)]

@@ -3,7 +3,9 @@
 Core objects: ``add_arguments``, ``plan`` (the (scenario, condition) cells of
 an experiment with their run directories and resolved scenarios),
 ``check_manifest`` (refuses to resume into runs made with other settings),
-``run_experiment`` and ``main``.
+``clear`` (``--force``), ``run_cells`` (the missing runs of cells, on a
+process pool or a Dask cluster, then each cell's summary and test trials;
+``dgaps sweep`` uses it too), ``run_experiment`` and ``main``.
 
 Layout of DIR: ``<scenario>/<label>/`` is a normal run directory (``dgaps
 run``'s files, plus evaluation.json); ``experiment.json`` records every
@@ -24,6 +26,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from coordinator.cli.cluster import add_cluster_argument
 from coordinator.cli.errors import UserError, writable_dir
 from coordinator.cli.run import run_local_runs, summarize
 from scenarios.experiment import EXPERIMENT_DIR, Condition, Experiment, load_experiment, shipped_experiments
@@ -50,6 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                        help="continue the experiment in --out: finished runs are kept, missing ones run")
     again.add_argument("--force", action="store_true",
                        help="replace the experiment in --out: its cells, report and figures are removed first")
+    add_cluster_argument(p)
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,17 +129,60 @@ def clear(out: Path) -> None:
             shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
+def run_cells(cells: list[Cell], *, runs: int, seed: int, trials: int, workers: int | None,
+              cluster: str | None = None, origin: dict | None = None, tensorboard_dir: Path | None = None) -> None:
+    """Run what is missing of runs 0..runs-1 in every cell, then summarize and evaluate each cell.
+
+    cluster: a Dask scheduler address or 'local' (coordinator.cli.cluster), where
+    every missing (cell, run) is one task; None: each cell's runs on a process
+    pool. origin goes into every cell's summary.json (which experiment or sweep).
+    """
+    from coordinator import results
+    from coordinator.analysis import tensorboard
+    from coordinator.analysis.evaluation import evaluate_dir
+    from coordinator.analysis.statistics import mean_se
+    from coordinator.cli.cluster import RunTask, run_on_cluster
+
+    wanted = list(range(runs))
+    todo = {c.key: [r for r in wanted if r not in results.finished_runs(c.path)] for c in cells}
+    cluster_wall = 0.0
+    if cluster is not None:
+        t = time.perf_counter()
+        run_on_cluster([RunTask(c.scenario, c.condition.condition, seed, r, c.path) for c in cells for r in todo[c.key]],
+                       cluster, workers, label=f"{len(cells)} cells")
+        cluster_wall = time.perf_counter() - t
+    for i, cell in enumerate(cells, start=1):
+        missing = todo[cell.key]
+        print(f"[{i}/{len(cells)}] {cell.key} ({cell.condition.condition}): "
+              f"{len(missing)} run(s) to do, {runs - len(missing)} done", flush=True)
+        if missing or not (cell.path / "summary.json").is_file():
+            t = time.perf_counter()
+            cell.path.mkdir(parents=True, exist_ok=True)
+            if missing and cluster is None:
+                run_local_runs(cell.scenario, cell.condition.condition, seed, missing, cell.path, workers,
+                               label=cell.key)
+            results.assemble(cell.path, wanted)
+            summarize(cell.path, cell.scenario, cell.condition.condition, seed, wanted,
+                      time.perf_counter() - t + cluster_wall, "local",
+                      {**(origin or {}), "label": cell.condition.label, "overrides": cell.condition.overrides,
+                       "runs_this_time": missing, **({"cluster": cluster} if cluster is not None else {})})
+        if tensorboard_dir:
+            tensorboard.log_run_dir(cell.path, tensorboard_dir, cell.key, wanted)
+        ev = evaluate_dir(cell.path, trials=trials, seed=seed, runs=wanted)
+        finals = [float(results.smoothed(results.read_metrics(results.run_dir(cell.path, r) / "metrics.csv")["dx"])[-1])
+                  for r in wanted]
+        fm, fs = mean_se(finals)
+        print(f"    final smoothed dx {fm:.2f} ± {fs:.2f}; non-gait {ev['stuck_mean']:.1f} ± {ev['stuck_se']:.1f} "
+              f"of {trials} trials", flush=True)
+
+
 def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | None, seed: int, trials: int,
-                   workers: int | None, resume: bool = False, force: bool = False,
+                   workers: int | None, resume: bool = False, force: bool = False, cluster: str | None = None,
                    tensorboard_dir: Path | None = None) -> Path:
     """Run what is missing, evaluate every cell, write the report; return report.md's path.
 
     An out that holds an experiment is a UserError (nothing touched) unless resume or force."""
-    from coordinator import results
-    from coordinator.analysis.evaluation import evaluate_dir
     from coordinator.analysis.report import write_report
-    from coordinator.analysis import tensorboard
-    from coordinator.analysis.statistics import mean_se
     from protocol import files
 
     cells = plan(exp, out, episodes)
@@ -151,27 +198,8 @@ def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | Non
         {"experiment": exp.name, "source": source, "cells": manifest}, indent=2) + "\n").encode())
     wanted = list(range(runs))
     start = time.perf_counter()
-    for i, cell in enumerate(cells, start=1):
-        todo = [r for r in wanted if r not in results.finished_runs(cell.path)]
-        print(f"[{i}/{len(cells)}] {cell.key} ({cell.condition.condition}): "
-              f"{len(todo)} run(s) to do, {runs - len(todo)} done", flush=True)
-        if todo or not (cell.path / "summary.json").is_file():
-            t = time.perf_counter()
-            cell.path.mkdir(parents=True, exist_ok=True)
-            if todo:
-                run_local_runs(cell.scenario, cell.condition.condition, seed, todo, cell.path, workers, label=cell.key)
-            results.assemble(cell.path, wanted)
-            summarize(cell.path, cell.scenario, cell.condition.condition, seed, wanted, time.perf_counter() - t,
-                      "local", {"experiment": exp.name, "label": cell.condition.label,
-                                "overrides": cell.condition.overrides, "runs_this_time": todo})
-        if tensorboard_dir:
-            tensorboard.log_run_dir(cell.path, tensorboard_dir, cell.key, wanted)
-        ev = evaluate_dir(cell.path, trials=trials, seed=seed, runs=wanted)
-        finals = [float(results.smoothed(results.read_metrics(results.run_dir(cell.path, r) / "metrics.csv")["dx"])[-1])
-                  for r in wanted]
-        fm, fs = mean_se(finals)
-        print(f"    final smoothed dx {fm:.2f} ± {fs:.2f}; non-gait {ev['stuck_mean']:.1f} ± {ev['stuck_se']:.1f} "
-              f"of {trials} trials", flush=True)
+    run_cells(cells, runs=runs, seed=seed, trials=trials, workers=workers, cluster=cluster,
+              origin={"experiment": exp.name}, tensorboard_dir=tensorboard_dir)
     wall = time.perf_counter() - start
     report = write_report(out, exp, {(c.scenario.scenario.name, c.condition.label): c.path for c in cells},
                           wanted, wall)
@@ -208,5 +236,6 @@ def main(args) -> int:
         tensorboard_dir=args.tensorboard,
         resume=args.resume,
         force=args.force,
+        cluster=args.cluster,
     )
     return 0
