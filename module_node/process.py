@@ -19,7 +19,8 @@ counts and logs rejected messages (by reason) and writes checkpoints
 before it reports the episode's ``UpdateDone``, and at the end. ``--from-checkpoint``
 starts it from a checkpoint (``latest``: a module restarted after a kill;
 a number: a run resumed after its coordinator died). SIGCONT (a hung module
-continued) makes it say Hello again, to rejoin (docs/faults.md).
+continued) makes it say Hello again, to rejoin (docs/faults.md). On its way
+out it writes its transport's wire counts (``protocol.wire_count``).
 
 Exit status: 0 after a Shutdown (theta saved); 1 when the coordinator went
 away or went silent for ``idle_timeout`` seconds, the launcher went away
@@ -53,6 +54,7 @@ from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
 from protocol.keys import Keys, check_run_id
 from protocol.transport_zenoh import LOOPBACK_ANY_PORT, Delivery, Presence, Wakeup, ZenohOptions, ZenohTransport
+from protocol.wire_count import wire_file
 from scenarios.loader import CONDITIONS, Agreement, Faults, ScenarioError, load_text, with_overrides
 
 log = logging.getLogger("dgaps.module")
@@ -352,6 +354,7 @@ def run_module(cfg: ModuleConfig) -> int:
         return 1
     finally:
         transport.close()
+        transport.wire.write(wire_file(cfg.run_dir, cfg.module), process=f"module-{cfg.module}", module=cfg.module)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,7 +5,8 @@ Core objects: ``ZenohOptions`` (how a process joins the zenoh network),
 (what ``recv`` returns), ``Wakeup`` (an event a process posts to itself) and
 ``ZenohTransport`` (one session: one subscription, an optional liveliness
 watch and token, express publishers, an optional ``protocol.envelope.Seal``
-and an optional ``protocol.impairment.Impairment`` on chosen sends).
+an optional ``protocol.impairment.Impairment`` on chosen sends, and a
+``protocol.wire_count.WireCount`` of every put and delivery, ``wire``).
 
 Receiving: the subscription and the liveliness watch use zenoh channel
 handlers (FIFO); one pump thread per handler pulls from it and feeds a single
@@ -42,6 +43,7 @@ import zenoh
 from protocol.envelope import Seal
 from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
+from protocol.wire_count import WireCount
 
 log = logging.getLogger("dgaps.transport")
 
@@ -166,6 +168,8 @@ class ZenohTransport:
         self.impairment = impairment if impairment is not None and impairment.active else None
         """The impairment on sends marked impaired (None: none); its counters say what it did."""
         self._due = threading.Condition()
+        self.wire = WireCount()
+        """Messages and bytes this session put and took off the wire (written by its process at exit)."""
         try:
             sub = self._session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
             self._pump(sub, self._delivery)
@@ -185,15 +189,19 @@ class ZenohTransport:
     def _delivery(self, sample) -> Delivery | None:
         key, data = str(sample.key_expr), sample.payload.to_bytes()
         if self._seal is None:
+            self.wire.received(data, len(data))
             return Delivery(key, data)
         try:
-            return Delivery(key, self._seal.open(data, key))
+            body = self._seal.open(data, key)
         except ProtocolError as exc:
+            self.wire.received(None, len(data))
             self.rejected[exc.reason] += 1
             total = sum(self.rejected.values())
             if total <= LOGGED_REJECTS:
                 log.warning("rejected a message on %s: %s: %s (%d so far)", key, exc.reason, exc, total)
             return None
+        self.wire.received(body, len(data))
+        return Delivery(key, body)
 
     def _pump(self, handler, convert) -> None:
         def run():
@@ -225,14 +233,14 @@ class ZenohTransport:
 
     def send(self, key: str, data: bytes, *, impaired: bool = False) -> None:
         """Publish data on key (sealed, if the transport seals); through the impairment if impaired."""
-        if self._seal is not None:
-            data = self._seal.seal(data, key)
+        sealed = data if self._seal is None else self._seal.seal(data, key)
         if impaired and self.impairment is not None:
             with self._due:
-                self.impairment.send((key, data), time.monotonic())
+                self.impairment.send((key, sealed, data), time.monotonic())
                 self._due.notify()
             return
-        self._publisher(key).put(data)
+        self._publisher(key).put(sealed)
+        self.wire.sent(data, len(sealed))
 
     def _impaired_sender(self) -> None:
         """Put impaired messages on the wire when they are due, in the impairment's order."""
@@ -246,11 +254,12 @@ class ZenohTransport:
                     at = self.impairment.next_due()
                     self._due.wait(None if at is None else max(0.0, at - now))
                     continue
-            for key, data in batch:
+            for key, sealed, data in batch:
                 try:
-                    self._publisher(key).put(data)
+                    self._publisher(key).put(sealed)
                 except zenoh.ZError:
                     return  # the session closed under us
+                self.wire.sent(data, len(sealed))
 
     def wait_matching(self, key: str, timeout: float) -> bool:
         """Wait until some subscriber matches key; False on timeout."""

@@ -20,7 +20,8 @@ so that a fault's injection time and its detection compare. A launcher that
 goes away (the parent process changes) aborts the run. At the end it reads
 every module's theta from its checkpoint and writes the run's files
 (``coordinator.results`` layout, plus ``timing.json``, ``faults.json`` and,
-on request, ``actions.npy``).
+on request, ``actions.npy``); on its way out, whatever the ending, its
+transport's wire counts (``protocol.wire_count``).
 
 Protocol to the launcher on stdout, one line each: ``listening ENDPOINT``
 (per listen endpoint), ``resume P`` (resuming after P episodes), ``expect
@@ -60,6 +61,7 @@ from protocol.keys import Keys, check_run_id
 from protocol.messages import COORDINATOR_ID
 from protocol.transport_zenoh import (
     LOOPBACK_ANY_PORT, Presence, ZenohOptions, ZenohTransport, free_loopback_endpoint)
+from protocol.wire_count import wire_file
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import load
 
@@ -289,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
             except Exception as exc:  # the session may be half closed already
                 log.warning("could not broadcast Shutdown: %s", exc)
         transport.close()
+        transport.wire.write(wire_file(coordinator.run_dir, None), process="coordinator", condition=cfg.condition,
+                             seed=cfg.seed, run=cfg.run)
 
 
 if __name__ == "__main__":

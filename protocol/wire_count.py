@@ -1,0 +1,119 @@
+"""What one process really puts on and takes off zenoh, counted in memory: ``WireCount``.
+
+Core objects: ``WireCount`` (tallies keyed by direction, episode and message
+kind: messages, payload bytes, sealed bytes; ``write`` as JSON at exit),
+``peek`` (the kind and episode of an encoded message without decoding it),
+``read`` (one file back), ``WIRE_DIR`` / ``wire_file`` (where a process's
+file goes: ``run-<r>/wire/coordinator.json``, ``run-<r>/wire/module-<i>.json``)
+and ``COLUMNS``.
+
+``protocol.transport_zenoh.ZenohTransport`` holds one and updates it at
+every put (``sent``) and every delivery (``received``): the payload is the
+``protocol.messages`` body, the sealed bytes the envelope around it, what
+zenoh carried. A put is counted once whatever the number of subscribers
+(a broadcast is one put, N deliveries); an impaired send is counted when it
+goes on the wire (a dropped one never, a duplicate twice). An envelope that
+does not open is counted received under kind ``REJECTED`` with no payload.
+The episode is the message's own ``episode`` field (``NO_EPISODE`` for
+Hello, Bye, Shutdown), so the count does not depend on when a message
+arrives. Counting costs a lock and a dict update per message; nothing is
+written until ``write``.
+"""
+
+import json
+import threading
+from collections import defaultdict
+from pathlib import Path
+
+import msgpack
+
+from protocol.files import atomic_write_bytes
+
+COLUMNS = ("direction", "episode", "kind", "messages", "payload_bytes", "sealed_bytes")
+"""One row of a wire file: direction is "sent" or "received"."""
+NO_EPISODE = -1
+"""The episode of a message without one (Hello, Bye, Shutdown) or that cannot be read."""
+REJECTED = "rejected"
+"""Kind of a received envelope that did not open (its sealed bytes only)."""
+UNREADABLE = "unreadable"
+"""Kind of a payload whose kind cannot be read (a malformed body)."""
+WIRE_DIR = "wire"
+_PEEK = 96  # bytes enough for the map header, kind, version and episode of any message
+
+
+def wire_file(run_dir: Path, module: int | None) -> Path:
+    """run_dir/wire/coordinator.json (module None) or run_dir/wire/module-<i>.json."""
+    return Path(run_dir) / WIRE_DIR / ("coordinator.json" if module is None else f"module-{int(module)}.json")
+
+
+def peek(payload: bytes) -> tuple[str, int]:
+    """(kind, episode) of an encoded message; (UNREADABLE, NO_EPISODE) when the body does not say.
+
+    ``protocol.messages.encode`` writes kind and version first, then the
+    fields in order, episode first where there is one: three pairs read.
+    """
+    u = msgpack.Unpacker(raw=False)
+    u.feed(payload[:_PEEK])
+    kind, episode = UNREADABLE, NO_EPISODE
+    try:
+        for _ in range(min(u.read_map_header(), 3)):
+            name, value = u.unpack(), u.unpack()
+            if name == "kind" and isinstance(value, str):
+                kind = value
+            elif name == "episode" and type(value) is int:
+                episode = value
+    except (msgpack.OutOfData, ValueError, TypeError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError):
+        pass  # a short or malformed body: what was read so far
+    return kind, episode
+
+
+class WireCount:
+    """Messages and bytes one process sent and received, by (direction, episode, kind)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()  # the main thread, the pump and the impairment's sender all count
+        self._rows: dict[tuple[str, int, str], list[int]] = defaultdict(lambda: [0, 0, 0])
+
+    def _add(self, direction: str, payload: bytes | None, sealed: int) -> None:
+        kind, episode = (REJECTED, NO_EPISODE) if payload is None else peek(payload)
+        with self._lock:
+            row = self._rows[(direction, episode, kind)]
+            row[0] += 1
+            row[1] += 0 if payload is None else len(payload)
+            row[2] += sealed
+
+    def sent(self, payload: bytes, sealed: int) -> None:
+        """One put of ``payload``, ``sealed`` bytes on the wire."""
+        self._add("sent", payload, sealed)
+
+    def received(self, payload: bytes | None, sealed: int) -> None:
+        """One delivery: the opened payload (None: the envelope did not open) of ``sealed`` bytes."""
+        self._add("received", payload, sealed)
+
+    def rows(self) -> list[list]:
+        """Every tally as a COLUMNS row, sorted."""
+        with self._lock:
+            return [[d, e, k, *v] for (d, e, k), v in sorted(self._rows.items())]
+
+    def write(self, path: Path, **header) -> None:
+        """The tallies and header (who counted: process, module, ...) as JSON at path, atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        doc = {**header, "columns": list(COLUMNS), "rows": self.rows()}
+        atomic_write_bytes(path, (json.dumps(doc) + "\n").encode())
+
+
+def read(path: Path) -> dict:
+    """A wire file: its header and ``rows`` as dicts of COLUMNS; ValueError naming what is wrong."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a wire count file ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("columns") != list(COLUMNS) or not isinstance(doc.get("rows"), list):
+        raise ValueError(f"{path}: not a wire count file (columns {COLUMNS} and rows expected)")
+    rows = []
+    for r in doc["rows"]:
+        if not isinstance(r, list) or len(r) != len(COLUMNS):
+            raise ValueError(f"{path}: a row is not {len(COLUMNS)} values: {r!r}")
+        rows.append(dict(zip(COLUMNS, r)))
+    return {**doc, "rows": rows}
