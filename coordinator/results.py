@@ -12,6 +12,12 @@ Layout of DIR:
   directory made with other settings;
 - ``run-<r>/metrics.csv``: that run's rows; ``run-<r>/theta.npy``: its final
   parameters (256 x 9 for central, N x 256 x 9 otherwise);
+- zenoh runs only, ``run-<r>/wire/coordinator.json`` and
+  ``run-<r>/wire/module-<i>.json`` (``protocol.wire_count``): what each
+  process put on and took off the wire, rows of (direction, episode, kind,
+  messages, payload_bytes, sealed_bytes), written as the process stops (the
+  coordinator's header names the condition, seed and run); docs/runtime.md
+  lists the runtime's other files;
 - ``metrics.csv``: every run's rows, ordered by run then episode;
 - ``summary.json``: scenario, condition, seed, versions, wall time, and the
   final 100-episode smoothed dx per run;

@@ -8,7 +8,10 @@ over sampled episodes, every experience payload priced in every scheme of
 ``protocol.experience.SCHEMES``), ``history_bound`` (the seed's 2T symbols),
 ``measure`` (the whole report: an untrained and a learned policy),
 ``sweep`` (own-experience bytes per message against the episode length T),
-``format_table`` and ``plot_sweep``. ``coordinator.cli.bandwidth`` is the
+``format_table`` and ``plot_sweep``; for a real zenoh run, ``read_wire``
+(every process's ``protocol.wire_count`` file), ``memory_counts`` (the same
+run replayed on ``coordinator.runtime.memory_stack.MemoryStack``, every link
+counted), ``wire_report`` and ``format_wire``. ``coordinator.cli.bandwidth`` is the
 command line; docs/bandwidth.md says what is counted where.
 
 What is counted: every message the real exchange cores
@@ -29,6 +32,7 @@ import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -39,13 +43,15 @@ from coordinator.analysis.evaluation import policy_tables
 from coordinator.runtime.exchange_clock import ClockTiming, clock_for
 from coordinator.physics.lattice import Lattice
 from coordinator.runtime.memory_bus import Bus, exchange
+from coordinator.runtime.memory_stack import MemoryStack
 from protocol.streams import evaluation_streams, gossip_stream
 from module_node.exchange import Outbox, make_core
 from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule
 from protocol import experience
 from protocol import messages as m
-from scenarios.loader import Scenario, replace, shown_source
+from protocol import wire_count
+from scenarios.loader import Scenario, ScenarioError, load, replace, shown_source
 
 SCHEMES = experience.SCHEMES
 TIME_ORDER_SCHEMES = ("history", "sorted")
@@ -478,3 +484,169 @@ def plot_sweep(data: dict, path) -> None:
     ax.grid(True, which="both", lw=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+
+
+# ---------------------------------------------------------------------------
+# A real zenoh run's counts, beside the same run in memory
+
+FOREVER = 1e12
+"""Virtual seconds of the in-memory replay's timeouts: none fires where every module answers."""
+DIRECTIONS = ("sent", "received")
+
+
+def wire_dirs(path: Path) -> list[Path]:
+    """The run directories under path that hold wire counts (path itself if it is one)."""
+    path = Path(path)
+    if (path / wire_count.WIRE_DIR).is_dir():
+        return [path]
+    found = sorted((p for p in path.glob("run-*") if (p / wire_count.WIRE_DIR).is_dir()),
+                   key=lambda p: int(p.name.removeprefix("run-")) if p.name.removeprefix("run-").isdigit() else -1)
+    if not found:
+        raise AnalysisError(f"{path}: no wire counts (a zenoh run's run-<r>/{wire_count.WIRE_DIR}/ folder) in it")
+    return found
+
+
+def read_wire(run_dir: Path) -> dict:
+    """Every process's wire file of one zenoh run directory: {"header": the coordinator's, "processes": {name: rows}}."""
+    folder = Path(run_dir) / wire_count.WIRE_DIR
+    coordinator = wire_count.wire_file(run_dir, None)
+    if not coordinator.is_file():
+        raise AnalysisError(f"{coordinator} is missing (the coordinator writes it when it stops)")
+    processes = {}
+    try:
+        header = wire_count.read(coordinator)
+        for path in sorted(folder.glob("*.json")):
+            processes[path.stem] = wire_count.read(path)["rows"]
+    except ValueError as exc:
+        raise AnalysisError(str(exc)) from None
+    for key in ("condition", "seed", "run"):
+        if key not in header:
+            raise AnalysisError(f"{coordinator}: no {key!r} in its header")
+    return {"header": {k: v for k, v in header.items() if k != "rows"}, "processes": processes}
+
+
+class _CountingStack(MemoryStack):
+    """The in-memory run, counting every message it puts on a link: (sender, episode, kind) -> [messages, bytes]."""
+
+    def __init__(self, *args, **kw):
+        self.links_log: dict[tuple[int, int, str], list[int]] = {}
+        super().__init__(*args, **kw)
+
+    def _put(self, src: int, dst: int, msg: m.Message) -> None:
+        super()._put(src, dst, msg)
+        link = self.links.get((src, dst))
+        if link:
+            row = self.links_log.setdefault((src, getattr(msg, "episode", wire_count.NO_EPISODE), msg.kind), [0, 0])
+            row[0] += 1
+            row[1] += len(link[-1])
+
+
+def memory_counts(scenario: Scenario, condition: str, seed: int, run: int) -> dict[tuple[int, int, str], list[int]]:
+    """The same run in memory (``MemoryStack``): messages and encoded bytes per (sender, episode, kind), link by link."""
+    from coordinator.runtime.coordinator_core import CoordinatorConfig
+
+    cfg = CoordinatorConfig(run_id="mem", scenario=scenario, condition=condition, seed=seed, run=run,
+                            record_actions=False, start_timeout=FOREVER, reply_timeout=FOREVER,
+                            clock=ClockTiming(round_timeout=FOREVER, gossip_limit=FOREVER))
+    stack = _CountingStack(cfg, seed=seed, clock_first=condition == "flood-id")
+    stack.run()
+    return stack.links_log
+
+
+def _by_kind(rows, direction: str) -> dict[str, list[int]]:
+    out: dict[str, list[int]] = {}
+    for r in rows:
+        if r["direction"] == direction:
+            t = out.setdefault(r["kind"], [0, 0, 0])
+            t[0] += r["messages"]
+            t[1] += r["payload_bytes"]
+            t[2] += r["sealed_bytes"]
+    return out
+
+
+def wire_report(run_dir: Path, *, memory: bool = True) -> dict:
+    """One zenoh run's wire counts by kind and per module-episode, beside the same run in memory.
+
+    ``received`` sums every process's deliveries (a broadcast counted once
+    per receiver), comparable with the in-memory links; ``sent`` sums the
+    puts (a broadcast once). memory: replay the run in memory (not for a
+    scenario with faults, which the in-memory stack cannot play).
+    """
+    got = read_wire(run_dir)
+    header = got["header"]
+    try:
+        scenario = load(Path(run_dir) / "scenario.toml")
+    except (ScenarioError, OSError) as exc:
+        raise AnalysisError(f"{run_dir}/scenario.toml: {exc}") from None
+    procs = got["processes"]
+    n, episodes = scenario.robot.modules, scenario.episode.episodes
+    kinds: dict[str, dict] = {}
+    for direction in DIRECTIONS:
+        for rows in procs.values():
+            for kind, (msgs, payload, sealed) in _by_kind(rows, direction).items():
+                k = kinds.setdefault(kind, {d: [0, 0, 0] for d in DIRECTIONS})[direction]
+                k[0] += msgs
+                k[1] += payload
+                k[2] += sealed
+    module_sent = [sum(r["payload_bytes"] for r in procs.get(f"module-{i}", ()) if r["direction"] == "sent")
+                   for i in range(n)]
+    module_sealed = [sum(r["sealed_bytes"] for r in procs.get(f"module-{i}", ()) if r["direction"] == "sent")
+                     for i in range(n)]
+    report = {
+        "run_dir": str(run_dir), "condition": header["condition"], "seed": header["seed"], "run": header["run"],
+        "modules": n, "episodes": episodes, "processes": sorted(procs),
+        "kinds": {k: {d: dict(zip(("messages", "payload_bytes", "sealed_bytes"), v[d])) for d in DIRECTIONS}
+                  for k, v in sorted(kinds.items())},
+        "module_sent_per_episode": {"payload": stats([b / episodes for b in module_sent]),
+                                    "sealed": stats([b / episodes for b in module_sealed])},
+        "memory": None,
+        "memory_skipped": None,
+    }
+    if not memory:
+        report["memory_skipped"] = "not asked for"
+    elif scenario.faults.events or any((scenario.faults.loss, scenario.faults.duplicate, scenario.faults.delay_ms,
+                                        scenario.faults.reorder)):
+        report["memory_skipped"] = "the scenario has faults, which the in-memory stack does not play"
+    else:
+        log = memory_counts(scenario, header["condition"], header["seed"], header["run"])
+        mem_kinds: dict[str, list[int]] = {}
+        sent = np.zeros(n)
+        for (src, _, kind), (msgs, size) in log.items():
+            t = mem_kinds.setdefault(kind, [0, 0])
+            t[0] += msgs
+            t[1] += size
+            if src != COORDINATOR_ID:
+                sent[src] += size
+        report["memory"] = {"kinds": {k: {"messages": v[0], "payload_bytes": v[1]} for k, v in sorted(mem_kinds.items())},
+                            "module_sent_per_episode": stats(list(sent / episodes))}
+    return report
+
+
+def format_wire(report: dict) -> str:
+    """The wire report as a table: per kind, zenoh's puts and deliveries beside the in-memory links."""
+    mem = report["memory"]
+    lines = [f"{report['run_dir']}: {report['condition']}, {report['modules']} modules, {report['episodes']} episodes, "
+             f"seed {report['seed']}, run {report['run']} ({len(report['processes'])} wire files)",
+             f"{'kind':<18} {'puts':>8} {'sealed B':>11} {'received':>9} {'payload B':>11} {'sealed B':>11}"
+             f" {'memory msgs':>12} {'memory B':>11} {'wire/mem':>9}"]
+    kinds = sorted(set(report["kinds"]) | set(mem["kinds"] if mem else ()))
+    for kind in kinds:
+        z = report["kinds"].get(kind, {d: {"messages": 0, "payload_bytes": 0, "sealed_bytes": 0} for d in DIRECTIONS})
+        s, r = z["sent"], z["received"]
+        cells = [f"{kind:<18}", f"{s['messages']:8d}", f"{s['sealed_bytes']:11d}", f"{r['messages']:9d}",
+                 f"{r['payload_bytes']:11d}", f"{r['sealed_bytes']:11d}"]
+        if mem is not None:
+            mk = mem["kinds"].get(kind, {"messages": 0, "payload_bytes": 0})
+            ratio = f"{r['payload_bytes'] / mk['payload_bytes']:9.3f}" if mk["payload_bytes"] else f"{'-':>9}"
+            cells += [f"{mk['messages']:12d}", f"{mk['payload_bytes']:11d}", ratio]
+        lines.append(" ".join(cells))
+    per = report["module_sent_per_episode"]
+    lines.append(f"a module sends per episode (all kinds): payload mean {per['payload']['mean']:.0f} B "
+                 f"(max {per['payload']['max']:.0f}), sealed mean {per['sealed']['mean']:.0f} B"
+                 + ("" if mem is None else f"; in memory mean {mem['module_sent_per_episode']['mean']:.0f} B "
+                                          f"(max {mem['module_sent_per_episode']['max']:.0f})"))
+    if mem is None:
+        lines.append(f"in memory: {report['memory_skipped']}")
+    lines.append("puts: what zenoh was given (a broadcast once); received: every delivery (a broadcast once per "
+                 "module), the in-memory links' count; payload: the message, sealed: with its envelope")
+    return "\n".join(lines)

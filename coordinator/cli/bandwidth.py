@@ -3,12 +3,16 @@
 Core objects: ``add_arguments``, ``scenario_from_args`` and ``main``; the
 work is ``coordinator.analysis.bandwidth`` (``measure``, ``sweep``, ``format_table``,
 ``plot_sweep``). It prints the table (or, with --json, the same numbers as
-JSON) and writes DIR/bandwidth.json and DIR/bandwidth-vs-T.png. The
-analysis (numba, matplotlib) is imported when the command runs.
+JSON) and writes DIR/bandwidth.json and DIR/bandwidth-vs-T.png. With
+``--run RUNDIR`` it reads instead what a zenoh run's processes counted on the
+wire (``run-<r>/wire/``), replays the same run in memory, prints the two side
+by side (``format_wire``) and writes DIR/bandwidth-wire.json. The analysis
+(numba, matplotlib) is imported when the command runs.
 """
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from coordinator.cli.errors import UserError, writable_dir
@@ -16,11 +20,16 @@ from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario, load, with_overrides
 
 REPORT_FILE = "bandwidth.json"
+WIRE_FILE = "bandwidth-wire.json"
 PLOT_FILE = "bandwidth-vs-T.png"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="scenario TOML file (or the name of a shipped one, e.g. locomotion-15)")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file (or the name of a shipped one, e.g. locomotion-15); "
+                                               "not with --run")
+    p.add_argument("--run", type=Path, metavar="RUNDIR",
+                   help="a zenoh run's directory (DIR or DIR/run-<r>): its wire counts beside the same run in memory")
+    p.add_argument("--no-memory", action="store_true", help="with --run: the wire counts only, no in-memory replay")
     p.add_argument("--condition", choices=CONDITIONS, default="central",
                    help="condition the learned policy is trained under (default: central)")
     p.add_argument("--exchange", action="append", metavar="NAME",
@@ -48,11 +57,45 @@ def scenario_from_args(args) -> Scenario:
     return scenario
 
 
+def wire_main(args) -> int:
+    """--run: every run directory's wire report, printed and written to --out."""
+    from coordinator.analysis import bandwidth as bw
+    from protocol import files
+
+    if args.scenario is not None:
+        raise UserError("--run takes the scenario from the run directory: give no SCENARIO")
+    if not args.run.is_dir():
+        raise UserError(f"--run {args.run}: no such directory")
+    dirs = bw.wire_dirs(args.run)
+    writable_dir(args.out)
+    reports = []
+    for d in dirs:
+        if len(dirs) > 1 or not args.no_memory:
+            print(f"{d}: {'reading' if args.no_memory else 'reading, and replaying the run in memory'}...",
+                  file=sys.stderr, flush=True)
+        reports.append(bw.wire_report(d, memory=not args.no_memory))
+    text = json.dumps(reports, indent=1)
+    args.out.mkdir(parents=True, exist_ok=True)
+    files.atomic_write_bytes(args.out / WIRE_FILE, (text + "\n").encode())
+    if args.json:
+        print(text)
+    else:
+        print("\n\n".join(bw.format_wire(r) for r in reports))
+        print(f"written to {args.out / WIRE_FILE}")
+    return 0
+
+
 def main(args) -> int:
     from coordinator.analysis import bandwidth as bw
     from coordinator.cli.progress import Progress
     from protocol import files
 
+    if args.run is not None:
+        return wire_main(args)
+    if args.scenario is None:
+        raise UserError("give a SCENARIO (or --run RUNDIR)")
+    if args.no_memory:
+        raise UserError("--no-memory goes with --run")
     scenario = scenario_from_args(args)
     unknown = [e for e in args.exchange or () if e not in bw.EXCHANGES]
     if unknown:
@@ -70,6 +113,7 @@ def main(args) -> int:
         swap.close()
     report["sweep"] = bw.sweep(scenario, sample=args.sample, seed=args.seed)
     text = json.dumps(report, indent=1)
+    args.out.mkdir(parents=True, exist_ok=True)
     files.atomic_write_bytes(args.out / REPORT_FILE, (text + "\n").encode())
     bw.plot_sweep(report["sweep"], args.out / PLOT_FILE)
     if args.json:

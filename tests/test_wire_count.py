@@ -1,0 +1,125 @@
+"""What a zenoh run really puts on the wire: every process's counts, consistent with each other and the run in memory.
+
+A small real run (4 module processes and the coordinator on loopback,
+agree-rc under the sequential schedule, so re-asks and exchange rounds both
+happen) writes ``run-<r>/wire/*.json`` (``protocol.wire_count``); the tests
+check that what was put is what was delivered (one receiver per put, every
+module per broadcast), that the envelope adds the same bytes to every
+message, and that ``dgaps bandwidth --run`` finds the same messages and
+payload bytes per kind as the run replayed in memory (every kind the
+schedule fixes: all but Hello, which carries a pid, and Bye, a reason).
+"""
+
+import contextlib
+import io
+import json
+
+import msgpack
+import pytest
+
+from coordinator.analysis import bandwidth as bw
+from coordinator.cli.main import main
+from coordinator.runtime.launcher import LaunchOptions, launch_run
+from protocol import messages as m
+from protocol import wire_count
+from protocol.envelope import Seal, run_key
+from scenarios.loader import load, replace, with_overrides
+
+pytestmark = pytest.mark.timeout(300)
+
+N = 4
+EPISODES = 3
+ONE_RECEIVER = ("act", "episode_end", "experience_share", "observe", "placement", "round_done", "update_done",
+                "neighbours")
+"""Kinds put on one module's or the coordinator's key: each put is one delivery."""
+BROADCAST = ("episode_start", "observe_all", "shutdown")
+"""Kinds put once on the broadcast key: N deliveries each."""
+NOT_FIXED = ("hello", "bye")
+"""Kinds whose bytes the schedule does not fix (a pid; the reason's text)."""
+
+
+@pytest.fixture(scope="module")
+def zenoh_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("wire")
+    s = replace(load("locomotion-15"), "robot", modules=N, width=2)
+    s = replace(s, "episode", episodes=EPISODES, steps=10, schedule="sequential")
+    s = with_overrides(s, ["agreement.max_rounds=6"])
+    result = launch_run(s, "agree-rc", seed=3, run=0, out=out,
+                        options=LaunchOptions(start_timeout=60.0, reply_timeout=30.0))
+    assert result.timing["reasks_per_step"] > 0  # the sequential schedule's Observe is exercised
+    return out, result.run_id
+
+
+@pytest.fixture(scope="module")
+def report(zenoh_run):
+    return bw.wire_report(zenoh_run[0] / "run-0")
+
+
+def test_every_process_wrote_its_counts(zenoh_run, report):
+    out, _ = zenoh_run
+    files = sorted(p.name for p in (out / "run-0" / wire_count.WIRE_DIR).iterdir())
+    assert files == ["coordinator.json", *(f"module-{i}.json" for i in range(N))]
+    assert report["processes"] == ["coordinator", *(f"module-{i}" for i in range(N))]
+    head = json.loads((out / "run-0" / "wire" / "coordinator.json").read_text())
+    assert (head["condition"], head["seed"], head["run"]) == ("agree-rc", 3, 0)
+    for i in range(N):
+        rows = wire_count.read(wire_count.wire_file(out / "run-0", i))["rows"]
+        episodes = {r["episode"] for r in rows if r["kind"] == "experience_share"}
+        assert episodes == set(range(EPISODES))  # counted per episode, by the message's own episode
+
+
+def test_what_is_put_is_what_is_delivered(report):
+    kinds = report["kinds"]
+    for kind in ONE_RECEIVER:
+        assert kinds[kind]["sent"] == kinds[kind]["received"], kind
+    for kind in BROADCAST:
+        sent, got = kinds[kind]["sent"], kinds[kind]["received"]
+        assert got["messages"] == N * sent["messages"] and got["payload_bytes"] == N * sent["payload_bytes"], kind
+    assert kinds["experience_share"]["sent"]["payload_bytes"] > 0
+    assert "rejected" not in kinds
+
+
+def test_the_envelope_adds_the_same_bytes_to_every_message(zenoh_run, report):
+    _, run_id = zenoh_run
+    header = len(Seal(run_id, run_key(run_id)[0], sender=0).seal(b"", "any/key"))
+    for kind, both in report["kinds"].items():
+        for direction, d in both.items():
+            assert d["sealed_bytes"] - d["payload_bytes"] == header * d["messages"], (kind, direction)
+
+
+def test_wire_counts_are_the_run_in_memory(report):
+    mem = report["memory"]
+    assert mem is not None
+    for kind, z in report["kinds"].items():
+        if kind in NOT_FIXED:
+            continue
+        assert mem["kinds"][kind] == {"messages": z["received"]["messages"],
+                                      "payload_bytes": z["received"]["payload_bytes"]}, kind
+    assert set(mem["kinds"]) == set(report["kinds"])
+
+
+def test_the_command_prints_them_side_by_side(zenoh_run, tmp_path):
+    out, _ = zenoh_run
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["bandwidth", "--run", str(out), "--out", str(tmp_path)]) == 0
+    text = buf.getvalue()
+    row = next(line.split() for line in text.splitlines() if line.startswith("experience_share"))
+    assert row[-1] == "1.000"
+    saved = json.loads((tmp_path / "bandwidth-wire.json").read_text())
+    assert saved[0]["kinds"] == json.loads(json.dumps(bw.wire_report(out / "run-0", memory=False)["kinds"]))
+
+
+def test_peek_reads_kind_and_episode_of_every_message():
+    msgs = [m.EpisodeStart(episode=7, alpha=0.1, beta=1.0, steps=5), m.Shutdown(reason="x"),
+            m.RoundDone(episode=300, round=2, module=1, converged=False, value=0.5)]
+    assert [wire_count.peek(m.encode(x)) for x in msgs] == [
+        ("episode_start", 7), ("shutdown", wire_count.NO_EPISODE), ("round_done", 300)]
+    assert wire_count.peek(b"\xff\x00") == (wire_count.UNREADABLE, wire_count.NO_EPISODE)
+    assert wire_count.peek(msgpack.packb([1, 2])) == (wire_count.UNREADABLE, wire_count.NO_EPISODE)
+
+
+def test_a_directory_without_counts_is_one_line_exit_2(tmp_path, capsys):
+    code = main(["bandwidth", "--run", str(tmp_path), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "no wire counts" in err
