@@ -69,6 +69,7 @@ from module_node.process import warm_caches
 from protocol.envelope import RUN_KEY_ENV
 from protocol.keys import new_run_id
 from protocol.transport_zenoh import SMALL_RUNTIME
+from protocol.wire_count import WIRE_DIR
 from scenarios.loader import SECTIONS, Scenario
 
 LOG_TAIL_LINES = 15
@@ -362,7 +363,7 @@ def _fresh(run_dir: Path) -> None:
     """Remove what an earlier run left in run_dir (a fresh run must not resume or restart from it)."""
     for name in RUN_STATE:
         (run_dir / name).unlink(missing_ok=True)
-    for sub in (checkpoint.MODULES_DIR, "logs"):
+    for sub in (checkpoint.MODULES_DIR, "logs", WIRE_DIR):
         shutil.rmtree(run_dir / sub, ignore_errors=True)
 
 
