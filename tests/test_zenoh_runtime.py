@@ -191,7 +191,12 @@ def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(tmp_path):
         children = [p for p in processes_mentioning(str(out)) if p != launcher.pid]
         assert len(children) == N + 1
         launcher.send_signal(signal.SIGINT)
-        rc = launcher.wait(60)
+        try:
+            rc = launcher.wait(60)
+        except subprocess.TimeoutExpired:
+            launcher.kill()
+            pytest.fail(f"the launcher did not stop within 60 s of SIGINT; its stderr:\n"
+                        f"{launcher.communicate(timeout=10)[1].decode(errors='replace')[-3000:]}")
     finally:
         if launcher.poll() is None:
             launcher.kill()
