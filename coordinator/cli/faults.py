@@ -15,8 +15,12 @@ shorter than the smoothing window), against the run without faults.
 Exchange faults need an exchange, so the battery's condition is agree-end
 unless ``--condition`` says otherwise. Timeouts are short (``--reply-timeout``
 1 s, ``--round-timeout`` 0.1 s) and ``agreement.max_rounds`` at most 30, to
-keep the battery to a few minutes. The launcher and numpy are imported when
-the command runs.
+keep the battery to a few minutes. ``--storm K`` runs K faults over one
+long run per condition instead (``run_storm``, ``coordinator.runtime.storm``);
+``--loss-study`` learns under message loss and duplication in the in-memory
+stack, against the loss-free run of each seed (``loss_study_main``,
+``coordinator.analysis.loss_study``). The launcher and numpy are imported
+when the command runs.
 """
 
 import json
@@ -31,6 +35,8 @@ from scenarios.loader import Scenario, load, replace, resized, with_overrides
 MAX_ROUNDS = 30
 STORM_CONDITIONS = ("central", "agree-end", "agree-rc")
 """The conditions a storm runs, unless --condition names one."""
+LOSS_CONDITIONS = ("agree-end", "agree-rc")
+"""The conditions a loss study runs, unless --condition names one (the others exchange nothing between modules)."""
 
 
 def add_arguments(p) -> None:
@@ -41,6 +47,14 @@ def add_arguments(p) -> None:
                    help=f"learning condition (default: agree-end; with --storm: {', '.join(STORM_CONDITIONS)})")
     p.add_argument("--storm", type=int, metavar="K",
                    help="instead of the battery: K faults from a seeded mix over one run per condition (docs/faults.md)")
+    p.add_argument("--loss-study", action="store_true",
+                   help="instead of the battery: learning under loss in the in-memory stack, against the loss-free "
+                        "run of each seed; a table and DIR/loss-study.png (docs/faults.md)")
+    p.add_argument("--loss-rates", default="0.1,0.2,0.3,0.4", metavar="P,P,...",
+                   help="--loss-study: the loss probabilities (default: 0.1,0.2,0.3,0.4)")
+    p.add_argument("--duplicate", type=float, default=0.1, metavar="P",
+                   help="--loss-study: duplication probability of every lossy run (default: 0.1)")
+    p.add_argument("--seeds", type=int, default=3, metavar="K", help="--loss-study: seeds S .. S+K-1 (default: 3)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: 0)")
     p.add_argument("--out", type=Path, default=Path("runs/faults"), metavar="DIR",
                    help="where the runs go, one directory each (default: runs/faults)")
@@ -219,6 +233,49 @@ def table(rows: list[dict]) -> str:
     return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:]])
 
 
+def _rates(text: str) -> list[float]:
+    try:
+        rates = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UserError(f"--loss-rates must be comma-separated probabilities, got {text!r}") from None
+    bad = [r for r in rates if not 0 < r < 1]
+    if bad:
+        raise UserError(f"--loss-rates must lie strictly between 0 and 1, got {bad[0]:g}")
+    return rates
+
+
+def loss_study_main(args, scenario: Scenario) -> int:
+    """--loss-study: the runs, a line each, the table, loss-study.json and loss-study.png in --out."""
+    from coordinator.analysis.loss_study import as_json, loss_study, study_figure, study_table
+    from coordinator.cli.progress import Progress
+    from coordinator.runtime.exchange_clock import ClockTiming
+    from protocol import files
+
+    rates = _rates(args.loss_rates)
+    if not 0 <= args.duplicate < 1:
+        raise UserError(f"--duplicate must be in 0..1, got {args.duplicate:g}")
+    if args.seeds < 1:
+        raise UserError(f"--seeds must be at least 1, got {args.seeds}")
+    conditions = LOSS_CONDITIONS if args.condition is None else (args.condition,)
+    seeds = range(args.seed, args.seed + args.seeds)
+    progress = Progress(args.episodes * len(conditions) * len(seeds) * len(rates), "loss study")
+    say = (lambda text: print(text, file=sys.stderr, flush=True))
+    try:
+        points = loss_study(scenario, conditions, seeds, rates, args.duplicate,
+                            ClockTiming(round_timeout=args.round_timeout), args.reply_timeout, progress, say)
+    finally:
+        progress.close()
+    rows = as_json(points)
+    args.out.mkdir(parents=True, exist_ok=True)
+    files.atomic_write_bytes(args.out / "loss-study.json", (json.dumps(rows, indent=2) + "\n").encode())
+    png = args.out / "loss-study.png"
+    study_figure(points, f"{scenario.scenario.name}: {scenario.robot.modules} modules, T = {scenario.episode.steps}, "
+                         f"{args.episodes} episodes, duplication {args.duplicate:.0%} with every loss", png)
+    print(json.dumps(rows, indent=2) if args.json else study_table(points))
+    print(f"(plot: {png}; rows: {args.out / 'loss-study.json'})")
+    return 0
+
+
 def main(args) -> int:
     from coordinator.cli.progress import Progress
     from coordinator.runtime.launcher import LaunchOptions
@@ -242,10 +299,17 @@ def main(args) -> int:
     options = LaunchOptions(checkpoint_every=1, reply_timeout=args.reply_timeout, round_timeout=args.round_timeout,
                             start_timeout=120.0)
     say = (lambda text: print(text, file=sys.stderr, flush=True))
+    what = (f"a loss study, {', '.join(LOSS_CONDITIONS) if args.condition is None else args.condition}"
+            if args.loss_study else args.condition or "agree-end")
     say(f"dgaps faults: {scenario.scenario.name}, {scenario.robot.modules} modules, T = {scenario.episode.steps}, "
-        f"{args.episodes} episodes, {args.condition or 'agree-end'}{f', a storm of {args.storm}' if args.storm else ''}, seed {args.seed}, reply timeout {args.reply_timeout:g} s, "
+        f"{args.episodes} episodes, {what}{f', a storm of {args.storm}' if args.storm else ''}, seed {args.seed}, "
+        f"reply timeout {args.reply_timeout:g} s, "
         f"round timeout {args.round_timeout:g} s, max_rounds {scenario.agreement.max_rounds}")
     t0 = time.perf_counter()
+    if args.loss_study:
+        if args.storm is not None:
+            raise UserError("--loss-study and --storm are two different commands: give one")
+        return loss_study_main(args, scenario)
     if args.storm is not None:
         if args.storm < 1:
             raise UserError(f"--storm must be at least 1, got {args.storm}")

@@ -23,6 +23,16 @@ core gets its ``ModuleGone``; its theta is its last checkpoint's, as in a
 zenoh run. Checkpoints (``checkpoint_every``) and the core's effects (rows,
 states, events, log lines) are kept in memory; ``resume`` starts a stack
 from them, as ``--resume`` does from files.
+
+Impairment is the zenoh run's: the scenario's ``[faults]`` loss and
+duplication act on every module-to-module message through a
+``protocol.impairment.Impairment`` on the sender's own stream
+(``impairment_stream(seed, run, i)``, four doubles per message, in the
+order the node sends them), so the same messages are lost as a module
+process would lose given the same sends. Delay and reordering hold messages
+in real time and are refused here. ``agreed`` keeps, per (episode, module),
+the reward an exchange core's result gave the learner: with the run's mean
+reward it measures how far the exchange got.
 """
 
 import random
@@ -41,7 +51,8 @@ from module_node.node import ModuleNode, Outgoing
 from protocol import messages as m
 from protocol.errors import ProtocolError
 from protocol.experience import TABLE_SHAPE
-from protocol.streams import gossip_stream, module_stream
+from protocol.impairment import Impairment
+from protocol.streams import gossip_stream, impairment_stream, module_stream
 
 PID = 1
 """The process id every in-memory module says in its Hello."""
@@ -57,6 +68,8 @@ class Saved:
     """Its theta then."""
     gossip: dict
     """Its gossip stream's state then."""
+    impairment: dict | None = None
+    """Its impairment stream's state then (None: the stream's start)."""
 
 
 class MemoryStack:
@@ -87,6 +100,15 @@ class MemoryStack:
         self.gossip = {}
         """Module -> its gossip stream (kept for its checkpoints)."""
         self.gossip_interval = gossip_interval
+        f = cfg.scenario.faults
+        if f.delay_ms or f.reorder:
+            raise ValueError("the in-memory stack has no real time: faults.delay_ms and faults.reorder must be 0")
+        self.impairment: dict[int, Impairment] = {}
+        """Module -> the impairment on its sends to other modules (loss, duplication; empty without them)."""
+        self.impairment_rng: dict[int, np.random.Generator] = {}
+        """Module -> its impairment stream (kept for its checkpoints)."""
+        self.agreed: dict[tuple[int, int], float] = {}
+        """(episode, module) -> the reward its exchange core's result gave its learner."""
         self.nodes = {i: self._node(i) for i in range(self.n)}
         self._gone: ModuleGone | None = None  # a kill_at death, told to the core after the broadcast
         self._started = False
@@ -100,6 +122,13 @@ class MemoryStack:
         core = make_core(c.condition, i, c.scenario.agreement, gossip_rng=gossip, gossip_interval=self.gossip_interval)
         learner = Learner(module_stream(c.seed, c.run, i), None if start is None else start.theta)
         self.gossip[i] = gossip
+        f = c.scenario.faults
+        if f.loss or f.duplicate:
+            rng = impairment_stream(c.seed, c.run, i)
+            if start is not None and start.impairment is not None:
+                rng.bit_generator.state = start.impairment
+            self.impairment[i] = Impairment(rng, f.loss, f.duplicate)
+            self.impairment_rng[i] = rng
         return ModuleNode(i, c.condition, learner, core, episodes_done=0 if start is None else start.episodes_done)
 
     @classmethod
@@ -221,12 +250,23 @@ class MemoryStack:
         k = self.cfg.checkpoint_every
         if k and node.episodes_done % k == 0 and node.episodes_done > 0 and self.saved_at(i, node.episodes_done) is None:
             # Saved before UpdateDone goes out, as the module process does.
-            self.saved[i] = Saved(node.episodes_done, node.learner.theta.copy(), self.gossip[i].bit_generator.state)
+            rng = self.impairment_rng.get(i)
+            self.saved[i] = Saved(node.episodes_done, node.learner.theta.copy(), self.gossip[i].bit_generator.state,
+                                  None if rng is None else rng.bit_generator.state)
+        core, e = node.core, node.episodes_done - 1
+        if core is not None and core.done and core.episode == e and (e, i) not in self.agreed:
+            self.agreed[(e, i)] = core.result()[0]
         if node.wants_hello:
             node.wants_hello = False
             outgoing = [*outgoing, node.hello(PID)]
+        impaired = self.impairment.get(i)
         for out in outgoing:
-            self._put(i, out.to, out.message)
+            if impaired is None or out.to == m.COORDINATOR_ID:
+                self._put(i, out.to, out.message)
+                continue
+            impaired.send(out, self.now)  # no delay: what survives is due at once (twice, if duplicated)
+            for kept in impaired.due(self.now):
+                self._put(i, kept.to, kept.message)
 
     def _advance(self) -> None:
         """Nothing in flight: move time to the next deadline or wakeup and act on it."""

@@ -1,0 +1,105 @@
+"""Loss in the in-memory stack, and ``dgaps faults --loss-study``.
+
+Without impairment the in-memory stack is the engine, the rewards each
+module learned from included (the loss study's loss-free runs come from the
+engine). With the scenario's loss and duplication, each module's sends to
+other modules go through its own seeded impairment stream, as in a module
+process: the drops are reproducible and about the rate asked for, every
+episode ends (lost shares close their rounds at the time-out) and the
+exchange needs more rounds. The command writes its table, JSON and plot.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from coordinator.analysis.loss_study import lossless_point, lossy_point
+from coordinator.cli.main import main
+from coordinator.engine.local import run_local
+from coordinator.runtime.coordinator_core import CoordinatorConfig
+from coordinator.runtime.exchange_clock import ClockTiming
+from coordinator.runtime.memory_stack import MemoryStack
+from protocol.impairment import Impairment
+from protocol.streams import impairment_stream
+from scenarios.loader import load, replace, resized
+
+SEED = 3
+TIMING = ClockTiming(round_timeout=0.1)
+
+
+def small(episodes: int = 8):
+    s = resized(load("locomotion-15"), 4)
+    s = replace(s, "episode", steps=8, episodes=episodes)
+    s = replace(s, "learning", alpha_start=0.5, alpha_end=0.5)
+    return replace(s, "agreement", tolerance=1e-2, max_rounds=30)
+
+
+def stack(s, condition: str) -> MemoryStack:
+    cfg = CoordinatorConfig(run_id="loss", scenario=s, condition=condition, seed=SEED, run=0, reply_timeout=1.0,
+                            clock=TIMING)
+    return MemoryStack(cfg, seed=SEED)
+
+
+@pytest.mark.parametrize("condition", ["agree-end", "agree-rc"])
+def test_without_loss_the_stack_learns_from_the_engines_agreed_rewards(condition):
+    s = small()
+    st = stack(s, condition)
+    r = st.run()
+    ref = run_local(s, condition, seed=SEED, record_actions=True)
+    agreed = np.array([[st.agreed[(e, i)] for i in range(st.n)] for e in range(len(r.dx))])
+    assert np.array_equal(r.dx, ref.dx) and np.array_equal(r.rounds, ref.rounds)
+    np.testing.assert_allclose(agreed, ref.agreed, rtol=0, atol=1e-12)
+    assert st.impairment == {}
+
+
+def test_loss_drops_what_each_modules_stream_says_and_every_episode_ends():
+    s = replace(small(), "faults", loss=0.3, duplicate=0.1)
+    first, again = stack(s, "agree-end"), stack(s, "agree-end")
+    r, r2 = first.run(), again.run()
+    assert np.array_equal(r.dx, r2.dx) and np.array_equal(r.theta, r2.theta)  # reproducible
+    assert len(r.dx) == s.episode.episodes
+    clean = run_local(replace(s, "faults", loss=0.0, duplicate=0.0), "agree-end", seed=SEED)
+    assert r.rounds.mean() > clean.rounds.mean()  # lost shares keep rounds from converging
+    for i, im in first.impairment.items():
+        # The same stream, as many sends as moved the stack's stream: the same drops and duplicates.
+        replay, sends = Impairment(impairment_stream(SEED, 0, i), 0.3, 0.1), 0
+        while replay._rng.bit_generator.state != first.impairment_rng[i].bit_generator.state:
+            replay.send(None, 0.0)
+            sends += 1
+        assert (replay.dropped, replay.duplicated) == (im.dropped, im.duplicated)
+        assert 0.2 < im.dropped / sends < 0.4, (i, im.dropped, sends)
+
+
+def test_a_lossy_point_beside_the_loss_free_one():
+    s = small(episodes=10)
+    clean = lossless_point(s, "agree-end", SEED)
+    lossy = lossy_point(s, "agree-end", SEED, 0.4, 0.1, TIMING, 1.0)
+    assert clean.dropped == 0 and lossy.dropped > 0
+    assert lossy.rounds > clean.rounds  # a round missing a share is not converged
+    assert all(np.isfinite([p.final_dx, p.disagreement, p.error]).all() for p in (clean, lossy))
+
+
+def test_the_loss_study_command_writes_its_table_rows_and_plot(tmp_path, capsys):
+    out = tmp_path / "study"
+    rc = main(["faults", "locomotion-15", "--loss-study", "--modules", "4", "--episodes", "6",
+               "--set", "episode.steps=6", "--seeds", "1", "--loss-rates", "0.3", "--condition", "agree-end",
+               "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "within 10%" in text and "30%" in text
+    rows = json.loads((out / "loss-study.json").read_text())
+    assert [(r["loss"], r["duplicate"]) for r in rows] == [(0.0, 0.0), (0.3, 0.1)]
+    assert (out / "loss-study.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("flags, says", [(["--loss-rates", "0.3,x"], "--loss-rates must be comma-separated"),
+                                         (["--loss-rates", "1.5"], "strictly between 0 and 1"),
+                                         (["--seeds", "0"], "--seeds must be at least 1"),
+                                         (["--storm", "5"], "two different commands")])
+def test_bad_loss_study_flags_are_one_line_errors(tmp_path, capsys, flags, says):
+    out = tmp_path / "nothing"
+    assert main(["faults", "locomotion-15", "--loss-study", *flags, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "Traceback" not in err
+    assert not out.exists()
