@@ -1,4 +1,8 @@
-"""The zenoh adapter: the only module of the project that imports zenoh.
+"""The zenoh adapter: the runtime's one way onto zenoh.
+
+Besides it only ``protocol.router`` (a router-mode session) and
+``protocol.zenoh_floor`` (the benchmark's plain zenoh-python floor) import
+zenoh.
 
 Core objects: ``ZenohOptions`` (how a process joins the zenoh network),
 ``zenoh_config`` (options -> ``zenoh.Config``), ``Delivery`` / ``Presence``

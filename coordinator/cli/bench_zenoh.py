@@ -1,40 +1,65 @@
-"""``dgaps bench-zenoh``: what the zenoh runtime costs, in one table.
+"""``dgaps bench-zenoh``: the zenoh runtime beside its floor, pattern by pattern, in one run.
 
-Core objects: ``add_arguments``, ``main`` and ``pingpong`` (one side of the
-floor measurement; ``python -m coordinator.cli.bench_zenoh ping|pong ENDPOINT
-COUNT [router]``, ``router``: both sides connect to a router there, as
-``dgaps bench-hosts`` measures a host link).
+Core objects: ``add_arguments``, ``main``, ``Measured`` (one robot size's
+dgaps figures, read from two real runs' ``timing.json``, metrics and wire
+counts), ``floor`` (the same patterns in plain zenoh-python:
+``protocol/zenoh_floor.py``, started as a script) and ``pingpong`` (one side
+of the adapter's round trip; ``python -m coordinator.cli.bench_zenoh
+ping|pong ENDPOINT COUNT [router]``, ``router``: both sides connect to a
+router there, as ``dgaps bench-hosts`` measures a host link).
 
-It prints: the zenoh round trip between two processes through the same
-adapter the runtime uses (the floor), then the coordinator's time per step
-and per episode (medians, from ``timing.json``) for each robot size and both
-schedules under ``dgaps``, and one ``agree-rc`` run (T = 50), with the
-step time in round trips of the floor. Numbers, not assertions: the machine
-is shared, so compare rows of one run. The launcher is imported when the
-command runs.
+For each robot size N it runs, one after the other: agree-rc under the
+synchronous schedule (``--episodes`` episodes of T = 50, the exchange capped
+at ``--rounds`` rounds), dgaps under the sequential schedule, and the floor
+with N peers on the robot's own face graph (its initial configuration),
+sent the byte sizes the two runs really put on the wire (their
+``run-<r>/wire/`` counts: ObserveAll, Act, Observe, ExperienceShare, sealed)
+and the sequential run's re-asks per step. It prints one row per pattern:
+dgaps's figure, the floor's and their ratio:
+
+- synchronous step: the coordinator's median step (ObserveAll out, N Acts);
+- sequential step: the mean step, re-asks included (the floor spreads the
+  same mean number of re-asks over its steps);
+- exchange round: agree-rc's episode mean minus T mean steps, over its mean
+  rounds (the episode's end is in it: a fraction of a round), beside the
+  floor's round paced by the shares alone;
+- start-up: until every module said Hello, from the modules' spawning.
+
+Numbers, not assertions: the machine is shared, so compare rows of one
+run. The launcher is imported when the command runs.
 """
 
 import argparse
+import importlib.util
+import json
+import math
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from coordinator.cli.errors import UserError
 from scenarios.loader import load, replace, resized
 
 PING_KEY = "dgaps/bench/{role}"
+FLOOR_DEADLINE = 600.0
+"""Seconds the floor's hub and peers may take before they give up (their watchdogs)."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default="locomotion-15", help="scenario (default: locomotion-15)")
     p.add_argument("--modules", type=int, action="append", metavar="N", help="robot sizes; repeatable (default: 6 15 30)")
-    p.add_argument("--episodes", type=int, default=20, metavar="E", help="episodes per size and schedule (default: 20)")
-    p.add_argument("--agree-episodes", type=int, default=5, metavar="E", help="episodes of the agree-rc run (default: 5; 0 skips it)")
-    p.add_argument("--pings", type=int, default=2000, metavar="K", help="ping-pong round trips timed (default: 2000)")
+    p.add_argument("--episodes", type=int, default=3, metavar="E", help="episodes of each dgaps run (default: 3)")
+    p.add_argument("--rounds", type=int, default=30, metavar="K",
+                   help="agree-rc's exchange capped at K rounds an episode (default: 30)")
+    p.add_argument("--floor-steps", type=int, default=200, metavar="S",
+                   help="timed steps of each floor step pattern (default: 200)")
+    p.add_argument("--pings", type=int, default=1000, metavar="K",
+                   help="adapter ping-pong round trips timed (default: 1000)")
 
 
 def pingpong(role: str, endpoint: str, count: int, through_router: bool = False) -> int:
@@ -81,7 +106,8 @@ def pingpong(role: str, endpoint: str, count: int, through_router: bool = False)
         t.close()
 
 
-def _floor(pings: int) -> tuple[float, float]:
+def _adapter_rtt(pings: int) -> tuple[float, float]:
+    """Median and p99 round trip (us) between two processes through protocol.transport_zenoh."""
     from protocol.transport_zenoh import SMALL_RUNTIME, free_loopback_endpoint
 
     endpoint = free_loopback_endpoint()
@@ -103,43 +129,117 @@ def _floor(pings: int) -> tuple[float, float]:
                 p.wait(10)
 
 
-def main(args) -> int:
+@dataclass(frozen=True, slots=True)
+class Measured:
+    """One robot size's dgaps figures and the wire sizes its runs used."""
+
+    modules: int
+    """N."""
+    sync_step_ms: float
+    """Median synchronous step (agree-rc run)."""
+    seq_step_ms: float
+    """Mean sequential step (dgaps run), re-asks included."""
+    reasks: float
+    """Re-asks per sequential step."""
+    round_ms: float
+    """agree-rc's time per exchange round."""
+    rounds: float
+    """agree-rc's mean rounds per episode."""
+    startup_s: float
+    """Mean of the two runs' start-up (until every Hello)."""
+    sizes: dict
+    """Sealed bytes per message by kind, from the wire counts (observe_all, act, observe, experience_share)."""
+
+
+def _sealed_sizes(run_dir: Path) -> dict[str, float]:
+    """Mean sealed bytes per put, by kind, over every process of a run."""
+    from protocol import wire_count
+
+    totals: dict[str, list[int]] = {}
+    for path in (run_dir / wire_count.WIRE_DIR).glob("*.json"):
+        for r in wire_count.read(path)["rows"]:
+            if r["direction"] == "sent":
+                t = totals.setdefault(r["kind"], [0, 0])
+                t[0] += r["messages"]
+                t[1] += r["sealed_bytes"]
+    return {k: b / n for k, (n, b) in totals.items() if n}
+
+
+def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
     from coordinator.results import read_metrics
     from coordinator.runtime.launcher import LaunchOptions, launch_run
 
+    s = replace(resized(base, n), "episode", episodes=episodes, steps=50)
+    runs = {}
+    for name, condition, schedule in (("sync", "agree-rc", "synchronous"), ("seq", "dgaps", "sequential")):
+        sc = replace(s, "episode", schedule=schedule)
+        if condition == "agree-rc":
+            sc = replace(sc, "agreement", max_rounds=rounds)
+        out = tmp / f"{n}-{name}"
+        res = launch_run(sc, condition, seed=0, run=0, out=out, options=LaunchOptions())
+        runs[name] = (res.timing, read_metrics(out / "run-0" / "metrics.csv")["rounds"], _sealed_sizes(out / "run-0"))
+    sync, sync_rounds, sync_sizes = runs["sync"]
+    seq, _, seq_sizes = runs["seq"]
+    mean_rounds = statistics.mean(sync_rounds)
+    steps = sync["steps"]
+    return Measured(
+        modules=n, sync_step_ms=sync["step_ms_median"], seq_step_ms=seq["step_ms_mean"],
+        reasks=seq["reasks_per_step"],
+        round_ms=(sync["episode_ms_mean"] - steps * sync["step_ms_mean"]) / mean_rounds if mean_rounds else math.nan,
+        rounds=mean_rounds, startup_s=(sync["startup_s"] + seq["startup_s"]) / 2,
+        sizes={**seq_sizes, **sync_sizes})
+
+
+def floor(n: int, width: int, m: Measured, steps: int, rounds: int) -> dict:
+    """The floor's figures for N modules (protocol/zenoh_floor.py hub), on the robot's initial face graph."""
+    from coordinator.physics.lattice import Lattice, initial_cells
+    from protocol.transport_zenoh import SMALL_RUNTIME, free_loopback_endpoint
+
+    lattice = Lattice(initial_cells(n, width))
+    graph = ";".join(",".join(map(str, lattice.neighbours(i))) for i in range(n))
+    script = importlib.util.find_spec("protocol.zenoh_floor").origin
+    sz = {k: str(round(v)) for k, v in m.sizes.items()}
+    cmd = [sys.executable, script, "hub", "--listen", free_loopback_endpoint(), "--graph", graph,
+           "--steps", str(steps), "--reasks", repr(m.reasks), "--rounds", str(rounds),
+           "--step-bytes", sz["observe_all"], "--reply-bytes", sz["act"], "--reask-bytes", sz.get("observe", "0"),
+           "--share-bytes", sz["experience_share"], "--deadline", str(FLOOR_DEADLINE)]
+    try:
+        done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, env={**SMALL_RUNTIME, **os.environ},
+                              timeout=FLOOR_DEADLINE + 30)
+    except subprocess.TimeoutExpired:
+        raise UserError(f"the {n}-module floor did not finish in {FLOOR_DEADLINE + 30:g} s") from None
+    if done.returncode != 0:
+        raise UserError(f"the {n}-module floor exited with status {done.returncode}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main(args) -> int:
     sizes = args.modules or [6, 15, 30]
     for n in sizes:
-        if n < 1:
-            raise UserError(f"--modules must be at least 1, got {n}")
-    if args.episodes < 1 or args.agree_episodes < 0 or args.pings < 1:
-        raise UserError("--episodes and --pings must be at least 1, --agree-episodes at least 0")
+        if n < 2:
+            raise UserError(f"--modules must be at least 2, got {n}")
+    for flag, v in (("--episodes", args.episodes), ("--rounds", args.rounds), ("--floor-steps", args.floor_steps),
+                    ("--pings", args.pings)):
+        if v < 1:
+            raise UserError(f"{flag} must be at least 1, got {v}")
     base = load(args.scenario)
-    median, p99 = _floor(args.pings)
-    print(f"zenoh round trip between two processes (the floor): median {median:.0f} us, p99 {p99:.0f} us")
-    print(f"{'N':>3} {'condition':<10} {'schedule':<12} {'step ms':>8} {'RTTs':>6} {'episode ms':>11} "
-          f"{'reasks/step':>12} {'rounds':>7} {'start s':>8}")
-    sync_step = {}
+    median, p99 = _adapter_rtt(args.pings)
+    print(f"round trip between two processes through protocol.transport_zenoh: median {median:.0f} us, p99 {p99:.0f} us")
+    print(f"{'pattern':<44} {'N':>3} {'dgaps':>9} {'floor':>9} {'ratio':>6}")
     with tempfile.TemporaryDirectory(prefix="dgaps-bench-") as tmp:
-        runs = [(n, "dgaps", sched, args.episodes) for n in sizes for sched in ("synchronous", "sequential")]
-        if args.agree_episodes:
-            runs.append((15, "agree-rc", base.episode.schedule, args.agree_episodes))
-        for k, (n, condition, schedule, episodes) in enumerate(runs):
-            s = resized(base, n)
-            s = replace(s, "episode", episodes=episodes, schedule=schedule, steps=50)
-            res = launch_run(s, condition, seed=0, run=0, out=Path(tmp) / str(k), options=LaunchOptions())
-            tm = res.timing
-            rounds = read_metrics(Path(tmp) / str(k) / "run-0" / "metrics.csv")["rounds"]
-            step = tm["step_ms_median"]
-            if condition == "dgaps" and schedule == "synchronous":
-                sync_step[n] = step
-            ratio = ""
-            if condition == "dgaps" and schedule == "sequential" and n in sync_step:
-                ratio = f"  ({step / sync_step[n]:.2f} x synchronous)"
-            print(f"{n:>3} {condition:<10} {schedule:<12} {step:8.2f} {step * 1e3 / median:6.1f} "
-                  f"{tm['episode_ms_median']:11.1f} {tm['reasks_per_step']:12.2f} {statistics.median(rounds):7.0f} "
-                  f"{tm['startup_s']:8.2f}{ratio}", flush=True)
-    print("step ms: coordinator's median time per step; RTTs: the same in floor round trips; "
-          "episode ms: median, T = 50 steps plus the episode's end; start s: until every module said Hello")
+        for n in sizes:
+            m = _measure(base, n, args.episodes, args.rounds, Path(tmp))
+            f = floor(n, base.robot.width, m, args.floor_steps, args.rounds)
+            share = m.sizes["experience_share"]
+            for label, ours, theirs, unit in (
+                    ("synchronous step, median", m.sync_step_ms, f["step_ms"], "ms"),
+                    (f"sequential step, mean ({m.reasks:.2f} re-asks)", m.seq_step_ms, f["sequential_ms"], "ms"),
+                    (f"exchange round ({share / 1e3:.1f} kB shares, {m.rounds:.0f} rounds)", m.round_ms,
+                     f["round_ms"], "ms"),
+                    ("start-up until every Hello", m.startup_s, f["startup_s"], "s")):
+                print(f"{label:<44} {n:>3} {ours:7.2f}{unit:>2} {theirs:7.2f}{unit:>2} {ours / theirs:6.2f}", flush=True)
+    print("dgaps: the runtime (two runs per N: agree-rc synchronous, dgaps sequential); floor: protocol/zenoh_floor.py, "
+          "plain zenoh-python, same processes, same keys and sizes; ratio: dgaps / floor")
     return 0
 
 

@@ -33,7 +33,7 @@ COMMANDS = {
     "bandwidth": ("coordinator.cli.bandwidth", "bytes per exchange message and per module-episode for every experience encoding"),
     "faults": ("coordinator.cli.faults", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
     "bench": ("coordinator.cli.bench", "print the engine's module-steps per second"),
-    "bench-zenoh": ("coordinator.cli.bench_zenoh", "print the zenoh runtime's round trip, step and episode times"),
+    "bench-zenoh": ("coordinator.cli.bench_zenoh", "the zenoh runtime beside a plain zenoh-python floor, pattern by pattern"),
     "fuzz": ("coordinator.cli.fuzz", "hostile input at volume: every decoder, and a live run that must not learn from it"),
     "bench-hosts": ("coordinator.cli.bench_hosts", "print what a host link's latency costs a run over several hosts (root)"),
     "router": ("coordinator.cli.router", "a zenoh router for one host of a run over several hosts"),

@@ -1,0 +1,69 @@
+"""The zenoh floor of ``dgaps bench-zenoh``: plain zenoh-python, every pattern timed, every process stopped.
+
+``protocol/zenoh_floor.py`` runs as a script with real zenoh sessions on
+loopback (a free port, a random run id in the keys): the hub spawns its
+peers, times start-up, the two step patterns and exchange rounds on a face
+graph, and prints one JSON line. No timing is asserted, only that every
+pattern ran and left no process behind.
+"""
+
+import ast
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from coordinator.cli.main import main
+from coordinator.runtime.launcher import processes_mentioning
+from protocol.transport_zenoh import free_loopback_endpoint
+
+pytestmark = pytest.mark.timeout(180)
+
+ROOT = Path(__file__).resolve().parent.parent
+FLOOR = Path(importlib.util.find_spec("protocol.zenoh_floor").origin)
+
+
+def test_the_floor_times_every_pattern_and_stops_its_peers():
+    endpoint = free_loopback_endpoint()
+    done = subprocess.run([sys.executable, str(FLOOR), "hub", "--listen", endpoint, "--graph", "1;0,2;1",
+                           "--steps", "20", "--reasks", "1.5", "--rounds", "5", "--exchanges", "2",
+                           "--share-bytes", "3000", "--deadline", "120"],
+                          stdout=subprocess.PIPE, text=True, timeout=150)
+    assert done.returncode == 0
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert got["modules"] == 3
+    for key in ("startup_s", "step_ms", "sequential_ms", "round_ms"):
+        assert got[key] > 0, key
+    assert got["sequential_reasks"] == 1.5  # 30 re-asks over 20 steps, spread evenly
+    assert processes_mentioning(endpoint) == []  # the peers connected to it are gone
+
+
+def test_only_the_transport_the_router_and_the_floor_import_zenoh_and_the_floor_imports_no_dgaps_code():
+    importing = set()
+    for path in ROOT.glob("*/**/*.py"):
+        if ".venv" in path.parts:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if any(n.split(".")[0] == "zenoh" for n in names):
+                importing.add(str(path.relative_to(ROOT)))
+    assert importing == {"protocol/transport_zenoh.py", "protocol/router.py", "protocol/zenoh_floor.py"}
+    tops = {n.split(".")[0] for node in ast.walk(ast.parse(FLOOR.read_text()))
+            for n in ([a.name for a in node.names] if isinstance(node, ast.Import)
+                      else [node.module] if isinstance(node, ast.ImportFrom) else [])}
+    assert tops <= set(sys.stdlib_module_names) | {"zenoh"}
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--modules", "1"], "--modules must be at least 2"),
+    (["--rounds", "0"], "--rounds must be at least 1"),
+    (["--episodes", "0"], "--episodes must be at least 1"),
+])
+def test_bench_zenoh_bad_input_is_one_line_exit_2(argv, needle, capsys):
+    assert main(["bench-zenoh", *argv]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and needle in err
