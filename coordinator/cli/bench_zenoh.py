@@ -46,6 +46,9 @@ from coordinator.cli.errors import UserError
 from scenarios.loader import load, replace, resized
 
 PING_KEY = "dgaps/bench/{role}"
+STOP_TIMEOUT = 30.0
+"""Seconds each process of a dgaps run may take to exit at its end (16-31 processes exiting at once on a
+loaded machine can outlast the launcher's default)."""
 FLOOR_DEADLINE = 600.0
 """Seconds the floor's hub and peers may take before they give up (their watchdogs)."""
 
@@ -176,7 +179,7 @@ def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
         if condition == "agree-rc":
             sc = replace(sc, "agreement", max_rounds=rounds)
         out = tmp / f"{n}-{name}"
-        res = launch_run(sc, condition, seed=0, run=0, out=out, options=LaunchOptions())
+        res = launch_run(sc, condition, seed=0, run=0, out=out, options=LaunchOptions(stop_timeout=STOP_TIMEOUT))
         runs[name] = (res.timing, read_metrics(out / "run-0" / "metrics.csv")["rounds"], _sealed_sizes(out / "run-0"))
     sync, sync_rounds, sync_sizes = runs["sync"]
     seq, _, seq_sizes = runs["seq"]
