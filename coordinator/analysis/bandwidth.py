@@ -569,8 +569,9 @@ def wire_report(run_dir: Path, *, memory: bool = True) -> dict:
 
     ``received`` sums every process's deliveries (a broadcast counted once
     per receiver), comparable with the in-memory links; ``sent`` sums the
-    puts (a broadcast once). memory: replay the run in memory (not for a
-    scenario with faults, which the in-memory stack cannot play).
+    puts (a broadcast once). memory: replay the run in memory (loss and
+    duplication as the modules drew them; not for scheduled faults, delay
+    or reordering, which the in-memory stack cannot play).
     """
     got = read_wire(run_dir)
     header = got["header"]
@@ -604,9 +605,9 @@ def wire_report(run_dir: Path, *, memory: bool = True) -> dict:
     }
     if not memory:
         report["memory_skipped"] = "not asked for"
-    elif scenario.faults.events or any((scenario.faults.loss, scenario.faults.duplicate, scenario.faults.delay_ms,
-                                        scenario.faults.reorder)):
-        report["memory_skipped"] = "the scenario has faults, which the in-memory stack does not play"
+    elif scenario.faults.events or scenario.faults.delay_ms or scenario.faults.reorder:
+        report["memory_skipped"] = ("the scenario has scheduled faults, delay or reordering, which the in-memory "
+                                    "stack does not play")
     else:
         log = memory_counts(scenario, header["condition"], header["seed"], header["run"])
         mem_kinds: dict[str, list[int]] = {}
