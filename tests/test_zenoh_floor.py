@@ -23,6 +23,8 @@ from protocol.transport_zenoh import free_loopback_endpoint
 pytestmark = pytest.mark.timeout(180)
 
 ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("coordinator", "module_node", "protocol", "scenarios", "tests", "examples")
+"""The project's Python folders (not a venv inside the checkout)."""
 FLOOR = Path(importlib.util.find_spec("protocol.zenoh_floor").origin)
 
 
@@ -43,9 +45,7 @@ def test_the_floor_times_every_pattern_and_stops_its_peers():
 
 def test_only_the_transport_the_router_and_the_floor_import_zenoh_and_the_floor_imports_no_dgaps_code():
     importing = set()
-    for path in ROOT.glob("*/**/*.py"):
-        if ".venv" in path.parts:
-            continue
+    for path in (p for d in PACKAGES for p in (ROOT / d).rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
