@@ -16,16 +16,15 @@ goes on the wire (a dropped one never, a duplicate twice). An envelope that
 does not open is counted received under kind ``REJECTED`` with no payload.
 The episode is the message's own ``episode`` field (``NO_EPISODE`` for
 Hello, Bye, Shutdown), so the count does not depend on when a message
-arrives. Counting costs a lock and a dict update per message; nothing is
-written until ``write``.
+arrives. Counting costs a few byte slices, a lock and a dict update per
+message (4 us measured under load 15 on this machine, against some 100 us of
+CPU per zenoh put); nothing is written until ``write``.
 """
 
 import json
 import threading
 from collections import defaultdict
 from pathlib import Path
-
-import msgpack
 
 from protocol.files import atomic_write_bytes
 
@@ -38,7 +37,8 @@ REJECTED = "rejected"
 UNREADABLE = "unreadable"
 """Kind of a payload whose kind cannot be read (a malformed body)."""
 WIRE_DIR = "wire"
-_PEEK = 96  # bytes enough for the map header, kind, version and episode of any message
+_KIND, _VERSION, _EPISODE = b"\xa4kind", b"\xa7version", b"\xa7episode"  # msgpack fixstr keys
+_UINT_SIZES = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8}
 
 
 def wire_file(run_dir: Path, module: int | None) -> Path:
@@ -46,25 +46,37 @@ def wire_file(run_dir: Path, module: int | None) -> Path:
     return Path(run_dir) / WIRE_DIR / ("coordinator.json" if module is None else f"module-{int(module)}.json")
 
 
-def peek(payload: bytes) -> tuple[str, int]:
-    """(kind, episode) of an encoded message; (UNREADABLE, NO_EPISODE) when the body does not say.
+def _uint(p: bytes, i: int) -> int:
+    """The msgpack unsigned integer at p[i] (positive fixint, uint 8/16/32/64); NO_EPISODE for anything else."""
+    h = p[i]
+    if h < 0x80:
+        return h
+    size = _UINT_SIZES.get(h)
+    return NO_EPISODE if size is None or len(p) < i + 1 + size else int.from_bytes(p[i + 1:i + 1 + size], "big")
 
-    ``protocol.messages.encode`` writes kind and version first, then the
-    fields in order, episode first where there is one: three pairs read.
+
+def peek(payload: bytes) -> tuple[str, int]:
+    """(kind, episode) of an encoded message; UNREADABLE / NO_EPISODE where the body does not say.
+
+    ``protocol.messages.encode`` writes a map whose first pairs are kind,
+    version and, where the message has one, episode: those bytes are read
+    in place (a few slices, no decoding: this runs on every put and
+    delivery). A body laid out otherwise is not read further.
     """
-    u = msgpack.Unpacker(raw=False)
-    u.feed(payload[:_PEEK])
-    kind, episode = UNREADABLE, NO_EPISODE
+    p = payload
     try:
-        for _ in range(min(u.read_map_header(), 3)):
-            name, value = u.unpack(), u.unpack()
-            if name == "kind" and isinstance(value, str):
-                kind = value
-            elif name == "episode" and type(value) is int:
-                episode = value
-    except (msgpack.OutOfData, ValueError, TypeError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError):
-        pass  # a short or malformed body: what was read so far
-    return kind, episode
+        if p[0] & 0xF0 != 0x80 or p[1:6] != _KIND or p[6] & 0xE0 != 0xA0:
+            return UNREADABLE, NO_EPISODE
+        end = 7 + (p[6] & 0x1F)
+        if len(p) < end:
+            return UNREADABLE, NO_EPISODE
+        kind = p[7:end].decode("ascii")
+        i = end + len(_VERSION) + 1
+        if p[end:i - 1] != _VERSION or p[i - 1] >= 0x80 or p[i:i + len(_EPISODE)] != _EPISODE:
+            return kind, NO_EPISODE
+        return kind, _uint(p, i + len(_EPISODE))
+    except (IndexError, UnicodeDecodeError):
+        return UNREADABLE, NO_EPISODE
 
 
 class WireCount:

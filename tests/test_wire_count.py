@@ -110,13 +110,17 @@ def test_the_command_prints_them_side_by_side(zenoh_run, tmp_path):
     assert saved[0]["kinds"] == json.loads(json.dumps(bw.wire_report(out / "run-0", memory=False)["kinds"]))
 
 
-def test_peek_reads_kind_and_episode_of_every_message():
+def test_peek_reads_kind_and_episode_as_decode_does():
     msgs = [m.EpisodeStart(episode=7, alpha=0.1, beta=1.0, steps=5), m.Shutdown(reason="x"),
-            m.RoundDone(episode=300, round=2, module=1, converged=False, value=0.5)]
-    assert [wire_count.peek(m.encode(x)) for x in msgs] == [
-        ("episode_start", 7), ("shutdown", wire_count.NO_EPISODE), ("round_done", 300)]
-    assert wire_count.peek(b"\xff\x00") == (wire_count.UNREADABLE, wire_count.NO_EPISODE)
-    assert wire_count.peek(msgpack.packb([1, 2])) == (wire_count.UNREADABLE, wire_count.NO_EPISODE)
+            m.RoundDone(episode=300, round=2, module=1, converged=False, value=0.5),
+            m.RoundTick(episode=70000, round=3), m.Act(episode=2**33, step=1, module=0, action=4),
+            m.Hello(module=3, pid=99, episodes_done=0)]
+    for msg in msgs:
+        back = m.decode(m.encode(msg))
+        assert wire_count.peek(m.encode(msg)) == (back.kind, getattr(back, "episode", wire_count.NO_EPISODE))
+    for junk in (b"", b"\xff\x00", msgpack.packb([1, 2]), msgpack.packb({"kind": 3}), m.encode(msgs[0])[:9]):
+        assert wire_count.peek(junk)[1] == wire_count.NO_EPISODE
+        assert wire_count.peek(junk)[0] == wire_count.UNREADABLE
 
 
 def test_a_directory_without_counts_is_one_line_exit_2(tmp_path, capsys):
