@@ -22,11 +22,14 @@ CPU per zenoh put); nothing is written until ``write``.
 """
 
 import json
+import logging
 import threading
 from collections import defaultdict
 from pathlib import Path
 
 from protocol.files import atomic_write_bytes
+
+log = logging.getLogger("dgaps.wire")
 
 COLUMNS = ("direction", "episode", "kind", "messages", "payload_bytes", "sealed_bytes")
 """One row of a wire file: direction is "sent" or "received"."""
@@ -107,12 +110,20 @@ class WireCount:
         with self._lock:
             return [[d, e, k, *v] for (d, e, k), v in sorted(self._rows.items())]
 
-    def write(self, path: Path, **header) -> None:
-        """The tallies and header (who counted: process, module, ...) as JSON at path, atomically."""
+    def write(self, path: Path, **header) -> bool:
+        """The tallies and header (who counted: process, module, ...) as JSON at path, atomically.
+
+        False (and a warning) if it cannot be written: the process is on its way out, and its exit
+        status must stay the run's, not the count's."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         doc = {**header, "columns": list(COLUMNS), "rows": self.rows()}
-        atomic_write_bytes(path, (json.dumps(doc) + "\n").encode())
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(path, (json.dumps(doc) + "\n").encode())
+        except OSError as exc:
+            log.warning("could not write the wire counts to %s: %s", path, exc)
+            return False
+        return True
 
 
 def read(path: Path) -> dict:

@@ -127,3 +127,16 @@ def test_a_directory_without_counts_is_one_line_exit_2(tmp_path, capsys):
     code = main(["bandwidth", "--run", str(tmp_path), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1 and "no wire counts" in err
+
+
+def test_a_count_that_cannot_be_written_is_a_warning_not_an_error(tmp_path, caplog):
+    count = wire_count.WireCount()
+    count.sent(m.encode(m.Shutdown(reason="x")), 60)
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert count.write(blocker / "wire" / "coordinator.json", process="coordinator") is False
+    assert "could not write the wire counts" in caplog.text
+    assert count.write(tmp_path / "wire" / "coordinator.json", process="coordinator") is True
+    assert wire_count.read(tmp_path / "wire" / "coordinator.json")["rows"] == [
+        {"direction": "sent", "episode": wire_count.NO_EPISODE, "kind": "shutdown", "messages": 1,
+         "payload_bytes": len(m.encode(m.Shutdown(reason="x"))), "sealed_bytes": 60}]
