@@ -40,7 +40,7 @@ PAIRWISE_STREAK = 4
 """Pairwise averaging: passing rounds in a row before a module reports converged."""
 
 
-@njit
+@njit(plain=True)
 def partner_face(r, x_parity, y_parity):
     """The face (0 N, 1 E, 2 S, 3 W) of a module's partner in pairwise round r.
 

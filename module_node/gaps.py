@@ -8,13 +8,14 @@ its second half, for a caller that has the row's policy already) are the
 single copies used by the fast engine and by every module process.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from protocol.jit import njit
 
 
-@njit(leaf=True)
+@njit(leaf=True, plain=True)
 def policy_row(theta_row, beta, out):
     """pi(o, .) into out: exp(beta * theta) normalised, row maximum subtracted."""
     m = theta_row[0]
@@ -23,13 +24,13 @@ def policy_row(theta_row, beta, out):
             m = theta_row[a]
     total = 0.0
     for a in range(theta_row.shape[0]):
-        out[a] = np.exp(beta * (theta_row[a] - m))
+        out[a] = math.exp(beta * (theta_row[a] - m))  # libm's exp, compiled or not (numpy's may differ by an ulp)
         total += out[a]
     for a in range(theta_row.shape[0]):
         out[a] /= total
 
 
-@njit(leaf=True)
+@njit(leaf=True, plain=True)
 def sample_row(probs, u):
     """The first a with u < cumsum(probs)[a]; the last action if rounding leaves none."""
     c = 0.0
@@ -40,7 +41,7 @@ def sample_row(probs, u):
     return probs.shape[0] - 1
 
 
-@njit
+@njit(plain=True)
 def update_row(theta_row, counts_row, step, beta, scratch):
     """theta[o,a] += step * (C[o,a] - C[o] pi(o,a)) for one row; step = alpha * R."""
     c_o = row_total(counts_row)
@@ -50,7 +51,7 @@ def update_row(theta_row, counts_row, step, beta, scratch):
     update_row_with(theta_row, counts_row, c_o, step, scratch)
 
 
-@njit(leaf=True)
+@njit(leaf=True, plain=True)
 def row_total(counts_row):
     """C[o]: the row's counts summed in action order."""
     c_o = 0.0
@@ -59,7 +60,7 @@ def row_total(counts_row):
     return c_o
 
 
-@njit(leaf=True)
+@njit(leaf=True, plain=True)
 def update_row_with(theta_row, counts_row, c_o, step, probs):
     """update_row for a row whose total c_o = C[o] and policy pi(o, .) (this theta, this beta) are known."""
     for a in range(counts_row.shape[0]):

@@ -47,7 +47,7 @@ from module_node.learner import Learner, warm_kernels
 from module_node.node import ModuleNode
 from module_node.parent import CHECK_EVERY, LauncherWatch
 from protocol.messages import COORDINATOR_ID
-from protocol import experience
+from protocol import experience, jit
 from protocol import messages as m
 from protocol.envelope import Seal, run_key
 from protocol.errors import ProtocolError
@@ -210,7 +210,8 @@ def run_module(cfg: ModuleConfig) -> int:
     key, authenticated = run_key(cfg.run_id)
     if not authenticated:
         log.warning("DGAPS_RUN_KEY is not set: messages are checked for the run id but not authenticated")
-    warm_caches()
+    if CONDITIONS[cfg.condition].counters != "own" or not jit.deferred():
+        warm_caches()  # counters travel: the codec now (numba, from its cache), not at the first payload
     try:
         start = _starting_point(cfg)
     except ModuleFailed as exc:

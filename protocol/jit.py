@@ -1,5 +1,8 @@
 """The project's numba decorator: ``njit``, cached per version of the compiled sources.
 
+Core objects: ``njit`` and ``defer_compilation`` (a process that should not
+load numba unless it must).
+
 numba's on-disk cache checks only the decorated function's own file, so a
 kernel that calls a changed function in another file would silently run the
 old code. Keying the cache directory by a hash of every project file that
@@ -8,17 +11,30 @@ to a kernel start a fresh cache. Kernels also freeze the module-level
 constants they read; a file without compiled code whose constants a kernel
 reads carries the line ``CONSTANTS_MARK`` and is hashed too. A
 NUMBA_CACHE_DIR set by the user wins.
+
+Deferred compilation (``defer_compilation``, called by a module process
+before it imports any kernel): numba's LLVM is about 70 MB resident per
+process and loading the cached kernels about a second of start-up, while a
+module's own work per step is a softmax over nine numbers. Then kernels
+marked ``plain`` run as plain Python, giving the same bits (IEEE double
+arithmetic in the same order and the C library's exp, which numba calls
+too; tests/test_gaps.py checks a run of the engine both ways), and the
+first call of any other kernel (the experience codec's bit fields rely on
+numba's fixed-width integers) imports numba and compiles every kernel of
+the process, from the cache.
 """
 
 import hashlib
 import os
+import sys
 from pathlib import Path
-
-import numba
 
 _ROOT = Path(__file__).resolve().parent.parent
 _PACKAGES = ("coordinator", "module_node", "protocol", "scenarios")
 CONSTANTS_MARK = b"# numba: compiled kernels read this file's constants."
+
+_state = {"deferred": False, "compiled": False}
+_kernels: list[tuple] = []  # deferred mode: (function, leaf) of every kernel defined so far
 
 
 def _source_hash() -> str:
@@ -32,12 +48,58 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-if not os.environ.get("NUMBA_CACHE_DIR"):
-    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dgaps-numba"
-    numba.config.CACHE_DIR = str(base / _source_hash())
+def _numba():
+    """numba, its cache directory set (once)."""
+    import numba
+
+    if not _state["compiled"]:
+        _state["compiled"] = True
+        if not os.environ.get("NUMBA_CACHE_DIR"):
+            base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dgaps-numba"
+            numba.config.CACHE_DIR = str(base / _source_hash())
+    return numba
 
 
-def njit(fn=None, *, leaf: bool = False):
+def _compiled(f, leaf: bool):
+    return _numba().njit(cache=True, _nrt=not leaf)(f)
+
+
+def defer_compilation() -> None:
+    """From now on kernels are plain Python until one not marked plain is called (see the module docstring)."""
+    if _kernels or _state["compiled"]:
+        raise RuntimeError("defer_compilation must come before any kernel is defined")
+    _state["deferred"] = True
+
+
+def deferred() -> bool:
+    """Whether this process still runs its kernels uncompiled."""
+    return _state["deferred"]
+
+
+def _compile_all() -> None:
+    """Compile every kernel and rebind each module's name to it (numba resolves a kernel's callees there)."""
+    _state["deferred"] = False
+    for f, leaf in _kernels:
+        setattr(sys.modules[f.__module__], f.__name__, _compiled(f, leaf))
+    _kernels.clear()
+
+
+class _Deferred:
+    """A kernel that compiles (every kernel of the process) at its first call."""
+
+    __slots__ = ("fn", "__wrapped__")
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.__wrapped__ = fn
+
+    def __call__(self, *args):
+        if _state["deferred"]:
+            _compile_all()
+        return getattr(sys.modules[self.fn.__module__], self.fn.__name__)(*args)
+
+
+def njit(fn=None, *, leaf: bool = False, plain: bool = False):
     """numba.njit with the on-disk cache; ``@njit(leaf=True)`` for the helpers of hot loops.
 
     numba counts references to the arrays that compiled functions pass each
@@ -45,8 +107,13 @@ def njit(fn=None, *, leaf: bool = False):
     innermost loops that counting took a third of the time. A leaf allocates
     no array and calls only leaves, so it is compiled without numba's
     reference counting (``_nrt=False``); its callers pass it the arrays.
+    ``plain``: the kernel gives the same bits as plain Python (see
+    ``defer_compilation``).
     """
     def wrap(f):
-        return numba.njit(cache=True, _nrt=not leaf)(f)
+        if not _state["deferred"]:
+            return _compiled(f, leaf)
+        _kernels.append((f, leaf))
+        return f if plain else _Deferred(f)
 
     return wrap if fn is None else wrap(fn)

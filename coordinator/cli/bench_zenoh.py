@@ -25,6 +25,11 @@ dgaps's figure, the floor's and their ratio:
   floor's round paced by the shares alone;
 - start-up: until every module said Hello, from the modules' spawning.
 
+After the table, per robot size and condition: its module processes' RSS,
+PSS and threads (median, each process at its largest, sampled after every
+episode; ``coordinator.runtime.process_stats``) and how many such modules
+this machine's memory holds.
+
 Numbers, not assertions: the machine is shared, so compare rows of one
 run. The launcher is imported when the command runs.
 """
@@ -152,6 +157,8 @@ class Measured:
     """Mean of the two runs' start-up (until every Hello)."""
     sizes: dict
     """Sealed bytes per message by kind, from the wire counts (observe_all, act, observe, experience_share)."""
+    memory: dict
+    """condition -> its module processes' memory and threads (coordinator.runtime.process_stats.Summary)."""
 
 
 def _sealed_sizes(run_dir: Path) -> dict[str, float]:
@@ -171,15 +178,21 @@ def _sealed_sizes(run_dir: Path) -> dict[str, float]:
 def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
     from coordinator.results import read_metrics
     from coordinator.runtime.launcher import LaunchOptions, launch_run
+    from coordinator.runtime.process_stats import ModuleSampler
+    from protocol.keys import new_run_id
 
     s = replace(resized(base, n), "episode", episodes=episodes, steps=50)
     runs = {}
+    memory = {}
     for name, condition, schedule in (("sync", "agree-rc", "synchronous"), ("seq", "dgaps", "sequential")):
         sc = replace(s, "episode", schedule=schedule)
         if condition == "agree-rc":
             sc = replace(sc, "agreement", max_rounds=rounds)
         out = tmp / f"{n}-{name}"
-        res = launch_run(sc, condition, seed=0, run=0, out=out, options=LaunchOptions(stop_timeout=STOP_TIMEOUT))
+        sampler = ModuleSampler(new_run_id())
+        res = launch_run(sc, condition, seed=0, run=0, out=out, progress=sampler,
+                         options=LaunchOptions(stop_timeout=STOP_TIMEOUT, run_id=sampler.run_id))
+        memory[condition] = sampler.summary()
         runs[name] = (res.timing, read_metrics(out / "run-0" / "metrics.csv")["rounds"], _sealed_sizes(out / "run-0"))
     sync, sync_rounds, sync_sizes = runs["sync"]
     seq, _, seq_sizes = runs["seq"]
@@ -190,7 +203,7 @@ def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
         reasks=seq["reasks_per_step"],
         round_ms=(sync["episode_ms_mean"] - steps * sync["step_ms_mean"]) / mean_rounds if mean_rounds else math.nan,
         rounds=mean_rounds, startup_s=(sync["startup_s"] + seq["startup_s"]) / 2,
-        sizes={**seq_sizes, **sync_sizes})
+        sizes={**seq_sizes, **sync_sizes}, memory=memory)
 
 
 def floor(n: int, width: int, m: Measured, steps: int, rounds: int) -> dict:
@@ -229,6 +242,7 @@ def main(args) -> int:
     median, p99 = _adapter_rtt(args.pings)
     print(f"round trip between two processes through protocol.transport_zenoh: median {median:.0f} us, p99 {p99:.0f} us")
     print(f"{'pattern':<44} {'N':>3} {'dgaps':>9} {'floor':>9} {'ratio':>6}")
+    measured = []
     with tempfile.TemporaryDirectory(prefix="dgaps-bench-") as tmp:
         for n in sizes:
             m = _measure(base, n, args.episodes, args.rounds, Path(tmp))
@@ -241,9 +255,24 @@ def main(args) -> int:
                      f["round_ms"], "ms"),
                     ("start-up until every Hello", m.startup_s, f["startup_s"], "s")):
                 print(f"{label:<44} {n:>3} {ours:7.2f}{unit:>2} {theirs:7.2f}{unit:>2} {ours / theirs:6.2f}", flush=True)
+            measured.append(m)
     print("dgaps: the runtime (two runs per N: agree-rc synchronous, dgaps sequential); floor: protocol/zenoh_floor.py, "
           "plain zenoh-python, same processes, same keys and sizes; ratio: dgaps / floor")
+    for m in measured:
+        _print_memory(m)
     return 0
+
+
+def _print_memory(m: Measured) -> None:
+    """Each condition's module processes (median, each at its largest) and how many this machine's memory holds."""
+    from coordinator.runtime import process_stats
+
+    total = process_stats.memory_total_mb()
+    for condition, mem in m.memory.items():
+        if mem is not None:
+            print(f"module process ({condition}, {m.modules} modules): RSS {mem.rss_mb:.1f} MB (largest "
+                  f"{mem.rss_max_mb:.1f}), PSS {mem.pss_mb:.1f} MB, threads {mem.threads} (largest {mem.threads_max}); "
+                  f"this machine's {total / 1024:.0f} GiB hold about {process_stats.capacity(mem, total)} such modules")
 
 
 if __name__ == "__main__":
