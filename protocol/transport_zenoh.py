@@ -12,10 +12,11 @@ watch and token, express publishers, an optional ``protocol.envelope.Seal``
 an optional ``protocol.impairment.Impairment`` on chosen sends, and a
 ``protocol.wire_count.WireCount`` of every put and delivery, ``wire``).
 
-Receiving: the subscription and the liveliness watch use zenoh channel
-handlers (FIFO); one pump thread per handler pulls from it and feeds a single
-Python queue, so the process's main loop waits on one queue with a timeout
-and never runs inside a zenoh callback. ``close`` closes the session, which
+Receiving: the subscription uses a zenoh channel handler (FIFO) that one
+pump thread pulls from into a single Python queue; the liveliness watch's
+rare events are put on the same queue by a callback on zenoh's thread. So
+the process's main loop waits on one queue with a timeout and never runs
+inside a zenoh callback. ``close`` closes the session, which
 closes the channels and ends the pump threads. With a seal, the pump opens
 every envelope and drops what does not open (counted in ``rejected`` by
 reason, the first ``LOGGED_REJECTS`` logged), so ``recv`` returns only
@@ -56,15 +57,20 @@ LOGGED_REJECTS = 20
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 SMALL_RUNTIME = {
-    "ZENOH_RUNTIME": "(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (worker_threads: 1), "
-                     "rx: (worker_threads: 1), net: (worker_threads: 1))",
+    "ZENOH_RUNTIME": "(app: (worker_threads: 1, max_blocking_threads: 1), acc: (handover: app), "
+                     "tx: (worker_threads: 1, max_blocking_threads: 1), rx: (worker_threads: 1, max_blocking_threads: 1), "
+                     "net: (handover: app))",
 }
-"""Environment for a child process: one worker thread per zenoh runtime pool.
+"""Environment for a child process: three zenoh threads (app, tx, rx), at most one blocking thread each.
 
 With N + 1 processes on a few cores, zenoh's default pools (sized by the
-core count) only add thread hand-offs; measured here, one worker each cut a
-6-module step's CPU time by about 15 %. Read by zenoh when the first session
-opens, so it must be in the environment the process starts with."""
+core count, up to 50 blocking threads each) only add thread hand-offs and
+memory; the accept and network pools are idle after start-up, so they run
+on the app pool. Measured here (15 modules, interleaved runs): a step
+about 25 % shorter than one worker per pool (which had 12-25 threads per
+module), and shorter than everything on one thread. Read by zenoh when
+the first session opens, so it must be in the environment the process
+starts with."""
 
 
 def free_loopback_endpoint() -> str:
@@ -178,9 +184,10 @@ class ZenohTransport:
             sub = self._session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
             self._pump(sub, self._delivery)
             if watch is not None:
-                live = self._session.liveliness().declare_subscriber(
-                    watch, zenoh.handlers.FifoChannel(256), history=True)
-                self._pump(live, lambda s: Presence(str(s.key_expr), s.kind == zenoh.SampleKind.PUT))
+                # Rare events: put on the queue from zenoh's own thread (a non-blocking put), no pump thread.
+                self._session.liveliness().declare_subscriber(watch, zenoh.handlers.Callback(
+                    lambda s: self._queue.put(Presence(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+                    indirect=False), history=True)
             self._token = self._session.liveliness().declare_token(token) if token is not None else None
         except BaseException:
             self._session.close()
