@@ -55,6 +55,8 @@ import zenoh
 
 HELLO_EVERY = 0.5
 """Seconds between a peer's hellos until the hub answers."""
+HELLO_POLL = 0.005
+"""Seconds between a waiting peer's looks for the answer (N peers polling faster slow each other's start)."""
 STOP_WAIT = 5.0
 """Seconds the hub waits for its peers to exit at each stage of stopping them."""
 WARMUP = 20
@@ -127,7 +129,7 @@ def peer(args) -> int:
                     if time.monotonic() >= next_hello:
                         hub.put(hello)
                         next_hello = time.monotonic() + HELLO_EVERY
-                    time.sleep(0.001)
+                    time.sleep(HELLO_POLL)
                     continue
             else:
                 sample = sub.recv()
