@@ -82,15 +82,26 @@ def test_a_lossy_point_beside_the_loss_free_one():
 
 def test_the_loss_study_command_writes_its_table_rows_and_plot(tmp_path, capsys):
     out = tmp_path / "study"
-    rc = main(["faults", "locomotion-15", "--loss-study", "--modules", "4", "--episodes", "6",
-               "--set", "episode.steps=6", "--seeds", "1", "--loss-rates", "0.3", "--condition", "agree-end",
-               "--out", str(out)])
+    argv = ["faults", "locomotion-15", "--loss-study", "--modules", "4", "--episodes", "6", "--set", "episode.steps=6",
+            "--seeds", "1", "--condition", "agree-end", "--loss-rates", "0.3", "--out", str(out)]
+    rc = main(argv)
     text = capsys.readouterr().out
     assert rc == 0
     assert "within 10%" in text and "30%" in text
     rows = json.loads((out / "loss-study.json").read_text())
     assert [(r["loss"], r["duplicate"]) for r in rows] == [(0.0, 0.0), (0.3, 0.1)]
     assert (out / "loss-study.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    points = sorted(p.name for p in (out / "points").iterdir())
+    assert points == ["agree-end-seed0-loss0-dup0.json", "agree-end-seed0-loss0.3-dup0.1.json"]
+    # Again with one more rate: the two points are taken from their files, only the new one runs.
+    kept = (out / "points" / points[1]).read_text()
+    assert main([*argv[:-3], "0.3,0.4", *argv[-2:]]) == 0
+    capsys.readouterr()
+    assert (out / "points" / points[1]).read_text() == kept
+    assert [r["loss"] for r in json.loads((out / "loss-study.json").read_text())] == [0.0, 0.3, 0.4]
+    # Other settings into the same directory: one line, nothing run.
+    assert main([*argv, "--set", "episode.steps=7"]) == 2
+    assert "made with other settings" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("flags, says", [(["--loss-rates", "0.3,x"], "--loss-rates must be comma-separated"),

@@ -4,8 +4,14 @@ Core objects: ``LossPoint`` (one run's figures), ``exchange_figures`` (them,
 from a run's dx, rounds and agreed rewards), ``lossy_point`` (a run with
 loss and duplication in the in-memory stack), ``lossless_point`` (the same
 seed without them, from the engine), ``loss_study`` (every condition x seed x
-rate), ``within`` (the issue's bound), ``study_table`` and ``study_figure``
-(the PNG).
+rate, each point kept in its own file as it is done), ``within`` (the
+issue's bound), ``study_table`` and ``study_figure`` (the PNG).
+
+Each point is written to ``DIR/points/`` when it is done, with a digest of
+the settings (scenario, time-outs), so an interrupted study, or several
+studies over parts of the same grid run side by side into the same DIR,
+lose nothing: a later study with the same settings takes the points that are
+there and runs only the others. A point file of other settings is an error.
 
 A lossy run is ``coordinator.runtime.memory_stack.MemoryStack``: the
 coordinator's core and the real module nodes, learners and exchange cores,
@@ -25,6 +31,8 @@ dx|; neighbour averaging converges to a degree-weighted mean, so the
 loss-free run's error is not 0).
 """
 
+import hashlib
+import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from coordinator import results
+from protocol import files
 
 WITHIN = 0.10
 """A lossy run's final smoothed dx is within this share of the loss-free run's (issue 14's bound)."""
@@ -109,16 +118,60 @@ def lossy_point(scenario, condition: str, seed: int, loss: float, duplicate: flo
                      wall_s=round(time.perf_counter() - t0, 1))
 
 
-def loss_study(scenario, conditions, seeds, rates, duplicate: float, timing, reply_timeout: float,
+class SettingsDiffer(ValueError):
+    """A point file in the study's directory was made with other settings."""
+
+
+def settings_digest(scenario, timing, reply_timeout: float) -> str:
+    """What a point depends on besides its condition, seed and impairment (the frozen dataclasses' repr)."""
+    return hashlib.sha256(repr((scenario, timing, float(reply_timeout))).encode()).hexdigest()[:16]
+
+
+def _point_file(points_dir: Path, condition: str, seed: int, loss: float, duplicate: float) -> Path:
+    return points_dir / f"{condition}-seed{seed}-loss{loss:g}-dup{duplicate:g}.json"
+
+
+def _kept(path: Path, digest: str) -> LossPoint | None:
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text())
+        point = LossPoint(**doc["point"])
+    except (ValueError, KeyError, TypeError):
+        return None  # torn or foreign: run it again
+    if doc.get("settings") != digest:
+        raise SettingsDiffer(f"{path} was made with other settings (digest {doc.get('settings')}, "
+                             f"these are {digest}): use another --out")
+    return point
+
+
+def loss_study(scenario, conditions, seeds, rates, duplicate: float, timing, reply_timeout: float, points_dir: Path,
                progress=None, say=lambda text: None) -> list[LossPoint]:
-    """Every condition x seed: the loss-free run, then one run per loss rate (each with `duplicate`)."""
+    """Every condition x seed: the loss-free run, then one run per loss rate (each with `duplicate`).
+
+    Points already in points_dir with these settings are taken as they are; new ones are written there."""
+    digest = settings_digest(scenario, timing, reply_timeout)
+    points_dir.mkdir(parents=True, exist_ok=True)
+
+    def point(condition, seed, loss, dup, run) -> LossPoint:
+        path = _point_file(points_dir, condition, seed, loss, dup)
+        kept = _kept(path, digest)
+        if kept is not None:
+            if progress is not None and loss:
+                progress.update(scenario.episode.episodes)
+            return kept
+        p = run()
+        files.atomic_write_bytes(path, (json.dumps({"settings": digest, "point": asdict(p)}) + "\n").encode())
+        return p
+
     points = []
     for condition in conditions:
         for seed in seeds:
-            clean = lossless_point(scenario, condition, seed)
+            clean = point(condition, seed, 0.0, 0.0, lambda: lossless_point(scenario, condition, seed))
             points.append(clean)
             for loss in rates:
-                p = lossy_point(scenario, condition, seed, loss, duplicate, timing, reply_timeout, progress)
+                p = point(condition, seed, loss, duplicate, lambda: lossy_point(
+                    scenario, condition, seed, loss, duplicate, timing, reply_timeout, progress))
                 points.append(p)
                 say(f"{condition}, seed {seed}, loss {loss:.0%}: final smoothed dx {p.final_dx:.3f} "
                     f"(loss-free {clean.final_dx:.3f}), {p.rounds:.1f} rounds, {p.wall_s:.0f} s")

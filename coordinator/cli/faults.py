@@ -246,7 +246,7 @@ def _rates(text: str) -> list[float]:
 
 def loss_study_main(args, scenario: Scenario) -> int:
     """--loss-study: the runs, a line each, the table, loss-study.json and loss-study.png in --out."""
-    from coordinator.analysis.loss_study import as_json, loss_study, study_figure, study_table
+    from coordinator.analysis.loss_study import SettingsDiffer, as_json, loss_study, study_figure, study_table
     from coordinator.cli.progress import Progress
     from coordinator.runtime.exchange_clock import ClockTiming
     from protocol import files
@@ -262,11 +262,13 @@ def loss_study_main(args, scenario: Scenario) -> int:
     say = (lambda text: print(text, file=sys.stderr, flush=True))
     try:
         points = loss_study(scenario, conditions, seeds, rates, args.duplicate,
-                            ClockTiming(round_timeout=args.round_timeout), args.reply_timeout, progress, say)
+                            ClockTiming(round_timeout=args.round_timeout), args.reply_timeout, args.out / "points",
+                            progress, say)
+    except SettingsDiffer as exc:
+        raise UserError(str(exc)) from None
     finally:
         progress.close()
     rows = as_json(points)
-    args.out.mkdir(parents=True, exist_ok=True)
     files.atomic_write_bytes(args.out / "loss-study.json", (json.dumps(rows, indent=2) + "\n").encode())
     png = args.out / "loss-study.png"
     study_figure(points, f"{scenario.scenario.name}: {scenario.robot.modules} modules, T = {scenario.episode.steps}, "
