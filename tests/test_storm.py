@@ -60,3 +60,22 @@ def test_a_small_storm_over_agree_end_is_clean(tmp_path, capsys):
 def test_bad_storm_flags_are_one_line_errors(tmp_path, capsys):
     assert main(["faults", "locomotion-15", "--storm", "0", "--out", str(tmp_path)]) == 2
     assert "--storm must be at least 1" in capsys.readouterr().err
+
+
+def test_a_killed_module_is_reaped_during_the_run(tmp_path):
+    """The launcher polls every child as it checks for failures, so a module the run SIGKILLs is no zombie."""
+    import sys
+    import time
+    from pathlib import Path
+
+    from coordinator.runtime.launcher import _Children
+
+    children = _Children(stop_timeout=5.0, env={}, marker="--marker-of-this-test")
+    argv = [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGKILL)", "--marker-of-this-test"]
+    proc = children.start("module 3", argv, tmp_path / "m3.log")
+    deadline = time.monotonic() + 30
+    while proc.returncode is None and time.monotonic() < deadline:
+        assert children.first_failure(modules_too=False) is None  # a module's death is the coordinator's business
+        time.sleep(0.05)
+    assert proc.returncode == -9
+    assert not Path(f"/proc/{proc.pid}").exists()  # reaped: no zombie left in the process table

@@ -232,10 +232,10 @@ class _Children:
 
     def first_failure(self, modules_too: bool) -> tuple[str, int, Path] | None:
         for name, proc, log_path in self.procs:
-            if not modules_too and name.startswith("module"):
-                continue
+            # Polled whatever it is: that reaps a module the run killed, which would stay a zombie until the end
+            # (a storm of 100 faults left one per kill).
             rc = proc.poll()
-            if rc is not None and rc != 0:
+            if rc is not None and rc != 0 and (modules_too or not name.startswith("module")):
                 return name, rc, log_path
         return None
 
