@@ -79,3 +79,35 @@ def test_a_killed_module_is_reaped_during_the_run(tmp_path):
         time.sleep(0.05)
     assert proc.returncode == -9
     assert not Path(f"/proc/{proc.pid}").exists()  # reaped: no zombie left in the process table
+
+
+@pytest.mark.parametrize("condition", ["dgaps", "agree-end"])
+def test_a_stalled_coordinator_reads_its_queue_before_it_times_anyone_out(condition):
+    """Time jumps past every reply time-out while messages wait for the core (its process was descheduled):
+    no module is lost, because a time-out fires only on a Timer, which the driver gives when nothing is queued.
+    (Seen over zenoh under load: 'run aborted: every module is lost' after one late wake-up.)"""
+    from coordinator.checks import assert_same_run
+    from coordinator.engine.local import run_local
+    from coordinator.runtime.coordinator_core import CoordinatorConfig
+    from coordinator.runtime.exchange_clock import ClockTiming
+    from coordinator.runtime.memory_stack import MemoryStack
+    from protocol.messages import COORDINATOR_ID
+    from scenarios.loader import load, replace, resized
+
+    s = replace(resized(load("locomotion-15"), 4), "episode", steps=6, episodes=6)
+    cfg = CoordinatorConfig(run_id="stall", scenario=s, condition=condition, seed=1, run=0, reply_timeout=1.0,
+                            clock=ClockTiming(round_timeout=1e9))
+    stack = MemoryStack(cfg, seed=1)
+    stalls = [0]
+
+    def stall_now_and_then() -> bool:
+        waiting = sum(1 for (_, dst), q in stack.links.items() if q and dst == COORDINATOR_ID)
+        if waiting >= 2 and stack.rng.random() < 0.2:
+            stack.now += 10.0  # ten reply time-outs pass before the core reads what is waiting
+            stalls[0] += 1
+        return stack.core.done
+
+    stack.run_until(stall_now_and_then)
+    assert stalls[0] >= 5
+    assert not [ev for ev in stack.events if ev.get("event") == "lost"]
+    assert_same_run(stack.result(), run_local(s, condition, seed=1), theta_tol=1e-9)

@@ -72,7 +72,7 @@ import numpy as np
 from coordinator.engine.local import RunResult
 from coordinator.physics.lattice import initial_cells
 from coordinator.runtime.effects import (
-    Broadcast, Effect, Event, Log, Record, Row, RunAborted, SaveState, Say, Send, Wait)
+    Broadcast, Effect, Event, Log, Record, Row, RunAborted, SaveState, Say, Send, Timer, Wait)
 from coordinator.runtime.exchange_clock import ClockTiming, clock_for
 from coordinator.runtime.fault_plan import FaultScript
 from coordinator.runtime.phases import episode, finish, hellos
@@ -187,6 +187,10 @@ class CoordinatorCore:
         self.first_episode = 0
         self.now = 0.0
         """The time of the latest event, on the driver's clock."""
+        self.idle = False
+        """The latest event was a Timer: the driver had nothing queued. Only then is a time-out real: after a
+        stall of the driver's process the messages waiting in its queue come first (a module they are from
+        was not silent)."""
         self.episode = 0
         self.step = 0
         """Where the run is: the episode and its step (T: its end)."""
@@ -215,6 +219,7 @@ class CoordinatorCore:
         if self._life_left is None or self.done:
             raise MisuseError("the core is not running (start it first; a finished run takes no events)")
         self.now = max(self.now, now)
+        self.idle = isinstance(event, Timer)
         try:
             self._deadline = self._life_left.send(event)
         except StopIteration:

@@ -100,7 +100,7 @@ def collect(core, what: str, cls, episode: int, expected, step: int | None = Non
         want &= core.members.live
         if want <= got.keys():
             return got
-        if core.now >= deadline:
+        if core.now >= deadline and core.idle:
             for i in sorted(want - got.keys()):
                 core.lose(i, "timeout", f"no {what} in {core.cfg.reply_timeout:g} s")
             continue
@@ -168,7 +168,7 @@ def finish(core) -> Wait:
     left: set[int] = set()
     deadline = core.now + core.cfg.reply_timeout
     while not core.members.live <= left:
-        if core.now >= deadline:
+        if core.now >= deadline and core.idle:
             raise RunAborted(f"module(s) {sorted(core.members.live - left)} did not say Bye")
         event = yield deadline
         if isinstance(event, ModuleGone):
@@ -284,7 +284,7 @@ def _exchange(core, e: int, first_round: int = 0) -> Wait:
         if clock.deadline is not None and now >= clock.deadline:
             core.ticks(clock.poll(now))
             continue
-        silent = [i for i in clock.live if now - core.last_heard[i] > timeout]
+        silent = [i for i in clock.live if now - core.last_heard[i] > timeout] if core.idle else []
         for i in silent:
             core.lose(i, "silent", f"nothing for {timeout:g} s in an exchange")
         if silent:
