@@ -99,6 +99,10 @@ def test_the_loss_study_command_writes_its_table_rows_and_plot(tmp_path, capsys)
     capsys.readouterr()
     assert (out / "points" / points[1]).read_text() == kept
     assert [r["loss"] for r in json.loads((out / "loss-study.json").read_text())] == [0.0, 0.3, 0.4]
+    # A study of one rate still shows every point the directory holds.
+    assert main(argv) == 0
+    assert [r["loss"] for r in json.loads((out / "loss-study.json").read_text())] == [0.0, 0.3, 0.4]
+    capsys.readouterr()
     # Other settings into the same directory: one line, nothing run.
     assert main([*argv, "--set", "episode.steps=7"]) == 2
     assert "made with other settings" in capsys.readouterr().err

@@ -11,7 +11,9 @@ Each point is written to ``DIR/points/`` when it is done, with a digest of
 the settings (scenario, time-outs), so an interrupted study, or several
 studies over parts of the same grid run side by side into the same DIR,
 lose nothing: a later study with the same settings takes the points that are
-there and runs only the others. A point file of other settings is an error.
+there and runs only the others, and its table and plot show every point of
+these settings the directory holds (other seeds and rates included). A
+point file of other settings is an error.
 
 A lossy run is ``coordinator.runtime.memory_stack.MemoryStack``: the
 coordinator's core and the real module nodes, learners and exchange cores,
@@ -175,7 +177,10 @@ def loss_study(scenario, conditions, seeds, rates, duplicate: float, timing, rep
                 points.append(p)
                 say(f"{condition}, seed {seed}, loss {loss:.0%}: final smoothed dx {p.final_dx:.3f} "
                     f"(loss-free {clean.final_dx:.3f}), {p.rounds:.1f} rounds, {p.wall_s:.0f} s")
-    return points
+    others = [_kept(path, digest) for path in sorted(points_dir.glob("*.json"))]
+    points += [p for p in others if p is not None and p not in points]
+    clean = {(p.condition, p.seed) for p in points if p.loss == 0 and p.duplicate == 0}
+    return sorted((p for p in points if (p.condition, p.seed) in clean), key=lambda p: (p.condition, p.seed, p.loss))
 
 
 def within(point: LossPoint, clean: LossPoint) -> bool:
