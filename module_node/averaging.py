@@ -5,10 +5,9 @@ pairwise matching rule, compiled, shared with the fast engine) and
 ``PAIRWISE_STREAK``. Interface: ``module_node.exchange``; semantics:
 docs/agreement.md.
 
-Round r (opened by ``RoundTick(episode, r)``): the module sends its value x
-(agree-rc: with its counters C) to its partners of the round, and when every
-partner's share of round r has arrived it updates and reports
-``RoundDone(r, converged, x)``:
+Round r: the module sends its value x (agree-rc: with its counters C) to
+its partners of the round, and when every partner's share of round r has
+arrived it updates and reports ``RoundDone(r, converged, x)``:
 
 - ``update = "neighbors"``: the partners are all face neighbours, and
   x <- (x + sum_j x_j) / (1 + |N|), summed in N, E, S, W order;
@@ -18,18 +17,28 @@ partner's share of round r has arrived it updates and reports
 
 C is averaged with the same weights. ``converged`` is the module's own test:
 |x_new - x_old| < tolerance in this round (pairwise: in each of the last
-``PAIRWISE_STREAK`` rounds, a full cycle of matchings). A share for the next
-round may arrive before this module's tick and is kept; a tick that comes
-before every share did (the clock's round timeout) closes the open round
-with the shares that arrived, and reports it late (``RoundDone`` of the
-closed round, not converged: the clock has moved on and only counts it, but
-the coordinator hears that the module is alive; docs/faults.md).
+``PAIRWISE_STREAK`` rounds, a full cycle of matchings).
+
+Rounds are paced by the shares (docs/agreement.md, "Rounds paced by the
+shares"): ``RoundTick(episode, 0)`` opens round 0, and from then on a module
+opens round r + 1 by itself as soon as it knows round r was not the last:
+when it did not converge in round r itself (the exchange ends only after a
+round in which every module converged), or when a partner's share of a
+later round arrives (that partner knew). A module that converged waits for
+either, or for the coordinator's ``RoundTick(r + 1)``, which its clock sends
+once every report of round r is in and some module did not converge. A
+share for a later round is kept until that round opens. A tick for a round
+the module has already opened changes nothing; a tick that comes while a
+round is still open (the clock's round timeout: a share never came) closes
+that round with the shares that arrived and reports it late (``RoundDone``
+of the closed round, not converged: the clock has moved on and only counts
+it, but the coordinator hears that the module is alive; docs/faults.md).
 """
 
 import numpy as np
 from protocol.jit import njit
 
-from module_node.exchange import END_ROUND, ExchangeCore, Outbox, encode_counts
+from module_node.exchange import EARLY_LIMIT, END_ROUND, ExchangeCore, Outbox, encode_counts
 from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
 from protocol.experience import TABLE_SHAPE
@@ -78,6 +87,7 @@ class AveragingCore(ExchangeCore):
         self._finished = True
         self._inbox: dict[int, dict[int, tuple[float, np.ndarray | None]]] = {}
         self._streak = 0
+        self._due = -1  # the latest round this module knows it may open
 
     def partners(self, r: int) -> tuple[int, ...]:
         """The modules this one exchanges with in round r."""
@@ -97,8 +107,24 @@ class AveragingCore(ExchangeCore):
             self.done = True
             return []
         if r <= self._round:
-            return self._reject("stale round tick")
-        return self._close() + self._open(r)
+            return []  # the shares opened that round before the clock did
+        self._due = max(self._due, r)
+        return self._close() + self._open(r) + self._advance()
+
+    def _continues(self, r: int) -> bool:
+        """Round r, just finished by this module, was not the exchange's last (this module knows by itself)."""
+        return self._streak < self._need and r + 1 < self.agreement.max_rounds
+
+    def _may_open(self, r: int) -> bool:
+        """Round r exists for this module (a round the clock can tick)."""
+        return r < self.agreement.max_rounds
+
+    def _advance(self) -> Outbox:
+        """Open the rounds known to be due, one after the other, while each finishes at once."""
+        out: Outbox = []
+        while self._finished and self._round < self._due and self._may_open(self._round + 1):
+            out += self._open(self._round + 1)
+        return out
 
     def _open(self, r: int) -> Outbox:
         self._take_cut(r)
@@ -130,13 +156,16 @@ class AveragingCore(ExchangeCore):
         r = msg.round
         if r < self._round or (r == self._round and self._finished):
             return self._reject("stale round")
-        if r > self._round + 1:
+        if r > self._round + 1 and not self.pairwise:
+            # A neighbour opens round r + 1 only with this module's share of round r.
             return self._reject("round ahead of the clock")
         if r == self._round and msg.sender not in self.partners(r):
             return self._reject("not a partner this round")
-        box = self._inbox.setdefault(r, {})
-        if msg.sender in box:
+        if msg.sender in self._inbox.get(r, ()):
             return self._reject("duplicate")
+        if r > self._round and sum(len(b) for k, b in self._inbox.items() if k > self._round) >= EARLY_LIMIT:
+            return self._reject("too many early shares")
+        box = self._inbox.setdefault(r, {})
         if self.counters:
             try:
                 box[msg.sender] = (msg.reward, m.experience_of(msg))
@@ -144,7 +173,11 @@ class AveragingCore(ExchangeCore):
                 return self._reject("bad experience")
         else:
             box[msg.sender] = (msg.value, None)
-        return self._try_finish() if r == self._round else []
+        if r == self._round:
+            return self._try_finish() + self._advance()
+        # The sender opened round r: no round before it was the last.
+        self._due = max(self._due, r)
+        return self._advance()
 
     def _try_finish(self) -> Outbox:
         if self._finished:
@@ -154,6 +187,8 @@ class AveragingCore(ExchangeCore):
         if any(j not in box for j in partners):
             return []
         self._finish(partners, box)
+        if self._continues(self._round):
+            self._due = max(self._due, self._round + 1)
         done = m.RoundDone(episode=self.episode, round=self._round, module=self.module,
                            converged=self._streak >= self._need, value=self._x)
         return [(COORDINATOR_ID, done)]

@@ -8,8 +8,9 @@ is told its x-displacement in that step and its faces then
 (``step(episode, t, displacement, neighbours, position, now)``): x gains the
 displacement, and the coordinator's clock runs the k = step_exchanges rounds
 t*k .. t*k + k - 1, each exactly an ``AveragingCore`` round (neighbour or
-pairwise, per ``update``; reward only) on the configuration of that step.
-There is no convergence test and no end tick: ``start`` at the episode's
+pairwise, per ``update``; reward only) on the configuration of that step:
+the clock's tick opens round t*k, and the module opens the step's later
+rounds by itself as it finishes each (every round of a step runs). There is no convergence test and no end tick: ``start`` at the episode's
 end closes the exchange, and the module learns from x with its own counters.
 A tick for a later step than the module has been told of waits for that
 step's ``step`` call.
@@ -55,7 +56,13 @@ class StepAgreementCore(AveragingCore):
         self._waiting = [r for r in self._waiting if r // self.k > step]
         for r in sorted(due):
             out += self._tick(r, now)
-        return out
+        return out + self._advance()
+
+    def _continues(self, r: int) -> bool:
+        return (r + 1) % self.k != 0  # every round of a step runs; the next step's first waits for its tick
+
+    def _may_open(self, r: int) -> bool:
+        return r // self.k <= self._step
 
     def start(self, episode: int, reward: float, counts, neighbours: Sequence[int | None],
               position: Sequence[int], now: float) -> Outbox:

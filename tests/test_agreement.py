@@ -216,10 +216,11 @@ def test_stale_foreign_and_early_messages():
     b.start(4, 3.0, zero, (None, None, None, 0), (1, 0), 0.0)
     b_share = b.tick(m.RoundTick(episode=4, round=0), 0.0)
     assert a.handle(b_share[0][1], 0.0) == []
-    a.start(4, 1.0, zero, (None, 1, None, None), (0, 0), 0.0)
-    out = a.tick(m.RoundTick(episode=4, round=0), 0.0)
+    out = a.start(4, 1.0, zero, (None, 1, None, None), (0, 0), 0.0)  # b's share says round 0 is open
     kinds = [msg.kind for _, msg in out]
-    assert kinds == ["reward_share", "round_done"] and a.value == 2.0
+    # Round 0 done (x = 2) and not converged: a opened round 1 by itself (rounds paced by the shares).
+    assert kinds == ["reward_share", "round_done", "reward_share"] and a.value == 2.0
+    assert a.tick(m.RoundTick(episode=4, round=0), 0.0) == []  # the clock's tick of a round already open
     for bad in (
         m.RewardShare(episode=4, round=0, sender=1, value=99.0),  # duplicate of round 0
         m.RewardShare(episode=3, round=0, sender=1, value=99.0),  # an old episode
@@ -276,11 +277,15 @@ def test_agree_step_waits_for_its_step_and_averages_k_rounds():
     zero = np.zeros((256, 9))
     a.step(0, 0, 1.0, (None, 1, None, None), (0, 0), 0.0)
     b.step(0, 0, 0.0, (None, None, None, 0), (1, 0), 0.0)
-    for r in (0, 1):  # two exchanges: (1 + 0) / 2, then unchanged
-        tick = m.RoundTick(episode=0, round=r)
-        share_a, share_b = a.tick(tick, 0.0)[0][1], b.tick(tick, 0.0)[0][1]
-        b.handle(share_a, 0.0)
-        a.handle(share_b, 0.0)
+    tick = m.RoundTick(episode=0, round=0)
+    share_a, share_b = a.tick(tick, 0.0)[0][1], b.tick(tick, 0.0)[0][1]
+    # Two exchanges: (1 + 0) / 2, then unchanged. Every round of a step runs: each opens round 1 by itself.
+    ((_, done_a), (_, next_a)), ((_, done_b), (_, next_b)) = a.handle(share_b, 0.0), b.handle(share_a, 0.0)
+    share_a, share_b = next_a, next_b
+    assert (done_a.round, done_b.round, share_a.round, share_b.round) == (0, 0, 1, 1)
+    assert a.tick(m.RoundTick(episode=0, round=1), 0.0) == []  # the clock's tick of a round already open
+    b.handle(share_a, 0.0)
+    assert [msg.kind for _, msg in a.handle(share_b, 0.0)] == ["round_done"]  # the step's last round
     assert a.value == b.value == 0.5
     # Step 1's first tick comes before a hears of step 1: it waits for the step.
     assert a.tick(m.RoundTick(episode=0, round=2), 0.0) == []

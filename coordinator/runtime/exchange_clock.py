@@ -10,14 +10,21 @@ It sends ``RoundTick``s to the live modules and reads their ``RoundDone``s;
 it returns an ``Outbox`` (``list[(module id, RoundTick)]``) like the cores.
 Modes:
 
-- ``converge`` (agree-end, agree-rc): tick round r; the round closes when
+- ``converge`` (agree-end, agree-rc): tick round 0; round r closes when
   every live module reported ``RoundDone(r)``, or at ``round_timeout``
   (a missing report counts as not converged). The exchange ends after the
   first round in which every report says converged, or after
-  ``max_rounds``: the end tick ``RoundTick(episode, END_ROUND)``.
+  ``max_rounds``: the end tick ``RoundTick(episode, END_ROUND)``. Otherwise
+  round r + 1 is ticked to the modules that did not open it by themselves
+  (the rounds are paced by the shares, ``module_node.averaging``: a module
+  that did not converge in round r opens r + 1 at once, so only the ones that
+  converged, or did not report, need the tick). Reports of rounds after the
+  open one are kept for their round.
 - ``fixed`` (agree-step, one call per time step): rounds first_round ..
   first_round + max_rounds - 1, closing as in ``converge``, then done, with
-  no end tick (the next step, or the episode's end, follows).
+  no end tick (the next step, or the episode's end, follows). The first
+  round is ticked; a module opens the later ones by itself, so only one that
+  did not report gets the next tick.
 - ``flood`` (flood-id): round r lasts ``flood_period`` (Flood messages
   carry no round); at tick r + 1 every module reports ``RoundDone(r,
   converged = it saw no new id)``. Round r is judged when every report is in
@@ -86,6 +93,8 @@ class ExchangeClock:
         """Rounds of this exchange closed by round_timeout with a report missing."""
         self._deadline: float | None = None
         self._round = 0
+        self._reports: dict[int, bool] = {}
+        self._ahead: dict[int, dict[int, bool]] = {}  # converge/fixed: reports of rounds after the open one
 
     @property
     def open_round(self) -> int:
@@ -109,7 +118,8 @@ class ExchangeClock:
         self.ended_by = ""
         self._round = first_round
         self._last = first_round + self.max_rounds - 1
-        self._reports: dict[int, bool] = {}
+        self._reports = {}
+        self._ahead = {}
         if self.mode == "gossip":
             self._deadline = now + self.timing.gossip_limit
             return [] if self.live else self._end("reported")
@@ -137,6 +147,12 @@ class ExchangeClock:
             if len(self._reports) == len(self.live):
                 self._deadline = now + self.timing.gossip_settle
             return []
+        if self.mode != "flood" and self._round < msg.round <= self._last:
+            ahead = self._ahead.setdefault(msg.round, {})
+            if msg.module in ahead:
+                return self._reject("duplicate")
+            ahead[msg.module] = msg.converged
+            return []
         wanted = self._round - 1 if self.mode == "flood" else self._round
         if msg.round != wanted or (self.mode == "flood" and wanted <= self._judged):
             return self._reject("not the open round")
@@ -155,6 +171,8 @@ class ExchangeClock:
             return []
         self.live = tuple(i for i in self.live if i != module)
         self._reports.pop(module, None)
+        for ahead in self._ahead.values():
+            ahead.pop(module, None)
         if not self.live:
             self._finish("no live module")
             return []
@@ -165,7 +183,7 @@ class ExchangeClock:
             return []
         if self.mode == "flood":
             return self._judge_flood() if self._judged < self._round - 1 else []
-        return self._close_round(now)
+        return self._close_round(now, everyone=True)
 
     def poll(self, now: float) -> Outbox:
         """Act on the deadline if it has passed."""
@@ -184,28 +202,39 @@ class ExchangeClock:
             return out + self._tick(now)
         if len(self._reports) < len(self.live):
             self.timeouts += 1
-        return self._close_round(now)
+        return self._close_round(now, everyone=True)
 
     # -- internals -------------------------------------------------------------
-    def _tick(self, now: float) -> Outbox:
+    def _tick(self, now: float, opened: frozenset[int] = frozenset()) -> Outbox:
+        """Tick the open round to the live modules that have not opened it (``opened``: by themselves)."""
         if self.mode != "flood":
-            self._reports = {}
+            self._reports = self._ahead.pop(self._round, {})
         self._deadline = now + (self.timing.flood_period if self.mode == "flood" else self.timing.round_timeout)
         tick = m.RoundTick(episode=self.episode, round=self._round)
-        return [(i, tick) for i in self.live]
+        return [(i, tick) for i in self.live if i not in opened and i not in self._reports]
 
-    def _close_round(self, now: float) -> Outbox:
-        self.rounds += 1
-        converged = len(self._reports) == len(self.live) and all(self._reports.values())
-        if self.mode == "converge" and converged:
-            return self._end("converged")
-        if self._round >= self._last:
-            if self.mode == "fixed":
-                self._finish("rounds")
-                return []
-            return self._end("max_rounds")
-        self._round += 1
-        return self._tick(now)
+    def _close_round(self, now: float, everyone: bool = False) -> Outbox:
+        """Close the open round (and those its kept reports complete); ``everyone``: tick the next to every module."""
+        out: Outbox = []
+        while True:
+            self.rounds += 1
+            reports = self._reports
+            converged = len(reports) == len(self.live) and all(reports.values())
+            if self.mode == "converge" and converged:
+                return out + self._end("converged")
+            if self._round >= self._last:
+                if self.mode == "fixed":
+                    self._finish("rounds")
+                    return out
+                return out + self._end("max_rounds")
+            # Who opened the next round by itself: converge, a module that did not converge; fixed, every reporter.
+            opened = frozenset() if everyone else frozenset(
+                i for i, c in reports.items() if self.mode == "fixed" or not c)
+            everyone = False
+            self._round += 1
+            out += self._tick(now, opened)
+            if len(self._reports) < len(self.live):  # reports kept from ahead may close it at once
+                return out
 
     def _judge_flood(self) -> Outbox:
         """Judge round _round - 1 from its reports (missing ones count as quiet)."""
