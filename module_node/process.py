@@ -265,16 +265,21 @@ def run_module(cfg: ModuleConfig) -> int:
             log.warning("rejected a message on %s: %s: %s (%d so far)", key, reason, exc, total)
 
     def send(outgoing) -> None:
-        # A core sends one message object to several neighbours: encode it once.
-        encoded: dict[int, bytes] = {}
-        for out in outgoing:
-            data = encoded.get(id(out.message))
-            if data is None:
-                data = encoded[id(out.message)] = m.encode(out.message)
-            if out.to == COORDINATOR_ID:
-                transport.send(keys.coordinator_inbox, data)
-            else:
-                transport.send(keys.module_exchange(out.to), data, impaired=True)
+        # A core sends one message object to several neighbours (in a row): one put on the key that
+        # names them all; one put per neighbour when the run impairs the links, each link losing on its own.
+        k = 0
+        while k < len(outgoing):
+            msg, to = outgoing[k].message, [outgoing[k].to]
+            k += 1
+            if to[0] == COORDINATOR_ID:
+                transport.send(keys.coordinator_inbox, m.encode(msg))
+                continue
+            while k < len(outgoing) and outgoing[k].message is msg and outgoing[k].to != COORDINATOR_ID:
+                to.append(outgoing[k].to)
+                k += 1
+            data = m.encode(msg)
+            for group in ([j] for j in to) if transport.impairment is not None else [to]:
+                transport.send(keys.module_exchange(*group), data, impaired=True)
 
     def check_alive(now: float) -> None:
         """ModuleFailed if the launcher is gone, or the coordinator never answered within the start timeout."""

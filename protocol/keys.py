@@ -10,13 +10,14 @@ Layout, for run id R and module id i:
   RoundDone, UpdateDone, Bye, and the counters of ``central``);
 - ``dgaps/R/mod/i/ctl``: coordinator -> module i (Observe, Neighbours,
   Placement, EpisodeEnd, the coordinator's replies);
-- ``dgaps/R/mod/i/x``: neighbour -> module i (exchange messages);
+- ``dgaps/R/mod/i/j/k/x``: a module -> its neighbours i < j < k (an
+  exchange message, one put for all of them; ``dgaps/R/mod/i/x`` for one);
 - ``dgaps/R/mod/*/all``: coordinator -> every module (EpisodeStart,
   ObserveAll, RoundTick, Shutdown); a put on this wildcard key reaches every
   module's subscription;
-- ``dgaps/R/mod/i/*``: what module i subscribes to (its ctl, x and
-  the broadcast), one subscription so that messages from one sender arrive in the
-  order sent;
+- ``dgaps/R/mod/**/i/**``: what module i subscribes to (its ctl, the
+  exchange keys that name it and the broadcast), one subscription so that
+  messages from one sender arrive in the order sent;
 - ``dgaps/R/live/coord`` and ``dgaps/R/live/mod/i``: liveliness tokens; the
   coordinator watches ``dgaps/R/live/mod/*``, every module watches the
   coordinator's token.
@@ -70,11 +71,12 @@ class Keys:
     def module_control(self, module: int) -> str:
         return f"{self.prefix}/mod/{int(module)}/ctl"
 
-    def module_exchange(self, module: int) -> str:
-        return f"{self.prefix}/mod/{int(module)}/x"
+    def module_exchange(self, *modules: int) -> str:
+        """The key of an exchange message to every module given (each id one chunk, ascending)."""
+        return f"{self.prefix}/mod/{'/'.join(str(j) for j in sorted({int(j) for j in modules}))}/x"
 
     def module_subscription(self, module: int) -> str:
-        return f"{self.prefix}/mod/{int(module)}/*"
+        return f"{self.prefix}/mod/**/{int(module)}/**"
 
     @property
     def broadcast(self) -> str:

@@ -61,7 +61,8 @@ def test_run_ids_and_keys():
     with pytest.raises(ValueError, match="run id"):
         check_run_id("a/b")
     k = Keys(a)
-    assert k.module_subscription(3) == f"dgaps/{a}/mod/3/*"
+    assert k.module_subscription(3) == f"dgaps/{a}/mod/**/3/**"
+    assert k.module_exchange(12, 3, 7) == f"dgaps/{a}/mod/3/7/12/x" and k.module_exchange(3) == f"dgaps/{a}/mod/3/x"
     assert k.module_of_token(k.module_token(12)) == 12
     assert k.module_of_token(k.coordinator_token) is None
     assert k.module_of_token(Keys(b).module_token(12)) is None

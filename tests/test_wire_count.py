@@ -4,7 +4,7 @@ A small real run (4 module processes and the coordinator on loopback,
 agree-rc under the sequential schedule, so re-asks and exchange rounds both
 happen) writes ``run-<r>/wire/*.json`` (``protocol.wire_count``); the tests
 check that what was put is what was delivered (one receiver per put, every
-module per broadcast), that the envelope adds the same bytes to every
+module per broadcast, every partner per share), that the envelope adds the same bytes to every
 message, and that ``dgaps bandwidth --run`` finds the same messages and
 payload bytes per kind as the run replayed in memory (every kind the
 schedule fixes: all but Hello, which carries a pid, and Bye, a reason).
@@ -29,9 +29,10 @@ pytestmark = pytest.mark.timeout(300)
 
 N = 4
 EPISODES = 3
-ONE_RECEIVER = ("act", "episode_end", "experience_share", "observe", "placement", "round_done", "update_done",
-                "neighbours")
+ONE_RECEIVER = ("act", "episode_end", "observe", "placement", "round_done", "update_done", "neighbours")
 """Kinds put on one module's or the coordinator's key: each put is one delivery."""
+PARTNERS = ("experience_share",)
+"""Kinds put once on the key naming every partner of the sender: one delivery per partner."""
 BROADCAST = ("episode_start", "observe_all", "shutdown")
 """Kinds put once on the broadcast key: N deliveries each."""
 NOT_FIXED = ("hello", "bye")
@@ -75,6 +76,10 @@ def test_what_is_put_is_what_is_delivered(report):
     for kind in BROADCAST:
         sent, got = kinds[kind]["sent"], kinds[kind]["received"]
         assert got["messages"] == N * sent["messages"] and got["payload_bytes"] == N * sent["payload_bytes"], kind
+    for kind in PARTNERS:
+        sent, got = kinds[kind]["sent"], kinds[kind]["received"]
+        for what in ("messages", "payload_bytes"):  # 1 to 3 partners each among 4 modules (2 x 2 at the start)
+            assert sent[what] < got[what] <= (N - 1) * sent[what], (kind, what)
     assert kinds["experience_share"]["sent"]["payload_bytes"] > 0
     assert "rejected" not in kinds
 

@@ -211,7 +211,7 @@ class ExchangeClock:
             self._reports = self._ahead.pop(self._round, {})
         self._deadline = now + (self.timing.flood_period if self.mode == "flood" else self.timing.round_timeout)
         tick = m.RoundTick(episode=self.episode, round=self._round)
-        return [(i, tick) for i in self.live if i not in opened and i not in self._reports]
+        return [(i, tick) for i in self.live if i not in opened]
 
     def _close_round(self, now: float, everyone: bool = False) -> Outbox:
         """Close the open round (and those its kept reports complete); ``everyone``: tick the next to every module."""
