@@ -19,8 +19,8 @@ C is averaged with the same weights. ``converged`` is the module's own test:
 |x_new - x_old| < tolerance in this round (pairwise: in each of the last
 ``PAIRWISE_STREAK`` rounds, a full cycle of matchings).
 
-Rounds are paced by the shares (docs/agreement.md, "Rounds paced by the
-shares"): ``RoundTick(episode, 0)`` opens round 0, and from then on a module
+Rounds are paced by the shares (docs/agreement.md, "The clock and the
+cores' protocol"): ``RoundTick(episode, 0)`` opens round 0, and from then on a module
 opens round r + 1 by itself as soon as it knows round r was not the last:
 when it did not converge in round r itself (the exchange ends only after a
 round in which every module converged), or when a partner's share of a
