@@ -52,7 +52,7 @@ def test_a_small_storm_over_agree_end_is_clean(tmp_path, capsys):
     assert rc == 0, row
     assert row["finished"] and row["episodes_once"] and row["learned_only_taking_part"] and row["left"] == []
     assert row["faults"] == 10 and row["kinds"]["kill-coordinator"] == 1
-    assert row["lost"] >= 3 and row["rejoined"] >= 3
+    assert row["lost"] >= 3 and row["rejoined"] >= 3 and row["did_not_rejoin"] == 0
     assert row["gain"] > 0
     assert processes_mentioning(str(out)) == []
 

@@ -191,6 +191,8 @@ def run_storm(base: Scenario, conditions, count: int, seed: int, out: Path, opti
             row.update(check_run(rd, happened, n, episodes, RULES[condition].shared))
             row["lost"] = sum(ev["event"] == "lost" for ev in happened)
             row["rejoined"] = sum(ev["event"] == "rejoined" for ev in happened)
+            # A restarted or continued module that never said Hello: lost for good, though the plan said not.
+            row["did_not_rejoin"] = sum(ev["event"] == "did not rejoin" for ev in happened)
             clean = run_local(base, condition, seed=seed).dx
             fifth = max(1, len(clean) // 5)
             row["clean_gain"] = float(clean[-fifth:].mean() - clean[:fifth].mean())
@@ -204,14 +206,14 @@ def storm_ok(row: dict) -> bool:
 
 
 def storm_table(rows: list[dict]) -> str:
-    head = ("condition", "faults", "lost", "rejoined", "finished", "episodes once", "learned only taking part",
-            "gain", "clean gain", "left", "wall s")
+    head = ("condition", "faults", "lost", "rejoined", "did not rejoin", "finished", "episodes once",
+            "learned only taking part", "gain", "clean gain", "left", "wall s")
     body = []
     for r in rows:
         done = r["finished"]
         yes = lambda v: "-" if not done else ("yes" if v else "NO")  # noqa: E731
         body.append((r["condition"], str(r["faults"]), str(r.get("lost", "-")), str(r.get("rejoined", "-")),
-                     "yes" if done else "NO", yes(r.get("episodes_once")), yes(r.get("learned_only_taking_part")),
+                     str(r.get("did_not_rejoin", "-")), "yes" if done else "NO", yes(r.get("episodes_once")), yes(r.get("learned_only_taking_part")),
                      f"{r['gain']:+.3f}" if done else "-", f"{r['clean_gain']:+.3f}" if done else "-",
                      str(len(r["left"])) if done else "-", f"{r['wall_s']:.1f}"))
     widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
