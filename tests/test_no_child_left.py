@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from coordinator.runtime.launcher import processes_mentioning
+from tests.test_zenoh_runtime import sigint_as_a_terminal_sends_it
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -34,7 +35,8 @@ def _command(out) -> list[str]:
 
 
 def _start(out) -> subprocess.Popen:
-    return subprocess.Popen(_command(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    return subprocess.Popen(_command(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=sigint_as_a_terminal_sends_it)
 
 
 def _stop(proc: subprocess.Popen) -> None:

@@ -177,12 +177,23 @@ def test_a_module_killed_from_outside_is_lost_and_the_run_finishes(tmp_path):
     assert_gone(result.pids, str(tmp_path))
 
 
+def sigint_as_a_terminal_sends_it() -> None:
+    """Popen's preexec_fn: SIGINT at its default, whatever this test process inherited.
+
+    A background job of a non-interactive shell (`cmd &` in a script, as a CI runner may start pytest)
+    inherits SIGINT ignored, and a launcher rightly keeps an ignored SIGINT ignored; a test of Ctrl-C
+    must send it to a launcher that has it.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "coordinator.cli.main", "run", "locomotion-15", "--engine", "zenoh",
            "--modules", str(N), "--episodes", "5000", "--condition", "dgaps", "--checkpoint-every", "3",
            "--out", str(out)]
-    launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True,
+                                preexec_fn=sigint_as_a_terminal_sends_it)
     note = out / "run-0" / "modules" / "module-0.json"
     try:
         deadline = time.monotonic() + 90
