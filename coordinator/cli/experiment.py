@@ -129,6 +129,31 @@ def clear(out: Path) -> None:
             shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
+def claim_out(out: Path, cells: list[Cell], seed: int, *, resume: bool, force: bool, held: str, record: dict) -> None:
+    """Make out this grid's (experiment or sweep): refused if it holds one unless resume (checked against its
+    manifest) or force (its cells removed first); then its manifest, record plus the cells, written."""
+    from protocol import files
+
+    if (out / MANIFEST).exists() and not (resume or force):
+        raise UserError(f"{out} already holds {held} ({MANIFEST}); add --resume to continue it, "
+                        f"--force to replace it, or choose another --out")
+    if force:
+        clear(out)
+    manifest = check_manifest(out, cells, seed)
+    out.mkdir(parents=True, exist_ok=True)
+    files.atomic_write_bytes(out / MANIFEST, (json.dumps({**record, "cells": manifest}, indent=2) + "\n").encode())
+
+
+def check_grid_flags(args) -> None:
+    """--runs, --episodes, --trials and --workers at least 1, --seed not negative (dgaps experiment and sweep)."""
+    for flag in ("runs", "episodes", "trials", "workers"):
+        v = getattr(args, flag)
+        if v is not None and v < 1:
+            raise UserError(f"--{flag} must be at least 1, got {v}")
+    if args.seed is not None and args.seed < 0:
+        raise UserError(f"--seed must be non-negative, got {args.seed}")
+
+
 def run_cells(cells: list[Cell], *, runs: int, seed: int, trials: int, workers: int | None,
               cluster: str | None = None, origin: dict | None = None, tensorboard_dir: Path | None = None) -> None:
     """Run what is missing of runs 0..runs-1 in every cell, then summarize and evaluate each cell.
@@ -183,19 +208,10 @@ def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | Non
 
     An out that holds an experiment is a UserError (nothing touched) unless resume or force."""
     from coordinator.analysis.report import write_report
-    from protocol import files
 
     cells = plan(exp, out, episodes)
-    if (out / MANIFEST).exists() and not (resume or force):
-        raise UserError(f"{out} already holds an experiment ({MANIFEST}); add --resume to continue it, "
-                        f"--force to replace it, or choose another --out")
-    if force:
-        clear(out)
-    manifest = check_manifest(out, cells, seed)
-    out.mkdir(parents=True, exist_ok=True)
-    source = shown_source(exp.source, EXPERIMENT_DIR)
-    files.atomic_write_bytes(out / MANIFEST, (json.dumps(
-        {"experiment": exp.name, "source": source, "cells": manifest}, indent=2) + "\n").encode())
+    claim_out(out, cells, seed, resume=resume, force=force, held="an experiment",
+              record={"experiment": exp.name, "source": shown_source(exp.source, EXPERIMENT_DIR)})
     wanted = list(range(runs))
     start = time.perf_counter()
     run_cells(cells, runs=runs, seed=seed, trials=trials, workers=workers, cluster=cluster,
@@ -215,12 +231,7 @@ def main(args) -> int:
     from coordinator.analysis import tensorboard
 
     exp = load_experiment(args.name)
-    for flag in ("runs", "episodes", "trials", "workers"):
-        v = getattr(args, flag)
-        if v is not None and v < 1:
-            raise UserError(f"--{flag} must be at least 1, got {v}")
-    if args.seed is not None and args.seed < 0:
-        raise UserError(f"--seed must be non-negative, got {args.seed}")
+    check_grid_flags(args)
     if args.tensorboard:
         tensorboard.require_writer()
     out = args.out or Path("runs") / exp.name

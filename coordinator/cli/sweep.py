@@ -14,13 +14,12 @@ runs made otherwise is refused); a DIR that holds one is refused unless
 """
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 from coordinator.cli.cluster import add_cluster_argument
-from coordinator.cli.experiment import MANIFEST, Cell, check_manifest, clear, run_cells
-from coordinator.cli.errors import UserError, writable_dir
+from coordinator.cli.experiment import Cell, check_grid_flags, claim_out, run_cells
+from coordinator.cli.errors import writable_dir
 from scenarios.experiment import Condition
 from scenarios.loader import replace
 from scenarios.sweep import Sweep, load_sweep, shipped_sweeps
@@ -60,15 +59,8 @@ def plan(sweep: Sweep, out: Path, episodes: int) -> list[Cell]:
 
 def main(args) -> int:
     from coordinator.analysis.sweep import SWEEP_FILE, collect, write_sweep_report
-    from protocol import files
-
     sweep = load_sweep(args.name)
-    for flag in ("runs", "episodes", "trials", "workers"):
-        v = getattr(args, flag)
-        if v is not None and v < 1:
-            raise UserError(f"--{flag} must be at least 1, got {v}")
-    if args.seed is not None and args.seed < 0:
-        raise UserError(f"--seed must be non-negative, got {args.seed}")
+    check_grid_flags(args)
     out = args.out or Path("runs") / sweep.name
     writable_dir(out)
     runs = args.runs or sweep.runs
@@ -76,16 +68,10 @@ def main(args) -> int:
     seed = sweep.seed if args.seed is None else args.seed
     trials = args.trials or sweep.trials
     cells = plan(sweep, out, episodes)
-    if (out / MANIFEST).exists() and not (args.resume or args.force):
-        raise UserError(f"{out} already holds a sweep or experiment ({MANIFEST}); add --resume to continue it, "
-                        f"--force to replace it, or choose another --out")
+    claim_out(out, cells, seed, resume=args.resume, force=args.force, held="a sweep or experiment",
+              record={"sweep": sweep.name, "source": sweep.source})
     if args.force:
-        clear(out)
         (out / SWEEP_FILE).unlink(missing_ok=True)
-    out.mkdir(parents=True, exist_ok=True)
-    manifest = check_manifest(out, cells, seed)
-    files.atomic_write_bytes(out / MANIFEST, (json.dumps(
-        {"sweep": sweep.name, "source": sweep.source, "cells": manifest}, indent=2) + "\n").encode())
     start = time.perf_counter()
     run_cells(cells, runs=runs, seed=seed, trials=trials, workers=args.workers, cluster=args.cluster,
               origin={"sweep": sweep.name})
