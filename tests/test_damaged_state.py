@@ -43,8 +43,9 @@ def generation(run_dir: Path, module: int, episodes: int) -> tuple[list[Path], P
     folder = run_dir / checkpoint.MODULES_DIR
     for infix in checkpoint.GENERATIONS:
         note = folder / f"module-{module}{infix}.json"
-        if note.exists() and json.loads(note.read_text())["episodes_done"] == episodes:
-            digest = json.loads(note.read_text())["sha256"]
+        held = json.loads(note.read_text()) if note.exists() else None
+        if held is not None and held["episodes_done"] == episodes:
+            digest = held["sha256"]
             arrays = [a for a in folder.glob(f"module-{module}.*npy") if hashlib.sha256(a.read_bytes()).hexdigest() == digest]
             assert arrays, f"module {module}'s generation of {episodes} episodes has no theta"
             return arrays, note
