@@ -245,8 +245,8 @@ class ExchangeCore:
 
 
 def encode_counts(counts: np.ndarray) -> bytes:
-    """Counters as the wire carries them."""
-    return experience.encode(counts, EXPERIENCE_SCHEME)
+    """Counters as the wire carries them (known valid: a message carrying them is not checked by decoding)."""
+    return m.encode_experience(counts, EXPERIENCE_SCHEME)
 
 
 def make_core(condition: str, module: int, agreement: Agreement, *,

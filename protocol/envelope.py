@@ -66,6 +66,8 @@ WINDOW = 4096
 _MASK = (1 << WINDOW) - 1
 MAX_OVERHEAD = 512
 """Bytes an envelope may add to a body of at most MAX_PAYLOAD."""
+MAX_PREFIXES = 1024
+"""Zenoh keys whose part of the tag's input a Seal keeps (a process seals and opens on a few)."""
 
 
 def parse_run_key(text: str, where: str = RUN_KEY_ENV) -> bytes:
@@ -138,21 +140,29 @@ class Seal:
         self.sender = sender
         self.incarnation = time.time_ns() // 1000 if incarnation is None else incarnation
         self._head = MAGIC + bytes([len(rid)]) + rid
-        self._key = key
+        self._rid = rid
+        self._mac = hashlib.blake2b(key=key, digest_size=TAG_BYTES)  # keyed once; each tag starts from a copy
+        self._prefixes: dict[str, bytes] = {}  # zenoh key -> the tag's input before the stamp
         self._seq = itertools.count()
         self._windows: dict[int, _Window] = {}
 
-    def _tag(self, rid: bytes, key: str, stamp: bytes, body: bytes) -> bytes:
-        h = hashlib.blake2b(key=self._key, digest_size=TAG_BYTES)
-        k = key.encode()
-        h.update(bytes([len(rid)]) + rid + len(k).to_bytes(4, "big") + k + stamp)
+    def _tag(self, key: str, stamp: bytes, body: bytes) -> bytes:
+        """The tag over (this run's id, key, stamp, body): a run id of another run never gets here."""
+        prefix = self._prefixes.get(key)
+        if prefix is None:
+            k = key.encode()
+            prefix = bytes([len(self._rid)]) + self._rid + len(k).to_bytes(4, "big") + k
+            if len(self._prefixes) < MAX_PREFIXES:  # a process uses a few keys; a hostile stream many
+                self._prefixes[key] = prefix
+        h = self._mac.copy()
+        h.update(prefix + stamp)
         h.update(body)
         return h.digest()
 
     def seal(self, body: bytes, key: str) -> bytes:
         """The envelope of body, to be published on the zenoh key ``key``."""
         stamp = _STAMP.pack(self.sender, self.incarnation, next(self._seq))
-        return self._head + stamp + self._tag(self._head[len(MAGIC) + 1:], key, stamp, body) + body
+        return b"".join((self._head, stamp, self._tag(key, stamp, body), body))
 
     def open(self, data: bytes, key: str) -> bytes:
         """The body of a fresh envelope of this run received on ``key``; ProtocolError (with .reason) otherwise."""
@@ -166,12 +176,12 @@ class Seal:
         if len(data) < body_at:
             raise _rejected("malformed envelope", "envelope cut short")
         rid = bytes(data[start:start + n])
-        if rid != self._head[start:]:
+        if rid != self._rid:
             raise _rejected("foreign run", f"run id {rid[:64]!r} is not this run's")
         stamp = bytes(data[start + n:start + n + _STAMP.size])
         tag = data[body_at - TAG_BYTES:body_at]
         body = bytes(data[body_at:])
-        if not hmac.compare_digest(tag, self._tag(rid, key, stamp, body)):
+        if not hmac.compare_digest(tag, self._tag(key, stamp, body)):
             raise _rejected("forged", "the tag does not match (not sealed with this run's key, or for another key)")
         sender, incarnation, seq = _STAMP.unpack(stamp)
         window = self._windows.get(sender)

@@ -8,8 +8,9 @@ Core objects: one frozen dataclass per message kind (``Hello``,
 and the host agents' ``HostHello``, ``HostRun``, ``HostOrder``, ``HostAck``,
 ``ModuleExit``),
 ``Message`` (their union), ``KINDS`` (wire kind -> class), ``encode``,
-``decode``, ``expect`` and ``experience_of`` (the counts of an experience
-field, decoded once).
+``decode``, ``expect``, ``experience_of`` (the counts of an experience
+field, decoded once) and ``encode_experience`` (our own table's payload,
+known valid).
 
 Wire form: a msgpack map with str keys, ``"kind"`` (the class's ``kind``,
 e.g. ``"act"``), ``"version"`` (``PROTOCOL_VERSION``) and every field by
@@ -30,7 +31,11 @@ negative. On encode, numpy scalars and arrays are accepted for ints, floats,
 bools and int lists and stored as plain Python values, so that equality with
 a decoded message holds. Experience fields are validated by decoding them;
 the tables are kept for ``experience_of``, so a receiver decodes a payload
-once.
+once, and a payload made by ``encode_experience`` (a sender's own table) is
+never decoded. Every field of the frequent kinds has a fast check as well
+(a plain value of the right type, in range, or bytes checked before):
+``encode`` and ``decode`` try those first and run the full checks, which
+name the problem, only when one fails.
 Beyond the design brief's base list: ``Placement`` (a module's four faces,
 with empty ones, its cell parity and its displacement in one step, which the
 exchange cores need and ``Neighbours`` cannot say).
@@ -80,6 +85,9 @@ _UNPACK_LIMITS = dict(
 _UNPACK_ERRORS = (ValueError, TypeError, OverflowError, RecursionError, MemoryError)
 
 
+_MISSING = object()  # a field absent from a decoded map (fails every fast check)
+
+
 class _Invalid(Exception):
     """A field check failed; the caller turns it into Protocol- or MisuseError."""
 
@@ -105,6 +113,10 @@ class _Int:
     def describe(self) -> str:
         return f"{self.lo}..{'2**63-1' if self.hi == INT_MAX else self.hi}"
 
+    def fast(self):
+        lo, hi = self.lo, self.hi
+        return lambda v: type(v) is int and lo <= v <= hi
+
     def check(self, v):
         if type(v) is not int:  # plain ints (all that msgpack gives) skip the slow ABC checks
             if not _is_int(v):
@@ -118,6 +130,10 @@ class _Int:
 @dataclass(frozen=True, slots=True)
 class _Float:
     lo: float = -math.inf
+
+    def fast(self):
+        lo, finite = self.lo, math.isfinite
+        return lambda v: type(v) is float and finite(v) and v >= lo
 
     def check(self, v):
         if type(v) is not float:  # plain floats skip the slow ABC checks
@@ -136,6 +152,9 @@ class _Float:
 
 @dataclass(frozen=True, slots=True)
 class _Bool:
+    def fast(self):
+        return lambda v: type(v) is bool
+
     def check(self, v):
         if not isinstance(v, (bool, np.bool_)):
             raise _Invalid(f"expected bool, got {type(v).__name__}")
@@ -148,6 +167,9 @@ class _Text:
     """The whole text must match it (None: any text)."""
     choices: tuple[str, ...] = ()
     """The text must be one of these (empty: any text)."""
+
+    def fast(self):
+        return None  # texts are rare (Bye, Shutdown, the host agents' kinds): the full check
 
     def check(self, v):
         if not isinstance(v, str):
@@ -169,6 +191,9 @@ class _Text:
 class _TextList:
     max_len: int = 256
 
+    def fast(self):
+        return None
+
     def check(self, v):
         if not isinstance(v, (list, tuple)):
             raise _Invalid(f"expected list of str, got {type(v).__name__}")
@@ -185,6 +210,10 @@ class _TextList:
 
 @dataclass(frozen=True, slots=True)
 class _Experience:
+    def fast(self):
+        # Bytes checked before (received earlier, or our own from encode_experience) are valid.
+        return lambda v: type(v) is bytes and v in _decoded
+
     def check(self, v):
         if not isinstance(v, (bytes, bytearray, memoryview)):
             raise _Invalid(f"expected bytes, got {type(v).__name__}")
@@ -215,6 +244,13 @@ class _IntList:
     unique: bool = False
     """No id twice (NO_FACE excepted)."""
     max_len: int = MAX_MODULES
+
+    def fast(self):
+        if self.unique:
+            return None  # rare kinds (Neighbours, Placement): the full check
+        lo, hi, shortest, longest = self.item.lo, self.item.hi, self.min_len, self.max_len
+        return lambda v: (type(v) is list and shortest <= len(v) <= longest and all(type(x) is int for x in v)
+                          and (not v or (lo <= min(v) and max(v) <= hi)))
 
     def check(self, v):
         if isinstance(v, np.ndarray) and v.ndim == 1:
@@ -260,6 +296,8 @@ ExitStatus = Annotated[int, _Int(-255, 255)]
 KINDS: dict[str, type] = {}
 _SPECS: dict[type, tuple[tuple[str, object], ...]] = {}
 _KEYS: dict[type, frozenset[str]] = {}  # the keys of each kind's map
+_FAST: dict[type, tuple[tuple[str, ...], tuple]] = {}
+"""Per kind without a cross-field invariant whose every field has a fast check: (names, predicates)."""
 
 
 def _message(cls):
@@ -267,6 +305,9 @@ def _message(cls):
     hints = get_type_hints(cls, include_extras=True)
     _SPECS[cls] = tuple((f.name, hints[f.name].__metadata__[0]) for f in fields(cls))
     _KEYS[cls] = frozenset(("kind", "version", *(name for name, _ in _SPECS[cls])))
+    predicates = tuple(check.fast() for _, check in _SPECS[cls])
+    if None not in predicates and not hasattr(cls, "_invariant"):
+        _FAST[cls] = (tuple(name for name, _ in _SPECS[cls]), predicates)
     KINDS[cls.kind] = cls
     return cls
 
@@ -602,12 +643,34 @@ def _check_fields(cls, values, error: type[ValueError]) -> dict:
     return out
 
 
+def _fast_values(cls, get) -> dict | None:
+    """The fields as ``get(name)`` gives them if each passes its kind's fast check (plain, valid values); else None.
+
+    The fast checks accept only values the full checks accept unchanged, so
+    a None sends the caller to ``_check_fields``, which accepts or names
+    the problem.
+    """
+    fast = _FAST.get(cls)
+    if fast is None:
+        return None
+    names, predicates = fast
+    values = {}
+    for name, ok in zip(names, predicates):
+        v = get(name)
+        if not ok(v):
+            return None
+        values[name] = v
+    return values
+
+
 def encode(msg: Message) -> bytes:
     """msgpack bytes of ``msg``; raises MisuseError if a field is invalid."""
     cls = type(msg)
     if cls not in _SPECS:
         raise MisuseError(f"not a protocol message: {cls.__name__}")
-    values = _check_fields(cls, {name: getattr(msg, name) for name, _ in _SPECS[cls]}, MisuseError)
+    values = _fast_values(cls, msg.__getattribute__)
+    if values is None:
+        values = _check_fields(cls, {name: getattr(msg, name) for name, _ in _SPECS[cls]}, MisuseError)
     data = msgpack.packb({"kind": cls.kind, "version": PROTOCOL_VERSION, **values}, use_bin_type=True)
     if len(data) > MAX_PAYLOAD:
         raise MisuseError(f"{cls.__name__}: {len(data)} bytes exceeds MAX_PAYLOAD")
@@ -635,6 +698,10 @@ def decode(data: bytes) -> Message:
     version = obj.get("version")
     if type(version) is not int or version != PROTOCOL_VERSION:
         raise ProtocolError(f"{cls.__name__}: version {version!r:.32}, expected {PROTOCOL_VERSION}")
+    if len(obj) == len(_KEYS[cls]):
+        values = _fast_values(cls, lambda name: obj.get(name, _MISSING))
+        if values is not None:
+            return cls(**values)
     extra = obj.keys() - _KEYS[cls]
     if extra:
         raise ProtocolError(f"{cls.__name__}: unexpected field {sorted(map(repr, extra))[0]:.64}")
@@ -642,6 +709,23 @@ def decode(data: bytes) -> Message:
     if missing:
         raise ProtocolError(f"{cls.__name__}: missing field {missing[0]!r}")
     return cls(**_check_fields(cls, obj, ProtocolError))
+
+
+def encode_experience(counts: np.ndarray, scheme: str) -> bytes:
+    """``experience.encode(counts, scheme)`` of our own 256 x 9 count table, remembered as checked.
+
+    Every scheme gives back exactly the table encoded once -0.0 is +0.0
+    (the codec's zeros), so that table is kept for the payload: ``encode``
+    of a message carrying it and ``experience_of`` take it without decoding
+    it again.
+    """
+    table = np.array(counts, dtype=np.float64) + 0.0  # -0.0 -> +0.0
+    if table.shape != experience.TABLE_SHAPE:
+        raise MisuseError(f"encode_experience: counts must be {experience.TABLE_SHAPE}, got {table.shape}")
+    data = experience.encode(table, scheme)
+    if data not in _decoded:
+        _remember(data, table)
+    return data
 
 
 def experience_of(msg: "ExperienceShare | Flood | Gossip") -> np.ndarray:

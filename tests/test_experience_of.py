@@ -67,3 +67,16 @@ def test_the_cache_is_bounded_and_a_miss_decodes_again(decodes):
     assert M.experience_of(msgs[0]).tobytes() == table(100).tobytes()  # evicted: decoded again
     assert M.experience_of(msgs[-1]).tobytes() == table(100 + M.DECODED_KEPT + 4).tobytes()  # kept
     assert len(decodes) == 1
+
+
+def test_our_own_payload_is_never_decoded(decodes):
+    counts = table(4)
+    counts[0, 0] = -0.0  # the codec's zeros are +0.0: the kept table must be the decoded one
+    M._decoded.clear()
+    payload = M.encode_experience(counts, "rle")
+    wire = M.encode(M.ExperienceShare(episode=0, round=1, sender=3, reward=0.25, experience=payload))
+    got = M.experience_of(M.decode(wire))
+    assert not decodes
+    assert got.tobytes() == E.decode(payload).tobytes()
+    with pytest.raises(MisuseError, match="counts must be"):
+        M.encode_experience(np.zeros((3, 2)), "rle")

@@ -292,9 +292,7 @@ msgpack_values = st.recursive(
 )
 
 
-@FUZZ
-@given(messages, st.data())
-def test_fuzz_mutated_fields(msg, data):
+def mutated_fields(msg, data) -> dict:
     w = wire(msg)
     keys = list(w)
     for _ in range(data.draw(st.integers(1, 3))):
@@ -307,4 +305,37 @@ def test_fuzz_mutated_fields(msg, data):
             w[data.draw(st.text(max_size=8))] = data.draw(msgpack_values)
         elif op == "kind":
             w["kind"] = data.draw(st.sampled_from(list(M.KINDS)))
-    check_decode(msgpack.packb(w, use_bin_type=True))
+    return w
+
+
+@FUZZ
+@given(messages, st.data())
+def test_fuzz_mutated_fields(msg, data):
+    check_decode(msgpack.packb(mutated_fields(msg, data), use_bin_type=True))
+
+
+def outcome(call, arg):
+    try:
+        return call(arg)
+    except (ProtocolError, MisuseError) as exc:
+        return type(exc), str(exc)
+
+
+@FUZZ
+@given(messages, st.data())
+def test_fast_checks_agree_with_the_full_ones(msg, data):
+    """decode and encode with the fast checks give what the full checks alone give, message or error."""
+    wire_bytes = msgpack.packb(mutated_fields(msg, data) if data.draw(st.booleans()) else wire(msg), use_bin_type=True)
+    kept = dict(M._FAST)
+    fast = outcome(M.decode, wire_bytes), outcome(M.encode, msg)
+    M._FAST.clear()
+    try:
+        full = outcome(M.decode, wire_bytes), outcome(M.encode, msg)
+    finally:
+        M._FAST.update(kept)
+    assert fast == full
+
+
+def test_the_frequent_kinds_have_fast_checks():
+    assert {M.ExperienceShare, M.RewardShare, M.RoundDone, M.Act, M.ObserveAll, M.RoundTick} <= set(M._FAST)
+    assert M.Placement not in M._FAST  # its invariant spans fields
