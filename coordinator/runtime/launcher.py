@@ -8,9 +8,12 @@ stop every child), ``LaunchResult``, ``LaunchError``, ``CoordinatorKilled``
 (a Scenario as TOML text, written to ``run-<r>/scenario.toml`` for the
 coordinator).
 
-Children are started with subprocess (never forked after zenoh is open; on
-one machine the launcher opens no zenoh session), each in its own session so that
-Ctrl-C reaches the launcher alone, which then stops them. Every child it
+The coordinator is started with subprocess; the modules are forked by the
+run's fork server (``coordinator.runtime.fork_server``: one process that
+imported their code once, never opens a zenoh session, and whose forks this
+launcher adopts as its own children), or started with subprocess when a
+``module_command`` is given or the server cannot answer. Every child has its
+own session, so that Ctrl-C reaches the launcher alone, which then stops them. Every child it
 started is stopped before ``launch_run`` returns or raises: terminate, wait
 up to ``stop_timeout``, kill; SIGINT and SIGTERM are held while a child is
 started and registered and while the children are stopped, and a last
@@ -50,7 +53,7 @@ import subprocess
 import sys
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +61,7 @@ from pathlib import Path
 from coordinator import results
 from protocol import files
 from coordinator.runtime.fault_control import ack_line, parse_request
+from coordinator.runtime.fork_server import ForkedProcess, ForkServer, subreaper
 from coordinator.runtime.hosts_file import HostsPlan
 from coordinator.runtime.remote_hosts import HostsError, RemoteHosts
 from coordinator.runtime.journal import EVENTS_FILE, JOURNAL_FILE, PREV_STATE_FILE, STATE_FILE
@@ -70,9 +74,11 @@ from protocol.envelope import RUN_KEY_ENV
 from protocol.keys import new_run_id
 from protocol.transport_zenoh import SMALL_RUNTIME
 from protocol.wire_count import WIRE_DIR
-from scenarios.loader import SECTIONS, Scenario
+from scenarios.loader import CONDITIONS, SECTIONS, Scenario
 
 LOG_TAIL_LINES = 15
+FORK_SERVER = "fork server"
+"""The child name of the run's fork server (after every Hello its exit, like a module's, does not stop the run)."""
 RUN_STATE = (JOURNAL_FILE, STATE_FILE, PREV_STATE_FILE, EVENTS_FILE, FAULTS_FILE, TIMING_FILE, ACTIONS_FILE, "metrics.csv", "theta.npy")
 """Files of a run directory that a fresh run removes (with modules/)."""
 
@@ -211,11 +217,13 @@ class _Children:
     def __init__(self, stop_timeout: float, env: dict, marker: str):
         self.stop_timeout = stop_timeout
         self.marker = marker
-        self.procs: list[tuple[str, subprocess.Popen, Path]] = []
+        self.procs: list[tuple[str, subprocess.Popen | ForkedProcess, Path]] = []
         # The person's own zenoh runtime setting wins over ours.
         self.env = {**SMALL_RUNTIME, **os.environ, **env, LAUNCHER_PID_ENV: str(os.getpid())}
         self.stopped: set[int] = set()
         """Pids sent SIGSTOP and not continued."""
+        self.server: ForkServer | None = None
+        """The run's fork server, once started (None: every module through subprocess)."""
 
     def start(self, name: str, argv: list[str], log_path: Path, stdout=subprocess.DEVNULL,
               stdin=subprocess.DEVNULL) -> subprocess.Popen:
@@ -226,6 +234,23 @@ class _Children:
             self.procs.append((name, proc, log_path))
         return proc
 
+    def start_server(self, argv: list[str], log_path: Path) -> None:
+        self.server = ForkServer(self.start(FORK_SERVER, argv, log_path, stdout=subprocess.PIPE, stdin=subprocess.PIPE))
+
+    def start_module(self, name: str, command: list[str], flags: list[str], log_path: Path, timeout: float):
+        """A module: forked by the server if there is one that answers (shown as command + flags), else started."""
+        if self.server is not None:
+            with _signals_held():
+                proc = self.server.fork(flags, " ".join(command + flags), log_path, timeout)
+                if proc is not None:
+                    self.procs.append((name, proc, log_path))
+                    return proc
+        return self.start(name, command + flags, log_path)
+
+    def close_server(self) -> None:
+        if self.server is not None:
+            self.server.close()
+
     @property
     def pids(self) -> tuple[int, ...]:
         return tuple(p.pid for _, p, _ in self.procs)
@@ -235,7 +260,7 @@ class _Children:
             # Polled whatever it is: that reaps a module the run killed, which would stay a zombie until the end
             # (a storm of 100 faults left one per kill).
             rc = proc.poll()
-            if rc is not None and rc != 0 and (modules_too or not name.startswith("module")):
+            if rc is not None and rc != 0 and (modules_too or not (name.startswith("module") or name == FORK_SERVER)):
                 return name, rc, log_path
         return None
 
@@ -336,8 +361,11 @@ def processes_mentioning(text: str) -> list[int]:
 
 
 def _strays(marker: str, known: set[int]) -> list[int]:
-    """Live children of this process, not in known, with the word marker on their command line."""
-    return [pid for pid, parent, argv in _processes() if parent == os.getpid() and pid not in known and marker in argv]
+    """Live children of this process, not in known, with the word marker on their command line.
+
+    Words of the joined line: a forked module's title is one string (``fork_server``)."""
+    return [pid for pid, parent, argv in _processes()
+            if parent == os.getpid() and pid not in known and marker in " ".join(argv).split()]
 
 
 def _tail(path: Path) -> str:
@@ -421,163 +449,177 @@ def launch_run(
                     "--start-timeout", repr(options.start_timeout), "--checkpoint-every", str(options.checkpoint_every),
                     *agreement, *_impairment_flags(scenario)]
     remote: RemoteHosts | None = None
-    t0 = time.perf_counter()
-    try:
-        if hosts is not None:
-            remote = RemoteHosts(hosts, run_id, bytes.fromhex(run_key), module_flags, options.start_timeout)
-            try:
-                remote.wait_ready(options.start_timeout)
-            except HostsError as exc:
-                raise LaunchError(str(exc)) from None
-        coord_argv = [
-            options.python, "-m", "coordinator.runtime.zenoh_coordinator", str(scenario_file),
-            "--run-id", run_id, "--condition", condition, "--seed", str(seed), "--run", str(run),
-            "--out", str(out), "--start-timeout", repr(options.start_timeout),
-            "--reply-timeout", repr(options.reply_timeout), "--round-timeout", repr(options.round_timeout),
-            "--checkpoint-every", str(options.checkpoint_every), "--fault-control", *network,
-        ]
-        if options.record_actions:
-            coord_argv.append("--record-actions")
-        if resume:
-            coord_argv.append("--resume")
-        coord = children.start("coordinator", coord_argv, logs / "coordinator.log", stdout=subprocess.PIPE,
-                               stdin=subprocess.PIPE)
-        _reader(coord.stdout, lines)
-
-        state = {"listening": [], "joined": False, "ready": False, "done": False, "episodes": 0, "eof": False,
-                 "expect": None, "resume": None, "killed": None}
-        modules: dict[int, subprocess.Popen] = {}
-        module_cmd = list(options.module_command or (options.python, "-m", "module_node"))
-
-        def start_module(i: int, from_checkpoint: str | None, name: str) -> None:
-            if remote is not None and hosts.host_of(i) is not None:
-                done_at, why = remote.order("start", i, from_checkpoint or "")
-                if done_at is None:
-                    raise LaunchError(f"{name} did not start on host {hosts.host_of(i)}: {why}", children.pids)
-                return
-            connect = ["--connect", state["listening"][0]] if embedded else network
-            argv = [*module_cmd, "--run-id", run_id, "--module", str(i), "--run-dir", str(run_dir), *module_flags,
-                    *connect]
-            if from_checkpoint is not None:
-                argv += ["--from-checkpoint", from_checkpoint]
-            modules[i] = children.start(name, argv, logs / f"module-{i}.log")
-
-        def carry_out(rest: str) -> None:
-            index, action, i = parse_request(rest)
-            if action == "kill-coordinator":
-                state["killed"] = time.time()
-                children.signal(coord, signal.SIGKILL)
-                return
-            if remote is not None and hosts.host_of(i) is not None:
-                done_at, why = remote.order(action, i)
-                if done_at is not None and action == "restart":
-                    ckpt = checkpoint.load(run_dir, i)
-                    restarts.append({"module": i, "fault": index, "host": hosts.host_of(i),
-                                     "episodes_done": None if ckpt is None else ckpt.episodes_done,
-                                     "sha256": None if ckpt is None else ckpt.sha256})
-                coord.stdin.write(ack_line(index, done_at, why).encode())
-                coord.stdin.flush()
-                return
-            proc = modules.get(i)
-            if action == "restart" or (action == "cont" and (proc is None or proc.pid not in children.stopped)):
-                ckpt = checkpoint.load(run_dir, i)
-                restarts.append({"module": i, "fault": index, "episodes_done": None if ckpt is None else ckpt.episodes_done,
-                                 "sha256": None if ckpt is None else ckpt.sha256})
-                start_module(i, "latest", f"module {i} (restarted)")
-            elif proc is None:
-                coord.stdin.write(ack_line(index, None, f"no process of module {i}").encode())
-                coord.stdin.flush()
-                return
-            else:
-                children.signal(proc, {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[action])
-            coord.stdin.write(ack_line(index, time.time()).encode())
-            coord.stdin.flush()
-
-        def pump(timeout: float) -> None:
-            try:
-                line = lines.get(timeout=timeout)
-            except queue.Empty:
-                return
-            if line is None:
-                state["eof"] = True
-                return
-            word, _, rest = line.partition(" ")
-            if word == "listening":
-                state["listening"].append(rest)
-            elif word in ("joined", "ready", "done"):
-                state[word] = True
-            elif word == "expect":
-                state["expect"] = [int(x) for x in rest.split()]
-            elif word == "resume":
-                state["resume"] = state["episodes"] = int(rest)
-            elif word == "fault":
+    forking = options.module_command is None
+    # The fork server's modules become this process's children (see coordinator.runtime.fork_server).
+    with subreaper() if forking else nullcontext():
+        t0 = time.perf_counter()
+        try:
+            if hosts is not None:
+                remote = RemoteHosts(hosts, run_id, bytes.fromhex(run_key), module_flags, options.start_timeout)
                 try:
-                    carry_out(rest)
-                except (OSError, ValueError):
-                    pass  # the coordinator's request times out and is recorded as not done
-            elif word == "progress":
-                k = int(rest)
-                if progress is not None and k > state["episodes"]:
-                    progress(k - state["episodes"])
-                state["episodes"] = k
+                    remote.wait_ready(options.start_timeout)
+                except HostsError as exc:
+                    raise LaunchError(str(exc)) from None
+            coord_argv = [
+                options.python, "-m", "coordinator.runtime.zenoh_coordinator", str(scenario_file),
+                "--run-id", run_id, "--condition", condition, "--seed", str(seed), "--run", str(run),
+                "--out", str(out), "--start-timeout", repr(options.start_timeout),
+                "--reply-timeout", repr(options.reply_timeout), "--round-timeout", repr(options.round_timeout),
+                "--checkpoint-every", str(options.checkpoint_every), "--fault-control", *network,
+            ]
+            if options.record_actions:
+                coord_argv.append("--record-actions")
+            if resume:
+                coord_argv.append("--resume")
+            coord = children.start("coordinator", coord_argv, logs / "coordinator.log", stdout=subprocess.PIPE,
+                                   stdin=subprocess.PIPE)
+            _reader(coord.stdout, lines)
+            if forking:
+                # Started beside the coordinator: it imports while the coordinator opens its session.
+                children.start_server([options.python, "-m", "coordinator.runtime.fork_server", "--run-id", run_id,
+                                       "--run-dir", str(run_dir),
+                                       *(["--compiled"] if CONDITIONS[condition].counters != "own" else [])],
+                                      logs / "fork-server.log")
 
-        def check(phase: str) -> None:
+            state = {"listening": [], "joined": False, "ready": False, "done": False, "episodes": 0, "eof": False,
+                     "expect": None, "resume": None, "killed": None}
+            modules: dict[int, subprocess.Popen | ForkedProcess] = {}
+            module_cmd = list(options.module_command or (options.python, "-m", "module_node"))
+
+            def start_module(i: int, from_checkpoint: str | None, name: str) -> None:
+                if remote is not None and hosts.host_of(i) is not None:
+                    done_at, why = remote.order("start", i, from_checkpoint or "")
+                    if done_at is None:
+                        raise LaunchError(f"{name} did not start on host {hosts.host_of(i)}: {why}", children.pids)
+                    return
+                connect = ["--connect", state["listening"][0]] if embedded else network
+                flags = ["--run-id", run_id, "--module", str(i), "--run-dir", str(run_dir), *module_flags, *connect]
+                if from_checkpoint is not None:
+                    flags += ["--from-checkpoint", from_checkpoint]
+                modules[i] = children.start_module(name, module_cmd, flags, logs / f"module-{i}.log",
+                                                   options.start_timeout)
+
+            def carry_out(rest: str) -> None:
+                index, action, i = parse_request(rest)
+                if action == "kill-coordinator":
+                    state["killed"] = time.time()
+                    children.signal(coord, signal.SIGKILL)
+                    return
+                if remote is not None and hosts.host_of(i) is not None:
+                    done_at, why = remote.order(action, i)
+                    if done_at is not None and action == "restart":
+                        ckpt = checkpoint.load(run_dir, i)
+                        restarts.append({"module": i, "fault": index, "host": hosts.host_of(i),
+                                         "episodes_done": None if ckpt is None else ckpt.episodes_done,
+                                         "sha256": None if ckpt is None else ckpt.sha256})
+                    coord.stdin.write(ack_line(index, done_at, why).encode())
+                    coord.stdin.flush()
+                    return
+                proc = modules.get(i)
+                if action == "restart" or (action == "cont" and (proc is None or proc.pid not in children.stopped)):
+                    ckpt = checkpoint.load(run_dir, i)
+                    restarts.append({"module": i, "fault": index, "episodes_done": None if ckpt is None else ckpt.episodes_done,
+                                     "sha256": None if ckpt is None else ckpt.sha256})
+                    start_module(i, "latest", f"module {i} (restarted)")
+                elif proc is None:
+                    coord.stdin.write(ack_line(index, None, f"no process of module {i}").encode())
+                    coord.stdin.flush()
+                    return
+                else:
+                    children.signal(proc, {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[action])
+                coord.stdin.write(ack_line(index, time.time()).encode())
+                coord.stdin.flush()
+
+            def pump(timeout: float) -> None:
+                try:
+                    line = lines.get(timeout=timeout)
+                except queue.Empty:
+                    return
+                if line is None:
+                    state["eof"] = True
+                    return
+                word, _, rest = line.partition(" ")
+                if word == "listening":
+                    state["listening"].append(rest)
+                elif word in ("joined", "ready", "done"):
+                    state[word] = True
+                elif word == "expect":
+                    state["expect"] = [int(x) for x in rest.split()]
+                elif word == "resume":
+                    state["resume"] = state["episodes"] = int(rest)
+                elif word == "fault":
+                    try:
+                        carry_out(rest)
+                    except (OSError, ValueError):
+                        pass  # the coordinator's request times out and is recorded as not done
+                elif word == "progress":
+                    k = int(rest)
+                    if progress is not None and k > state["episodes"]:
+                        progress(k - state["episodes"])
+                    state["episodes"] = k
+
+            def check(phase: str) -> None:
+                if remote is not None:
+                    remote.poll()
+                    why = None if state["ready"] else remote.failure()
+                    if why is not None:
+                        raise LaunchError(f"{why} {phase}", children.pids)
+                failed = children.first_failure(modules_too=not state["ready"])
+                if failed is not None:
+                    name, rc, log_path = failed
+                    raise LaunchError(f"{name} exited with status {rc} {phase}; {log_path}:\n{_tail(log_path)}",
+                                      children.pids)
+
+            deadline = time.monotonic() + options.start_timeout
+            while not state["joined"]:
+                check("while opening its zenoh session")
+                if state["eof"] or time.monotonic() > deadline:
+                    raise LaunchError(f"the coordinator did not open its session; {logs / 'coordinator.log'}:\n"
+                                      f"{_tail(logs / 'coordinator.log')}", children.pids)
+                pump(0.05)
+            if children.server is not None and not children.server.wait_ready(max(0.0, deadline - time.monotonic())):
+                check("while the fork server imported")
+                raise LaunchError(f"the fork server did not get ready; {logs / 'fork-server.log'}:\n"
+                                  f"{_tail(logs / 'fork-server.log')}", children.pids)
+            start_from = None if state["resume"] is None else str(state["resume"])
+            for i in state["expect"]:
+                start_module(i, start_from, f"module {i}")
+            while not state["done"]:
+                if state["killed"] is not None:
+                    coord.wait(options.stop_timeout)
+                    seen_ms = (time.time() - state["killed"]) * 1e3
+                    raise CoordinatorKilled(f"the coordinator was killed as planned after {state['episodes']} "
+                                            f"episode(s); continue the run with --resume", children.pids, seen_ms)
+                check("during the run" if state["ready"] else "before every module said Hello")
+                if state["eof"] and not state["done"]:
+                    rc = coord.wait(options.stop_timeout)
+                    raise LaunchError(f"coordinator exited with status {rc}; {logs / 'coordinator.log'}:\n"
+                                      f"{_tail(logs / 'coordinator.log')}", children.pids)
+                pump(0.1)
+            children.kill_stopped()
+            children.close_server()
+            if not children.wait_all(options.stop_timeout + options.reply_timeout):
+                running = [(name, proc.pid, log) for name, proc, log in children.procs if proc.poll() is None]
+                raise LaunchError("processes did not exit after the run: " + "; ".join(
+                    f"{name} (pid {pid}), {log}:\n{_tail(log)}" for name, pid, log in running), children.pids)
+            failed = children.first_failure(modules_too=False)
+            if failed is not None:
+                raise LaunchError(f"{failed[0]} exited with status {failed[1]} at the end; {failed[2]}:\n"
+                                  f"{_tail(failed[2])}", children.pids)
+            timing = json.loads((run_dir / TIMING_FILE).read_text())
+            faults = json.loads((run_dir / FAULTS_FILE).read_text())
+            faults["restarts"] = restarts
+            faults["module_exits"] = children.exits()
             if remote is not None:
                 remote.poll()
-                why = None if state["ready"] else remote.failure()
-                if why is not None:
-                    raise LaunchError(f"{why} {phase}", children.pids)
-            failed = children.first_failure(modules_too=not state["ready"])
-            if failed is not None:
-                name, rc, log_path = failed
-                raise LaunchError(f"{name} exited with status {rc} {phase}; {log_path}:\n{_tail(log_path)}",
-                                  children.pids)
-
-        deadline = time.monotonic() + options.start_timeout
-        while not state["joined"]:
-            check("while opening its zenoh session")
-            if state["eof"] or time.monotonic() > deadline:
-                raise LaunchError(f"the coordinator did not open its session; {logs / 'coordinator.log'}:\n"
-                                  f"{_tail(logs / 'coordinator.log')}", children.pids)
-            pump(0.05)
-        start_from = None if state["resume"] is None else str(state["resume"])
-        for i in state["expect"]:
-            start_module(i, start_from, f"module {i}")
-        while not state["done"]:
-            if state["killed"] is not None:
-                coord.wait(options.stop_timeout)
-                seen_ms = (time.time() - state["killed"]) * 1e3
-                raise CoordinatorKilled(f"the coordinator was killed as planned after {state['episodes']} "
-                                        f"episode(s); continue the run with --resume", children.pids, seen_ms)
-            check("during the run" if state["ready"] else "before every module said Hello")
-            if state["eof"] and not state["done"]:
-                rc = coord.wait(options.stop_timeout)
-                raise LaunchError(f"coordinator exited with status {rc}; {logs / 'coordinator.log'}:\n"
-                                  f"{_tail(logs / 'coordinator.log')}", children.pids)
-            pump(0.1)
-        children.kill_stopped()
-        if not children.wait_all(options.stop_timeout + options.reply_timeout):
-            running = [(name, proc.pid, log) for name, proc, log in children.procs if proc.poll() is None]
-            raise LaunchError("processes did not exit after the run: " + "; ".join(
-                f"{name} (pid {pid}), {log}:\n{_tail(log)}" for name, pid, log in running), children.pids)
-        failed = children.first_failure(modules_too=False)
-        if failed is not None:
-            raise LaunchError(f"{failed[0]} exited with status {failed[1]} at the end; {failed[2]}:\n"
-                              f"{_tail(failed[2])}", children.pids)
-        timing = json.loads((run_dir / TIMING_FILE).read_text())
-        faults = json.loads((run_dir / FAULTS_FILE).read_text())
-        faults["restarts"] = restarts
-        faults["module_exits"] = children.exits()
-        if remote is not None:
-            remote.poll()
-            faults["module_exits"].update({f"module {i}": rc for i, rc in remote.exits.items() if rc != 0})
-            faults["hosts_lost"] = dict(remote.lost_hosts)
-        return LaunchResult(run_id=run_id, wall_s=time.perf_counter() - t0, pids=children.pids, timing=timing,
-                            faults=faults)
-    finally:
-        if remote is not None:
-            remote.close()
-        children.stop_all()
+                faults["module_exits"].update({f"module {i}": rc for i, rc in remote.exits.items() if rc != 0})
+                faults["hosts_lost"] = dict(remote.lost_hosts)
+            return LaunchResult(run_id=run_id, wall_s=time.perf_counter() - t0, pids=children.pids, timing=timing,
+                                faults=faults)
+        finally:
+            if remote is not None:
+                remote.close()
+            children.stop_all()
 
 
 def _warm_physics() -> None:
