@@ -200,7 +200,7 @@ def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(tmp_path):
         while not note.exists() and time.monotonic() < deadline:
             time.sleep(0.1)
         children = [p for p in processes_mentioning(str(out)) if p != launcher.pid]
-        assert len(children) == N + 1
+        assert len(children) == N + 2  # the coordinator, the fork server, the modules
         launcher.send_signal(signal.SIGINT)
         try:
             rc = launcher.wait(60)

@@ -225,6 +225,7 @@ def _fork(request: dict) -> int:
     if middle == 0:
         try:
             os.close(read_end)
+            os.setsid()  # out of the server's session before the module exists (it takes its own then)
             child = os.fork()
             if child == 0:
                 os.close(write_end)
