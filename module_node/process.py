@@ -19,11 +19,14 @@ counts and logs rejected messages (by reason) and writes checkpoints
 before it reports the episode's ``UpdateDone``, and at the end. ``--from-checkpoint``
 starts it from a checkpoint (``latest``: a module restarted after a kill;
 a number: a run resumed after its coordinator died). SIGCONT (a hung module
-continued) makes it say Hello again, to rejoin (docs/faults.md). On its way
-out it writes its transport's wire counts (``protocol.wire_count``).
+continued) makes it say Hello again, to rejoin (docs/faults.md); so does the
+coordinator's liveliness token coming back after it went away (a module
+stopped for longer than zenoh's lease finds its links closed by its peers
+when continued, and zenoh links it again). On its way out it writes its
+transport's wire counts (``protocol.wire_count``).
 
 Exit status: 0 after a Shutdown (theta saved); 1 when the coordinator went
-away or went silent for ``idle_timeout`` seconds, the launcher went away
+away (its token gone for ``return_timeout`` seconds) or went silent for ``idle_timeout`` seconds, the launcher went away
 (``module_node.parent``: looked at every second), or the start failed (no
 answer ``start_timeout`` seconds after the process started).
 """
@@ -99,6 +102,8 @@ class ModuleConfig:
     """Give up when the coordinator has not answered a Hello this many seconds after the process started."""
     idle_timeout: float = 300.0
     """Give up when nothing arrives for this many seconds (a hung coordinator)."""
+    return_timeout: float = 10.0
+    """Give up when the coordinator's liveliness token, once gone, has not come back within this many seconds."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -296,11 +301,14 @@ def run_module(cfg: ModuleConfig) -> int:
         send([node.hello(os.getpid())])
         next_hello = time.monotonic() + cfg.hello_interval
         last_heard = time.monotonic()
+        gone_at: float | None = None  # when the coordinator's token went away (None: it is there)
         while node.stopped is None:
             now = time.monotonic()
             check_alive(now)
             if node.wakeup is not None and node.wakeup <= now:
                 send(node.poll(now))  # gossip's own activations
+            if gone_at is not None and now - gone_at > cfg.return_timeout:
+                raise ModuleFailed(f"the coordinator went away (its token did not come back in {cfg.return_timeout:g} s)")
             if not node.registered:
                 if now >= next_hello:
                     send([node.hello(os.getpid())])
@@ -312,6 +320,8 @@ def run_module(cfg: ModuleConfig) -> int:
                 wait = cfg.idle_timeout - (now - last_heard)
                 if node.wakeup is not None:
                     wait = min(wait, max(0.0, node.wakeup - now))
+            if gone_at is not None:
+                wait = min(wait, max(0.0, gone_at + cfg.return_timeout - now))
             event = transport.recv(min(wait, CHECK_EVERY))
             if event is None:
                 continue
@@ -321,8 +331,20 @@ def run_module(cfg: ModuleConfig) -> int:
                 send([node.hello(os.getpid())])
                 continue
             if isinstance(event, Presence):
-                if event.key == keys.coordinator_token and not event.alive:
-                    raise ModuleFailed("the coordinator went away")
+                if event.key != keys.coordinator_token:
+                    continue
+                if not event.alive:
+                    # Also what a module stopped for longer than zenoh's lease sees once continued: its peers
+                    # closed its links. Zenoh links again to the endpoints it connects to by itself, and the
+                    # token comes back; a coordinator that is really gone does not (then: return_timeout).
+                    log.warning("the coordinator's token went away: waiting up to %g s for it", cfg.return_timeout)
+                    gone_at = time.monotonic()
+                elif gone_at is not None:
+                    log.info("the coordinator's token is back after %.1f s: saying Hello to rejoin",
+                             time.monotonic() - gone_at)
+                    gone_at = None
+                    last_heard = time.monotonic()
+                    send([node.hello(os.getpid())])
                 continue
             assert isinstance(event, Delivery)
             last_heard = time.monotonic()

@@ -58,10 +58,10 @@ LOGGED_REJECTS = 20
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 SMALL_RUNTIME = {
     "ZENOH_RUNTIME": "(app: (worker_threads: 1, max_blocking_threads: 1), acc: (handover: app), "
-                     "tx: (worker_threads: 1, max_blocking_threads: 1), rx: (worker_threads: 1, max_blocking_threads: 1), "
+                     "tx: (worker_threads: 1, max_blocking_threads: 1), rx: (worker_threads: 2, max_blocking_threads: 1), "
                      "net: (handover: app))",
 }
-"""Environment for a child process: three zenoh threads (app, tx, rx), at most one blocking thread each.
+"""Environment for a child process: four zenoh threads (app, tx, two rx), at most one blocking thread each.
 
 With N + 1 processes on a few cores, zenoh's default pools (sized by the
 core count, up to 50 blocking threads each) only add thread hand-offs and
@@ -70,7 +70,14 @@ on the app pool. Measured here (15 modules, interleaved runs): a step
 about 25 % shorter than one worker per pool (which had 12-25 threads per
 module), and shorter than everything on one thread. Read by zenoh when
 the first session opens, so it must be in the environment the process
-starts with."""
+starts with.
+
+The receive pool keeps zenoh's own default of two workers: closing a link
+can hold its worker for up to 10 s in close(2) (zenoh sets SO_LINGER 10 s
+on every TCP link, and a peer stopped past the lease leaves unsent bytes in
+the socket), and with one worker nothing else is received meanwhile: every
+module looks silent and is lost (docs/faults.md, "A hang longer than the
+lease")."""
 
 
 def free_loopback_endpoint() -> str:

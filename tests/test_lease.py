@@ -1,0 +1,49 @@
+"""A module hung for longer than zenoh's lease: the run goes on, the others stay, the hung one rejoins.
+
+Real processes and real zenoh on loopback (docs/faults.md, "A hang longer
+than the lease"): a router on a free port, every process given a zenoh
+config file with a 2 s lease (so the test does not wait out the default
+10 s) and told to connect to the router; the processes then also link to
+each other directly (gossip), as in the embedded default.
+"""
+
+import json
+
+from coordinator.runtime.launcher import LaunchOptions, launch_run
+from coordinator.results import read_metrics
+from protocol.router import Router
+from tests.test_faults import small, with_events
+from tests.test_zenoh_runtime import assert_gone
+
+LEASE_MS = 2000
+HANG_EPISODES = 40
+"""Episodes the module stays stopped: at 0.1 s or more an episode (T = 30, six modules), over the lease twice."""
+
+
+def test_a_module_hung_past_the_lease_rejoins_and_no_other_is_lost(tmp_path):
+    config = tmp_path / "zenoh.json5"
+    config.write_text(json.dumps({
+        "mode": "peer", "scouting": {"multicast": {"enabled": False}},
+        "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+        "transport": {"link": {"tx": {"lease": LEASE_MS}}},
+    }))
+    episodes = HANG_EPISODES + 20
+    scenario = with_events(small(episodes, 30), {"kind": "hang", "module": 2, "episode": 2, "step": 3,
+                                                  "duration": HANG_EPISODES})
+    out = tmp_path / "out"
+    with Router(("tcp/127.0.0.1:0",), config_file=str(config)) as router:
+        options = LaunchOptions(zenoh_config=str(config), connect=router.endpoints, reply_timeout=1.0,
+                                start_timeout=60.0, checkpoint_every=1)
+        result = launch_run(scenario, "central", seed=3, run=0, out=out, options=options)
+    events = result.faults["events"]
+    at = {ev["event"]: ev["at"] for ev in events if ev.get("module") == 2 and "at" in ev}
+    assert at["continued"] - at["injected"] > 2 * LEASE_MS / 1e3  # the hang outlasted the lease
+    log = (out / "run-0" / "logs" / "module-2.log").read_text()
+    assert "the coordinator's token went away" in log and "the coordinator's token is back" in log, log[-2000:]
+    lost = [(ev["module"], ev["how"]) for ev in events if ev["event"] == "lost"]
+    assert lost == [(2, "timeout")]  # no other module was lost when the stopped one's links closed
+    [rejoined] = [ev for ev in events if ev["event"] == "rejoined"]
+    assert rejoined["module"] == 2 and rejoined["episode"] > 2 + HANG_EPISODES - 1
+    assert result.faults["lost_at_end"] == []
+    assert list(read_metrics(out / "run-0" / "metrics.csv")["episode"]) == list(range(episodes))
+    assert_gone(result.pids, str(tmp_path))
