@@ -33,6 +33,12 @@ round is still open (the clock's round timeout: a share never came) closes
 that round with the shares that arrived and reports it late (``RoundDone``
 of the closed round, not converged: the clock has moved on and only counts
 it, but the coordinator hears that the module is alive; docs/faults.md).
+
+Reports: a finished round is reported (``RoundDone``) when the module
+converged in it, when it is every ``REPORT_EVERY``-th round or the last one
+(``max_rounds``), or late as above; a round it did not converge in is
+otherwise not reported, and the clock takes the module's next report as
+saying so (``coordinator.runtime.exchange_clock``).
 """
 
 import numpy as np
@@ -47,6 +53,9 @@ from scenarios.loader import Agreement
 
 PAIRWISE_STREAK = 4
 """Pairwise averaging: passing rounds in a row before a module reports converged."""
+REPORT_EVERY = 8
+"""A round a module did not converge in is reported only if its number + 1 is a multiple of this
+(the clock's progress and the coordinator's silence watch; docs/agreement.md)."""
 
 
 @njit(plain=True)
@@ -189,9 +198,20 @@ class AveragingCore(ExchangeCore):
         self._finish(partners, box)
         if self._continues(self._round):
             self._due = max(self._due, self._round + 1)
+        converged = self._streak >= self._need
+        if not self._reports(self._round, converged):
+            return []
         done = m.RoundDone(episode=self.episode, round=self._round, module=self.module,
-                           converged=self._streak >= self._need, value=self._x)
+                           converged=converged, value=self._x)
         return [(COORDINATOR_ID, done)]
+
+    def _reports(self, r: int, converged: bool) -> bool:
+        """Whether finishing round r is reported: a converged round, every REPORT_EVERY-th and the last one.
+
+        A round not reported was not converged (the clock infers it from the
+        module's next report), so the coordinator reads a few reports a
+        round, not one per module."""
+        return converged or (r + 1) % REPORT_EVERY == 0 or r + 1 >= self.agreement.max_rounds
 
     def _close(self) -> Outbox:
         """Finish an open round with the shares that arrived (a partner's was lost); its late report."""

@@ -55,8 +55,9 @@ Messages per condition (``protocol.messages``):
 
 | condition | module -> neighbour | module -> coordinator | coordinator -> module |
 |---|---|---|---|
-| agree-end, agree-step | ``RewardShare`` per round and partner | ``RoundDone`` per round | ``RoundTick`` |
-| agree-rc | ``ExperienceShare`` (reward + rle counters) | ``RoundDone`` per round | ``RoundTick`` |
+| agree-end | ``RewardShare`` per round and partner | ``RoundDone`` per converged, every 8th and the last round | ``RoundTick`` |
+| agree-step | ``RewardShare`` per round and partner | ``RoundDone`` per round | ``RoundTick`` |
+| agree-rc | ``ExperienceShare`` (reward + rle counters) | ``RoundDone`` as agree-end | ``RoundTick`` |
 | flood-id | ``Flood`` per (new origin, neighbour) | ``RoundDone`` for the previous round, at each tick | ``RoundTick`` |
 | gossip | ``Gossip`` per activation | one ``RoundDone`` after its last activation | the end tick |
 

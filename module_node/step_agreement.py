@@ -61,6 +61,9 @@ class StepAgreementCore(AveragingCore):
     def _continues(self, r: int) -> bool:
         return (r + 1) % self.k != 0  # every round of a step runs; the next step's first waits for its tick
 
+    def _reports(self, r: int, converged: bool) -> bool:
+        return True  # the fixed clock closes every round of a step by its reports
+
     def _may_open(self, r: int) -> bool:
         return r // self.k <= self._step
 

@@ -7,7 +7,7 @@ from coordinator.engine.local import run_local
 from coordinator.runtime.exchange_clock import ClockTiming, ExchangeClock, clock_for
 from coordinator.physics.lattice import Lattice
 from protocol.streams import gossip_stream
-from module_node.averaging import partner_face
+from module_node.averaging import REPORT_EVERY, partner_face
 from module_node.exchange import END_ROUND, make_core
 from protocol.messages import COORDINATOR_ID
 from module_node.gaps import gaps_update
@@ -218,8 +218,9 @@ def test_stale_foreign_and_early_messages():
     assert a.handle(b_share[0][1], 0.0) == []
     out = a.start(4, 1.0, zero, (None, 1, None, None), (0, 0), 0.0)  # b's share says round 0 is open
     kinds = [msg.kind for _, msg in out]
-    # Round 0 done (x = 2) and not converged: a opened round 1 by itself (rounds paced by the shares).
-    assert kinds == ["reward_share", "round_done", "reward_share"] and a.value == 2.0
+    # Round 0 done (x = 2) and not converged: a opened round 1 by itself (rounds paced by the shares),
+    # and does not report round 0 (its next report says it).
+    assert kinds == ["reward_share", "reward_share"] and a.value == 2.0
     assert a.tick(m.RoundTick(episode=4, round=0), 0.0) == []  # the clock's tick of a round already open
     for bad in (
         m.RewardShare(episode=4, round=0, sender=1, value=99.0),  # duplicate of round 0
@@ -293,3 +294,43 @@ def test_agree_step_waits_for_its_step_and_averages_k_rounds():
     assert [msg.value for _, msg in out] == [2.5]
     a.start(0, 99.0, zero, (None, 1, None, None), (0, 0), 0.0)
     assert a.done and a.result()[0] == 2.5  # the open round closed unheard; the reward argument is unused
+
+
+
+def test_a_module_reports_converged_rounds_and_every_few_others_and_the_clock_infers_the_rest():
+    clock = ExchangeClock("converge", max_rounds=40)
+    assert [t.round for _, t in clock.start(0, [0, 1], 0.0)] == [0, 0]
+
+    def report(i, r, converged):
+        msg = m.RoundDone(episode=0, round=r, module=i, converged=converged, value=0.0)
+        return [(j, t.round) for j, t in clock.handle(msg, 0.0)]
+
+    assert report(0, REPORT_EVERY - 1, False) == [] and clock.open_round == 0  # module 1 not heard of yet
+    # Module 1 converged in round 2 and said nothing of rounds 0 and 1: they close, not converged. Module 0's
+    # report said it did not converge in round 2 either: round 3 opens, ticked to module 1 only (it waits).
+    assert report(1, 2, True) == [(1, 3)] and clock.open_round == 3 and clock.rounds == 3
+    assert report(1, 2, True) == [] and clock.rejected["not the open round"] == 1
+    assert report(0, 9, True) == []  # round 3 still waits for module 1
+    assert report(0, 9, True) == [] and clock.rejected["duplicate"] == 1
+    assert sorted(report(1, 9, True)) == [(0, END_ROUND), (1, END_ROUND)]
+    assert clock.done and clock.ended_by == "converged" and clock.rounds == 10 and clock.timeouts == 0
+
+
+def test_an_unconverged_round_is_reported_every_few_rounds_and_at_the_last():
+    ag = Agreement(tolerance=1e-300, max_rounds=2 * REPORT_EVERY + 3)  # no module converges
+    cores = [make_core("agree-end", i, ag) for i in range(3)]
+    row = [(None, 1, None, None), (None, 2, None, 0), (None, None, None, 1)]  # 0 - 1 - 2
+    zero = np.zeros((256, 9))
+    for i, core in enumerate(cores):
+        core.start(0, (0.0, 1.0, 3.0)[i], zero, row[i], (i, 0), 0.0)
+    pending = [(i, to, msg) for i, core in enumerate(cores) for to, msg in core.tick(m.RoundTick(episode=0, round=0), 0.0)]
+    reports = {0: [], 1: [], 2: []}
+    while pending:
+        src, to, msg = pending.pop(0)
+        if to == COORDINATOR_ID:
+            reports[src].append((msg.round, msg.converged))
+        else:
+            pending += [(to, dst, out) for dst, out in cores[to].handle(msg, 0.0)]
+    every = [(REPORT_EVERY - 1, False), (2 * REPORT_EVERY - 1, False), (ag.max_rounds - 1, False)]
+    assert reports == {0: every, 1: every, 2: every}
+    assert all(c.rounds == ag.max_rounds for c in cores)

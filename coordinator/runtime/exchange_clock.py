@@ -11,15 +11,17 @@ it returns an ``Outbox`` (``list[(module id, RoundTick)]``) like the cores.
 Modes:
 
 - ``converge`` (agree-end, agree-rc): tick round 0; round r closes when
-  every live module reported ``RoundDone(r)``, or at ``round_timeout``
-  (a missing report counts as not converged). The exchange ends after the
-  first round in which every report says converged, or after
-  ``max_rounds``: the end tick ``RoundTick(episode, END_ROUND)``. Otherwise
-  round r + 1 is ticked to the modules that did not open it by themselves
-  (the rounds are paced by the shares, ``module_node.averaging``: a module
-  that did not converge in round r opens r + 1 at once, so only the ones that
-  converged, or did not report, need the tick). Reports of rounds after the
-  open one are kept for their round.
+  every live module reported on it, or at ``round_timeout`` (a missing
+  report counts as not converged). A module reports the rounds it
+  converged in and only every few others (``module_node.averaging``), so
+  a report of round r' also reports the rounds since its previous one as
+  not converged. The exchange ends after the first round in which every
+  module converged, or after ``max_rounds``: the end tick
+  ``RoundTick(episode, END_ROUND)``. Otherwise round r + 1 is ticked to
+  the modules that did not open it by themselves (the rounds are paced by
+  the shares: a module that did not converge in round r opens r + 1 at
+  once, so only the ones that converged, or did not report, need the
+  tick). Reports of rounds after the open one are kept for their round.
 - ``fixed`` (agree-step, one call per time step): rounds first_round ..
   first_round + max_rounds - 1, closing as in ``converge``, then done, with
   no end tick (the next step, or the episode's end, follows). The first
@@ -147,7 +149,9 @@ class ExchangeClock:
             if len(self._reports) == len(self.live):
                 self._deadline = now + self.timing.gossip_settle
             return []
-        if self.mode != "flood" and self._round < msg.round <= self._last:
+        if self.mode == "converge" and self._round <= msg.round <= self._last:
+            return self._report(msg, now)
+        if self.mode == "fixed" and self._round < msg.round <= self._last:
             ahead = self._ahead.setdefault(msg.round, {})
             if msg.module in ahead:
                 return self._reject("duplicate")
@@ -163,6 +167,20 @@ class ExchangeClock:
             return []
         if self.mode == "flood":
             return self._judge_flood()
+        return self._close_round(now)
+
+    def _report(self, msg: m.RoundDone, now: float) -> Outbox:
+        """converge: a report of the open round or a later one; it also says the module did not converge
+        in the rounds since its previous report (a module reports only some of those, module_node.averaging)."""
+        i, r = msg.module, msg.round
+        if i in (self._reports if r == self._round else self._ahead.get(r, ())):
+            return self._reject("duplicate")
+        self._reports.setdefault(i, False)
+        for k in range(self._round + 1, r):
+            self._ahead.setdefault(k, {}).setdefault(i, False)
+        (self._reports if r == self._round else self._ahead.setdefault(r, {}))[i] = msg.converged
+        if len(self._reports) < len(self.live):
+            return []
         return self._close_round(now)
 
     def lose(self, module: int, now: float) -> Outbox:
