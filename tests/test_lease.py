@@ -16,8 +16,8 @@ from tests.test_faults import small, with_events
 from tests.test_zenoh_runtime import assert_gone
 
 LEASE_MS = 2000
-HANG_EPISODES = 40
-"""Episodes the module stays stopped: at 0.1 s or more an episode (T = 30, six modules), over the lease twice."""
+HANG_EPISODES = 80
+"""Episodes the module stays stopped: at 0.08 s or more an episode (T = 30, six modules), over the lease thrice."""
 
 
 def test_a_module_hung_past_the_lease_rejoins_and_no_other_is_lost(tmp_path):
