@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from coordinator.runtime.fork_server import ForkedProcess, subreaper
+from coordinator.runtime.fork_server import NOT_ADOPTED, ForkedProcess, subreaper
 from coordinator.runtime.launcher import FORK_SERVER, _Children, processes_mentioning
 from protocol.keys import new_run_id
 
@@ -66,6 +66,15 @@ def test_a_forked_module_is_this_process_child_with_its_own_session_log_status_a
                 time.sleep(0.05)
                 title = Path(f"/proc/{waiting.pid}/cmdline").read_bytes().decode().replace("\0", " ")
             assert f"-m module_node --run-id {run_id} --module 1 " in title
+            # Adopted at once, every time (a module that took the launcher for its middle waited 5 s, then ran on).
+            more = [children.start_module(f"module {i}", COMMAND, _flags(run_id, tmp_path, i), tmp_path / f"m{i}.log", 60)
+                    for i in range(2, 6)]
+            for proc in more:
+                deadline = time.monotonic() + 30
+                while "-m module_node" not in Path(f"/proc/{proc.pid}/cmdline").read_text() and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                assert int(_stat(proc.pid)[1]) == os.getpid()
+            assert not any(NOT_ADOPTED in (tmp_path / f"m{i}.log").read_text() for i in range(2, 6))
             assert waiting.poll() is None
             children.signal(waiting, signal.SIGSTOP)
             deadline = time.monotonic() + 10

@@ -58,6 +58,8 @@ PR_SET_CHILD_SUBREAPER = 36
 """prctl option (linux/prctl.h): orphaned descendants are re-parented to this process."""
 ADOPTION_TIMEOUT = 5.0
 """Seconds a forked module waits for its middle process to exit (it exits right after the fork)."""
+NOT_ADOPTED = f"fork server: this module's middle process was still there after {ADOPTION_TIMEOUT:g} s"
+"""The line a module writes to its log if it went on unadopted (it then stops: its parent is not the launcher)."""
 
 _subreaper = {"runs": 0, "lock": threading.Lock()}
 
@@ -199,6 +201,8 @@ def _child(args: list[str], title: str, log: str, middle: int) -> None:
             os.dup2(target, fd)
         os.close(log_fd)
         os.close(null)
+        if os.getppid() == middle:
+            print(NOT_ADOPTED, file=sys.stderr, flush=True)
         import setproctitle
 
         setproctitle.setproctitle(title)
@@ -226,10 +230,11 @@ def _fork(request: dict) -> int:
         try:
             os.close(read_end)
             os.setsid()  # out of the server's session before the module exists (it takes its own then)
+            me = os.getpid()  # not the child's getppid(): the middle may be gone (and the child adopted) by then
             child = os.fork()
             if child == 0:
                 os.close(write_end)
-                _child(request["args"], request["title"], request["log"], os.getppid())
+                _child(request["args"], request["title"], request["log"], me)
             os.write(write_end, str(child).encode())
         finally:
             os._exit(0)
