@@ -19,10 +19,10 @@ counts and logs rejected messages (by reason) and writes checkpoints
 before it reports the episode's ``UpdateDone``, and at the end. ``--from-checkpoint``
 starts it from a checkpoint (``latest``: a module restarted after a kill;
 a number: a run resumed after its coordinator died). SIGCONT (a hung module
-continued) makes it say Hello again, to rejoin (docs/faults.md); so does the
-coordinator's liveliness token coming back after it went away (a module
-stopped for longer than zenoh's lease finds its links closed by its peers
-when continued, and zenoh links it again). On its way out it writes its
+continued) makes it say Hello again, to rejoin (docs/faults.md); after a
+stop of half zenoh's lease or more, only once the coordinator's liveliness
+token went and came back (its peers closed its links, and zenoh links it
+again), or ``SETTLE`` seconds passed without that. On its way out it writes its
 transport's wire counts (``protocol.wire_count``).
 
 Exit status: 0 after a Shutdown (theta saved); 1 when the coordinator went
@@ -66,6 +66,9 @@ LATEST = -1
 """``ModuleConfig.from_checkpoint``: the latest checkpoint there is."""
 LOGGED_REJECTS = 20
 """Rejected messages logged one by one; after that only counted."""
+SETTLE = 2.0
+"""Seconds a module continued after about a lease or more waits for its links to show they lapsed (the
+coordinator's token goes) before it says Hello anyway; measured: the token went within 10 ms of SIGCONT."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -302,6 +305,8 @@ def run_module(cfg: ModuleConfig) -> int:
         next_hello = time.monotonic() + cfg.hello_interval
         last_heard = time.monotonic()
         gone_at: float | None = None  # when the coordinator's token went away (None: it is there)
+        held_until: float | None = None  # a continued module's Hello waits until then for its links to settle
+        after = time.monotonic()  # when the last recv returned: a long gap means the process did not run
         while node.stopped is None:
             now = time.monotonic()
             check_alive(now)
@@ -322,13 +327,28 @@ def run_module(cfg: ModuleConfig) -> int:
                     wait = min(wait, max(0.0, node.wakeup - now))
             if gone_at is not None:
                 wait = min(wait, max(0.0, gone_at + cfg.return_timeout - now))
+            if held_until is not None:
+                wait = min(wait, max(0.0, held_until - now))
+                if now >= held_until and gone_at is None:
+                    # Its links did not lapse after all (the coordinator's token stayed): rejoin now.
+                    held_until = None
+                    send([node.hello(os.getpid())])
             event = transport.recv(min(wait, CHECK_EVERY))
+            after, ran_at = time.monotonic(), after
+            if after - ran_at > max(transport.lease / 2, CHECK_EVERY + 0.5) and held_until is None and gone_at is None:
+                # Stopped (or starved) for half the lease or more: its peers may be closing its links, which
+                # zenoh opens again in a moment. A Hello now could be answered over a closing link and the
+                # catch-up lost with it, so Hellos wait for the coordinator's token to go and come back.
+                log.info("%.1f s without running (lease %g s): saying Hello once the links are settled",
+                         after - ran_at, transport.lease)
+                held_until = after + SETTLE
             if event is None:
                 continue
             if isinstance(event, Wakeup):
-                log.info("continued after a stop: saying Hello to rejoin")
-                last_heard = time.monotonic()  # the time stopped is not the coordinator's silence
-                send([node.hello(os.getpid())])
+                last_heard = after  # the time stopped is not the coordinator's silence
+                if held_until is None and gone_at is None:
+                    log.info("continued after a stop: saying Hello to rejoin")
+                    send([node.hello(os.getpid())])
                 continue
             if isinstance(event, Presence):
                 if event.key != keys.coordinator_token:
@@ -342,7 +362,7 @@ def run_module(cfg: ModuleConfig) -> int:
                 elif gone_at is not None:
                     log.info("the coordinator's token is back after %.1f s: saying Hello to rejoin",
                              time.monotonic() - gone_at)
-                    gone_at = None
+                    gone_at = held_until = None
                     last_heard = time.monotonic()
                     send([node.hello(os.getpid())])
                 continue
@@ -360,7 +380,8 @@ def run_module(cfg: ModuleConfig) -> int:
                 continue
             if node.wants_hello:
                 node.wants_hello = False
-                outgoing = [*outgoing, node.hello(os.getpid())]
+                if held_until is None and gone_at is None:
+                    outgoing = [*outgoing, node.hello(os.getpid())]
             if (cfg.checkpoint_every and node.episodes_done > saved_at
                     and node.episodes_done % cfg.checkpoint_every == 0):
                 # Saved before UpdateDone goes out: an episode the coordinator counts complete is on disk.

@@ -32,7 +32,8 @@ control BLOCK, because a dropped message would change the learning run.
 thread puts each message on the wire when the impairment says it is due.
 
 Embedded default (no config file): peer mode, multicast scouting off, listen
-and connect exactly on the endpoints given. With a config file, the file is
+and connect exactly on the endpoints given, large TCP receive buffers
+(``RECEIVE_BUFFER``). With a config file, the file is
 the base and the endpoints given here replace its listen / connect lists.
 """
 
@@ -82,6 +83,17 @@ module looks silent and is lost (docs/faults.md, "A hang longer than the
 lease")."""
 
 
+RECEIVE_BUFFER = 4 * 1024 * 1024
+"""Bytes of a TCP link's receive buffer in the embedded default (the kernel caps it at net.core.rmem_max).
+
+A stopped process's kernel still takes in what fits in its buffer, so what
+its peers send it within the lease is not left unsent in their sockets; a
+link closed with unsent bytes blocks a zenoh thread in close(2) for up to
+10 s (zenoh's SO_LINGER; docs/faults.md, "A hang longer than the lease").
+The default buffer (128 KB, grown only as the process reads) filled within
+a few seconds of central's broadcasts; memory is taken only as it fills."""
+
+
 def free_loopback_endpoint() -> str:
     """A tcp endpoint on 127.0.0.1 with a port that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -122,6 +134,7 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
         conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("transport/link/tcp/so_rcvbuf", str(RECEIVE_BUFFER))
     # Without an explicit list a peer listens on every interface: the embedded
     # default always sets it, so that a run stays on the endpoints it was given.
     if options.config_file is None or options.listen:
@@ -172,8 +185,11 @@ class ZenohTransport:
     def __init__(self, options: ZenohOptions, subscribe: str, *, watch: str | None = None,
                  token: str | None = None, seal: Seal | None = None,
                  impairment: Impairment | None = None):
+        conf = zenoh_config(options)
+        self.lease = int(conf.get_json("transport/link/tx/lease")) / 1e3
+        """Seconds of silence after which a peer closes its links with this session (zenoh's link lease)."""
         try:
-            self._session = zenoh.open(zenoh_config(options))
+            self._session = zenoh.open(conf)
         except zenoh.ZError as exc:
             raise ConnectionError(f"cannot open a zenoh session ({options}): {exc}") from None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
