@@ -12,17 +12,15 @@ watch and token, express publishers, an optional ``protocol.envelope.Seal``
 an optional ``protocol.impairment.Impairment`` on chosen sends, and a
 ``protocol.wire_count.WireCount`` of every put and delivery, ``wire``).
 
-Receiving: the subscription's callback runs on zenoh's receive thread
-(``indirect=False``) and puts each delivery on a single Python queue; the
-liveliness watch's rare events go on the same queue the same way. So the
-process's main loop waits on one queue with a timeout and never runs inside
-a zenoh callback. ``close`` closes the session, which undeclares the
-subscription; its drop callback puts the end mark on the queue. With a
-seal, the callback opens every envelope and drops what does not open
-(counted in ``rejected`` by reason, the first ``LOGGED_REJECTS`` logged),
-so ``recv`` returns only bodies of this run's messages, and a flood of
-forged envelopes never reaches the queue. (Before, a pump thread pulled a
-FIFO channel into the queue: one more thread hand-off per message.)
+Receiving: the subscription uses a zenoh channel handler (FIFO) that one
+pump thread pulls from into a single Python queue; the liveliness watch's
+rare events are put on the same queue by a callback on zenoh's thread. So
+the process's main loop waits on one queue with a timeout and never runs
+inside a zenoh callback. ``close`` closes the session, which
+closes the channels and ends the pump threads. With a seal, the pump opens
+every envelope and drops what does not open (counted in ``rejected`` by
+reason, the first ``LOGGED_REJECTS`` logged), so ``recv`` returns only
+bodies of this run's messages.
 
 Sending: one express publisher per destination key (no batching: every
 message here is small and on a latency path), reliable, with congestion
@@ -183,7 +181,7 @@ class ZenohTransport:
     """One zenoh session of one process: subscribe to one key expression, publish to any."""
 
     def __init__(self, options: ZenohOptions, subscribe: str, *, watch: str | None = None,
-                 token: str | None = None, seal: Seal | None = None,
+                 token: str | None = None, queue_size: int = 4096, seal: Seal | None = None,
                  impairment: Impairment | None = None):
         conf = zenoh_config(options)
         self.lease = int(conf.get_json("transport/link/tx/lease")) / 1e3
@@ -206,9 +204,8 @@ class ZenohTransport:
         self.wire = WireCount()
         """Messages and bytes this session put and took off the wire (written by its process at exit)."""
         try:
-            # Opened on zenoh's receive thread and queued at once: no pump thread between zenoh and the queue.
-            self._session.declare_subscriber(subscribe, zenoh.handlers.Callback(
-                self._deliver, drop=lambda: self._queue.put(_CLOSED), indirect=False))
+            sub = self._session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
+            self._pump(sub, self._delivery)
             if watch is not None:
                 # Rare events: put on the queue from zenoh's own thread (a non-blocking put), no pump thread.
                 self._session.liveliness().declare_subscriber(watch, zenoh.handlers.Callback(
@@ -240,11 +237,21 @@ class ZenohTransport:
         self.wire.received(body, len(data))
         return Delivery(key, body)
 
-    def _deliver(self, sample) -> None:
-        """The subscription's callback, on a zenoh receive thread: queue what opens."""
-        item = self._delivery(sample)
-        if item is not None:
-            self._queue.put(item)
+    def _pump(self, handler, convert) -> None:
+        def run():
+            try:
+                for sample in handler:
+                    item = convert(sample)
+                    if item is not None:
+                        self._queue.put(item)
+            except zenoh.ZError:
+                pass  # the channel closed with the session
+            finally:
+                self._queue.put(_CLOSED)
+
+        t = threading.Thread(target=run, name="zenoh-pump", daemon=True)
+        t.start()
+        self._threads.append(t)
 
     # -- sending ---------------------------------------------------------------
     def _publisher(self, key: str) -> zenoh.Publisher:
@@ -316,7 +323,7 @@ class ZenohTransport:
 
     # -- lifetime --------------------------------------------------------------
     def close(self) -> None:
-        """Close the session (and so the subscription, the token and the impairment thread)."""
+        """Close the session (and so the channels, the token and the pump threads)."""
         if self._closed:
             return
         with self._due:
