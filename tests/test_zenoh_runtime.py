@@ -6,6 +6,7 @@ Every test starts real module and coordinator processes through
 command line).
 """
 
+import dataclasses
 import json
 import os
 import signal
@@ -32,6 +33,9 @@ N = 6
 EPISODES = 20
 STEPS = 15
 OPTIONS = LaunchOptions(record_actions=True, start_timeout=60.0, reply_timeout=30.0)
+FLOOD_OPTIONS = dataclasses.replace(OPTIONS, flood_period=0.1)
+"""flood-id's rounds are real time: a flood delayed past its round (a process descheduled on a loaded machine
+for 20 ms, the default round) ends the flood early, and the run leaves the engine's. 0.1 s rides that out."""
 
 
 def small(schedule: str, episodes: int = EPISODES, steps: int = STEPS):
@@ -61,7 +65,8 @@ CONDITIONS = ["dgaps", "central", "dgaps-mean", "agree-end", "agree-rc", "flood-
 @pytest.mark.parametrize("condition", CONDITIONS)
 def test_zenoh_run_is_the_local_run(tmp_path, condition, schedule):
     scenario = small(schedule)
-    result = launch_run(scenario, condition, seed=11, run=0, out=tmp_path, options=OPTIONS)
+    options = FLOOD_OPTIONS if condition == "flood-id" else OPTIONS
+    result = launch_run(scenario, condition, seed=11, run=0, out=tmp_path, options=options)
     assert_zenoh_run_is_local(tmp_path, scenario, condition, seed=11)
     assert result.timing["episodes"] == EPISODES
     if schedule == "synchronous":

@@ -60,6 +60,7 @@ from pathlib import Path
 
 from coordinator import results
 from protocol import files
+from coordinator.runtime.exchange_clock import ClockTiming
 from coordinator.runtime.fault_control import ack_line, parse_request
 from coordinator.runtime.fork_server import ForkedProcess, ForkServer, subreaper
 from coordinator.runtime.hosts_file import HostsPlan
@@ -101,6 +102,8 @@ class LaunchOptions:
     """Seconds a module may take to answer before the coordinator counts it lost (a hang is seen this late)."""
     round_timeout: float = 1.0
     """Seconds an exchange round waits for a missing report."""
+    flood_period: float = ClockTiming().flood_period
+    """flood-id: seconds one flooding round lasts (a flood later than that lands in the next round)."""
     stop_timeout: float = 5.0
     """Seconds a child gets to exit (at the end, or after terminate) before it is killed."""
     python: str = sys.executable
@@ -465,6 +468,7 @@ def launch_run(
                 "--run-id", run_id, "--condition", condition, "--seed", str(seed), "--run", str(run),
                 "--out", str(out), "--start-timeout", repr(options.start_timeout),
                 "--reply-timeout", repr(options.reply_timeout), "--round-timeout", repr(options.round_timeout),
+                "--flood-period", repr(options.flood_period),
                 "--checkpoint-every", str(options.checkpoint_every), "--fault-control", *network,
             ]
             if options.record_actions:
