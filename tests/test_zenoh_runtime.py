@@ -6,7 +6,6 @@ Every test starts real module and coordinator processes through
 command line).
 """
 
-import dataclasses
 import json
 import os
 import signal
@@ -32,10 +31,10 @@ pytestmark = pytest.mark.timeout(240)
 N = 6
 EPISODES = 20
 STEPS = 15
-OPTIONS = LaunchOptions(record_actions=True, start_timeout=60.0, reply_timeout=30.0)
-FLOOD_OPTIONS = dataclasses.replace(OPTIONS, flood_period=0.1)
-"""flood-id's rounds are real time: a flood delayed past its round (a process descheduled on a loaded machine
-for 20 ms, the default round) ends the flood early, and the run leaves the engine's. 0.1 s rides that out."""
+OPTIONS = LaunchOptions(record_actions=True, start_timeout=60.0, reply_timeout=30.0, flood_period=0.1)
+"""flood_period (only flood-id has one): its rounds are real time, and a flood delayed past its round (a process
+descheduled on a loaded machine for 20 ms, the default round) ends the flood early, so the run leaves the
+engine's. 0.1 s rides that out."""
 
 
 def small(schedule: str, episodes: int = EPISODES, steps: int = STEPS):
@@ -65,8 +64,7 @@ CONDITIONS = ["dgaps", "central", "dgaps-mean", "agree-end", "agree-rc", "flood-
 @pytest.mark.parametrize("condition", CONDITIONS)
 def test_zenoh_run_is_the_local_run(tmp_path, condition, schedule):
     scenario = small(schedule)
-    options = FLOOD_OPTIONS if condition == "flood-id" else OPTIONS
-    result = launch_run(scenario, condition, seed=11, run=0, out=tmp_path, options=options)
+    result = launch_run(scenario, condition, seed=11, run=0, out=tmp_path, options=OPTIONS)
     assert_zenoh_run_is_local(tmp_path, scenario, condition, seed=11)
     assert result.timing["episodes"] == EPISODES
     if schedule == "synchronous":
