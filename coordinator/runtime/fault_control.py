@@ -17,9 +17,9 @@ checkpoint if there is no stopped process: a resumed run), ``restart``
 ``kill-coordinator`` (SIGKILL the coordinator; no answer comes).
 """
 
-import os
-import select
 import time
+
+from coordinator.runtime.pipe_lines import PipeLines
 
 ACTIONS = ("kill", "stop", "cont", "restart", "kill-coordinator")
 
@@ -57,32 +57,19 @@ class FaultControl:
 
     def __init__(self, out, fd: int, timeout: float):
         self.out = out
-        self.fd = fd
         self.timeout = timeout
-        self._buffer = b""
-
-    def _line(self, deadline: float) -> str | None:
-        while b"\n" not in self._buffer:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or not select.select([self.fd], [], [], remaining)[0]:
-                return None
-            chunk = os.read(self.fd, 4096)
-            if not chunk:
-                return None  # the launcher closed our stdin
-            self._buffer += chunk
-        line, _, self._buffer = self._buffer.partition(b"\n")
-        return line.decode(errors="replace")
+        self._lines = PipeLines(fd)
 
     def request(self, index: int, action: str, module: int) -> tuple[float | None, str]:
         """Ask for one action; (the launcher's time when done, '') or (None, why not)."""
         print(request_line(index, action, module), file=self.out, flush=True)
         deadline = time.monotonic() + self.timeout
         while True:
-            line = self._line(deadline)
+            line = self._lines.next(deadline)  # None: no answer in time, or the launcher closed our stdin
             if line is None:
                 return None, f"no answer from the launcher in {self.timeout:g} s"
             try:
-                got, done_at, reason = parse_ack(line)
+                got, done_at, reason = parse_ack(line.decode(errors="replace"))
             except ValueError:
                 continue
             if got == index:

@@ -43,7 +43,6 @@ import ctypes
 import gc
 import json
 import os
-import select
 import subprocess
 import sys
 import threading
@@ -51,6 +50,8 @@ import time
 import traceback
 from contextlib import contextmanager
 from pathlib import Path
+
+from coordinator.runtime.pipe_lines import PipeLines
 
 READY = b"ready"
 """The server's first line: it has imported what its modules need."""
@@ -139,22 +140,11 @@ class ForkServer:
 
     def __init__(self, proc: subprocess.Popen):
         self.proc = proc
-        self._buffer = b""
+        self._lines = PipeLines(proc.stdout.fileno())
 
     def _line(self, timeout: float) -> bytes | None:
         """The server's next line; None at its end or after timeout seconds."""
-        deadline = time.monotonic() + timeout
-        fd = self.proc.stdout.fileno()
-        while b"\n" not in self._buffer:
-            left = deadline - time.monotonic()
-            if left <= 0 or not select.select([fd], [], [], left)[0]:
-                return None
-            chunk = os.read(fd, 4096)
-            if not chunk:
-                return None
-            self._buffer += chunk
-        line, _, self._buffer = self._buffer.partition(b"\n")
-        return line
+        return self._lines.next(time.monotonic() + timeout)
 
     def wait_ready(self, timeout: float) -> bool:
         """Whether the server said it is ready within timeout seconds."""
