@@ -218,7 +218,7 @@ def run_module(cfg: ModuleConfig) -> int:
     key, authenticated = run_key(cfg.run_id)
     if not authenticated:
         log.warning("DGAPS_RUN_KEY is not set: messages are checked for the run id but not authenticated")
-    if CONDITIONS[cfg.condition].counters != "own" or not jit.deferred():
+    if CONDITIONS[cfg.condition].counters_travel or not jit.deferred():
         warm_caches()  # counters travel: the codec now (numba, from its cache), not at the first payload
     try:
         start = _starting_point(cfg)

@@ -60,6 +60,11 @@ class Condition:
         """The modules exchange among themselves (each needs an exchange core)."""
         return self.exchange not in ("none", "central")
 
+    @property
+    def counters_travel(self) -> bool:
+        """Counters go on the wire (a module process needs the compiled experience codec)."""
+        return self.counters != "own"
+
 
 def _rows(*rows: tuple) -> MappingProxyType:
     table = {}

@@ -482,7 +482,7 @@ def launch_run(
                 # Started beside the coordinator: it imports while the coordinator opens its session.
                 children.start_server([options.python, "-m", "coordinator.runtime.fork_server", "--run-id", run_id,
                                        "--run-dir", str(run_dir),
-                                       *(["--compiled"] if CONDITIONS[condition].counters != "own" else [])],
+                                       *(["--compiled"] if CONDITIONS[condition].counters_travel else [])],
                                       logs / "fork-server.log")
 
             state = {"listening": [], "joined": False, "ready": False, "done": False, "episodes": 0, "eof": False,
