@@ -358,9 +358,9 @@ def _processes():
             yield int(entry), int(stat[1]), argv
 
 
-def processes_mentioning(text: str) -> list[int]:
-    """Live pids whose command line contains text (a run's directory, its run id)."""
-    return [pid for pid, _, argv in _processes() if text in " ".join(argv)]
+def processes_mentioning(*texts: str) -> list[int]:
+    """Live pids whose command line contains every one of texts (a run's directory, its run id, ...)."""
+    return [pid for pid, _, argv in _processes() if all(t in " ".join(argv) for t in texts)]
 
 
 def _strays(marker: str, known: set[int]) -> list[int]:

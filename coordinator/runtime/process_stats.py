@@ -55,15 +55,7 @@ def module_stats(run_id: str) -> list[ProcessStats]:
     """The stats of every live module process of the run with this id."""
     from coordinator.runtime.launcher import processes_mentioning
 
-    pids = [pid for pid in processes_mentioning(run_id) if MODULE_MARK in _cmdline(pid)]
-    return [s for s in map(read_stats, pids) if s is not None]
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").replace("\0", " ")
-    except OSError:
-        return ""
+    return [s for s in map(read_stats, processes_mentioning(run_id, MODULE_MARK)) if s is not None]
 
 
 @dataclass(frozen=True, slots=True)
