@@ -205,7 +205,7 @@ class ZenohTransport:
         """Messages and bytes this session put and took off the wire (written by its process at exit)."""
         try:
             sub = self._session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
-            self._pump(sub, self._delivery)
+            self._pump(sub)
             if watch is not None:
                 # Rare events: put on the queue from zenoh's own thread (a non-blocking put), no pump thread.
                 self._session.liveliness().declare_subscriber(watch, zenoh.handlers.Callback(
@@ -237,11 +237,11 @@ class ZenohTransport:
         self.wire.received(body, len(data))
         return Delivery(key, body)
 
-    def _pump(self, handler, convert) -> None:
+    def _pump(self, handler) -> None:
         def run():
             try:
                 for sample in handler:
-                    item = convert(sample)
+                    item = self._delivery(sample)
                     if item is not None:
                         self._queue.put(item)
             except zenoh.ZError:
