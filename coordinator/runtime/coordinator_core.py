@@ -341,6 +341,10 @@ class CoordinatorCore:
         yield from finish(self)
 
     # -- losing modules -------------------------------------------------------------------
+    def timed_out(self, deadline: float) -> bool:
+        """A wait for `deadline` is over: it has passed and the driver had nothing queued (``idle``)."""
+        return self.idle and self.now >= deadline
+
     def lose(self, i: int, how: str, detail: str = "") -> None:
         """Module i takes part in nothing from now on; how: 'liveliness', 'timeout' or 'silent'."""
         if i not in self.members.live:

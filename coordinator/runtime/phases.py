@@ -100,7 +100,7 @@ def collect(core, what: str, cls, episode: int, expected, step: int | None = Non
         want &= core.members.live
         if want <= got.keys():
             return got
-        if core.now >= deadline and core.idle:
+        if core.timed_out(deadline):
             for i in sorted(want - got.keys()):
                 core.lose(i, "timeout", f"no {what} in {core.cfg.reply_timeout:g} s")
             continue
@@ -168,7 +168,7 @@ def finish(core) -> Wait:
     left: set[int] = set()
     deadline = core.now + core.cfg.reply_timeout
     while not core.members.live <= left:
-        if core.now >= deadline and core.idle:
+        if core.timed_out(deadline):
             raise RunAborted(f"module(s) {sorted(core.members.live - left)} did not say Bye")
         event = yield deadline
         if isinstance(event, ModuleGone):
