@@ -719,7 +719,7 @@ def encode_experience(counts: np.ndarray, scheme: str) -> bytes:
     of a message carrying it and ``experience_of`` take it without decoding
     it again.
     """
-    table = np.array(counts, dtype=np.float64) + 0.0  # -0.0 -> +0.0
+    table = np.asarray(counts, dtype=np.float64) + 0.0  # a new array; -0.0 -> +0.0
     if table.shape != experience.TABLE_SHAPE:
         raise MisuseError(f"encode_experience: counts must be {experience.TABLE_SHAPE}, got {table.shape}")
     data = experience.encode(table, scheme)
