@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from coordinator import results
+from coordinator.analysis.errors import AnalysisError
 from protocol import files
 
 WITHIN = 0.10
@@ -120,7 +121,7 @@ def lossy_point(scenario, condition: str, seed: int, loss: float, duplicate: flo
                      wall_s=round(time.perf_counter() - t0, 1))
 
 
-class SettingsDiffer(ValueError):
+class SettingsDiffer(AnalysisError):
     """A point file in the study's directory was made with other settings."""
 
 
@@ -179,7 +180,7 @@ def loss_study(scenario, conditions, seeds, rates, duplicate: float, timing, rep
                     f"(loss-free {clean.final_dx:.3f}), {p.rounds:.1f} rounds, {p.wall_s:.0f} s")
     others = [_kept(path, digest) for path in sorted(points_dir.glob("*.json"))]
     points += [p for p in others if p is not None and p not in points]
-    clean = {(p.condition, p.seed) for p in points if p.loss == 0 and p.duplicate == 0}
+    clean = _clean_of(points)
     return sorted((p for p in points if (p.condition, p.seed) in clean), key=lambda p: (p.condition, p.seed, p.loss))
 
 

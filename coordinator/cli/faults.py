@@ -26,6 +26,7 @@ when the command runs.
 import json
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 from coordinator.cli.errors import UserError, writable_dir
@@ -189,10 +190,10 @@ def run_storm(base: Scenario, conditions, count: int, seed: int, out: Path, opti
             faults = json.loads((rd / "faults.json").read_text())
             happened = faults["events"]
             row.update(check_run(rd, happened, n, episodes, RULES[condition].shared))
-            row["lost"] = sum(ev["event"] == "lost" for ev in happened)
-            row["rejoined"] = sum(ev["event"] == "rejoined" for ev in happened)
-            # A restarted or continued module that never said Hello: lost for good, though the plan said not.
-            row["did_not_rejoin"] = sum(ev["event"] == "did not rejoin" for ev in happened)
+            seen = Counter(ev["event"] for ev in happened)
+            # did not rejoin: a restarted or continued module that never said Hello (lost for good, though the
+            # plan said not).
+            row.update(lost=seen["lost"], rejoined=seen["rejoined"], did_not_rejoin=seen["did not rejoin"])
             clean = run_local(base, condition, seed=seed).dx
             fifth = max(1, len(clean) // 5)
             row["clean_gain"] = float(clean[-fifth:].mean() - clean[:fifth].mean())
@@ -248,7 +249,7 @@ def _rates(text: str) -> list[float]:
 
 def loss_study_main(args, scenario: Scenario) -> int:
     """--loss-study: the runs, a line each, the table, loss-study.json and loss-study.png in --out."""
-    from coordinator.analysis.loss_study import SettingsDiffer, as_json, loss_study, study_figure, study_table
+    from coordinator.analysis.loss_study import as_json, loss_study, study_figure, study_table
     from coordinator.cli.progress import Progress
     from coordinator.runtime.exchange_clock import ClockTiming
     from protocol import files
@@ -265,9 +266,7 @@ def loss_study_main(args, scenario: Scenario) -> int:
     try:
         points = loss_study(scenario, conditions, seeds, rates, args.duplicate,
                             ClockTiming(round_timeout=args.round_timeout), args.reply_timeout, args.out / "points",
-                            progress, say)
-    except SettingsDiffer as exc:
-        raise UserError(str(exc)) from None
+                            progress, say)  # SettingsDiffer is an AnalysisError: one line, exit 2
     finally:
         progress.close()
     rows = as_json(points)
