@@ -28,6 +28,7 @@ around the rle payload the cores really sent.
 """
 
 import dataclasses
+import itertools
 import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -553,7 +554,8 @@ def memory_counts(scenario: Scenario, condition: str, seed: int, run: int) -> di
     return stack.links_log
 
 
-def _by_kind(rows, direction: str) -> dict[str, list[int]]:
+def wire_by_kind(rows, direction: str) -> dict[str, list[int]]:
+    """Wire rows ('sent' or 'received') summed by kind: kind -> [messages, payload bytes, sealed bytes]."""
     out: dict[str, list[int]] = {}
     for r in rows:
         if r["direction"] == direction:
@@ -583,12 +585,8 @@ def wire_report(run_dir: Path, *, memory: bool = True) -> dict:
     n, episodes = scenario.robot.modules, scenario.episode.episodes
     kinds: dict[str, dict] = {}
     for direction in DIRECTIONS:
-        for rows in procs.values():
-            for kind, (msgs, payload, sealed) in _by_kind(rows, direction).items():
-                k = kinds.setdefault(kind, {d: [0, 0, 0] for d in DIRECTIONS})[direction]
-                k[0] += msgs
-                k[1] += payload
-                k[2] += sealed
+        for kind, sums in wire_by_kind(itertools.chain.from_iterable(procs.values()), direction).items():
+            kinds.setdefault(kind, {d: [0, 0, 0] for d in DIRECTIONS})[direction] = sums
     module_sent = [sum(r["payload_bytes"] for r in procs.get(f"module-{i}", ()) if r["direction"] == "sent")
                    for i in range(n)]
     module_sealed = [sum(r["sealed_bytes"] for r in procs.get(f"module-{i}", ()) if r["direction"] == "sent")

@@ -36,6 +36,7 @@ run. The launcher is imported when the command runs.
 
 import argparse
 import importlib.util
+import itertools
 import json
 import math
 import os
@@ -163,16 +164,10 @@ class Measured:
 
 def _sealed_sizes(run_dir: Path) -> dict[str, float]:
     """Mean sealed bytes per put, by kind, over every process of a run."""
-    from protocol import wire_count
+    from coordinator.analysis.bandwidth import read_wire, wire_by_kind
 
-    totals: dict[str, list[int]] = {}
-    for path in (run_dir / wire_count.WIRE_DIR).glob("*.json"):
-        for r in wire_count.read(path)["rows"]:
-            if r["direction"] == "sent":
-                t = totals.setdefault(r["kind"], [0, 0])
-                t[0] += r["messages"]
-                t[1] += r["sealed_bytes"]
-    return {k: b / n for k, (n, b) in totals.items() if n}
+    rows = itertools.chain.from_iterable(read_wire(run_dir)["processes"].values())
+    return {k: sealed / n for k, (n, _, sealed) in wire_by_kind(rows, "sent").items() if n}
 
 
 def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
