@@ -43,18 +43,18 @@ def test_the_floor_times_every_pattern_and_stops_its_peers():
     assert processes_mentioning(endpoint) == []  # the peers connected to it are gone
 
 
-def test_only_the_transport_the_router_and_the_floor_import_zenoh_and_the_floor_imports_no_dgaps_code():
-    importing = set()
-    for path in (p for d in PACKAGES for p in (ROOT / d).rglob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-            if any(n.split(".")[0] == "zenoh" for n in names):
-                importing.add(str(path.relative_to(ROOT)))
-    assert importing == {"protocol/transport_zenoh.py", "protocol/router.py", "protocol/zenoh_floor.py"}
-    tops = {n.split(".")[0] for node in ast.walk(ast.parse(FLOOR.read_text()))
+def _imported(path) -> list[str]:
+    """The modules a file imports (``from . import x``: '')."""
+    return [n for node in ast.walk(ast.parse(path.read_text()))
             for n in ([a.name for a in node.names] if isinstance(node, ast.Import)
-                      else [node.module] if isinstance(node, ast.ImportFrom) else [])}
+                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])]
+
+
+def test_only_the_transport_the_router_and_the_floor_import_zenoh_and_the_floor_imports_no_dgaps_code():
+    importing = {str(path.relative_to(ROOT)) for d in PACKAGES for path in (ROOT / d).rglob("*.py")
+                 if any(n.split(".")[0] == "zenoh" for n in _imported(path))}
+    assert importing == {"protocol/transport_zenoh.py", "protocol/router.py", "protocol/zenoh_floor.py"}
+    tops = {n.split(".")[0] for n in _imported(FLOOR)}
     assert tops <= set(sys.stdlib_module_names) | {"zenoh"}
 
 
