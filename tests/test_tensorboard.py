@@ -32,6 +32,7 @@ def test_run_logs_one_tensorboard_run_per_run_with_the_metrics(tmp_path):
                  "--runs", "2", "--workers", "1", "--out", str(out), "--tensorboard", str(tb)]) == 0
     scalars = _scalars(tb)
     assert {d for d, _ in scalars} == {"agree-rc/run-0", "agree-rc/run-1"}
+    assert {tag for _, tag in scalars} == set(TAGS)  # the in-process engine sends no bytes (test_wire_count: zenoh's)
     _assert_matches(scalars, "agree-rc", out, [0, 1])
     assert scalars[("agree-rc/run-0", "rounds")]["value"].max() > 0  # agree-rc exchanges: rounds are logged
     # Again into the same folder: the run's events are replaced, not doubled.

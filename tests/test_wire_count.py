@@ -7,17 +7,22 @@ check that what was put is what was delivered (one receiver per put, every
 module per broadcast, every partner per share), that the envelope adds the same bytes to every
 message, and that ``dgaps bandwidth --run`` finds the same messages and
 payload bytes per kind as the run replayed in memory (every kind the
-schedule fixes: all but Hello, which carries a pid, and Bye, a reason).
+schedule fixes: all but Hello, which carries a pid, and Bye, a reason);
+and that ``--tensorboard``'s writer logs each episode's sealed bytes from them.
 """
 
 import contextlib
 import io
 import json
+from collections import Counter
 
 import msgpack
+import numpy as np
 import pytest
+from tbparse import SummaryReader
 
 from coordinator.analysis import bandwidth as bw
+from coordinator.analysis import tensorboard
 from coordinator.cli.main import main
 from coordinator.runtime.launcher import LaunchOptions, launch_run
 from protocol import messages as m
@@ -113,6 +118,22 @@ def test_the_command_prints_them_side_by_side(zenoh_run, tmp_path):
     assert row[-1] == "1.000"
     saved = json.loads((tmp_path / "bandwidth-wire.json").read_text())
     assert saved[0]["kinds"] == json.loads(json.dumps(bw.wire_report(out / "run-0", memory=False)["kinds"]))
+
+
+def test_tensorboard_logs_the_bytes_each_episode_put_on_the_wire(zenoh_run, tmp_path):
+    out, _ = zenoh_run
+    tensorboard.log_run_dir(out, tmp_path, "agree-rc", [0])
+    df = SummaryReader(str(tmp_path)).scalars
+    got = df[df["tag"] == tensorboard.BYTES_TAG].sort_values("step")
+    sent = Counter()
+    for path in (out / "run-0" / wire_count.WIRE_DIR).iterdir():
+        for r in wire_count.read(path)["rows"]:
+            if r["direction"] == "sent":
+                sent[r["episode"]] += r["sealed_bytes"]
+    assert got["step"].tolist() == list(range(EPISODES))
+    assert got["value"].tolist() == [float(np.float32(sent[e])) for e in range(EPISODES)]
+    assert min(got["value"]) > 0 and sent[wire_count.NO_EPISODE] > 0  # Hello/Bye/Shutdown: in no episode
+    assert set(df["tag"]) == {*tensorboard.TAGS, tensorboard.BYTES_TAG}
 
 
 def test_peek_reads_kind_and_episode_as_decode_does():

@@ -9,7 +9,7 @@ over sampled episodes, every experience payload priced in every scheme of
 ``measure`` (the whole report: an untrained and a learned policy),
 ``sweep`` (own-experience bytes per message against the episode length T),
 ``format_table`` and ``plot_sweep``; for a real zenoh run, ``read_wire``
-(every process's ``protocol.wire_count`` file), ``memory_counts`` (the same
+(every process's ``protocol.wire_count`` file), ``sealed_sent_per_episode`` (the run's bytes per episode), ``memory_counts`` (the same
 run replayed on ``coordinator.runtime.memory_stack.MemoryStack``, every link
 counted), ``wire_report`` and ``format_wire``. ``coordinator.cli.bandwidth`` is the
 command line; docs/bandwidth.md says what is counted where.
@@ -564,6 +564,21 @@ def wire_by_kind(rows, direction: str) -> dict[str, list[int]]:
             t[1] += r["payload_bytes"]
             t[2] += r["sealed_bytes"]
     return out
+
+
+def sealed_sent_per_episode(run_dir: Path, episodes: Sequence[int]) -> np.ndarray | None:
+    """Sealed bytes every process of a zenoh run put on the wire in each of `episodes` (None: no wire counts).
+
+    A message counts in its own ``episode`` field's episode; Hello, Bye and
+    Shutdown (``NO_EPISODE``) in none.
+    """
+    if not (Path(run_dir) / wire_count.WIRE_DIR).is_dir():
+        return None
+    sums: Counter[int] = Counter()
+    for r in itertools.chain.from_iterable(read_wire(run_dir)["processes"].values()):
+        if r["direction"] == "sent":
+            sums[r["episode"]] += r["sealed_bytes"]
+    return np.array([sums[int(e)] for e in episodes], dtype=np.int64)
 
 
 def wire_report(run_dir: Path, *, memory: bool = True) -> dict:

@@ -1,6 +1,6 @@
 """A run directory as TensorBoard runs: one per (condition, run), a point per episode.
 
-Core objects: ``TAGS`` (scalar tag -> what it is), ``require_writer`` (a clear
+Core objects: ``TAGS`` (scalar tag -> what it is), ``BYTES_TAG``, ``require_writer`` (a clear
 error before any run when tensorboardX is missing) and ``log_run_dir`` (write
 the event files of a run directory's finished runs).
 
@@ -11,9 +11,10 @@ Each episode is one event (step = episode index) holding every tag.
 
 The values are ``run-<r>/metrics.csv``'s, read back after the run: both
 engines and resumed runs give the same TensorBoard runs, and a run's folder
-is written whole (its old event files replaced). metrics.csv has no byte
-count per episode (``dgaps bandwidth`` measures bytes per exchange message
-apart), so no bytes are logged.
+is written whole (its old event files replaced). A zenoh run also gets
+``BYTES_TAG``, the sealed bytes its processes put on the wire per episode
+(``run-<r>/wire/``, ``coordinator.analysis.bandwidth.sealed_sent_per_episode``);
+the in-process engine sends no messages, so its runs have no bytes.
 
 The writer is tensorboardX's ``EventsWriter`` (its record writer, without
 ``SummaryWriter``'s queue to a thread, which costs about 90 us per scalar
@@ -34,6 +35,9 @@ TAGS = {
     "moves": "successful module moves",
     "rounds": "exchange rounds",
 }
+"""The tags of metrics.csv's columns, logged for every run."""
+BYTES_TAG = "bytes"
+"""Sealed bytes every process of a zenoh run put on the wire in the episode (every kind of message)."""
 EVENT_PREFIX = "events"
 """tensorboardX names the file events.out.tfevents.<time>.<host>."""
 
@@ -52,10 +56,13 @@ def log_run_dir(out: Path, logdir: Path, name: str, runs: list[int]) -> list[Pat
     from tensorboardX.proto.event_pb2 import Event
     from tensorboardX.proto.summary_pb2 import Summary
 
+    from coordinator.analysis.bandwidth import sealed_sent_per_episode
+
     written = []
     for r in sorted(runs):
         cols = results.read_metrics(results.run_dir(out, r) / "metrics.csv")
         cols["dx_smoothed"] = results.smoothed(cols["dx"])
+        sent = sealed_sent_per_episode(results.run_dir(out, r), cols["episode"])
         folder = Path(logdir) / name / f"run-{r}"
         folder.mkdir(parents=True, exist_ok=True)
         for old in folder.glob(f"{EVENT_PREFIX}.out.tfevents.*"):
@@ -63,6 +70,8 @@ def log_run_dir(out: Path, logdir: Path, name: str, runs: list[int]) -> list[Pat
         writer = EventsWriter(str(folder / EVENT_PREFIX))
         now = time.time()
         values = [(tag, cols[tag].tolist()) for tag in TAGS]
+        if sent is not None:
+            values.append((BYTES_TAG, sent.tolist()))
         for k, episode in enumerate(cols["episode"].tolist()):
             summary = Summary(value=[Summary.Value(tag=tag, simple_value=v[k]) for tag, v in values])
             writer.write_event(Event(wall_time=now, step=int(episode), summary=summary))
