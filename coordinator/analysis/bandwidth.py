@@ -9,7 +9,8 @@ over sampled episodes, every experience payload priced in every scheme of
 ``measure`` (the whole report: an untrained and a learned policy),
 ``sweep`` (own-experience bytes per message against the episode length T),
 ``format_table`` and ``plot_sweep``; for a real zenoh run, ``read_wire``
-(every process's ``protocol.wire_count`` file), ``sealed_sent_per_episode`` (the run's bytes per episode), ``memory_counts`` (the same
+(every process's ``protocol.wire_count`` file), ``sealed_sent_per_episode``
+(the run's bytes on the wire per episode), ``memory_counts`` (the same
 run replayed on ``coordinator.runtime.memory_stack.MemoryStack``, every link
 counted), ``wire_report`` and ``format_wire``. ``coordinator.cli.bandwidth`` is the
 command line; docs/bandwidth.md says what is counted where.
