@@ -1,15 +1,18 @@
-"""A run over several hosts: the hosts file, key files and the host agent's core, then real network namespaces.
+"""A run over several hosts: the hosts file, key files and the host agent's core, routers, real network namespaces.
 
-The namespace tests (root only; without root they say why they cannot run)
-build a bridge and three namespaces with ``coordinator.runtime.hosts_testbed``:
-host a runs a ``dgaps router``, the launcher and the coordinator; hosts b
-and c a router each (connected to a's) and a ``dgaps host`` agent with
-modules 0-2 and 3-5 of a 6-module robot. Every process is started with the
-commands of docs/deployment.md. They check that central and agree-rc runs
-equal the local engine's, and that faults across hosts (a hang and a kill
-carried out by the agents, a host cut off from the bridge and put back, a
-host agent killed) leave a finished run with every episode counted once.
-The testbed removes its namespaces, links and processes whatever happens.
+Two ``dgaps router`` processes on loopback meet as routers and stop cleanly
+on SIGTERM and on Ctrl-C (SIGINT). The namespace tests (root only; without
+root they say why they cannot run) build a bridge and three namespaces with
+``coordinator.runtime.hosts_testbed``: host a runs a ``dgaps router``, the
+launcher and the coordinator; hosts b and c a router each (connected to a's)
+and a ``dgaps host`` agent with modules 0-2 and 3-5 of a 6-module robot.
+Every process is started with the commands of docs/deployment.md. They check
+that central and agree-rc runs equal the local engine's, and that faults
+across hosts (a hang and a kill carried out by the agents, a host cut off
+from the bridge and put back, a host agent killed) leave a finished run with
+every episode counted once. The testbed removes its namespaces, links and
+processes whatever happens, which one test checks by failing inside a
+testbed.
 """
 
 import asyncio
@@ -17,6 +20,7 @@ import json
 import os
 import signal
 import stat
+import subprocess
 import time
 from pathlib import Path
 
@@ -27,11 +31,12 @@ from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.cli.main import main
 from coordinator.engine.local import run_local
 from coordinator.results import read_metrics
+from coordinator.runtime import netns
 from coordinator.runtime.delay_line import DelayLine
 from coordinator.runtime.host_agent import HostAgentCore, Signal, Start, StopAll, check_module_flags
 from coordinator.runtime.hosts_file import load_hosts, parse_ids
-from coordinator.runtime.hosts_testbed import HostsTestbed
-from coordinator.runtime.netns import unavailable
+from coordinator.runtime.hosts_testbed import DGAPS, HostsTestbed
+from coordinator.runtime.netns import Lines, unavailable
 from protocol import messages as m
 from protocol.errors import ProtocolError
 from protocol.key_file import read_key, write_new_key
@@ -180,14 +185,78 @@ def test_bad_host_flags_are_one_line_errors(tmp_path, capsys, monkeypatch, argv,
 
 
 # ---------------------------------------------------------------------------
+# Routers on loopback
+
+
+def _router(*args: str) -> tuple[subprocess.Popen, Lines]:
+    """dgaps router with args, SIGINT at its default as in a terminal's foreground (a shell's background job
+    would inherit it ignored); stdout and stderr as lines."""
+    proc = subprocess.Popen([*DGAPS, "router", *args], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    return proc, Lines(proc.stdout)
+
+
+def test_two_routers_meet_as_routers_and_stop_cleanly_on_sigterm_and_on_ctrl_c():
+    procs = []
+    try:
+        first, first_lines = _router("--listen", "tcp/127.0.0.1:0")
+        procs.append(first)
+        endpoint = first_lines.wait_for(lambda line: line.startswith("listening "), 60.0).split()[1]
+        second, second_lines = _router("--listen", "tcp/127.0.0.1:0", "--connect", endpoint)
+        procs.append(second)
+        zids = [lines.wait_for(lambda line: line.startswith("router "), 60.0).split()[1]
+                for lines in (first_lines, second_lines)]
+        # Each lists the other among its routers: both sessions are in router mode (a peer would not be listed).
+        assert first_lines.wait_for(lambda line: line.startswith("routers "), 60.0) == f"routers {zids[1]}"
+        assert second_lines.wait_for(lambda line: line.startswith("routers "), 60.0) == f"routers {zids[0]}"
+        for proc, lines, sig in ((second, second_lines, signal.SIGTERM), (first, first_lines, signal.SIGINT)):
+            proc.send_signal(sig)
+            assert proc.wait(10.0) == 0, f"{sig.name}: {lines.seen[-5:]}"
+            lines.wait_for(lambda line: line == "stopped", 10.0)
+            assert lines.seen[-1] == "stopped" and not any("error" in line for line in lines.seen)
+    finally:
+        for proc in procs:
+            netns.Testbed.stop(proc)
+
+
+# ---------------------------------------------------------------------------
 # Network namespaces
+
+
+def _need_namespaces() -> None:
+    why = unavailable()
+    if why is not None:
+        pytest.skip(f"cannot test several hosts here: {why}")
+
+
+def _running(pid: int) -> bool:
+    """Whether pid is a process that has not ended (a zombie has)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+def test_a_testbed_removes_its_namespaces_links_and_processes_when_what_runs_in_it_fails():
+    _need_namespaces()
+    with pytest.raises(RuntimeError, match="what runs in the testbed failed"):
+        with netns.Testbed(("a", "b", "c")) as net:
+            for label in ("b", "c"):  # a process and a child of its own, as a host agent and a module
+                net.start(label, ["sh", "-c", "sleep 300 & exec sleep 300"])
+            _wait("the processes in b and c", lambda: all(len(net.leftovers(h)) == 2 for h in ("b", "c")), 30.0)
+            pids = net.leftovers("b") + net.leftovers("c")
+            raise RuntimeError("what runs in the testbed failed")
+    namespaces = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=30).stdout
+    links = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True, timeout=30).stdout
+    assert not any(h.netns in namespaces for h in net.hosts.values())
+    assert net.suffix not in links
+    assert not any(_running(pid) for pid in pids)
 
 
 @pytest.fixture(scope="module")
 def hosts(tmp_path_factory):
-    why = unavailable()
-    if why is not None:
-        pytest.skip(f"cannot test several hosts here: {why}")
+    _need_namespaces()
     with HostsTestbed(tmp_path_factory.mktemp("hosts"), PLACEMENT) as testbed:
         print("\nhosts: " + "; ".join(
             f"{h.label} {h.netns} {h.address}: "
