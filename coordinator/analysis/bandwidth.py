@@ -55,7 +55,6 @@ from protocol import messages as m
 from protocol import wire_count
 from scenarios.loader import Scenario, ScenarioError, load, replace, shown_source
 
-SCHEMES = experience.SCHEMES
 TIME_ORDER_SCHEMES = ("history", "sorted")
 """Schemes that need a module's own (o, a) history: undefined for averaged counters."""
 EXCHANGES = ("agree-rc", "agree-end", "flood-id", "gossip")
@@ -67,7 +66,7 @@ TIMING = ClockTiming(gossip_limit=1e12)
 GOSSIP_INTERVAL = 1.0
 """Seconds of virtual time per unit of gossip activation delay."""
 
-_EMPTY = experience.encode(np.zeros((experience.N_OBSERVATIONS, experience.N_ACTIONS)), "sparse")
+_EMPTY = experience.encode(np.zeros(experience.TABLE_SHAPE), "sparse")
 
 
 # ---------------------------------------------------------------------------
@@ -221,7 +220,7 @@ class _Pricer:
         if held is None:
             table = experience.decode(payload)
             sizes = {s: (len(payload) if experience.scheme_of(payload) == s else experience.cost(s, table))
-                     for s in SCHEMES if s not in TIME_ORDER_SCHEMES}
+                     for s in experience.SCHEMES if s not in TIME_ORDER_SCHEMES}
             held = self._tables[payload] = (table, sizes)
         table, sizes = held
         origin = _origin(msg)
@@ -252,8 +251,8 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
     clock = clock_for(condition, ag, TIMING)
     # flood-id: ticks first, so rounds match the engine's count (docs/agreement.md).
     bus = CountingBus(seed, clock_first=condition == "flood-id")
-    payload = {s: {"own": [], "averaged": []} for s in SCHEMES}
-    per_module = {s: [] for s in SCHEMES}
+    payload = {s: {"own": [], "averaged": []} for s in experience.SCHEMES}
+    per_module = {s: [] for s in experience.SCHEMES}
     wire_message, wire_module, wire_coordinator, rounds = [], [], [], []
     kinds: Counter[str] = Counter()
     for e, ep in enumerate(played):
@@ -261,8 +260,8 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
         exchange(bus, cores, clock, e, ep.lattice, ep.rewards, ep.counts)
         rounds.append(clock.rounds)
         pricer = _Pricer(ep)
-        totals = {s: np.zeros(n) for s in SCHEMES}
-        defined = {s: np.ones(n, dtype=bool) for s in SCHEMES}
+        totals = {s: np.zeros(n) for s in experience.SCHEMES}
+        defined = {s: np.ones(n, dtype=bool) for s in experience.SCHEMES}
         sent_wire = np.zeros(n)
         coordinator = 0
         for sent in bus.log:
@@ -281,14 +280,14 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
                     continue
                 payload[s]["own" if own else "averaged"].append(size)
                 totals[s][sent.src] += size
-        for s in SCHEMES:
+        for s in experience.SCHEMES:
             per_module[s] += [float(v) if ok else None for v, ok in zip(totals[s], defined[s])]
         wire_module += list(sent_wire)
         wire_coordinator.append(coordinator)
         if progress is not None:
             progress(1)
     episodes = len(played)
-    carries = any(payload[s]["own"] or payload[s]["averaged"] for s in SCHEMES)
+    carries = any(payload[s]["own"] or payload[s]["averaged"] for s in experience.SCHEMES)
     return {
         "condition": condition,
         "episodes": episodes,
@@ -300,7 +299,7 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
                 "averaged": stats(payload[s]["averaged"]),
                 "per_module_episode": (stats(per_module[s]) if all(v is not None for v in per_module[s]) else None),
             }
-            for s in SCHEMES
+            for s in experience.SCHEMES
         } if carries else None,
         "wire": {
             "experience_message": stats(wire_message),
@@ -343,7 +342,7 @@ def measure(scenario: Scenario, *, condition: str = "central", episodes: int = 2
     lr = scenario.learning
     trained = run_local(scenario, condition, seed=seed, run=0, episodes=episodes, progress=train_progress)
     policies = [
-        ("untrained", np.zeros((n, experience.N_OBSERVATIONS, experience.N_ACTIONS)), lr.beta_start, {}),
+        ("untrained", np.zeros((n, *experience.TABLE_SHAPE)), lr.beta_start, {}),
         ("learned", trained.theta, Schedule(lr.beta_start, lr.beta_end, lr.beta_decay)(episodes),
          {"condition": condition, "episodes": episodes,
           "final_smoothed_dx": float(results.smoothed(trained.dx)[-1])}),
@@ -374,17 +373,17 @@ def sweep(scenario: Scenario, steps: Iterable[int] = SWEEP_STEPS, *, sample: int
     """
     out = {"scenario": scenario.scenario.name, "modules": scenario.robot.modules, "sample_episodes": sample,
            "steps": [], "bound_bytes_packed": [], "bound_bytes_at_8_bits_per_symbol": [],
-           **{s: [] for s in SCHEMES}}
+           **{s: [] for s in experience.SCHEMES}}
     for t in steps:
         s = replace(replace(scenario, "episode", steps=t), "agreement", max_rounds=1)
-        theta = np.zeros((experience.N_OBSERVATIONS, experience.N_ACTIONS))
+        theta = np.zeros(experience.TABLE_SHAPE)
         played = [play_sample(s, theta, s.learning.beta_start, seed=seed, episode=k) for k in range(sample)]
         got = measure_exchange(s, "agree-rc", played, seed=seed)
         bound = history_bound(t)
         out["steps"].append(t)
         out["bound_bytes_packed"].append(bound["bytes_packed"])
         out["bound_bytes_at_8_bits_per_symbol"].append(bound["bytes_at_8_bits_per_symbol"])
-        for scheme in SCHEMES:
+        for scheme in experience.SCHEMES:
             out[scheme].append(got["payload"][scheme]["own"])
     return out
 
@@ -417,12 +416,12 @@ def format_exchange(ex: dict) -> list[str]:
         name_w, cell_w = 8, 10
         head = [f"{'':{name_w}}"]
         for key, label in _GROUPS:
-            n = max(_count(p[s][key]) for s in SCHEMES)
+            n = max(_count(p[s][key]) for s in experience.SCHEMES)
             head.append(f"{label + ' (n ' + str(n) + ')':>{3 * cell_w + 2}}")
         lines.append("payload bytes per message / per module-episode")
         lines.append("  ".join(head))
         lines.append("  ".join([f"{'scheme':{name_w}}"] + [" ".join(f"{k:>{cell_w}}" for k in _STAT_KEYS)] * 3))
-        for s in SCHEMES:
+        for s in experience.SCHEMES:
             row = [f"{s:{name_w}}"] + [" ".join(f"{c:>{cell_w}}" for c in _cells(p[s][key])) for key, _ in _GROUPS]
             lines.append("  ".join(row))
         lines.append("history, sorted: only for a module's own integer counters (they need its (o, a) history); "
@@ -470,7 +469,7 @@ def plot_sweep(data: dict, path) -> None:
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     t = data["steps"]
-    for s in SCHEMES:
+    for s in experience.SCHEMES:
         means = [st["mean"] for st in data[s]]
         ax.plot(t, means, marker="o", label=s)
     ax.plot(t, data["bound_bytes_at_8_bits_per_symbol"], "k--", lw=1, label="2T symbols, 8 bits each")

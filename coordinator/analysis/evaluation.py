@@ -24,10 +24,10 @@ import numpy as np
 
 from coordinator import results
 from protocol import files
-from coordinator.physics import rules
 from coordinator.analysis.errors import AnalysisError
 from coordinator.engine.local import initial_state, play_episode
 from coordinator.analysis.statistics import mean_se
+from protocol.experience import TABLE_SHAPE
 from protocol.streams import evaluation_streams
 from scenarios.loader import SECTIONS, Scenario, ScenarioError, replace
 
@@ -96,13 +96,12 @@ def open_run_dir(path: Path) -> RunDirectory:
 
 def policy_tables(theta: np.ndarray, modules: int) -> tuple[np.ndarray, bool]:
     """theta as play_episode's (tables x 256 x 9, shared) pair; a 256 x 9 theta is shared by all."""
-    table = (rules.N_OBSERVATIONS, rules.N_ACTIONS)
     theta = np.asarray(theta, dtype=np.float64)
-    if theta.shape == table:
+    if theta.shape == TABLE_SHAPE:
         return np.ascontiguousarray(theta[None]), True
-    if theta.shape == (modules, *table):
+    if theta.shape == (modules, *TABLE_SHAPE):
         return np.ascontiguousarray(theta), False
-    raise AnalysisError(f"theta of shape {theta.shape} is neither {table} (shared) nor {(modules, *table)} (one per module)")
+    raise AnalysisError(f"theta of shape {theta.shape} is neither {TABLE_SHAPE} (shared) nor {(modules, *TABLE_SHAPE)} (one per module)")
 
 
 def play_trial(scenario: Scenario, theta: np.ndarray, *, seed: int, run: int, trial: int,

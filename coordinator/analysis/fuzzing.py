@@ -56,7 +56,7 @@ KEPT_CRASHES = 5
 
 def _history(rng: np.random.Generator) -> np.ndarray:
     t = int(rng.integers(1, 60))
-    return np.stack([rng.integers(0, 256, t), rng.integers(0, 9, t)], axis=1)
+    return np.stack([rng.integers(0, experience.N_OBSERVATIONS, t), rng.integers(0, experience.N_ACTIONS, t)], axis=1)
 
 
 def _payload(rng: np.random.Generator) -> bytes:
@@ -251,7 +251,7 @@ def _check_message(data: bytes) -> None:
 
 def _check_experience(data: bytes) -> None:
     table = experience.decode(data)
-    if table.shape != (256, 9) or not (np.isfinite(table).all() and (table >= 0).all()):
+    if table.shape != experience.TABLE_SHAPE or not (np.isfinite(table).all() and (table >= 0).all()):
         raise AssertionError("experience decoded to an invalid table")
 
 

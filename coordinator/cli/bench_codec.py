@@ -32,11 +32,11 @@ from protocol import messages as M
 def samples() -> tuple[np.ndarray, np.ndarray]:
     """(own T x 2 history, averaged 256 x 9 float64 table), from a fixed seed."""
     rng = np.random.default_rng(2024)
-    pool = rng.choice(256, 60, replace=False)
+    pool = rng.choice(E.N_OBSERVATIONS, 60, replace=False)
 
     def episode(distinct: int) -> np.ndarray:
         obs = rng.choice(pool[rng.permutation(60)[:distinct]], 50)
-        return np.stack([obs, rng.integers(0, 9, 50)], 1)
+        return np.stack([obs, rng.integers(0, E.N_ACTIONS, 50)], 1)
 
     own = episode(16)
     tables = [E.counts_from_history(episode(16)) for _ in range(5)]
@@ -55,7 +55,7 @@ def exchange_in_memory() -> tuple[int, float]:
     agreement = load("locomotion-15").agreement
     lattice = Lattice([(x, y) for y in range(5) for x in range(3)])
     rng = np.random.default_rng(7)
-    counts = [E.counts_from_history(np.stack([rng.choice(rng.choice(256, 16), 50), rng.integers(0, 9, 50)], 1))
+    counts = [E.counts_from_history(np.stack([rng.choice(rng.choice(E.N_OBSERVATIONS, 16), 50), rng.integers(0, E.N_ACTIONS, 50)], 1))
               for _ in range(15)]
     rewards = rng.random(15)
     best = None
