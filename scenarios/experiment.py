@@ -34,7 +34,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from scenarios.loader import CONDITIONS, SECTIONS, Scenario, ScenarioError, load, replace
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import SECTIONS, Scenario, ScenarioError, load, replace
 
 EXPERIMENT_DIR = Path(__file__).parent / "experiments"
 OVERRIDABLE = tuple(s for s in SECTIONS if s != "scenario")

@@ -40,7 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from scenarios.experiment import _LABEL, ExperimentError, _get, _only, _scenario
-from scenarios.loader import CONDITIONS, Scenario
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import Scenario
 
 SWEEP_DIR = Path(__file__).parent / "sweeps"
 REWARDS = ("module", "step", "robot")

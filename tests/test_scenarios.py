@@ -2,7 +2,8 @@
 
 import pytest
 
-from scenarios.loader import CONDITIONS, ScenarioError, load, load_text, with_overrides
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import ScenarioError, load, load_text, with_overrides
 
 
 def test_locomotion_15_is_the_seeds_setting():
