@@ -183,9 +183,11 @@ def test_tiny_experiment_writes_its_report_and_resumes(tmp_path, monkeypatch, ca
     assert len(err) == 1 and "episode.episodes = 60, now 50" in err[0]
     assert calls == [[2], [2]]
     # --force replaces it: the old cells go, only the new runs are there.
-    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1", "--episodes", "50", "--force"]) == 0
+    assert main(["experiment", str(spec), "--out", str(out), "--workers", "1", "--episodes", "50", "--force",
+                 "--seed", "5", "--trials", "1"]) == 0
     assert calls == [[2], [2], [0, 1], [0, 1]] and len(_mtimes(out)) == 4
     assert json.loads((out / "locomotion-15" / "dgaps" / "summary.json").read_text())["episodes"] == 50
+    assert "seed 5, 1 test trial(s) per learned policy" in (out / "report.md").read_text()  # what ran, not the file's
 
 
 def test_an_unknown_condition_is_one_error_and_touches_no_out(tmp_path, capsys):

@@ -152,8 +152,10 @@ def _scenario_section(exp: Experiment, name: str, stats: dict) -> list[str]:
 
 
 def write_report(out: Path, exp: Experiment, dirs: dict[tuple[str, str], Path], runs: list[int],
-                 wall_s: float) -> Path:
-    """Figures, statistics.json and report.md for the experiment's runs in dirs[(scenario, label)]."""
+                 wall_s: float, *, seed: int, trials: int) -> Path:
+    """Figures, statistics.json and report.md for the experiment's runs in dirs[(scenario, label)].
+
+    seed and trials: what the runs and test trials used (--seed, --trials), not the file's defaults."""
     all_stats = {}
     body = []
     for scenario in exp.scenarios:
@@ -168,13 +170,12 @@ def write_report(out: Path, exp: Experiment, dirs: dict[tuple[str, str], Path], 
         all_stats[name] = stats
         body += _scenario_section(exp, name, stats)
     files.atomic_write_bytes(out / "statistics.json", (json.dumps(all_stats, indent=2) + "\n").encode())
-    trials = exp.trials
     head = [
         f"# Experiment {exp.name}",
         "",
         exp.description,
         "",
-        f"From `{shown_source(exp.source, EXPERIMENT_DIR)}`: {len(runs)} run(s) per condition, seed {exp.seed}, {trials} test trial(s) per "
+        f"From `{shown_source(exp.source, EXPERIMENT_DIR)}`: {len(runs)} run(s) per condition, seed {seed}, {trials} test trial(s) per "
         f"learned policy; the seed used 10 runs of 100,000 episodes and 10 trials. Last invocation's wall "
         f"time {wall_s:.0f} s.",
         "",

@@ -218,7 +218,7 @@ def run_experiment(exp: Experiment, out: Path, *, runs: int, episodes: int | Non
               origin={"experiment": exp.name}, tensorboard_dir=tensorboard_dir)
     wall = time.perf_counter() - start
     report = write_report(out, exp, {(c.scenario.scenario.name, c.condition.label): c.path for c in cells},
-                          wanted, wall)
+                          wanted, wall, seed=seed, trials=trials)
     stats = json.loads((out / "statistics.json").read_text())
     for name, s in stats.items():
         if "kruskal_speed" in s:

@@ -21,8 +21,8 @@ from coordinator.cli.cluster import add_cluster_argument
 from coordinator.cli.experiment import Cell, check_grid_flags, claim_out, run_cells
 from coordinator.cli.errors import writable_dir
 from scenarios.experiment import Condition
-from scenarios.loader import replace
-from scenarios.sweep import Sweep, load_sweep, shipped_sweeps
+from scenarios.loader import replace, shown_source
+from scenarios.sweep import SWEEP_DIR, Sweep, load_sweep, shipped_sweeps
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -69,7 +69,7 @@ def main(args) -> int:
     trials = args.trials or sweep.trials
     cells = plan(sweep, out, episodes)
     claim_out(out, cells, seed, resume=args.resume, force=args.force, held="a sweep or experiment",
-              record={"sweep": sweep.name, "source": sweep.source})
+              record={"sweep": sweep.name, "source": shown_source(sweep.source, SWEEP_DIR)})
     if args.force:
         (out / SWEEP_FILE).unlink(missing_ok=True)
     start = time.perf_counter()

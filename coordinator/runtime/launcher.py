@@ -75,7 +75,8 @@ from protocol.envelope import RUN_KEY_ENV
 from protocol.keys import new_run_id
 from protocol.transport_zenoh import SMALL_RUNTIME
 from protocol.wire_count import WIRE_DIR
-from scenarios.loader import CONDITIONS, SECTIONS, Scenario
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import SECTIONS, Scenario, shown_source
 
 LOG_TAIL_LINES = 15
 FORK_SERVER = "fork server"
@@ -169,7 +170,7 @@ def _toml_value(v) -> str:
 
 def scenario_toml(scenario: Scenario) -> str:
     """TOML text that loads back to the same scenario (tables of tables as [[section.key]])."""
-    lines = [f"# written by dgaps for one run; source: {scenario.source}"]
+    lines = [f"# written by dgaps for one run; source: {shown_source(scenario.source)}"]
     for section, values in scenario.to_dict().items():
         assert section in SECTIONS
         lines.append(f"[{section}]")
