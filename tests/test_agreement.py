@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from coordinator.checks import assert_same_run
 from coordinator.engine.local import run_local
 from coordinator.runtime.exchange_clock import ClockTiming, ExchangeClock, clock_for
 from coordinator.physics.lattice import Lattice
@@ -142,7 +143,8 @@ def test_flood_id_learns_exactly_what_central_learns():
     s = replace(s, "learning", alpha_start=0.5, alpha_end=0.2, alpha_decay=20)
     flood = run_local(s, "flood-id", seed=2, episodes=40)
     central = run_local(s, "central", seed=2, episodes=40)
-    assert np.array_equal(flood.dx, central.dx)  # the same policy in every episode
+    # the same policy in every episode: dx and moves (rounds: central has none; theta: N copies against one)
+    assert_same_run(flood, central, ignore=("rounds", "theta"))
     assert np.abs(flood.theta - central.theta[None]).max() < 1e-12
     assert np.abs(central.theta).max() > 0.1
 

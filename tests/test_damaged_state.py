@@ -15,12 +15,11 @@ import json
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 
+from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.cli.main import main
 from coordinator.engine.local import run_local
-from coordinator.results import read_metrics
 from coordinator.runtime.journal import JOURNAL_FILE, STATE_FILE
 from module_node import checkpoint
 from scenarios.loader import load, replace, resized
@@ -99,9 +98,7 @@ def test_a_resume_falls_back_to_the_newest_generation_every_process_holds(killed
         assert notices == []
     else:
         assert len(notices) == 1 and "resuming from episode 4," in notices[0], err
-    ref = reference()
-    assert np.array_equal(read_metrics(out / "run-0" / "metrics.csv")["dx"], ref.dx)
-    assert np.array_equal(np.load(out / "run-0" / "theta.npy"), ref.theta)
+    assert_same_run(run_of_dir(out / "run-0"), reference())  # dx, moves, rounds; theta exactly
     assert processes_mentioning(str(out)) == []
 
 

@@ -13,12 +13,12 @@ import json
 import os
 import threading
 import time
-from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
 
+from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.engine.local import run_local
 from coordinator.runtime.exchange_clock import ClockTiming, ExchangeClock
 from coordinator.cli.fault_flags import parse_fault
@@ -346,9 +346,8 @@ def test_a_killed_coordinators_run_resumes_with_every_episode_once(tmp_path, cap
     assert main(argv + ["--resume"]) == 0
     metrics = read_metrics(out / "run-0" / "metrics.csv")
     assert metrics["episode"].tolist() == list(range(10))
-    local = run_local(small(10, 12), "dgaps", seed=0)
-    assert np.array_equal(metrics["dx"], local.dx)  # continued exactly: same streams, same theta
-    assert np.array_equal(np.load(out / "run-0" / "theta.npy"), local.theta)
+    # continued exactly: same streams, same theta (dx, moves, rounds; theta exactly)
+    assert_same_run(run_of_dir(out / "run-0"), run_local(small(10, 12), "dgaps", seed=0))
     events = json.loads((out / "summary.json").read_text())["faults"]["0"]["events"]
     assert [ev["event"] for ev in events] == ["injected", "resumed"]
     assert events[1]["episode"] == 4  # from the last checkpoint: episode 4 was played again, counted once
@@ -405,9 +404,8 @@ def test_a_hostile_publisher_changes_nothing_and_is_counted(tmp_path):
         stop.set()
         hostile.join(30)
     assert found["run"] == result.run_id and found["sent"] > 50
-    local = run_local(scenario, "agree-end", seed=9)
-    assert np.array_equal(read_metrics(tmp_path / "run-0" / "metrics.csv")["dx"], local.dx)
-    assert np.array_equal(np.load(tmp_path / "run-0" / "theta.npy"), local.theta)  # nothing learned from them
+    # nothing learned from them: dx, moves; theta exactly (rounds: a late round's end is real time's)
+    assert_same_run(run_of_dir(tmp_path / "run-0"), run_local(scenario, "agree-end", seed=9), ignore=("rounds",))
     rejected = result.timing["rejected"]
     assert set(rejected) == {"coordinator", *(f"module-{i}" for i in range(N))}
     for who, reasons in rejected.items():

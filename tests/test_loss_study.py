@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from coordinator.analysis.loss_study import lossless_point, lossy_point
+from coordinator.checks import assert_same_run
 from coordinator.cli.main import main
 from coordinator.engine.local import run_local
 from coordinator.runtime.coordinator_core import CoordinatorConfig
@@ -48,8 +49,8 @@ def test_without_loss_the_stack_learns_from_the_engines_agreed_rewards(condition
     r = st.run()
     ref = run_local(s, condition, seed=SEED, record_actions=True)
     agreed = np.array([[st.agreed[(e, i)] for i in range(st.n)] for e in range(len(r.dx))])
-    assert np.array_equal(r.dx, ref.dx) and np.array_equal(r.rounds, ref.rounds)
-    np.testing.assert_allclose(agreed, ref.agreed, rtol=0, atol=1e-12)
+    r.agreed = agreed
+    assert_same_run(r, ref, theta_tol=1e-9, agreed_tol=1e-12)  # dx, moves, rounds; theta, the agreed rewards
     assert st.impairment == {}
 
 

@@ -10,9 +10,9 @@ messages are refused while the new process rejoins.
 import threading
 from collections import Counter
 
-import numpy as np
 import pytest
 
+from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.engine.local import run_local
 from coordinator.results import read_metrics
 from coordinator.runtime.launcher import LaunchOptions, launch_run
@@ -132,9 +132,8 @@ def test_replayed_genuine_messages_change_nothing_and_are_counted(tmp_path):
         t.join(30)
         peer.close()
     assert sum(done) > 500
-    local = run_local(scenario, "agree-end", seed=4)
-    assert np.array_equal(read_metrics(tmp_path / "run-0" / "metrics.csv")["dx"], local.dx)
-    assert np.array_equal(np.load(tmp_path / "run-0" / "theta.npy"), local.theta)  # nothing learned from replays
+    # nothing learned from replays: dx, moves; theta exactly (rounds: a late round's end is real time's)
+    assert_same_run(run_of_dir(tmp_path / "run-0"), run_local(scenario, "agree-end", seed=4), ignore=("rounds",))
     for who, reasons in result.timing["rejected"].items():
         assert reasons.get("replayed", 0) > 0, (who, reasons)
     assert_gone(result.pids, str(tmp_path))
