@@ -16,9 +16,11 @@ is compared within a tolerance and dx (from the env's positions) exactly.
 """
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
+from coordinator.checks import assert_same_run
 from coordinator.engine.local import run_local
 from coordinator.env import LatticeRobotEnv
 from module_node.gaps import Schedule
@@ -88,7 +90,8 @@ def play_learners(par_env: LatticeRobotEnv, condition: str, *, seed: int, episod
 
 def engine_equivalence_test(scenario: Scenario, condition: str, *, schedule: str | None = None, seed: int = 0,
                             run: int = 0, episodes: int = 20) -> EngineEquivalence:
-    """Assert that learners through the env compute the engine's run: dx per episode exactly, theta within 1e-12."""
+    """Assert that learners through the env compute the engine's run (``coordinator.checks.assert_same_run``: dx
+    per episode exactly, theta within 1e-12) and that the summed rewards give dx."""
     if schedule is not None:
         scenario = replace(scenario, "episode", schedule=schedule)
     par_env = LatticeRobotEnv(scenario, reward=REWARD_OF.get(condition, "own"), run=run)
@@ -99,11 +102,10 @@ def engine_equivalence_test(scenario: Scenario, condition: str, *, schedule: str
         reward_dx_error=float(np.abs(reward_dx - ref.dx).max()),
         theta_error=float(np.abs(theta - ref.theta).max()),
         moved=float(np.abs(ref.theta).max()))
-    bad = np.flatnonzero(dx != ref.dx)
-    assert not len(bad), (f"{condition}, {scenario.episode.schedule}: episode {bad[0]} dx {dx[bad[0]]!r} "
-                          f"through the env, {ref.dx[bad[0]]!r} in the engine")
-    assert figures.theta_error <= THETA_TOLERANCE, (
-        f"{condition}, {scenario.episode.schedule}: theta differs by {figures.theta_error:.3g}")
+    try:
+        assert_same_run(SimpleNamespace(dx=dx, theta=theta), ref, theta_tol=THETA_TOLERANCE)
+    except AssertionError as exc:
+        raise AssertionError(f"{condition}, {scenario.episode.schedule}, the env against the engine: {exc}") from None
     assert figures.reward_dx_error <= THETA_TOLERANCE, (
         f"{condition}: the summed rewards give dx to {figures.reward_dx_error:.3g}")
     return figures
