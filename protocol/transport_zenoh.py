@@ -12,15 +12,20 @@ watch and token, express publishers, an optional ``protocol.envelope.Seal``
 an optional ``protocol.impairment.Impairment`` on chosen sends, and a
 ``protocol.wire_count.WireCount`` of every put and delivery, ``wire``).
 
-Receiving: the subscription uses a zenoh channel handler (FIFO) that one
-pump thread pulls from into a single Python queue; the liveliness watch's
-rare events are put on the same queue by a callback on zenoh's thread. So
-the process's main loop waits on one queue with a timeout and never runs
-inside a zenoh callback. ``close`` closes the session, which
-closes the channels and ends the pump threads. With a seal, the pump opens
+Receiving: the subscription uses a zenoh channel handler (FIFO) that the
+process's main thread pulls itself (``recv``), as the plain zenoh floor
+does: no thread between zenoh's receive thread and the caller, so a message
+costs one thread hand-off, and no second Python thread competes for the
+GIL. zenoh's blocking ``recv`` has no timeout, so an alarm thread
+(``_Alarm``) wakes the main thread when its deadline passes, with an empty
+put on a key of its own subscription (``wake_key``) that never leaves the
+session. The liveliness watch's rare events, and ``post`` (from a signal
+handler), go on a side queue and wake it the same way. So the main loop
+waits with a timeout and never runs inside a zenoh callback. ``close``
+closes the session, which closes the channel. With a seal, ``recv`` opens
 every envelope and drops what does not open (counted in ``rejected`` by
-reason, the first ``LOGGED_REJECTS`` logged), so ``recv`` returns only
-bodies of this run's messages.
+reason, the first ``LOGGED_REJECTS`` logged), so it returns only bodies of
+this run's messages.
 
 Sending: one express publisher per destination key (no batching: every
 message here is small and on a latency path), reliable, with congestion
@@ -35,8 +40,10 @@ and connect exactly on the endpoints given, large TCP receive buffers
 the base and the endpoints given here replace its listen / connect lists.
 """
 
+import collections
 import logging
-import queue
+import math
+import re
 import socket
 import threading
 import time
@@ -79,6 +86,16 @@ on every TCP link, and a peer stopped past the lease leaves unsent bytes in
 the socket), and with one worker nothing else is received meanwhile: every
 module looks silent and is lost (docs/faults.md, "A hang longer than the
 lease")."""
+
+
+QUEUE_SIZE = 1 << 16
+"""Messages the subscription's FIFO holds before zenoh's receive thread waits for the main thread.
+
+A waiting receive thread reads nothing else, liveliness and the lease's
+keep-alives included, so the FIFO is sized for bursts (central's
+broadcasts, the catch-up after a long stop) that a main thread busy for a
+second (a checkpoint, an evaluation) has not yet taken; it takes memory
+only as it fills."""
 
 
 RECEIVE_BUFFER = 4 * 1024 * 1024
@@ -174,14 +191,63 @@ class TransportClosed(Exception):
     """recv on a transport whose session has closed."""
 
 
-_CLOSED = object()
+def wake_key(subscribe: str) -> str:
+    """A concrete key that the key expression subscribe matches (each wildcard chunk becomes ``wake``)."""
+    return re.sub(r"\*\*|\*", "wake", subscribe)
+
+
+class _Alarm:
+    """A thread that calls wake() once the main thread's deadline has passed.
+
+    ``arm(at)`` costs the caller an attribute write unless at is earlier than
+    the alarm's own next look (then one notify): deadlines mostly move
+    forward, so the alarm wakes about once per timeout, not once per
+    message. A deadline the caller no longer waits for may still fire: the
+    caller takes that wake for what it is, a look at the clock.
+    """
+
+    def __init__(self, wake):
+        self._wake = wake
+        self._cond = threading.Condition(threading.Lock())
+        self._at: float | None = None  # the caller's deadline (monotonic), None: none
+        self._looks_at = math.inf  # when this thread looks next (unlocked reads are only a hint)
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="zenoh-alarm", daemon=True)
+        self._thread.start()
+
+    def arm(self, at: float | None) -> None:
+        """Wake the caller at monotonic time at (None: never)."""
+        self._at = at
+        if at is not None and at < self._looks_at:
+            with self._cond:
+                self._cond.notify()
+
+    def _run(self) -> None:
+        with self._cond:
+            while not self._closed:
+                at, now = self._at, time.monotonic()
+                if at is not None and now >= at:
+                    self._at = None
+                    self._looks_at = math.inf
+                    self._wake()
+                    continue
+                self._looks_at = math.inf if at is None else at
+                if self._at != at:
+                    continue  # armed again while this thread chose its look: choose again
+                self._cond.wait(None if at is None else at - now)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        self._thread.join(timeout=2.0)
 
 
 class ZenohTransport:
     """One zenoh session of one process: subscribe to one key expression, publish to any."""
 
     def __init__(self, options: ZenohOptions, subscribe: str, *, watch: str | None = None,
-                 token: str | None = None, queue_size: int = 4096, seal: Seal | None = None,
+                 token: str | None = None, queue_size: int = QUEUE_SIZE, seal: Seal | None = None,
                  impairment: Impairment | None = None):
         conf = zenoh_config(options)
         self.lease = int(conf.get_json("transport/link/tx/lease")) / 1e3
@@ -190,7 +256,7 @@ class ZenohTransport:
             self._session = zenoh.open(conf)
         except zenoh.ZError as exc:
             raise ConnectionError(f"cannot open a zenoh session ({options}): {exc}") from None
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._events: collections.deque = collections.deque()  # Presence and Wakeup, taken before the FIFO
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()  # publishers are declared by the main and the impairment thread
         self._closed = False
@@ -204,24 +270,31 @@ class ZenohTransport:
         self.wire = WireCount()
         """Messages and bytes this session put and took off the wire (written by its process at exit)."""
         try:
-            sub = self._session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
-            self._pump(sub)
+            self._sub = self._session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
+            self._waker = self._session.declare_publisher(
+                wake_key(subscribe), express=True, congestion_control=zenoh.CongestionControl.DROP,
+                allowed_destination=zenoh.Locality.SESSION_LOCAL)
             if watch is not None:
-                # Rare events: put on the queue from zenoh's own thread (a non-blocking put), no pump thread.
+                # Rare events: on the side queue from zenoh's own thread, then a wake.
                 self._session.liveliness().declare_subscriber(watch, zenoh.handlers.Callback(
-                    lambda s: self._queue.put(Presence(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+                    lambda s: self._event(Presence(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
                     indirect=False), history=True)
             self._token = self._session.liveliness().declare_token(token) if token is not None else None
         except BaseException:
             self._session.close()
             raise
+        self._alarm = _Alarm(self._wake)
         if self.impairment is not None:
             t = threading.Thread(target=self._impaired_sender, name="zenoh-impaired", daemon=True)
             t.start()
             self._threads.append(t)
 
     def _delivery(self, sample) -> Delivery | None:
-        key, data = str(sample.key_expr), sample.payload.to_bytes()
+        """The sample's message, or None for a wake or an envelope that did not open."""
+        data = sample.payload.to_bytes()
+        if not data:
+            return None  # a wake (no message of the runtime is empty)
+        key = str(sample.key_expr)
         if self._seal is None:
             self.wire.received(data, len(data))
             return Delivery(key, data)
@@ -237,21 +310,11 @@ class ZenohTransport:
         self.wire.received(body, len(data))
         return Delivery(key, body)
 
-    def _pump(self, handler) -> None:
-        def run():
-            try:
-                for sample in handler:
-                    item = self._delivery(sample)
-                    if item is not None:
-                        self._queue.put(item)
-            except zenoh.ZError:
-                pass  # the channel closed with the session
-            finally:
-                self._queue.put(_CLOSED)
-
-        t = threading.Thread(target=run, name="zenoh-pump", daemon=True)
-        t.start()
-        self._threads.append(t)
+    def _wake(self) -> None:
+        try:
+            self._waker.put(b"")
+        except zenoh.ZError:
+            pass  # the session closed: recv says so itself
 
     # -- sending ---------------------------------------------------------------
     def _publisher(self, key: str) -> zenoh.Publisher:
@@ -306,29 +369,42 @@ class ZenohTransport:
         return True
 
     # -- receiving -------------------------------------------------------------
+    def _event(self, event) -> None:
+        self._events.append(event)
+        self._wake()
+
     def post(self, what: str) -> None:
-        """Put a Wakeup(what) in this process's own queue; safe in a signal handler (SimpleQueue.put is reentrant)."""
-        self._queue.put(Wakeup(what))
+        """Put a Wakeup(what) before anything else recv returns; safe in a signal handler."""
+        self._event(Wakeup(what))
 
     def recv(self, timeout: float | None) -> Delivery | Presence | Wakeup | None:
         """The next delivery, presence change or wakeup; None after timeout seconds; TransportClosed once closed."""
-        try:
-            item = self._queue.get(timeout=timeout)
-        except queue.Empty:
-            return None
-        if item is _CLOSED:
-            self._queue.put(_CLOSED)  # keep telling every later caller
-            raise TransportClosed("the zenoh session is closed")
-        return item
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if self._events:
+                return self._events.popleft()
+            try:
+                sample = self._sub.try_recv()
+                if sample is None:
+                    if deadline is not None and time.monotonic() >= deadline:
+                        return None
+                    self._alarm.arm(deadline)
+                    sample = self._sub.recv()
+            except zenoh.ZError:
+                raise TransportClosed("the zenoh session is closed") from None
+            item = self._delivery(sample)
+            if item is not None:
+                return item
 
     # -- lifetime --------------------------------------------------------------
     def close(self) -> None:
-        """Close the session (and so the channels, the token and the pump threads)."""
+        """Close the session (and so the channel and the token) and stop this transport's threads."""
         if self._closed:
             return
         with self._due:
             self._closed = True
             self._due.notify()
+        self._alarm.close()
         self._session.close()
         for t in self._threads:
             t.join(timeout=2.0)

@@ -86,7 +86,7 @@ class WireCount:
     """Messages and bytes one process sent and received, by (direction, episode, kind)."""
 
     def __init__(self):
-        self._lock = threading.Lock()  # the main thread, the pump and the impairment's sender all count
+        self._lock = threading.Lock()  # the main thread and the impairment's sender both count
         self._rows: dict[tuple[str, int, str], list[int]] = defaultdict(lambda: [0, 0, 0])
 
     def _add(self, direction: str, payload: bytes | None, sealed: int) -> None:
