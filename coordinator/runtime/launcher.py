@@ -409,6 +409,50 @@ def _impairment_flags(scenario: Scenario) -> list[str]:
     return out
 
 
+def _coordinator_argv(options: LaunchOptions, scenario_file: Path, run_id: str, condition: str, seed: int, run: int,
+                      out: Path, network: list[str], resume: bool) -> list[str]:
+    """The coordinator process's command line (coordinator.runtime.zenoh_coordinator)."""
+    argv = [
+        options.python, "-m", "coordinator.runtime.zenoh_coordinator", str(scenario_file),
+        "--run-id", run_id, "--condition", condition, "--seed", str(seed), "--run", str(run),
+        "--out", str(out), "--start-timeout", repr(options.start_timeout),
+        "--reply-timeout", repr(options.reply_timeout), "--round-timeout", repr(options.round_timeout),
+        "--flood-period", repr(options.flood_period),
+        "--checkpoint-every", str(options.checkpoint_every), "--fault-control", *network,
+    ]
+    if options.record_actions:
+        argv.append("--record-actions")
+    if resume:
+        argv.append("--resume")
+    return argv
+
+
+def _wait_exited(children: _Children, timeout: float) -> None:
+    """After the coordinator's done: every process exits (the stopped ones killed) with status 0, else LaunchError."""
+    children.kill_stopped()
+    children.close_server()
+    if not children.wait_all(timeout):
+        running = [(name, proc.pid, log) for name, proc, log in children.procs if proc.poll() is None]
+        raise LaunchError("processes did not exit after the run: " + "; ".join(
+            f"{name} (pid {pid}), {log}:\n{_tail(log)}" for name, pid, log in running), children.pids)
+    failed = children.first_failure(modules_too=False)
+    if failed is not None:
+        raise LaunchError(f"{failed[0]} exited with status {failed[1]} at the end; {failed[2]}:\n"
+                          f"{_tail(failed[2])}", children.pids)
+
+
+def _run_faults(run_dir: Path, restarts: list[dict], children: _Children, remote: RemoteHosts | None) -> dict:
+    """The coordinator's faults.json plus what only the launcher saw: restarts, module exits, hosts lost."""
+    faults = json.loads((run_dir / FAULTS_FILE).read_text())
+    faults["restarts"] = restarts
+    faults["module_exits"] = children.exits()
+    if remote is not None:
+        remote.poll()
+        faults["module_exits"].update({f"module {i}": rc for i, rc in remote.exits.items() if rc != 0})
+        faults["hosts_lost"] = dict(remote.lost_hosts)
+    return faults
+
+
 def launch_run(
     scenario: Scenario,
     condition: str,
@@ -464,18 +508,7 @@ def launch_run(
                     remote.wait_ready(options.start_timeout)
                 except HostsError as exc:
                     raise LaunchError(str(exc)) from None
-            coord_argv = [
-                options.python, "-m", "coordinator.runtime.zenoh_coordinator", str(scenario_file),
-                "--run-id", run_id, "--condition", condition, "--seed", str(seed), "--run", str(run),
-                "--out", str(out), "--start-timeout", repr(options.start_timeout),
-                "--reply-timeout", repr(options.reply_timeout), "--round-timeout", repr(options.round_timeout),
-                "--flood-period", repr(options.flood_period),
-                "--checkpoint-every", str(options.checkpoint_every), "--fault-control", *network,
-            ]
-            if options.record_actions:
-                coord_argv.append("--record-actions")
-            if resume:
-                coord_argv.append("--resume")
+            coord_argv = _coordinator_argv(options, scenario_file, run_id, condition, seed, run, out, network, resume)
             coord = children.start("coordinator", coord_argv, logs / "coordinator.log", stdout=subprocess.PIPE,
                                    stdin=subprocess.PIPE)
             _reader(coord.stdout, lines)
@@ -601,26 +634,10 @@ def launch_run(
                     raise LaunchError(f"coordinator exited with status {rc}; {logs / 'coordinator.log'}:\n"
                                       f"{_tail(logs / 'coordinator.log')}", children.pids)
                 pump(0.1)
-            children.kill_stopped()
-            children.close_server()
-            if not children.wait_all(options.stop_timeout + options.reply_timeout):
-                running = [(name, proc.pid, log) for name, proc, log in children.procs if proc.poll() is None]
-                raise LaunchError("processes did not exit after the run: " + "; ".join(
-                    f"{name} (pid {pid}), {log}:\n{_tail(log)}" for name, pid, log in running), children.pids)
-            failed = children.first_failure(modules_too=False)
-            if failed is not None:
-                raise LaunchError(f"{failed[0]} exited with status {failed[1]} at the end; {failed[2]}:\n"
-                                  f"{_tail(failed[2])}", children.pids)
+            _wait_exited(children, options.stop_timeout + options.reply_timeout)
             timing = json.loads((run_dir / TIMING_FILE).read_text())
-            faults = json.loads((run_dir / FAULTS_FILE).read_text())
-            faults["restarts"] = restarts
-            faults["module_exits"] = children.exits()
-            if remote is not None:
-                remote.poll()
-                faults["module_exits"].update({f"module {i}": rc for i, rc in remote.exits.items() if rc != 0})
-                faults["hosts_lost"] = dict(remote.lost_hosts)
             return LaunchResult(run_id=run_id, wall_s=time.perf_counter() - t0, pids=children.pids, timing=timing,
-                                faults=faults)
+                                faults=_run_faults(run_dir, restarts, children, remote))
         finally:
             if remote is not None:
                 remote.close()
