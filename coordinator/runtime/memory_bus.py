@@ -1,6 +1,7 @@
 """An in-memory network for exchange cores and the coordinator's clock (no sockets).
 
-Core objects: ``Bus`` (links, virtual time, delivery), ``faces`` (every
+Core objects: ``Bus`` (links, virtual time, delivery), ``ready_links`` (which
+links may deliver next, shared with ``memory_stack``), ``faces`` (every
 module's N, E, S, W neighbours on a ``Lattice``) and ``exchange`` (one
 end-of-episode exchange: start every core and the clock, run to the end,
 collect the results). It is the in-memory transport the design asks for
@@ -73,9 +74,7 @@ class Bus:
         return any(self.links.values())
 
     def deliver_one(self, cores: Mapping[int, ExchangeCore], clock: ExchangeClock | None) -> None:
-        busy = sorted(k for k, q in self.links.items() if q)
-        if self.clock_first and any(src == COORDINATOR_ID for src, _ in busy):
-            busy = [k for k in busy if k[0] == COORDINATOR_ID]
+        busy = ready_links(self.links, self.clock_first)
         src, dst = busy[self.rng.randrange(len(busy))]
         data = self.links[(src, dst)].popleft()
         msg = m.decode(data) if self.wire else data
@@ -113,6 +112,14 @@ class Bus:
             if clock is not None and clock.deadline is not None and clock.deadline <= self.now:
                 self.send(COORDINATOR_ID, clock.poll(self.now))
         raise RuntimeError(f"no end after {limit} bus steps")
+
+
+def ready_links(links: Mapping[tuple[int, int], deque], clock_first: bool) -> list[tuple[int, int]]:
+    """The (source, destination) links holding a message, sorted; with clock_first only the coordinator's, if any."""
+    busy = sorted(k for k, q in links.items() if q)
+    if clock_first and any(src == COORDINATOR_ID for src, _ in busy):
+        busy = [k for k in busy if k[0] == COORDINATOR_ID]
+    return busy
 
 
 def faces(lattice: Lattice, live=None) -> list[tuple[int | None, ...]]:

@@ -45,6 +45,7 @@ from coordinator.engine.local import RunResult
 from coordinator.runtime.coordinator_core import CoordinatorConfig, CoordinatorCore
 from coordinator.runtime.effects import (
     AskLauncher, Broadcast, Log, ModuleGone, Received, Record, Row, SaveState, Say, Send, Timer)
+from coordinator.runtime.memory_bus import ready_links
 from module_node.exchange import make_core
 from module_node.learner import Learner
 from module_node.node import ModuleNode, Outgoing
@@ -164,9 +165,7 @@ class MemoryStack:
         for _ in range(limit):
             if stop():
                 return
-            busy = sorted(k for k, q in self.links.items() if q)
-            if self.clock_first and any(src == m.COORDINATOR_ID for src, _ in busy):
-                busy = [k for k in busy if k[0] == m.COORDINATOR_ID]
+            busy = ready_links(self.links, self.clock_first)
             if busy:
                 self._deliver(*busy[self.rng.randrange(len(busy))])
             else:
