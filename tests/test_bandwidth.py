@@ -16,6 +16,7 @@ from protocol.streams import gossip_stream
 from module_node.exchange import make_core
 from protocol import experience
 from protocol import messages as m
+from scenarios.conditions import CONDITIONS
 from scenarios.loader import load, replace
 
 T = 12
@@ -45,7 +46,7 @@ def test_table_has_every_scheme_and_condition(table_run):
     for scheme in experience.SCHEMES:
         # untrained and learned policy, for agree-rc, flood-id and gossip (agree-end carries no experience)
         assert len(rows(text, scheme)) == 2 * 3, scheme
-    for condition in bw.EXCHANGES:
+    for condition in bw.MEASURED_EXCHANGES:
         assert sum(line.startswith(f"{condition}:") for line in text.splitlines()) == 2
     assert "untrained (theta = 0)" in text and "after 200 episodes of central" in text
     assert f"2T = {2 * T} symbols" in text
@@ -135,12 +136,17 @@ def test_json_flag_prints_the_report(tmp_path, capsys):
         assert printed["policies"][0]["exchanges"][0]["payload"][scheme]["per_module_episode"] is not None
 
 
+def test_every_end_of_episode_exchange_of_the_table_is_measured():
+    assert set(bw.MEASURED_EXCHANGES) == {
+        c.name for c in CONDITIONS.values() if c.module_exchange and c.when == "episode end"}
+
+
 def test_wire_size_is_the_encoded_length():
     s = replace(replace(load("locomotion-15"), "robot", modules=5, width=2), "episode", steps=10)
     s = replace(s, "agreement", gossip_rounds=6, tolerance=1e-3)
     played = [bw.play_sample(s, np.zeros((256, 9)), 1.0, seed=3, episode=k) for k in range(2)]
     checked = set()
-    for condition in bw.EXCHANGES:
+    for condition in bw.MEASURED_EXCHANGES:
         bus = bw.CountingBus(4, clock_first=condition == "flood-id")
         cores = {i: make_core(condition, i, s.agreement, gossip_rng=gossip_stream(3, 0, i), gossip_interval=1.0)
                  for i in range(s.robot.modules)}

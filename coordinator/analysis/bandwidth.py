@@ -57,8 +57,8 @@ from scenarios.loader import Scenario, ScenarioError, load, replace, shown_sourc
 
 TIME_ORDER_SCHEMES = ("history", "sorted")
 """Schemes that need a module's own (o, a) history: undefined for averaged counters."""
-EXCHANGES = ("agree-rc", "agree-end", "flood-id", "gossip")
-"""End-of-episode exchange conditions this module can measure."""
+MEASURED_EXCHANGES = ("agree-rc", "agree-end", "flood-id", "gossip")
+"""The conditions whose modules exchange at an episode's end (the table's), in the report's order."""
 SWEEP_STEPS = (10, 25, 50, 100, 200)
 """Episode lengths T of the bytes-against-T sweep."""
 TIMING = ClockTiming(gossip_limit=1e12)
@@ -242,8 +242,8 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
     message, per module per episode (all it sends) and of the coordinator's
     ticks per episode.
     """
-    if condition not in EXCHANGES:
-        raise AnalysisError(f"cannot measure {condition!r} (known: {', '.join(EXCHANGES)})")
+    if condition not in MEASURED_EXCHANGES:
+        raise AnalysisError(f"cannot measure {condition!r} (known: {', '.join(MEASURED_EXCHANGES)})")
     n = scenario.robot.modules
     ag = scenario.agreement
     cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=GOSSIP_INTERVAL)
@@ -327,7 +327,7 @@ def _policy_summary(name: str, played: Sequence[PlayedEpisode], beta: float, **e
 
 
 def measure(scenario: Scenario, *, condition: str = "central", episodes: int = 20000, sample: int = 20,
-            seed: int = 0, exchanges: Iterable[str] = EXCHANGES,
+            seed: int = 0, exchanges: Iterable[str] = MEASURED_EXCHANGES,
             train_progress: Callable[[np.ndarray], None] | None = None,
             exchange_progress: Callable[[int], None] | None = None) -> dict:
     """The bandwidth report of ``scenario``: untrained (theta = 0) and after ``episodes`` of ``condition``.

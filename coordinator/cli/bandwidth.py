@@ -97,10 +97,10 @@ def main(args) -> int:
     if args.no_memory:
         raise UserError("--no-memory goes with --run")
     scenario = scenario_from_args(args)
-    unknown = [e for e in args.exchange or () if e not in bw.EXCHANGES]
+    unknown = [e for e in args.exchange or () if e not in bw.MEASURED_EXCHANGES]
     if unknown:
-        raise UserError(f"--exchange {unknown[0]}: not one of {', '.join(bw.EXCHANGES)}")
-    exchanges = tuple(dict.fromkeys(args.exchange or bw.EXCHANGES))
+        raise UserError(f"--exchange {unknown[0]}: not one of {', '.join(bw.MEASURED_EXCHANGES)}")
+    exchanges = tuple(dict.fromkeys(args.exchange or bw.MEASURED_EXCHANGES))
     writable_dir(args.out)
     train = Progress(args.episodes, f"train {args.condition}")
     swap = Progress(2 * args.sample * len(exchanges), "exchanges", unit="exchange")
