@@ -58,7 +58,8 @@ from protocol.impairment import Impairment
 from protocol.keys import Keys, check_run_id
 from protocol.transport_zenoh import LOOPBACK_ANY_PORT, Delivery, Presence, Wakeup, ZenohOptions, ZenohTransport
 from protocol.wire_count import wire_file
-from scenarios.loader import CONDITIONS, Agreement, Faults, ScenarioError, load_text, with_overrides
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import Agreement, Faults, ScenarioError, load_text, with_overrides
 
 log = logging.getLogger("dgaps.module")
 

@@ -34,6 +34,10 @@ arguments):
   the loop. Timed from the hub's start broadcast to the last peer's done,
   divided by the rounds.
 
+Each timed pattern also gives the CPU it cost (``*_cpu_ms``: user + sys of
+the hub and every peer, from /proc, per step or round), since with more
+processes than cores every pattern is CPU-bound (``dgaps bench-cpu``).
+
 Every wait is bounded: the hub and each peer run a watchdog that ends the
 process after ``--deadline`` seconds (a peer also when its parent is gone),
 and the hub stops every peer it started (stop message, then terminate,
@@ -97,6 +101,19 @@ def _watchdog(deadline: float, parent: int | None, on_expiry) -> None:
         os._exit(3)
 
     threading.Thread(target=run, daemon=True, name="floor-watchdog").start()
+
+
+def _cpu(pids) -> float:
+    """CPU seconds the live threads of the processes pids have run so far (/proc/PID/task/*/schedstat, ns)."""
+    total = 0
+    for pid in pids:
+        for task in os.listdir(f"/proc/{pid}/task"):
+            try:
+                with open(f"/proc/{pid}/task/{task}/schedstat") as f:
+                    total += int(f.read().split()[0])
+            except FileNotFoundError:
+                pass  # a thread that ended meanwhile
+    return total / 1e9
 
 
 def _wait_matching(pubs, timeout: float) -> None:
@@ -220,12 +237,19 @@ def hub(args) -> int:
                     _collect(sub, 1, b"A")
                 return (time.perf_counter() - t) * 1e3
 
+            pids = [os.getpid(), *(p.pid for p in procs)]
+
+            def timed(name: str, times: int, run) -> None:
+                cpu = _cpu(pids)
+                result[name] = run()
+                result[f"{name[:-3]}_cpu_ms"] = (_cpu(pids) - cpu) * 1e3 / times
+
             for k in range(WARMUP):
                 step(k, 0)
-            result["step_ms"] = [step(k, 0) for k in range(args.steps)]
+            timed("step_ms", args.steps, lambda: [step(k, 0) for k in range(args.steps)])
             # The runtime's re-asks vary per step: spread their mean evenly (round(R (k+1)) - round(R k)).
-            result["sequential_ms"] = [step(k, round(args.reasks * (k + 1)) - round(args.reasks * k))
-                                       for k in range(args.steps)]
+            timed("sequential_ms", args.steps, lambda: [step(k, round(args.reasks * (k + 1)) - round(args.reasks * k))
+                                                        for k in range(args.steps)])
             result["sequential_reasks"] = round(args.reasks * args.steps) / args.steps
             first = 0
 
@@ -238,7 +262,7 @@ def hub(args) -> int:
                 return (time.perf_counter() - t) * 1e3 / rounds
 
             exchange(3)
-            result["round_ms"] = [exchange(args.rounds) for _ in range(args.exchanges)]
+            timed("round_ms", args.rounds * args.exchanges, lambda: [exchange(args.rounds) for _ in range(args.exchanges)])
             everyone.put(_message(b"Z", 0, 0, 0))
             end = time.monotonic() + STOP_WAIT
             for p in procs:

@@ -67,3 +67,26 @@ def test_bench_zenoh_bad_input_is_one_line_exit_2(argv, needle, capsys):
     assert main(["bench-zenoh", *argv]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and needle in err
+
+
+def test_bench_cpu_sets_each_pattern_beside_its_floor_and_the_cores_work(capsys):
+    assert main(["bench-cpu", "--modules", "4", "--episodes", "30", "--floor-steps", "200", "--floor-rounds", "100"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    rows = [line for line in out if line.startswith(("synchronous step", "sequential step", "exchange round"))]
+    assert len(rows) == 3, out
+    for row in rows:
+        ours, floor, cores, bound, ratio = map(float, row.split()[-5:])
+        assert ours > 0 and floor > 0 and cores > 0, row
+        assert bound == pytest.approx((floor + cores) / floor, rel=0.05, abs=0.02) and bound > 1, row
+        assert ratio == pytest.approx(ours / floor, rel=0.05, abs=0.02), row
+    assert processes_mentioning("dgaps-bench-cpu-") == []
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--modules", "1"], "--modules must be at least 2"),
+    (["--floor-rounds", "0"], "--floor-rounds must be at least 1"),
+])
+def test_bench_cpu_bad_input_is_one_line_exit_2(argv, needle, capsys):
+    assert main(["bench-cpu", *argv]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and needle in err

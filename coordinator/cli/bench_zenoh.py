@@ -201,19 +201,25 @@ def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
         sizes={**seq_sizes, **sync_sizes}, memory=memory)
 
 
-def floor(n: int, width: int, m: Measured, steps: int, rounds: int) -> dict:
-    """The floor's figures for N modules (protocol/zenoh_floor.py hub), on the robot's initial face graph."""
+def floor(n: int, width: int, sizes: dict, reasks: float, steps: int, rounds: int, exchanges: int = 3) -> dict:
+    """The floor's figures for N modules (protocol/zenoh_floor.py hub), on the robot's initial face graph.
+
+    sizes: sealed bytes by kind (observe_all, act, observe, experience_share); reasks: per sequential step.
+    Besides the hub's figures, ``cpu_s``: the CPU seconds (user + sys) of the hub and every peer."""
+    import resource
+
     from coordinator.physics.lattice import Lattice, initial_cells
     from protocol.transport_zenoh import SMALL_RUNTIME, free_loopback_endpoint
 
     lattice = Lattice(initial_cells(n, width))
     graph = ";".join(",".join(map(str, lattice.neighbours(i))) for i in range(n))
     script = importlib.util.find_spec("protocol.zenoh_floor").origin
-    sz = {k: str(round(v)) for k, v in m.sizes.items()}
+    sz = {k: str(round(v)) for k, v in sizes.items()}
     cmd = [sys.executable, script, "hub", "--listen", free_loopback_endpoint(), "--graph", graph,
-           "--steps", str(steps), "--reasks", repr(m.reasks), "--rounds", str(rounds),
+           "--steps", str(steps), "--reasks", repr(reasks), "--rounds", str(rounds), "--exchanges", str(exchanges),
            "--step-bytes", sz["observe_all"], "--reply-bytes", sz["act"], "--reask-bytes", sz.get("observe", "0"),
            "--share-bytes", sz["experience_share"], "--deadline", str(FLOOR_DEADLINE)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     try:
         done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, env={**SMALL_RUNTIME, **os.environ},
                               timeout=FLOOR_DEADLINE + 30)
@@ -221,7 +227,10 @@ def floor(n: int, width: int, m: Measured, steps: int, rounds: int) -> dict:
         raise UserError(f"the {n}-module floor did not finish in {FLOOR_DEADLINE + 30:g} s") from None
     if done.returncode != 0:
         raise UserError(f"the {n}-module floor exited with status {done.returncode}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    result["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return result
 
 
 def main(args) -> int:
@@ -241,7 +250,7 @@ def main(args) -> int:
     with tempfile.TemporaryDirectory(prefix="dgaps-bench-") as tmp:
         for n in sizes:
             m = _measure(base, n, args.episodes, args.rounds, Path(tmp))
-            f = floor(n, base.robot.width, m, args.floor_steps, args.rounds)
+            f = floor(n, base.robot.width, m.sizes, m.reasks, args.floor_steps, args.rounds)
             share = m.sizes["experience_share"]
             for label, ours, theirs, unit in (
                     ("synchronous step, median", m.sync_step_ms, f["step_ms"], "ms"),

@@ -34,6 +34,7 @@ COMMANDS = {
     "faults": ("coordinator.cli.faults", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
     "bench": ("coordinator.cli.bench", "print the engine's module-steps per second"),
     "bench-zenoh": ("coordinator.cli.bench_zenoh", "the zenoh runtime beside a plain zenoh-python floor, pattern by pattern"),
+    "bench-cpu": ("coordinator.cli.bench_cpu", "CPU per step and per exchange round: the runtime, its floor, the cores' own work"),
     "fuzz": ("coordinator.cli.fuzz", "hostile input at volume: every decoder, and a live run that must not learn from it"),
     "bench-hosts": ("coordinator.cli.bench_hosts", "print what a host link's latency costs a run over several hosts (root)"),
     "router": ("coordinator.cli.router", "a zenoh router for one host of a run over several hosts"),

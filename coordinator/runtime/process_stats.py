@@ -1,11 +1,12 @@
 """What a run's processes hold: resident memory and threads, read from /proc (Linux).
 
 Core objects: ``ProcessStats`` (one process: RSS, PSS, threads),
-``read_stats`` (one pid), ``module_stats`` (every module process of a run,
+``read_stats`` (one pid), ``read_cpu`` (one pid's CPU seconds), ``module_stats`` (every module process of a run,
 found by its run id on the command line), ``Summary`` / ``summarise`` (the
 medians and maxima ``dgaps bench-zenoh`` prints), ``ModuleSampler`` (a
-``launch_run`` progress callback that samples them after every episode) and
-``capacity`` (how many module processes this machine's memory holds).
+``launch_run`` progress callback that samples them after every episode),
+``CpuSampler`` (one that reads the CPU all of a run's processes have used
+after every episode) and ``capacity`` (how many module processes this machine's memory holds).
 
 RSS counts every page a process has in memory, shared libraries included
 in full; PSS divides each shared page among the processes that map it, so
@@ -49,6 +50,24 @@ def read_stats(pid: int) -> ProcessStats | None:
         return ProcessStats(pid, _field(status, "VmRSS"), _field(rollup, "Pss"), _field(status, "Threads"))
     except (OSError, ValueError):
         return None
+
+
+def read_cpu(pid: int) -> float | None:
+    """CPU seconds pid's live threads have run so far (/proc/PID/task/*/schedstat, ns); None if it is gone.
+
+    Nanoseconds, where /proc/PID/stat counts clock ticks (10 ms): a short
+    pattern's CPU is a few ticks per process."""
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return None
+    total = 0
+    for task in tasks:
+        try:
+            total += int((task / "schedstat").read_text().split()[0])
+        except OSError:
+            pass  # a thread that ended meanwhile
+    return total / 1e9
 
 
 def module_stats(run_id: str) -> list[ProcessStats]:
@@ -112,3 +131,23 @@ class ModuleSampler:
     def summary(self) -> Summary | None:
         """What was sampled (None before the first episode)."""
         return summarise(list(self._largest.values()))
+
+
+class CpuSampler:
+    """A ``launch_run`` progress callback: as episodes are done, the CPU seconds every process of the run has used.
+
+    ``cpu[k]``: the sum over the run's processes (found by its run id on
+    their command lines: coordinator, fork server, modules) once k episodes
+    were done; the difference of two entries is what the episodes between
+    them cost, start-up and shutdown left out."""
+
+    def __init__(self, run_id: str):
+        self.run_id = run_id
+        self.cpu: dict[int, float] = {}
+        self._done = 0
+
+    def __call__(self, episodes: int) -> None:
+        from coordinator.runtime.launcher import processes_mentioning
+
+        self._done += episodes
+        self.cpu[self._done] = sum(c for c in map(read_cpu, processes_mentioning(self.run_id)) if c is not None)
