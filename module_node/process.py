@@ -33,6 +33,7 @@ answer ``start_timeout`` seconds after the process started).
 
 import argparse
 import logging
+import math
 import os
 import signal
 import sys
@@ -67,6 +68,12 @@ LATEST = -1
 """``ModuleConfig.from_checkpoint``: the latest checkpoint there is."""
 LOGGED_REJECTS = 20
 """Rejected messages logged one by one; after that only counted."""
+ASK_EVERY = 1.0
+"""Seconds between a module's questions whether the coordinator's token is back, while it waits for it."""
+ASK_TIMEOUT = 0.5
+"""Seconds one such question may take."""
+REOPEN_AFTER = 3.0
+"""Seconds without the coordinator's token after which a module opens a new zenoh session (once a wait)."""
 SETTLE = 2.0
 """Seconds a module continued after about a lease or more waits for its links to show they lapsed (the
 coordinator's token goes) before it says Hello anyway; measured: the token went within 10 ms of SIGCONT."""
@@ -306,8 +313,19 @@ def run_module(cfg: ModuleConfig) -> int:
         next_hello = time.monotonic() + cfg.hello_interval
         last_heard = time.monotonic()
         gone_at: float | None = None  # when the coordinator's token went away (None: it is there)
+        next_ask = math.inf  # when a module waiting for the token next asks whether it is back
+        reopened = False  # whether this wait for the token has opened a new session
         held_until: float | None = None  # a continued module's Hello waits until then for its links to settle
         after = time.monotonic()  # when the last recv returned: a long gap means the process did not run
+
+        def token_back(how: str) -> None:
+            """The coordinator's token is back (how: seen by the watch, or found by asking): Hello to rejoin."""
+            nonlocal last_heard
+            log.info("the coordinator's token is back after %.1f s (%s): saying Hello to rejoin",
+                     time.monotonic() - gone_at, how)
+            transport.wait_matching(keys.coordinator_inbox, SETTLE)  # a route to the coordinator, not only its token
+            last_heard = time.monotonic()
+            send([node.hello(os.getpid())])
         while node.stopped is None:
             now = time.monotonic()
             check_alive(now)
@@ -315,6 +333,18 @@ def run_module(cfg: ModuleConfig) -> int:
                 send(node.poll(now))  # gossip's own activations
             if gone_at is not None and now - gone_at > cfg.return_timeout:
                 raise ModuleFailed(f"the coordinator went away (its token did not come back in {cfg.return_timeout:g} s)")
+            if gone_at is not None and now >= next_ask:
+                next_ask = now + ASK_EVERY
+                if transport.alive(keys.coordinator_token, ASK_TIMEOUT):
+                    token_back("found by asking")
+                    gone_at = held_until = None
+                elif now - gone_at > REOPEN_AFTER and not reopened:
+                    # Seen here about once in 15 hangs past the lease: zenoh links again but the token never
+                    # returns to this session. A new session's watch finds it (its history) if it is there.
+                    log.warning("the coordinator's token is still gone after %.1f s: opening a new zenoh session",
+                                now - gone_at)
+                    transport.reopen()
+                    reopened = True
             if not node.registered:
                 if now >= next_hello:
                     send([node.hello(os.getpid())])
@@ -331,7 +361,7 @@ def run_module(cfg: ModuleConfig) -> int:
             if held_until is not None:
                 wait = min(wait, max(0.0, held_until - now))
                 if now >= held_until and gone_at is None:
-                    # Its links did not lapse after all (the coordinator's token stayed): rejoin now.
+                    log.info("the coordinator's token stayed through the stop: saying Hello to rejoin")
                     held_until = None
                     send([node.hello(os.getpid())])
             event = transport.recv(min(wait, CHECK_EVERY))
@@ -358,14 +388,13 @@ def run_module(cfg: ModuleConfig) -> int:
                     # Also what a module stopped for longer than zenoh's lease sees once continued: its peers
                     # closed its links. Zenoh links again to the endpoints it connects to by itself, and the
                     # token comes back; a coordinator that is really gone does not (then: return_timeout).
-                    log.warning("the coordinator's token went away: waiting up to %g s for it", cfg.return_timeout)
-                    gone_at = time.monotonic()
+                    if gone_at is None:  # (a reopened session's old watch says so once more)
+                        log.warning("the coordinator's token went away: waiting up to %g s for it", cfg.return_timeout)
+                        gone_at = time.monotonic()
+                        next_ask, reopened = gone_at + ASK_EVERY, False
                 elif gone_at is not None:
-                    log.info("the coordinator's token is back after %.1f s: saying Hello to rejoin",
-                             time.monotonic() - gone_at)
+                    token_back("seen")
                     gone_at = held_until = None
-                    last_heard = time.monotonic()
-                    send([node.hello(os.getpid())])
                 continue
             assert isinstance(event, Delivery)
             last_heard = time.monotonic()

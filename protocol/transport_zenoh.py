@@ -197,20 +197,23 @@ def wake_key(subscribe: str) -> str:
 
 
 class _Alarm:
-    """A thread that calls wake() once the main thread's deadline has passed.
+    """A thread that calls wake() once the main thread's deadline has passed, or when rung.
 
     ``arm(at)`` costs the caller an attribute write unless at is earlier than
     the alarm's own next look (then one notify): deadlines mostly move
     forward, so the alarm wakes about once per timeout, not once per
     message. A deadline the caller no longer waits for may still fire: the
-    caller takes that wake for what it is, a look at the clock.
-    """
+    caller takes that wake for what it is, a look at the clock. ``ring``
+    wakes the caller now: for a zenoh callback, which must not call zenoh
+    itself (a put from inside a liveliness callback can hang zenoh's thread
+    while a link closes, and the token's return is never seen)."""
 
     def __init__(self, wake):
         self._wake = wake
         self._cond = threading.Condition(threading.Lock())
         self._at: float | None = None  # the caller's deadline (monotonic), None: none
         self._looks_at = math.inf  # when this thread looks next (unlocked reads are only a hint)
+        self._ringing = False
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="zenoh-alarm", daemon=True)
         self._thread.start()
@@ -222,19 +225,33 @@ class _Alarm:
             with self._cond:
                 self._cond.notify()
 
-    def _run(self) -> None:
+    def ring(self) -> None:
+        """Wake the caller as soon as this thread runs (never from a signal handler: it takes a lock)."""
         with self._cond:
-            while not self._closed:
-                at, now = self._at, time.monotonic()
+            self._ringing = True
+            self._cond.notify()
+
+    def _due(self) -> bool:
+        """Wait, the lock held, until a wake is due; False once closed."""
+        while not self._closed:
+            at, now = self._at, time.monotonic()
+            if self._ringing or (at is not None and now >= at):
+                self._ringing = False
                 if at is not None and now >= at:
                     self._at = None
-                    self._looks_at = math.inf
-                    self._wake()
-                    continue
-                self._looks_at = math.inf if at is None else at
-                if self._at != at:
-                    continue  # armed again while this thread chose its look: choose again
+                self._looks_at = math.inf
+                return True
+            self._looks_at = math.inf if at is None else at
+            if self._at == at:  # not armed again while this thread chose its look
                 self._cond.wait(None if at is None else at - now)
+        return False
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                if not self._due():
+                    return
+            self._wake()  # without the lock: a full FIFO holds the put, and the caller must still arm
 
     def close(self) -> None:
         with self._cond:
@@ -249,13 +266,11 @@ class ZenohTransport:
     def __init__(self, options: ZenohOptions, subscribe: str, *, watch: str | None = None,
                  token: str | None = None, queue_size: int = QUEUE_SIZE, seal: Seal | None = None,
                  impairment: Impairment | None = None):
-        conf = zenoh_config(options)
-        self.lease = int(conf.get_json("transport/link/tx/lease")) / 1e3
+        self._options = options
+        self._conf = zenoh_config(options)
+        self._declared = (subscribe, watch, token, queue_size)
+        self.lease = int(self._conf.get_json("transport/link/tx/lease")) / 1e3
         """Seconds of silence after which a peer closes its links with this session (zenoh's link lease)."""
-        try:
-            self._session = zenoh.open(conf)
-        except zenoh.ZError as exc:
-            raise ConnectionError(f"cannot open a zenoh session ({options}): {exc}") from None
         self._events: collections.deque = collections.deque()  # Presence and Wakeup, taken before the FIFO
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()  # publishers are declared by the main and the impairment thread
@@ -269,25 +284,49 @@ class ZenohTransport:
         self._due = threading.Condition()
         self.wire = WireCount()
         """Messages and bytes this session put and took off the wire (written by its process at exit)."""
+        self._alarm = _Alarm(self._wake)  # before the watch: its history calls back at once
         try:
-            self._sub = self._session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
-            self._waker = self._session.declare_publisher(
-                wake_key(subscribe), express=True, congestion_control=zenoh.CongestionControl.DROP,
-                allowed_destination=zenoh.Locality.SESSION_LOCAL)
-            if watch is not None:
-                # Rare events: on the side queue from zenoh's own thread, then a wake.
-                self._session.liveliness().declare_subscriber(watch, zenoh.handlers.Callback(
-                    lambda s: self._event(Presence(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
-                    indirect=False), history=True)
-            self._token = self._session.liveliness().declare_token(token) if token is not None else None
+            self._open()
         except BaseException:
-            self._session.close()
+            self._alarm.close()
             raise
-        self._alarm = _Alarm(self._wake)
         if self.impairment is not None:
             t = threading.Thread(target=self._impaired_sender, name="zenoh-impaired", daemon=True)
             t.start()
             self._threads.append(t)
+
+    def _open(self) -> None:
+        """Open the session and make this transport's declarations on it (ConnectionError if it cannot open)."""
+        subscribe, watch, token, queue_size = self._declared
+        try:
+            session = zenoh.open(self._conf)
+        except zenoh.ZError as exc:
+            raise ConnectionError(f"cannot open a zenoh session ({self._options}): {exc}") from None
+        try:
+            self._sub = session.declare_subscriber(subscribe, zenoh.handlers.FifoChannel(queue_size))
+            self._waker = session.declare_publisher(
+                wake_key(subscribe), express=True, congestion_control=zenoh.CongestionControl.DROP,
+                allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            if watch is not None:
+                # Rare events: on the side queue from zenoh's own thread, then a ring.
+                session.liveliness().declare_subscriber(watch, zenoh.handlers.Callback(
+                    self._presence, indirect=False), history=True)
+            self._token = session.liveliness().declare_token(token) if token is not None else None
+        except BaseException:
+            session.close()
+            raise
+        self._session = session
+
+    def reopen(self) -> None:
+        """Close the session and open a new one with the same declarations (the main thread's call).
+
+        For a process whose links lapsed and whose peers' tokens do not come
+        back (docs/faults.md): a new session links afresh, and its watch's
+        history says who is there. Messages in flight to the old one are lost."""
+        with self._lock:
+            old, self._publishers = self._session, {}
+        old.close()
+        self._open()
 
     def _delivery(self, sample) -> Delivery | None:
         """The sample's message, or None for a wake or an envelope that did not open."""
@@ -358,6 +397,17 @@ class ZenohTransport:
                     return  # the session closed under us
                 self.wire.sent(data, len(sealed))
 
+    def alive(self, key: str, timeout: float) -> bool:
+        """Whether a liveliness token matching key answers a query within timeout seconds.
+
+        A question to the network, not the watch's word: after a peer's links
+        lapsed and came back, the watch does not always see a token return
+        (measured: about 1 run in 15 of tests/test_lease.py) while a query finds it."""
+        try:
+            return any(reply.ok is not None for reply in self._session.liveliness().get(key, timeout=timeout))
+        except zenoh.ZError:
+            return False  # the session closed
+
     def wait_matching(self, key: str, timeout: float) -> bool:
         """Wait until some subscriber matches key; False on timeout."""
         pub = self._publisher(key)
@@ -369,13 +419,15 @@ class ZenohTransport:
         return True
 
     # -- receiving -------------------------------------------------------------
-    def _event(self, event) -> None:
-        self._events.append(event)
-        self._wake()
+    def _presence(self, sample) -> None:
+        """The liveliness watch's callback, on zenoh's thread: a side-queue entry and a ring, no zenoh call."""
+        self._events.append(Presence(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+        self._alarm.ring()
 
     def post(self, what: str) -> None:
-        """Put a Wakeup(what) before anything else recv returns; safe in a signal handler."""
-        self._event(Wakeup(what))
+        """Put a Wakeup(what) before anything else recv returns; safe in a signal handler (no lock taken)."""
+        self._events.append(Wakeup(what))
+        self._wake()
 
     def recv(self, timeout: float | None) -> Delivery | Presence | Wakeup | None:
         """The next delivery, presence change or wakeup; None after timeout seconds; TransportClosed once closed."""

@@ -39,11 +39,16 @@ def test_a_module_hung_past_the_lease_rejoins_and_no_other_is_lost(tmp_path):
     at = {ev["event"]: ev["at"] for ev in events if ev.get("module") == 2 and "at" in ev}
     assert at["continued"] - at["injected"] > 2 * LEASE_MS / 1e3  # the hang outlasted the lease
     log = (out / "run-0" / "logs" / "module-2.log").read_text()
-    assert "the coordinator's token went away" in log and "the coordinator's token is back" in log, log[-2000:]
+    # Mostly the stopped module's links lapse and the coordinator's token goes and comes back (seen by the
+    # watch, or by a new session); now and then (about 1 run in 25 here) its links hold through the stop.
+    went = "the coordinator's token went away" in log
+    assert ("the coordinator's token is back" in log) if went else (
+        "the coordinator's token stayed through the stop" in log), log[-2000:]
     lost = [(ev["module"], ev["how"]) for ev in events if ev["event"] == "lost"]
-    assert lost == [(2, "timeout")]  # no other module was lost when the stopped one's links closed
-    [rejoined] = [ev for ev in events if ev["event"] == "rejoined"]
-    assert rejoined["module"] == 2 and rejoined["episode"] > 2 + HANG_EPISODES - 1
+    assert lost[0] == (2, "timeout") and {m for m, _ in lost} == {2}  # no other module was lost
+    rejoined = [ev for ev in events if ev["event"] == "rejoined"]
+    assert len(rejoined) == len(lost) and {ev["module"] for ev in rejoined} == {2}
+    assert rejoined[-1]["episode"] > 2 + HANG_EPISODES - 1
     assert result.faults["lost_at_end"] == []
     assert list(read_metrics(out / "run-0" / "metrics.csv")["episode"]) == list(range(episodes))
     assert_gone(result.pids, str(tmp_path))

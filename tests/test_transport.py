@@ -81,3 +81,18 @@ def test_recv_after_close_says_closed_every_time():
     for _ in range(2):
         with pytest.raises(TransportClosed):
             t.recv(0.1)
+
+
+def test_a_reopened_session_hears_and_is_heard_again_and_sees_the_tokens_that_are_there(pair):
+    receiver, sender = pair
+    assert receiver.recv(10.0) == Presence("dgaps/t1/live/mod/0", True)
+    receiver.reopen()
+    seen = [receiver.recv(10.0)]  # the old watch may say the token went as its session closed
+    while seen[-1] != Presence("dgaps/t1/live/mod/0", True):
+        assert seen[-1] == Presence("dgaps/t1/live/mod/0", False), seen
+        seen.append(receiver.recv(10.0))
+    assert sender.wait_matching(INBOX, 10.0)
+    sender.send(INBOX, b"after")
+    assert receiver.recv(10.0) == Delivery(INBOX, b"after")
+    receiver.send("dgaps/t1/mod/0/ctl", b"back")
+    assert sender.recv(10.0) == Delivery("dgaps/t1/mod/0/ctl", b"back")
