@@ -59,12 +59,14 @@ def test_only_the_transport_the_router_and_the_floor_import_zenoh_and_the_floor_
 
 
 @pytest.mark.parametrize("argv,needle", [
-    (["--modules", "1"], "--modules must be at least 2"),
-    (["--rounds", "0"], "--rounds must be at least 1"),
-    (["--episodes", "0"], "--episodes must be at least 1"),
+    (["bench-zenoh", "--modules", "1"], "--modules must be at least 2"),
+    (["bench-zenoh", "--rounds", "0"], "--rounds must be at least 1"),
+    (["bench-zenoh", "--episodes", "0"], "--episodes must be at least 1"),
+    (["bench-cpu", "--modules", "1"], "--modules must be at least 2"),
+    (["bench-cpu", "--floor-rounds", "0"], "--floor-rounds must be at least 1"),
 ])
-def test_bench_zenoh_bad_input_is_one_line_exit_2(argv, needle, capsys):
-    assert main(["bench-zenoh", *argv]) == 2
+def test_bench_zenoh_and_bench_cpu_bad_input_is_one_line_exit_2(argv, needle, capsys):
+    assert main(argv) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and needle in err
 
@@ -80,13 +82,3 @@ def test_bench_cpu_sets_each_pattern_beside_its_floor_and_the_cores_work(capsys)
         assert bound == pytest.approx((floor + cores) / floor, rel=0.05, abs=0.02) and bound > 1, row
         assert ratio == pytest.approx(ours / floor, rel=0.05, abs=0.02), row
     assert processes_mentioning("dgaps-bench-cpu-") == []
-
-
-@pytest.mark.parametrize("argv,needle", [
-    (["--modules", "1"], "--modules must be at least 2"),
-    (["--floor-rounds", "0"], "--floor-rounds must be at least 1"),
-])
-def test_bench_cpu_bad_input_is_one_line_exit_2(argv, needle, capsys):
-    assert main(["bench-cpu", *argv]) == 2
-    err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and needle in err
