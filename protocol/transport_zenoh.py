@@ -36,7 +36,11 @@ thread puts each message on the wire when the impairment says it is due.
 
 Embedded default (no config file): peer mode, multicast scouting off, listen
 and connect exactly on the endpoints given, large TCP receive buffers
-(``RECEIVE_BUFFER``). With a config file, the file is
+(``RECEIVE_BUFFER``), no shared memory (zenoh's default sends every put of
+3 KB or more through a 16 MB shared-memory pool per process, which every
+peer on the host maps, with two watchdog threads: measured here, an
+agree-rc module held 226 MB resident, 57 MB PSS and 9 threads with it, 104
+MB, 21 MB and 7 without, at the same CPU per episode). With a config file, the file is
 the base and the endpoints given here replace its listen / connect lists.
 """
 
@@ -150,6 +154,7 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
         conf.insert_json5("mode", '"peer"')
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("transport/link/tcp/so_rcvbuf", str(RECEIVE_BUFFER))
+        conf.insert_json5("transport/shared_memory/enabled", "false")  # the module docstring says why
     # Without an explicit list a peer listens on every interface: the embedded
     # default always sets it, so that a run stays on the endpoints it was given.
     if options.config_file is None or options.listen:

@@ -9,7 +9,7 @@ starts the hub, the hub starts the peers).
 This file, ``protocol.transport_zenoh`` and ``protocol.router`` are the
 only files of the project that import zenoh. It imports nothing of dgaps (it runs as a
 script, by path), so it repeats on purpose what it needs of the runtime's
-session config: peer mode, multicast scouting off, the hub listening on the
+session config: peer mode, multicast scouting off, no shared memory, the hub listening on the
 loopback endpoint given (a free port), every peer connecting to it and
 listening on a loopback port of its own, express publishers, reliable with
 congestion control BLOCK, one FIFO subscription per process on the same key
@@ -73,6 +73,7 @@ def session(listen: str | None, connect: str | None) -> zenoh.Session:
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps([listen or "tcp/127.0.0.1:0"]))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps([connect]))
