@@ -209,9 +209,10 @@ class _Alarm:
     forward, so the alarm wakes about once per timeout, not once per
     message. A deadline the caller no longer waits for may still fire: the
     caller takes that wake for what it is, a look at the clock. ``ring``
-    wakes the caller now: for a zenoh callback, which must not call zenoh
-    itself (a put from inside a liveliness callback can hang zenoh's thread
-    while a link closes, and the token's return is never seen)."""
+    wakes the caller now: for a zenoh callback, which should not call zenoh
+    itself (with the wake put from inside the liveliness callback, a token
+    was lost for good after a long stop in 3 runs of tests/test_lease.py in
+    17, against 1 in 15 without it)."""
 
     def __init__(self, wake):
         self._wake = wake
@@ -405,9 +406,10 @@ class ZenohTransport:
     def alive(self, key: str, timeout: float) -> bool:
         """Whether a liveliness token matching key answers a query within timeout seconds.
 
-        A question to the network, not the watch's word: after a peer's links
-        lapsed and came back, the watch does not always see a token return
-        (measured: about 1 run in 15 of tests/test_lease.py) while a query finds it."""
+        A question to the network, not the watch's word: after a process's
+        links lapsed and came back, its watch does not always see a token
+        return (about 1 run in 15 of tests/test_lease.py). When the query
+        does not find it either, ``reopen`` is what is left."""
         try:
             return any(reply.ok is not None for reply in self._session.liveliness().get(key, timeout=timeout))
         except zenoh.ZError:
