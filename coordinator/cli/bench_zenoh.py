@@ -204,10 +204,7 @@ def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
 def floor(n: int, width: int, sizes: dict, reasks: float, steps: int, rounds: int, exchanges: int = 3) -> dict:
     """The floor's figures for N modules (protocol/zenoh_floor.py hub), on the robot's initial face graph.
 
-    sizes: sealed bytes by kind (observe_all, act, observe, experience_share); reasks: per sequential step.
-    Besides the hub's figures, ``cpu_s``: the CPU seconds (user + sys) of the hub and every peer."""
-    import resource
-
+    sizes: sealed bytes by kind (observe_all, act, observe, experience_share); reasks: per sequential step."""
     from coordinator.physics.lattice import Lattice, initial_cells
     from protocol.transport_zenoh import SMALL_RUNTIME, free_loopback_endpoint
 
@@ -219,7 +216,6 @@ def floor(n: int, width: int, sizes: dict, reasks: float, steps: int, rounds: in
            "--steps", str(steps), "--reasks", repr(reasks), "--rounds", str(rounds), "--exchanges", str(exchanges),
            "--step-bytes", sz["observe_all"], "--reply-bytes", sz["act"], "--reask-bytes", sz.get("observe", "0"),
            "--share-bytes", sz["experience_share"], "--deadline", str(FLOOR_DEADLINE)]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     try:
         done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, env={**SMALL_RUNTIME, **os.environ},
                               timeout=FLOOR_DEADLINE + 30)
@@ -227,10 +223,7 @@ def floor(n: int, width: int, sizes: dict, reasks: float, steps: int, rounds: in
         raise UserError(f"the {n}-module floor did not finish in {FLOOR_DEADLINE + 30:g} s") from None
     if done.returncode != 0:
         raise UserError(f"the {n}-module floor exited with status {done.returncode}")
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    result = json.loads(done.stdout.strip().splitlines()[-1])
-    result["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return result
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def main(args) -> int:
