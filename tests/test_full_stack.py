@@ -17,16 +17,13 @@ import pytest
 from coordinator.checks import assert_same_run
 from coordinator.engine.local import run_local
 from coordinator.runtime.coordinator_core import CoordinatorConfig
-from coordinator.runtime.exchange_clock import ClockTiming
-from coordinator.runtime.memory_stack import MemoryStack
+from coordinator.runtime.memory_stack import MemoryStack, untimed_config
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import load, replace
 from tests.reference import reference_run
 
 EPISODES = 12
 SEED = 11
-FOREVER = 1e12
-"""Virtual seconds: no timeout fires where every module answers (time moves only when nothing is in flight)."""
 
 
 def scenario(schedule: str, episodes: int = EPISODES):
@@ -37,9 +34,7 @@ def scenario(schedule: str, episodes: int = EPISODES):
 
 
 def config(s, condition: str, **kw) -> CoordinatorConfig:
-    return CoordinatorConfig(run_id="mem", scenario=s, condition=condition, seed=SEED, run=2, record_actions=True,
-                             start_timeout=FOREVER, reply_timeout=FOREVER,
-                             clock=ClockTiming(round_timeout=FOREVER, gossip_limit=FOREVER), **kw)
+    return untimed_config(s, condition, seed=SEED, run=2, record_actions=True, **kw)
 
 
 @pytest.mark.parametrize("schedule", ["sequential", "synchronous"])

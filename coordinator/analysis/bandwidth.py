@@ -45,7 +45,7 @@ from coordinator.analysis.evaluation import policy_tables
 from coordinator.runtime.exchange_clock import ClockTiming, clock_for
 from coordinator.physics.lattice import Lattice
 from coordinator.runtime.memory_bus import Bus, exchange
-from coordinator.runtime.memory_stack import MemoryStack
+from coordinator.runtime.memory_stack import MemoryStack, untimed_config
 from protocol.streams import evaluation_streams, gossip_stream
 from module_node.exchange import Outbox, make_core
 from protocol.messages import COORDINATOR_ID
@@ -490,8 +490,6 @@ def plot_sweep(data: dict, path) -> None:
 # ---------------------------------------------------------------------------
 # A real zenoh run's counts, beside the same run in memory
 
-FOREVER = 1e12
-"""Virtual seconds of the in-memory replay's timeouts: none fires where every module answers."""
 DIRECTIONS = ("sent", "received")
 
 
@@ -544,12 +542,8 @@ class _CountingStack(MemoryStack):
 
 def memory_counts(scenario: Scenario, condition: str, seed: int, run: int) -> dict[tuple[int, int, str], list[int]]:
     """The same run in memory (``MemoryStack``): messages and encoded bytes per (sender, episode, kind), link by link."""
-    from coordinator.runtime.coordinator_core import CoordinatorConfig
-
-    cfg = CoordinatorConfig(run_id="mem", scenario=scenario, condition=condition, seed=seed, run=run,
-                            record_actions=False, start_timeout=FOREVER, reply_timeout=FOREVER,
-                            clock=ClockTiming(round_timeout=FOREVER, gossip_limit=FOREVER))
-    stack = _CountingStack(cfg, seed=seed, clock_first=condition == "flood-id")
+    stack = _CountingStack(untimed_config(scenario, condition, seed=seed, run=run), seed=seed,
+                           clock_first=condition == "flood-id")
     stack.run()
     return stack.links_log
 

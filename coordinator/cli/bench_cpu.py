@@ -36,10 +36,6 @@ from coordinator.cli.bench_zenoh import STOP_TIMEOUT, _sealed_sizes, floor
 from coordinator.cli.errors import UserError
 from scenarios.loader import load, replace, resized
 
-FOREVER = 1e12
-"""Virtual seconds: no timeout of the in-memory run fires while every module answers."""
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default="locomotion-15", help="scenario (default: locomotion-15)")
     p.add_argument("--modules", type=int, default=15, metavar="N", help="robot size (default: 15)")
@@ -75,14 +71,9 @@ def zenoh_cpu(scenario, condition: str, out: Path) -> tuple[float, int, int, dic
 
 def cores_cpu(scenario, condition: str) -> tuple[float, int]:
     """(CPU seconds, rounds) of the run in memory: the coordinator's core and every module node, no transport."""
-    from coordinator.runtime.coordinator_core import CoordinatorConfig
-    from coordinator.runtime.exchange_clock import ClockTiming
-    from coordinator.runtime.memory_stack import MemoryStack
+    from coordinator.runtime.memory_stack import MemoryStack, untimed_config
 
-    cfg = CoordinatorConfig(run_id="bench", scenario=scenario, condition=condition, seed=0, run=0,
-                            start_timeout=FOREVER, reply_timeout=FOREVER,
-                            clock=ClockTiming(round_timeout=FOREVER, gossip_limit=FOREVER))
-    stack = MemoryStack(cfg, seed=1)
+    stack = MemoryStack(untimed_config(scenario, condition, seed=0, run=0), seed=1)
     t = time.process_time()
     stack.run()
     return time.process_time() - t, sum(r.rounds for r in stack.rows)

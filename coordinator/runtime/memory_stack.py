@@ -1,8 +1,9 @@
 """A whole distributed run in memory: the coordinator's core and N module nodes, messages as bytes, virtual time.
 
 Core objects: ``MemoryStack`` (one run: ``run`` to the end, or ``run_until``
-a checkpoint; ``kill`` a module, ``restart`` it; ``result``) and ``Saved`` (a module's
-checkpoint in memory). It wires ``coordinator.runtime.coordinator_core``
+a checkpoint; ``kill`` a module, ``restart`` it; ``result``), ``Saved`` (a module's
+checkpoint in memory) and ``untimed_config`` (a run whose timeouts never fire
+while every module answers). It wires ``coordinator.runtime.coordinator_core``
 to one ``module_node.node.ModuleNode`` per module, each with its
 ``Learner`` and its exchange core made as a module process makes them
 (``module_node.exchange.make_core``, the run's streams of
@@ -43,6 +44,7 @@ import numpy as np
 
 from coordinator.engine.local import RunResult
 from coordinator.runtime.coordinator_core import CoordinatorConfig, CoordinatorCore
+from coordinator.runtime.exchange_clock import ClockTiming
 from coordinator.runtime.effects import (
     AskLauncher, Broadcast, Log, ModuleGone, Received, Record, Row, SaveState, Say, Send, Timer)
 from coordinator.runtime.memory_bus import ready_links
@@ -57,6 +59,16 @@ from protocol.streams import gossip_stream, impairment_stream, module_stream
 
 PID = 1
 """The process id every in-memory module says in its Hello."""
+FOREVER = 1e12
+"""Virtual seconds: a timeout this long never fires where every module answers (time moves only when nothing is
+in flight)."""
+
+
+def untimed_config(scenario, condition: str, *, seed: int, run: int, run_id: str = "mem", **kw) -> CoordinatorConfig:
+    """The coordinator's config of an in-memory run whose timeouts fire only where a module really is silent."""
+    return CoordinatorConfig(run_id=run_id, scenario=scenario, condition=condition, seed=seed, run=run,
+                             start_timeout=FOREVER, reply_timeout=FOREVER,
+                             clock=ClockTiming(round_timeout=FOREVER, gossip_limit=FOREVER), **kw)
 
 
 @dataclass(frozen=True, slots=True)
