@@ -20,9 +20,9 @@ before it reports the episode's ``UpdateDone``, and at the end. ``--from-checkpo
 starts it from a checkpoint (``latest``: a module restarted after a kill;
 a number: a run resumed after its coordinator died). SIGCONT (a hung module
 continued) makes it say Hello again, to rejoin (docs/faults.md); after a
-stop of half zenoh's lease or more, only once the coordinator's liveliness
-token went and came back (its peers closed its links, and zenoh links it
-again), or ``SETTLE`` seconds passed without that. On its way out it writes its
+stop of half zenoh's lease or more, when ``module_node.rejoin`` says (once
+the coordinator's liveliness token went and came back, or the links held).
+On its way out it writes its
 transport's wire counts (``protocol.wire_count``).
 
 Exit status: 0 after a Shutdown (theta saved); 1 when the coordinator went
@@ -33,7 +33,6 @@ answer ``start_timeout`` seconds after the process started).
 
 import argparse
 import logging
-import math
 import os
 import signal
 import sys
@@ -50,6 +49,7 @@ from module_node.averaging import partner_face
 from module_node.learner import Learner, warm_kernels
 from module_node.node import ModuleNode
 from module_node.parent import CHECK_EVERY, LauncherWatch
+from module_node.rejoin import ASK, GIVE_UP, HELLO, SETTLE, Rejoin
 from protocol.messages import COORDINATOR_ID
 from protocol import experience, jit
 from protocol import messages as m
@@ -68,15 +68,8 @@ LATEST = -1
 """``ModuleConfig.from_checkpoint``: the latest checkpoint there is."""
 LOGGED_REJECTS = 20
 """Rejected messages logged one by one; after that only counted."""
-ASK_EVERY = 1.0
-"""Seconds between a module's questions whether the coordinator's token is back, while it waits for it."""
 ASK_TIMEOUT = 0.5
-"""Seconds one such question may take."""
-REOPEN_AFTER = 3.0
-"""Seconds without the coordinator's token after which a module opens a new zenoh session (once a wait)."""
-SETTLE = 2.0
-"""Seconds a module continued after about a lease or more waits for its links to show they lapsed (the
-coordinator's token goes) before it says Hello anyway; measured: the token went within 10 ms of SIGCONT."""
+"""Seconds one question whether the coordinator's token is back may take (``module_node.rejoin``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -304,7 +297,7 @@ def run_module(cfg: ModuleConfig) -> int:
         if not node.registered and now - started > cfg.start_timeout:
             raise ModuleFailed(f"no answer from the coordinator in {cfg.start_timeout:g} s")
 
-    # A hung module that is continued asks to rejoin; SimpleQueue.put is safe in a handler.
+    # A hung module that is continued asks to rejoin; ZenohTransport.post is safe in a handler.
     signal.signal(signal.SIGCONT, lambda signum, frame: transport.post("continued"))
     try:
         while not transport.wait_matching(keys.coordinator_inbox, min(CHECK_EVERY, cfg.start_timeout)):
@@ -312,17 +305,15 @@ def run_module(cfg: ModuleConfig) -> int:
         send([node.hello(os.getpid())])
         next_hello = time.monotonic() + cfg.hello_interval
         last_heard = time.monotonic()
-        gone_at: float | None = None  # when the coordinator's token went away (None: it is there)
-        next_ask = math.inf  # when a module waiting for the token next asks whether it is back
-        reopened = False  # whether this wait for the token has opened a new session
-        held_until: float | None = None  # a continued module's Hello waits until then for its links to settle
+        rejoin = Rejoin(max(transport.lease / 2, CHECK_EVERY + 0.5), cfg.return_timeout)
         after = time.monotonic()  # when the last recv returned: a long gap means the process did not run
 
         def token_back(how: str) -> None:
             """The coordinator's token is back (how: seen by the watch, or found by asking): Hello to rejoin."""
             nonlocal last_heard
             log.info("the coordinator's token is back after %.1f s (%s): saying Hello to rejoin",
-                     time.monotonic() - gone_at, how)
+                     time.monotonic() - rejoin.gone_at, how)
+            rejoin.token_back()
             transport.wait_matching(keys.coordinator_inbox, SETTLE)  # a route to the coordinator, not only its token
             last_heard = time.monotonic()
             send([node.hello(os.getpid())])
@@ -331,20 +322,21 @@ def run_module(cfg: ModuleConfig) -> int:
             check_alive(now)
             if node.wakeup is not None and node.wakeup <= now:
                 send(node.poll(now))  # gossip's own activations
-            if gone_at is not None and now - gone_at > cfg.return_timeout:
+            due = rejoin.due(now)
+            if due == GIVE_UP:
                 raise ModuleFailed(f"the coordinator went away (its token did not come back in {cfg.return_timeout:g} s)")
-            if gone_at is not None and now >= next_ask:
-                next_ask = now + ASK_EVERY
+            if due == ASK:
                 if transport.alive(keys.coordinator_token, ASK_TIMEOUT):
                     token_back("found by asking")
-                    gone_at = held_until = None
-                elif now - gone_at > REOPEN_AFTER and not reopened:
+                elif rejoin.not_found(now):
                     # Seen here about once in 15 hangs past the lease: zenoh links again but the token never
                     # returns to this session. A new session's watch finds it (its history) if it is there.
                     log.warning("the coordinator's token is still gone after %.1f s: opening a new zenoh session",
-                                now - gone_at)
+                                now - rejoin.gone_at)
                     transport.reopen()
-                    reopened = True
+            elif due == HELLO:
+                log.info("the coordinator's token stayed through the stop: saying Hello to rejoin")
+                send([node.hello(os.getpid())])
             if not node.registered:
                 if now >= next_hello:
                     send([node.hello(os.getpid())])
@@ -356,28 +348,16 @@ def run_module(cfg: ModuleConfig) -> int:
                 wait = cfg.idle_timeout - (now - last_heard)
                 if node.wakeup is not None:
                     wait = min(wait, max(0.0, node.wakeup - now))
-            if gone_at is not None:
-                wait = min(wait, max(0.0, gone_at + cfg.return_timeout - now))
-            if held_until is not None:
-                wait = min(wait, max(0.0, held_until - now))
-                if now >= held_until and gone_at is None:
-                    log.info("the coordinator's token stayed through the stop: saying Hello to rejoin")
-                    held_until = None
-                    send([node.hello(os.getpid())])
-            event = transport.recv(min(wait, CHECK_EVERY))
+            event = transport.recv(min(wait, rejoin.wait(now), CHECK_EVERY))
             after, ran_at = time.monotonic(), after
-            if after - ran_at > max(transport.lease / 2, CHECK_EVERY + 0.5) and held_until is None and gone_at is None:
-                # Stopped (or starved) for half the lease or more: its peers may be closing its links, which
-                # zenoh opens again in a moment. A Hello now could be answered over a closing link and the
-                # catch-up lost with it, so Hellos wait for the coordinator's token to go and come back.
+            if rejoin.ran(after - ran_at, after):
                 log.info("%.1f s without running (lease %g s): saying Hello once the links are settled",
                          after - ran_at, transport.lease)
-                held_until = after + SETTLE
             if event is None:
                 continue
             if isinstance(event, Wakeup):
                 last_heard = after  # the time stopped is not the coordinator's silence
-                if held_until is None and gone_at is None:
+                if rejoin.quiet:
                     log.info("continued after a stop: saying Hello to rejoin")
                     send([node.hello(os.getpid())])
                 continue
@@ -388,13 +368,11 @@ def run_module(cfg: ModuleConfig) -> int:
                     # Also what a module stopped for longer than zenoh's lease sees once continued: its peers
                     # closed its links. Zenoh links again to the endpoints it connects to by itself, and the
                     # token comes back; a coordinator that is really gone does not (then: return_timeout).
-                    if gone_at is None:  # (a reopened session's old watch says so once more)
+                    # (A reopened session's old watch says it once more: not a new wait.)
+                    if rejoin.token_gone(time.monotonic()):
                         log.warning("the coordinator's token went away: waiting up to %g s for it", cfg.return_timeout)
-                        gone_at = time.monotonic()
-                        next_ask, reopened = gone_at + ASK_EVERY, False
-                elif gone_at is not None:
+                elif rejoin.gone_at is not None:
                     token_back("seen")
-                    gone_at = held_until = None
                 continue
             assert isinstance(event, Delivery)
             last_heard = time.monotonic()
@@ -410,7 +388,7 @@ def run_module(cfg: ModuleConfig) -> int:
                 continue
             if node.wants_hello:
                 node.wants_hello = False
-                if held_until is None and gone_at is None:
+                if rejoin.quiet:
                     outgoing = [*outgoing, node.hello(os.getpid())]
             if (cfg.checkpoint_every and node.episodes_done > saved_at
                     and node.episodes_done % cfg.checkpoint_every == 0):
