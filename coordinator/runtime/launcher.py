@@ -537,6 +537,16 @@ def launch_run(
                 modules[i] = children.start_module(name, module_cmd, flags, logs / f"module-{i}.log",
                                                    options.start_timeout)
 
+            def answer(index: int, done_at: float | None, why: str = "") -> None:
+                coord.stdin.write(ack_line(index, done_at, why).encode())
+                coord.stdin.flush()
+
+            def record_restart(i: int, index: int, **where) -> None:
+                ckpt = checkpoint.load(run_dir, i)
+                restarts.append({"module": i, "fault": index, **where,
+                                 "episodes_done": None if ckpt is None else ckpt.episodes_done,
+                                 "sha256": None if ckpt is None else ckpt.sha256})
+
             def carry_out(rest: str) -> None:
                 index, action, i = parse_request(rest)
                 if action == "kill-coordinator":
@@ -546,27 +556,19 @@ def launch_run(
                 if remote is not None and hosts.host_of(i) is not None:
                     done_at, why = remote.order(action, i)
                     if done_at is not None and action == "restart":
-                        ckpt = checkpoint.load(run_dir, i)
-                        restarts.append({"module": i, "fault": index, "host": hosts.host_of(i),
-                                         "episodes_done": None if ckpt is None else ckpt.episodes_done,
-                                         "sha256": None if ckpt is None else ckpt.sha256})
-                    coord.stdin.write(ack_line(index, done_at, why).encode())
-                    coord.stdin.flush()
+                        record_restart(i, index, host=hosts.host_of(i))
+                    answer(index, done_at, why)
                     return
                 proc = modules.get(i)
                 if action == "restart" or (action == "cont" and (proc is None or proc.pid not in children.stopped)):
-                    ckpt = checkpoint.load(run_dir, i)
-                    restarts.append({"module": i, "fault": index, "episodes_done": None if ckpt is None else ckpt.episodes_done,
-                                     "sha256": None if ckpt is None else ckpt.sha256})
+                    record_restart(i, index)
                     start_module(i, "latest", f"module {i} (restarted)")
                 elif proc is None:
-                    coord.stdin.write(ack_line(index, None, f"no process of module {i}").encode())
-                    coord.stdin.flush()
+                    answer(index, None, f"no process of module {i}")
                     return
                 else:
                     children.signal(proc, {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[action])
-                coord.stdin.write(ack_line(index, time.time()).encode())
-                coord.stdin.flush()
+                answer(index, time.time())
 
             def pump(timeout: float) -> None:
                 try:
