@@ -38,7 +38,7 @@ Reports: a finished round is reported (``RoundDone``) when the module
 converged in it, when it is every ``REPORT_EVERY``-th round or the last one
 (``max_rounds``), or late as above; a round it did not converge in is
 otherwise not reported, and the clock takes the module's next report as
-saying so (``coordinator.runtime.exchange_clock``).
+saying so (``coordinator.core.exchange_clock``).
 """
 
 import numpy as np

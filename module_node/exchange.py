@@ -6,7 +6,7 @@ buffer for messages that arrive before their episode, rejection counting),
 ``scenarios.conditions.CONDITIONS``), ``Outbox`` and ``END_ROUND``. The algorithms are in ``module_node.averaging``
 (agree-end, agree-rc), ``module_node.step_agreement`` (agree-step),
 ``module_node.flooding`` (flood-id) and ``module_node.gossip`` (gossip); the
-coordinator's side is ``coordinator.runtime.exchange_clock.ExchangeClock``.
+coordinator's side is ``coordinator.core.exchange_clock.ExchangeClock``.
 docs/agreement.md fixes the semantics; the fast engine
 (``coordinator.engine.exchange_math``) computes the same numbers.
 
@@ -15,7 +15,7 @@ an ``Outbox`` = ``list[tuple[int, Message]]`` of (destination, message), the
 destination being a module id or ``protocol.messages.COORDINATOR_ID``. Times are seconds on
 any monotonic clock (the driver's), used only by gossip's activations.
 
-Driving a core (what a module process does; ``coordinator.runtime.memory_bus`` does the same
+Driving a core (what a module process does; ``coordinator.simulation.memory_bus`` does the same
 in memory):
 
 1. ``core.start(episode, reward, counts, neighbours, position, now)`` when

@@ -1,7 +1,7 @@
 """What a module process sets before it imports numpy or any kernel.
 
 Core object: ``prepare``, called first by ``python -m module_node`` and by
-the launcher's fork server (``coordinator.runtime.fork_server``), whose
+the launcher's fork server (``coordinator.processes.fork_server``), whose
 forked children are module processes too.
 
 OpenBLAS gets one thread (a module multiplies no matrices; by default it

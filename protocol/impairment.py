@@ -7,7 +7,7 @@ the wire now, in order; ``next_due()`` says when to ask again. Draws come
 from the generator passed in (a seeded stream), so an impaired run is
 reproducible in what it drops and duplicates. ``latency_ms`` is a fixed
 delay every message gets on top, in order: a link's latency, which is what
-``coordinator.runtime.delay_line`` applies to a byte stream between hosts.
+``coordinator.rigs.delay_line`` applies to a byte stream between hosts.
 """
 
 import heapq

@@ -552,7 +552,7 @@ class Placement:
         return None
 
 
-# Host agents (a run over several hosts; coordinator.runtime.host_agent): between
+# Host agents (a run over several hosts; coordinator.hosts.host_agent): between
 # the launcher of ``dgaps run --hosts`` and the agent that owns a host's modules.
 
 

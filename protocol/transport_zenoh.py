@@ -1,7 +1,7 @@
 """The zenoh adapter: the runtime's one way onto zenoh.
 
 Besides it only ``protocol.router`` (a router-mode session) and
-``protocol.zenoh_floor`` (the benchmark's plain zenoh-python floor) import
+``coordinator.rigs.zenoh_floor`` (the benchmark's plain zenoh-python floor) import
 zenoh.
 
 Core objects: ``ZenohOptions`` (how a process joins the zenoh network),

@@ -8,7 +8,7 @@ order of docs/model.md, "The conditions"; the engine's kernel code of a conditio
 Every consumer reads this table rather than naming conditions: the loader
 validates names against it, the module node picks its reward and its
 exchange core from it (``module_node.node``, ``module_node.exchange``), the
-coordinator its clock (``coordinator.runtime.exchange_clock``), alpha scaling
+coordinator its clock (``coordinator.core.exchange_clock``), alpha scaling
 and central's sum, and the engine its kernel code and alpha scaling
 (``coordinator.engine``). A new condition is one row here plus its
 algorithm.
@@ -27,7 +27,7 @@ EXCHANGES = ("none", "central", "averaging", "step-averaging", "flooding", "goss
 WHEN = ("never", "episode end", "every step")
 """When the exchange runs."""
 CLOCKS = ("none", "converge", "fixed", "flood", "gossip")
-"""The mode of the coordinator's exchange clock (coordinator.runtime.exchange_clock)."""
+"""The mode of the coordinator's exchange clock (coordinator.core.exchange_clock)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -5,7 +5,7 @@ import pytest
 
 from coordinator.checks import assert_same_run
 from coordinator.engine.local import run_local
-from coordinator.runtime.exchange_clock import ClockTiming, ExchangeClock, clock_for
+from coordinator.core.exchange_clock import ClockTiming, ExchangeClock, clock_for
 from coordinator.physics.lattice import Lattice
 from protocol.streams import gossip_stream
 from module_node.averaging import REPORT_EVERY, partner_face
@@ -15,7 +15,7 @@ from module_node.gaps import gaps_update
 from protocol import messages as m
 from protocol.errors import MisuseError
 from scenarios.loader import Agreement, load, replace
-from coordinator.runtime.memory_bus import Bus, exchange, faces
+from coordinator.simulation.memory_bus import Bus, exchange, faces
 
 TIMING = ClockTiming(gossip_limit=1e12)
 L_SHAPE = [(0, 0), (1, 0), (2, 0), (0, 1), (1, 1), (0, 2), (0, 3)]

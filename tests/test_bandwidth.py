@@ -10,8 +10,8 @@ import pytest
 
 from coordinator.analysis import bandwidth as bw
 from coordinator.cli.main import main
-from coordinator.runtime.exchange_clock import clock_for
-from coordinator.runtime.memory_bus import exchange
+from coordinator.core.exchange_clock import clock_for
+from coordinator.simulation.memory_bus import exchange
 from protocol.streams import gossip_stream
 from module_node.exchange import make_core
 from protocol import experience

@@ -12,8 +12,8 @@ a hang + continue.
 import numpy as np
 import pytest
 
-from coordinator.runtime.launcher import LaunchOptions, launch_run
-from coordinator.runtime.memory_stack import MemoryStack
+from coordinator.processes.launcher import LaunchOptions, launch_run
+from coordinator.simulation.memory_stack import MemoryStack
 from module_node import checkpoint
 from tests.test_full_stack import SEED, config, scenario
 from tests.test_replay import small

@@ -20,10 +20,10 @@ import pytest
 from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.cli.main import main
 from coordinator.engine.local import run_local
-from coordinator.runtime.journal import JOURNAL_FILE, STATE_FILE
+from coordinator.core.journal import JOURNAL_FILE, STATE_FILE
 from module_node import checkpoint
 from scenarios.loader import load, replace, resized
-from coordinator.runtime.launcher import processes_mentioning
+from coordinator.processes.launcher import processes_mentioning
 
 pytestmark = pytest.mark.timeout(400)
 

@@ -2,7 +2,7 @@
 
 A plain driver plays each episode on a ``Lattice`` with per-module learners
 and the run's streams (as ``tests/reference.py`` does), runs the condition's
-exchange through the cores and the clock on ``coordinator.runtime.memory_bus.Bus`` (messages
+exchange through the cores and the clock on ``coordinator.simulation.memory_bus.Bus`` (messages
 encoded and decoded, delivery interleaved from a seed), and learns from the
 cores' results. Same seed, same scenario: the actions must be the engine's
 recorded ones, and the agreed rewards, the rounds, the agreed counters and
@@ -17,7 +17,7 @@ import pytest
 from coordinator.engine import exchange_math as xm
 from coordinator.checks import assert_same_run
 from coordinator.engine.local import RunResult, condition_params, grid_origin, initial_state, run_local
-from coordinator.runtime.exchange_clock import ClockTiming, clock_for
+from coordinator.core.exchange_clock import ClockTiming, clock_for
 from coordinator.physics.lattice import Lattice, initial_cells
 from protocol.streams import coordinator_stream, gossip_stream, module_streams
 from module_node.exchange import make_core
@@ -25,7 +25,7 @@ from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import load, replace
-from coordinator.runtime.memory_bus import Bus, exchange, faces
+from coordinator.simulation.memory_bus import Bus, exchange, faces
 
 EPISODES = 50
 TIMING = ClockTiming(gossip_limit=1e12)  # virtual time: the bus decides when rounds end

@@ -1,7 +1,7 @@
 """Faults, bad input and durability: the sans-IO pieces, then real processes on loopback.
 
 The process tests start real module and coordinator processes through
-``coordinator.runtime.launcher`` (or ``dgaps run``), inject faults from the
+``coordinator.processes.launcher`` (or ``dgaps run``), inject faults from the
 scenario's [faults], and check what docs/faults.md promises: a dead module
 is seen and becomes an inert block, a restarted one rejoins from its
 checkpoint, loss still learns, a killed coordinator's run resumes with every
@@ -20,11 +20,11 @@ import pytest
 
 from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.engine.local import run_local
-from coordinator.runtime.exchange_clock import ClockTiming, ExchangeClock
+from coordinator.core.exchange_clock import ClockTiming, ExchangeClock
 from coordinator.cli.fault_flags import parse_fault
-from coordinator.runtime.journal import Journal, recover_rows
+from coordinator.core.journal import Journal, recover_rows
 from coordinator.physics.lattice import Lattice, initial_cells
-from coordinator.runtime.launcher import LaunchOptions, launch_run
+from coordinator.processes.launcher import LaunchOptions, launch_run
 from coordinator.results import read_metrics, smoothed
 from protocol.streams import coordinator_stream, module_stream
 from module_node import checkpoint
@@ -202,7 +202,7 @@ def test_bad_fault_flags_are_one_line_errors(tmp_path, capsys, flags, message):
 
 
 def test_the_fault_battery_is_a_valid_plan_for_any_size():
-    from coordinator.runtime.fault_plan import plan
+    from coordinator.faults.fault_plan import plan
     from coordinator.cli.faults import battery_scenarios, table
 
     for n, episodes in ((6, 4), (15, 12)):

@@ -1,4 +1,4 @@
-"""The fork server (coordinator.runtime.fork_server) with real processes.
+"""The fork server (coordinator.processes.fork_server) with real processes.
 
 A forked module is this process's child (adopted: its parent, its exit
 status, signals), has its own session, log and ``python -m module_node``
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from coordinator.runtime.fork_server import NOT_ADOPTED, ForkedProcess, subreaper
-from coordinator.runtime.launcher import FORK_SERVER, _Children, processes_mentioning
+from coordinator.processes.fork_server import NOT_ADOPTED, ForkedProcess, subreaper
+from coordinator.processes.launcher import FORK_SERVER, _Children, processes_mentioning
 from protocol.keys import new_run_id
 
 pytestmark = pytest.mark.timeout(300)
@@ -32,7 +32,7 @@ def _stat(pid: int) -> list[str]:
 
 def _children(tmp_path: Path, run_id: str) -> _Children:
     children = _Children(stop_timeout=5.0, env={}, marker=run_id)
-    children.start_server([sys.executable, "-m", "coordinator.runtime.fork_server", "--run-id", run_id,
+    children.start_server([sys.executable, "-m", "coordinator.processes.fork_server", "--run-id", run_id,
                            "--run-dir", str(tmp_path)], tmp_path / "fork-server.log")
     assert children.server.wait_ready(200), (tmp_path / "fork-server.log").read_text()
     return children

@@ -1,6 +1,6 @@
 """The whole distributed stack in memory equals the engine: coordinator core, module nodes, learners, cores.
 
-``coordinator.runtime.memory_stack.MemoryStack`` wires the coordinator's
+``coordinator.simulation.memory_stack.MemoryStack`` wires the coordinator's
 sans-IO core to one ``ModuleNode`` per module (its ``Learner``, its exchange
 core, the run's streams) over in-memory links that carry every message
 encoded, with virtual time. For every condition under both schedules the
@@ -16,8 +16,8 @@ import pytest
 
 from coordinator.checks import assert_same_run
 from coordinator.engine.local import run_local
-from coordinator.runtime.coordinator_core import CoordinatorConfig
-from coordinator.runtime.memory_stack import MemoryStack, untimed_config
+from coordinator.core.coordinator_core import CoordinatorConfig
+from coordinator.simulation.memory_stack import MemoryStack, untimed_config
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import load, replace
 from tests.reference import reference_run

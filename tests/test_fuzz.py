@@ -15,7 +15,7 @@ from coordinator.analysis.fuzzing import CLASSES, DECODERS, SHAPES, Tally, fuzz_
 from coordinator.cli.main import main
 from protocol import experience
 from protocol.envelope import Seal
-from coordinator.runtime.launcher import processes_mentioning
+from coordinator.processes.launcher import processes_mentioning
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -3,7 +3,7 @@
 Two ``dgaps router`` processes on loopback meet as routers and stop cleanly
 on SIGTERM and on Ctrl-C (SIGINT). The namespace tests (root only; without
 root they say why they cannot run) build a bridge and three namespaces with
-``coordinator.runtime.hosts_testbed``: host a runs a ``dgaps router``, the
+``coordinator.rigs.hosts_testbed``: host a runs a ``dgaps router``, the
 launcher and the coordinator; hosts b and c a router each (connected to a's)
 and a ``dgaps host`` agent with modules 0-2 and 3-5 of a 6-module robot.
 Every process is started with the commands of docs/deployment.md. They check
@@ -31,12 +31,12 @@ from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.cli.main import main
 from coordinator.engine.local import run_local
 from coordinator.results import read_metrics
-from coordinator.runtime import netns
-from coordinator.runtime.delay_line import DelayLine
-from coordinator.runtime.host_agent import HostAgentCore, Signal, Start, StopAll, check_module_flags
-from coordinator.runtime.hosts_file import load_hosts, parse_ids
-from coordinator.runtime.hosts_testbed import DGAPS, HostsTestbed
-from coordinator.runtime.netns import Lines, unavailable
+from coordinator.rigs import netns
+from coordinator.rigs.delay_line import DelayLine
+from coordinator.hosts.host_agent import HostAgentCore, Signal, Start, StopAll, check_module_flags
+from coordinator.hosts.hosts_file import load_hosts, parse_ids
+from coordinator.rigs.hosts_testbed import DGAPS, HostsTestbed
+from coordinator.rigs.netns import Lines, unavailable
 from protocol import messages as m
 from protocol.errors import ProtocolError
 from protocol.key_file import read_key, write_new_key

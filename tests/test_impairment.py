@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coordinator.runtime.fault_plan import plan
+from coordinator.faults.fault_plan import plan
 from protocol.impairment import Impairment
 from scenarios.loader import load_text
 

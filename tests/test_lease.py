@@ -9,7 +9,7 @@ each other directly (gossip), as in the embedded default.
 
 import json
 
-from coordinator.runtime.launcher import LaunchOptions, launch_run
+from coordinator.processes.launcher import LaunchOptions, launch_run
 from coordinator.results import read_metrics
 from protocol.router import Router
 from tests.test_faults import small, with_events

@@ -18,9 +18,9 @@ from coordinator.analysis.loss_study import lossless_point, lossy_point
 from coordinator.checks import assert_same_run
 from coordinator.cli.main import main
 from coordinator.engine.local import run_local
-from coordinator.runtime.coordinator_core import CoordinatorConfig
-from coordinator.runtime.exchange_clock import ClockTiming
-from coordinator.runtime.memory_stack import MemoryStack
+from coordinator.core.coordinator_core import CoordinatorConfig
+from coordinator.core.exchange_clock import ClockTiming
+from coordinator.simulation.memory_stack import MemoryStack
 from protocol.impairment import Impairment
 from protocol.streams import impairment_stream
 from scenarios.loader import load, replace, resized

@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from coordinator.runtime.launcher import processes_mentioning
+from coordinator.processes.launcher import processes_mentioning
 from tests.test_zenoh_runtime import sigint_as_a_terminal_sends_it
 
 pytestmark = pytest.mark.timeout(300)

@@ -1,4 +1,4 @@
-"""Memory and threads of a run's module processes, read from /proc (coordinator.runtime.process_stats)."""
+"""Memory and threads of a run's module processes, read from /proc (coordinator.processes.process_stats)."""
 
 import os
 import subprocess
@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from coordinator.runtime import process_stats as ps
+from coordinator.processes import process_stats as ps
 from protocol.keys import new_run_id
 
 

@@ -15,7 +15,7 @@ import pytest
 from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.engine.local import run_local
 from coordinator.results import read_metrics
-from coordinator.runtime.launcher import LaunchOptions, launch_run
+from coordinator.processes.launcher import LaunchOptions, launch_run
 from protocol.envelope import WINDOW, Seal, stamp_of
 from protocol.errors import ProtocolError
 from protocol.transport_zenoh import Delivery, ZenohOptions, ZenohTransport, free_loopback_endpoint

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from coordinator.cli.main import main
-from coordinator.runtime.storm import QUIET_END, storm_events, took_part
-from coordinator.runtime.launcher import processes_mentioning
+from coordinator.faults.storm import QUIET_END, storm_events, took_part
+from coordinator.processes.launcher import processes_mentioning
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -68,7 +68,7 @@ def test_a_killed_module_is_reaped_during_the_run(tmp_path):
     import time
     from pathlib import Path
 
-    from coordinator.runtime.launcher import _Children
+    from coordinator.processes.launcher import _Children
 
     children = _Children(stop_timeout=5.0, env={}, marker="--marker-of-this-test")
     argv = [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGKILL)", "--marker-of-this-test"]
@@ -88,9 +88,9 @@ def test_a_stalled_coordinator_reads_its_queue_before_it_times_anyone_out(condit
     (Seen over zenoh under load: 'run aborted: every module is lost' after one late wake-up.)"""
     from coordinator.checks import assert_same_run
     from coordinator.engine.local import run_local
-    from coordinator.runtime.coordinator_core import CoordinatorConfig
-    from coordinator.runtime.exchange_clock import ClockTiming
-    from coordinator.runtime.memory_stack import MemoryStack
+    from coordinator.core.coordinator_core import CoordinatorConfig
+    from coordinator.core.exchange_clock import ClockTiming
+    from coordinator.simulation.memory_stack import MemoryStack
     from protocol.messages import COORDINATOR_ID
     from scenarios.loader import load, replace, resized
 

@@ -24,7 +24,7 @@ from tbparse import SummaryReader
 from coordinator.analysis import bandwidth as bw
 from coordinator.analysis import tensorboard
 from coordinator.cli.main import main
-from coordinator.runtime.launcher import LaunchOptions, launch_run
+from coordinator.processes.launcher import LaunchOptions, launch_run
 from protocol import messages as m
 from protocol import wire_count
 from protocol.envelope import Seal, run_key

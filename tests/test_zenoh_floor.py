@@ -1,6 +1,6 @@
 """The zenoh floor of ``dgaps bench-zenoh``: plain zenoh-python, every pattern timed, every process stopped.
 
-``protocol/zenoh_floor.py`` runs as a script with real zenoh sessions on
+``coordinator/rigs/zenoh_floor.py`` runs as a script with real zenoh sessions on
 loopback (a free port, a random run id in the keys): the hub spawns its
 peers, times start-up, the two step patterns and exchange rounds on a face
 graph, and prints one JSON line. No timing is asserted, only that every
@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from coordinator.cli.main import main
-from coordinator.runtime.launcher import processes_mentioning
+from coordinator.processes.launcher import processes_mentioning
 from protocol.transport_zenoh import free_loopback_endpoint
 
 pytestmark = pytest.mark.timeout(180)
@@ -25,7 +25,7 @@ pytestmark = pytest.mark.timeout(180)
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("coordinator", "module_node", "protocol", "scenarios", "tests", "examples")
 """The project's Python folders (not a venv inside the checkout)."""
-FLOOR = Path(importlib.util.find_spec("protocol.zenoh_floor").origin)
+FLOOR = Path(importlib.util.find_spec("coordinator.rigs.zenoh_floor").origin)
 
 
 def test_the_floor_times_every_pattern_and_stops_its_peers():
@@ -53,7 +53,7 @@ def _imported(path) -> list[str]:
 def test_only_the_transport_the_router_and_the_floor_import_zenoh_and_the_floor_imports_no_dgaps_code():
     importing = {str(path.relative_to(ROOT)) for d in PACKAGES for path in (ROOT / d).rglob("*.py")
                  if any(n.split(".")[0] == "zenoh" for n in _imported(path))}
-    assert importing == {"protocol/transport_zenoh.py", "protocol/router.py", "protocol/zenoh_floor.py"}
+    assert importing == {"protocol/transport_zenoh.py", "protocol/router.py", "coordinator/rigs/zenoh_floor.py"}
     tops = {n.split(".")[0] for n in _imported(FLOOR)}
     assert tops <= set(sys.stdlib_module_names) | {"zenoh"}
 

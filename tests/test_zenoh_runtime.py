@@ -1,7 +1,7 @@
 """The zenoh runtime with real processes on loopback: same run as the local engine, isolation, clean stops.
 
 Every test starts real module and coordinator processes through
-``coordinator.runtime.launcher`` and checks, afterwards, that none of them is left
+``coordinator.processes.launcher`` and checks, afterwards, that none of them is left
 (by pid, and by scanning /proc for the test's own output directory on any
 command line).
 """
@@ -21,7 +21,7 @@ import pytest
 
 from coordinator.checks import assert_same_run, run_of_dir
 from coordinator.engine.local import run_local
-from coordinator.runtime.launcher import LaunchError, LaunchOptions, launch_run, processes_mentioning, scenario_toml
+from coordinator.processes.launcher import LaunchError, LaunchOptions, launch_run, processes_mentioning, scenario_toml
 from coordinator.results import read_metrics
 from module_node import checkpoint
 from scenarios.loader import load, load_text, replace, with_overrides

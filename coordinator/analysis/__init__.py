@@ -1,0 +1,1 @@
+"""Analysis of finished runs: statistics, reports, bandwidth, gait shape, evaluation, fuzzing tallies, TensorBoard."""

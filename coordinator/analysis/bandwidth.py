@@ -11,13 +11,13 @@ over sampled episodes, every experience payload priced in every scheme of
 ``format_table`` and ``plot_sweep``; for a real zenoh run, ``read_wire``
 (every process's ``protocol.wire_count`` file), ``sealed_sent_per_episode``
 (the run's bytes on the wire per episode), ``memory_counts`` (the same
-run replayed on ``coordinator.runtime.memory_stack.MemoryStack``, every link
+run replayed on ``coordinator.simulation.memory_stack.MemoryStack``, every link
 counted), ``wire_report`` and ``format_wire``. ``coordinator.cli.bandwidth`` is the
 command line; docs/bandwidth.md says what is counted where.
 
 What is counted: every message the real exchange cores
 (``module_node.exchange.make_core``) and the coordinator's clock put on a
-link of ``coordinator.runtime.memory_bus.Bus``, one per (sender, receiver) pair, at
+link of ``coordinator.simulation.memory_bus.Bus``, one per (sender, receiver) pair, at
 the lattice configuration the episode ended in. A message that carries
 experience (``ExperienceShare``, ``Flood``, ``Gossip``) is priced in every
 scheme: its counters re-encoded in dense, sparse and rle, and, when they are
@@ -42,10 +42,10 @@ from coordinator import results
 from coordinator.engine.local import grid_origin, initial_state, play_episode, run_local
 from coordinator.analysis.errors import AnalysisError
 from coordinator.analysis.evaluation import policy_tables
-from coordinator.runtime.exchange_clock import ClockTiming, clock_for
+from coordinator.core.exchange_clock import ClockTiming, clock_for
 from coordinator.physics.lattice import Lattice
-from coordinator.runtime.memory_bus import Bus, exchange
-from coordinator.runtime.memory_stack import MemoryStack, untimed_config
+from coordinator.simulation.memory_bus import Bus, exchange
+from coordinator.simulation.memory_stack import MemoryStack, untimed_config
 from protocol.streams import evaluation_streams, gossip_stream
 from module_node.exchange import Outbox, make_core
 from protocol.messages import COORDINATOR_ID

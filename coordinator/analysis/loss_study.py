@@ -15,7 +15,7 @@ there and runs only the others, and its table and plot show every point of
 these settings the directory holds (other seeds and rates included). A
 point file of other settings is an error.
 
-A lossy run is ``coordinator.runtime.memory_stack.MemoryStack``: the
+A lossy run is ``coordinator.simulation.memory_stack.MemoryStack``: the
 coordinator's core and the real module nodes, learners and exchange cores,
 every message encoded, virtual time, and the zenoh runtime's impairment
 model (each module's sends to other modules through
@@ -95,8 +95,8 @@ def lossless_point(scenario, condition: str, seed: int) -> LossPoint:
 def lossy_point(scenario, condition: str, seed: int, loss: float, duplicate: float, timing, reply_timeout: float,
                 progress=None) -> LossPoint:
     """One run with `loss` and `duplicate` in the in-memory stack; progress: a Progress fed each episode's dx."""
-    from coordinator.runtime.coordinator_core import CoordinatorConfig
-    from coordinator.runtime.memory_stack import MemoryStack
+    from coordinator.core.coordinator_core import CoordinatorConfig
+    from coordinator.simulation.memory_stack import MemoryStack
     from scenarios.loader import replace
 
     s = replace(scenario, "faults", loss=loss, duplicate=duplicate)

@@ -12,7 +12,7 @@ an ``ExperienceShare`` carrying the averaged table, and per receive (decode
 and the counts a core uses: ``messages.experience_of``, where it exists, else
 a second ``experience.decode``); message calls each get a payload not seen
 before, as a receiving module does. Last, one agree-rc exchange of 15
-modules over ``coordinator.runtime.memory_bus`` (wire form: every message encoded
+modules over ``coordinator.simulation.memory_bus`` (wire form: every message encoded
 and decoded): the CPU that the protocol and the cores spend per round, the
 part of a zenoh round that is ours. Numbers, not assertions:
 the machine is shared, so compare rows of one run.
@@ -46,9 +46,9 @@ def samples() -> tuple[np.ndarray, np.ndarray]:
 
 def exchange_in_memory() -> tuple[int, float]:
     """(rounds, seconds) of one agree-rc exchange of 15 own episodes on a 3 x 5 block (locomotion-15's agreement)."""
-    from coordinator.runtime.exchange_clock import clock_for
+    from coordinator.core.exchange_clock import clock_for
     from coordinator.physics.lattice import Lattice
-    from coordinator.runtime.memory_bus import Bus, exchange
+    from coordinator.simulation.memory_bus import Bus, exchange
     from module_node.exchange import make_core
     from scenarios.loader import load
 

@@ -3,7 +3,7 @@
 Core objects: ``add_arguments``, ``main``, ``zenoh_cpu`` (CPU seconds and
 rounds of one real ``dgaps run --engine zenoh``, all its processes) and
 ``cores_cpu`` (the same run's protocol and cores in memory:
-``coordinator.runtime.memory_stack``, one process, no transport).
+``coordinator.simulation.memory_stack``, one process, no transport).
 
 Where the processes outnumber the cores (16 on this machine's 2), every
 pattern is CPU-bound, so CPU, not wall time, says what a pattern costs,
@@ -16,7 +16,7 @@ pattern it prints, in CPU milliseconds summed over every process:
   for the steps; for the exchange round, agree-rc's extra CPU over dgaps's
   under the synchronous schedule (the same steps, no re-asks), over its
   rounds;
-- floor: ``protocol/zenoh_floor.py`` with the same processes, graph, sealed
+- floor: ``coordinator/rigs/zenoh_floor.py`` with the same processes, graph, sealed
   sizes and re-asks, each pattern's CPU read from /proc around its timing;
 - cores: what the coordinator's core, the module nodes, their learners and
   exchange cores and the codecs spend on the same work in memory.
@@ -51,9 +51,9 @@ def zenoh_cpu(scenario, condition: str, out: Path) -> tuple[float, int, int, dic
 
     The first holds start-up; by the last one's progress line the processes may be exiting."""
     from coordinator.results import read_metrics
-    from coordinator.runtime.coordinator_core import PROGRESS_INTERVAL
-    from coordinator.runtime.launcher import LaunchOptions, launch_run
-    from coordinator.runtime.process_stats import CpuSampler
+    from coordinator.core.coordinator_core import PROGRESS_INTERVAL
+    from coordinator.processes.launcher import LaunchOptions, launch_run
+    from coordinator.processes.process_stats import CpuSampler
     from protocol.keys import new_run_id
 
     sampler = CpuSampler(new_run_id())
@@ -71,7 +71,7 @@ def zenoh_cpu(scenario, condition: str, out: Path) -> tuple[float, int, int, dic
 
 def cores_cpu(scenario, condition: str) -> tuple[float, int]:
     """(CPU seconds, rounds) of the run in memory: the coordinator's core and every module node, no transport."""
-    from coordinator.runtime.memory_stack import MemoryStack, untimed_config
+    from coordinator.simulation.memory_stack import MemoryStack, untimed_config
 
     stack = MemoryStack(untimed_config(scenario, condition, seed=0, run=0), seed=1)
     t = time.process_time()
@@ -112,7 +112,7 @@ def main(args) -> int:
     for label, ours, cores, theirs in rows:
         print(f"{label:<34} {ours * 1e3:8.2f} {theirs * 1e3:8.2f} {cores * 1e3:8.2f} "
               f"{(theirs + cores) / theirs:6.2f} {ours / theirs:12.2f}")
-    print("dgaps: real zenoh runs, start-up and shutdown left out; floor: protocol/zenoh_floor.py, same processes and sizes; "
+    print("dgaps: real zenoh runs, start-up and shutdown left out; floor: coordinator/rigs/zenoh_floor.py, same processes and sizes; "
           "cores: the same work in memory, no transport; bound: (floor + cores) / floor, the least dgaps/floor can be")
     return 0
 

@@ -2,9 +2,9 @@
 
 Core objects: ``add_arguments`` and ``main``. Needs root: for each one-way
 link latency (``--latency-ms``, default 0, 1 and 5 ms) it builds the
-namespace testbed of tests/test_hosts.py (``coordinator.runtime.hosts_testbed``;
+namespace testbed of tests/test_hosts.py (``coordinator.rigs.hosts_testbed``;
 the coordinator on host a, the modules split over hosts b and c), with a
-``coordinator.runtime.delay_line`` on each host link, measures the zenoh
+``coordinator.rigs.delay_line`` on each host link, measures the zenoh
 round trip from host a to host b through the routers and the link (the
 floor), and runs ``dgaps`` under both schedules, ``agree-rc`` and
 ``flood-id`` (the scenario's schedule). It prints a row per run, as it finishes: the
@@ -40,8 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _floor(testbed, pings: int) -> float:
     """Median zenoh round trip (ms) between host a and host b, each through its own router."""
-    from coordinator.runtime.hosts_testbed import LOCAL_ROUTER
-    from coordinator.runtime.netns import Lines, Testbed
+    from coordinator.rigs.hosts_testbed import LOCAL_ROUTER
+    from coordinator.rigs.netns import Lines, Testbed
 
     me = [sys.executable, "-m", "coordinator.cli.bench_zenoh"]
     ping = testbed.net.start("a", [*me, "ping", LOCAL_ROUTER, str(pings), "router"])
@@ -56,8 +56,8 @@ def _floor(testbed, pings: int) -> float:
 
 def main(args) -> int:
     from coordinator.results import read_metrics
-    from coordinator.runtime.hosts_testbed import HostsTestbed
-    from coordinator.runtime.netns import unavailable
+    from coordinator.rigs.hosts_testbed import HostsTestbed
+    from coordinator.rigs.netns import unavailable
     from scenarios.loader import load
 
     why = unavailable()

@@ -3,7 +3,7 @@
 Core objects: ``add_arguments``, ``main``, ``Measured`` (one robot size's
 dgaps figures, read from two real runs' ``timing.json``, metrics and wire
 counts), ``floor`` (the same patterns in plain zenoh-python:
-``protocol/zenoh_floor.py``, started as a script) and ``pingpong`` (one side
+``coordinator/rigs/zenoh_floor.py``, started as a script) and ``pingpong`` (one side
 of the adapter's round trip; ``python -m coordinator.cli.bench_zenoh
 ping|pong ENDPOINT COUNT [router]``, ``router``: both sides connect to a
 router there, as ``dgaps bench-hosts`` measures a host link).
@@ -27,7 +27,7 @@ dgaps's figure, the floor's and their ratio:
 
 After the table, per robot size and condition: its module processes' RSS,
 PSS and threads (median, each process at its largest, sampled after every
-episode; ``coordinator.runtime.process_stats``) and how many such modules
+episode; ``coordinator.processes.process_stats``) and how many such modules
 this machine's memory holds.
 
 Numbers, not assertions: the machine is shared, so compare rows of one
@@ -159,7 +159,7 @@ class Measured:
     sizes: dict
     """Sealed bytes per message by kind, from the wire counts (observe_all, act, observe, experience_share)."""
     memory: dict
-    """condition -> its module processes' memory and threads (coordinator.runtime.process_stats.Summary)."""
+    """condition -> its module processes' memory and threads (coordinator.processes.process_stats.Summary)."""
 
 
 def _sealed_sizes(run_dir: Path) -> dict[str, float]:
@@ -172,8 +172,8 @@ def _sealed_sizes(run_dir: Path) -> dict[str, float]:
 
 def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
     from coordinator.results import read_metrics
-    from coordinator.runtime.launcher import LaunchOptions, launch_run
-    from coordinator.runtime.process_stats import ModuleSampler
+    from coordinator.processes.launcher import LaunchOptions, launch_run
+    from coordinator.processes.process_stats import ModuleSampler
     from protocol.keys import new_run_id
 
     s = replace(resized(base, n), "episode", episodes=episodes, steps=50)
@@ -202,7 +202,7 @@ def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
 
 
 def floor(n: int, width: int, sizes: dict, reasks: float, steps: int, rounds: int, exchanges: int = 3) -> dict:
-    """The floor's figures for N modules (protocol/zenoh_floor.py hub), on the robot's initial face graph.
+    """The floor's figures for N modules (coordinator/rigs/zenoh_floor.py hub), on the robot's initial face graph.
 
     sizes: sealed bytes by kind (observe_all, act, observe, experience_share); reasks: per sequential step."""
     from coordinator.physics.lattice import Lattice, initial_cells
@@ -210,7 +210,7 @@ def floor(n: int, width: int, sizes: dict, reasks: float, steps: int, rounds: in
 
     lattice = Lattice(initial_cells(n, width))
     graph = ";".join(",".join(map(str, lattice.neighbours(i))) for i in range(n))
-    script = importlib.util.find_spec("protocol.zenoh_floor").origin
+    script = importlib.util.find_spec("coordinator.rigs.zenoh_floor").origin
     sz = {k: str(round(v)) for k, v in sizes.items()}
     cmd = [sys.executable, script, "hub", "--listen", free_loopback_endpoint(), "--graph", graph,
            "--steps", str(steps), "--reasks", repr(reasks), "--rounds", str(rounds), "--exchanges", str(exchanges),
@@ -253,7 +253,7 @@ def main(args) -> int:
                     ("start-up until every Hello", m.startup_s, f["startup_s"], "s")):
                 print(f"{label:<44} {n:>3} {ours:7.2f}{unit:>2} {theirs:7.2f}{unit:>2} {ours / theirs:6.2f}", flush=True)
             measured.append(m)
-    print("dgaps: the runtime (two runs per N: agree-rc synchronous, dgaps sequential); floor: protocol/zenoh_floor.py, "
+    print("dgaps: the runtime (two runs per N: agree-rc synchronous, dgaps sequential); floor: coordinator/rigs/zenoh_floor.py, "
           "plain zenoh-python, same processes, same keys and sizes; ratio: dgaps / floor")
     for m in measured:
         _print_memory(m)
@@ -262,7 +262,7 @@ def main(args) -> int:
 
 def _print_memory(m: Measured) -> None:
     """Each condition's module processes (median, each at its largest) and how many this machine's memory holds."""
-    from coordinator.runtime import process_stats
+    from coordinator.processes import process_stats
 
     total = process_stats.memory_total_mb()
     for condition, mem in m.memory.items():

@@ -16,7 +16,7 @@ Exchange faults need an exchange, so the battery's condition is agree-end
 unless ``--condition`` says otherwise. Timeouts are short (``--reply-timeout``
 1 s, ``--round-timeout`` 0.1 s) and ``agreement.max_rounds`` at most 30, to
 keep the battery to a few minutes. ``--storm K`` runs K faults over one
-long run per condition instead (``run_storm``, ``coordinator.runtime.storm``);
+long run per condition instead (``run_storm``, ``coordinator.faults.storm``);
 ``--loss-study`` learns under message loss and duplication in the in-memory
 stack, against the loss-free run of each seed (``loss_study_main``,
 ``coordinator.analysis.loss_study``). The launcher and numpy are imported
@@ -120,7 +120,7 @@ def run_battery(base: Scenario, condition: str, seed: int, out: Path, options: "
     progress: a ``coordinator.cli.progress.Progress`` over every run's episodes, or None."""
     from coordinator import results
     from coordinator.cli.progress import JournalProgress
-    from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, launch_run
+    from coordinator.processes.launcher import CoordinatorKilled, LaunchError, launch_run
 
     rows = []
     for name, scenario in battery_scenarios(base).items():
@@ -157,8 +157,8 @@ def run_storm(base: Scenario, conditions, count: int, seed: int, out: Path, opti
     from coordinator import results
     from coordinator.cli.progress import JournalProgress
     from coordinator.engine.local import run_local
-    from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, launch_run
-    from coordinator.runtime.storm import check_run, storm_events
+    from coordinator.processes.launcher import CoordinatorKilled, LaunchError, launch_run
+    from coordinator.faults.storm import check_run, storm_events
     from scenarios.conditions import CONDITIONS as RULES
 
     n, episodes = base.robot.modules, base.episode.episodes
@@ -251,7 +251,7 @@ def loss_study_main(args, scenario: Scenario) -> int:
     """--loss-study: the runs, a line each, the table, loss-study.json and loss-study.png in --out."""
     from coordinator.analysis.loss_study import as_json, loss_study, study_figure, study_table
     from coordinator.cli.progress import Progress
-    from coordinator.runtime.exchange_clock import ClockTiming
+    from coordinator.core.exchange_clock import ClockTiming
     from protocol import files
 
     rates = _rates(args.loss_rates)
@@ -281,7 +281,7 @@ def loss_study_main(args, scenario: Scenario) -> int:
 
 def main(args) -> int:
     from coordinator.cli.progress import Progress
-    from coordinator.runtime.launcher import LaunchOptions
+    from coordinator.processes.launcher import LaunchOptions
 
     scenario = with_overrides(load(args.scenario), args.overrides)
     if args.modules is not None:

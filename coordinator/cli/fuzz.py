@@ -1,7 +1,7 @@
 """``dgaps fuzz``: hostile input at volume, through every decoder and into a live run.
 
 Core objects: ``add_arguments``, ``fuzz_live`` (a real zenoh run with a
-``coordinator.runtime.hostile_peer.HostilePeer`` beside it, checked against
+``coordinator.rigs.hostile_peer.HostilePeer`` beside it, checked against
 the clean run of the same seed) and ``main``; the in-process part is
 ``coordinator.analysis.fuzzing.fuzz_decoders``.
 
@@ -57,8 +57,8 @@ def fuzz_live(count: int, args) -> dict:
 
     from coordinator.engine.local import run_local
     from coordinator.results import read_metrics, run_dir
-    from coordinator.runtime.hostile_peer import HostilePeer
-    from coordinator.runtime.launcher import LaunchError, LaunchOptions, launch_run
+    from coordinator.rigs.hostile_peer import HostilePeer
+    from coordinator.processes.launcher import LaunchError, LaunchOptions, launch_run
     from protocol.transport_zenoh import free_loopback_endpoint
     from scenarios.loader import load, replace, resized
 

@@ -1,7 +1,7 @@
 """``dgaps host``: the host agent of one host of a run over several hosts (docs/deployment.md).
 
 Core objects: ``add_arguments`` and ``main`` (checks the flags, reads the
-run key, runs ``coordinator.runtime.host_agent.run_host_agent``).
+run key, runs ``coordinator.hosts.host_agent.run_host_agent``).
 """
 
 import logging
@@ -29,8 +29,8 @@ def add_arguments(p) -> None:
 
 def main(args) -> int:
     # Imported here: protocol.messages loads the compiled codec (numba), which --help does not need.
-    from coordinator.runtime.host_agent import HostAgentConfig, run_host_agent
-    from coordinator.runtime.hosts_file import parse_ids
+    from coordinator.hosts.host_agent import HostAgentConfig, run_host_agent
+    from coordinator.hosts.hosts_file import parse_ids
     from protocol.key_file import key_from
     from protocol.keys import check_run_id
     from protocol.messages import HOST_NAME

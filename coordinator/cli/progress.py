@@ -26,7 +26,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from coordinator import results
-from coordinator.runtime.journal import JOURNAL_FILE
+from coordinator.core.journal import JOURNAL_FILE
 
 EVERY = 10.0
 """Seconds between progress lines off a terminal."""

@@ -5,7 +5,7 @@ scenario file with --modules and --set applied), ``claim_out`` (an --out
 that holds a run is refused unless --resume or --force), ``run_local_runs``
 (R runs of the in-process engine over the cores, with progress),
 ``run_zenoh_runs`` (R runs over zenoh, one after the other, each N module
-processes plus a coordinator; ``coordinator.runtime.launcher``; faults from the
+processes plus a coordinator; ``coordinator.processes.launcher``; faults from the
 scenario's ``[faults]`` and ``coordinator.cli.fault_flags``; ``--resume``
 continues runs whose coordinator died), ``report_lines`` (what a zenoh run's
 faults and rejected messages were, printed after the run) and ``main``.
@@ -81,7 +81,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def hosts_options(args, scenario: Scenario) -> dict:
     """The LaunchOptions fields of --hosts, --run-id and --key-file, checked; UserError naming what is wrong."""
-    from coordinator.runtime.hosts_file import load_hosts
+    from coordinator.hosts.hosts_file import load_hosts
     from protocol.key_file import key_from
     from protocol.keys import check_run_id
 
@@ -150,7 +150,7 @@ def scenario_from_args(args) -> Scenario:
         if args.engine != "zenoh":
             raise UserError("[faults] needs --engine zenoh (the local engine injects no faults); "
                             "remove the section or add --engine zenoh")
-        from coordinator.runtime import fault_plan
+        from coordinator.faults import fault_plan
 
         sc = scenario
         try:
@@ -275,7 +275,7 @@ def run_zenoh_runs(scenario: Scenario, condition: str, seed: int, runs: list[int
     continue); the estimated time is printed after the first ESTIMATE_AFTER episodes."""
     from coordinator import results
     from coordinator.cli.progress import JournalProgress, Progress
-    from coordinator.runtime.launcher import launch_run
+    from coordinator.processes.launcher import launch_run
 
     bar = Progress(scenario.episode.episodes * len(runs), label or condition,
                    estimate_after=min(ESTIMATE_AFTER, scenario.episode.episodes))
@@ -292,8 +292,8 @@ def resumable(out: Path, scenario: Scenario, condition: str, seed: int,
     """(runs still to do, those of them to continue from a checkpoint, a line for each that falls back to an
     older generation); UserError if out holds another run, or a run with checkpoints none of which is whole."""
     from coordinator import results
-    from coordinator.runtime.journal import state_files
-    from coordinator.runtime.resume_point import resume_point
+    from coordinator.core.journal import state_files
+    from coordinator.core.resume_point import resume_point
 
     todo, cont, notes = [], set(), {}
     for r in runs:
@@ -389,7 +389,7 @@ def main(args) -> int:
     start = time.perf_counter()
     extra = None
     if args.engine == "zenoh":
-        from coordinator.runtime.launcher import CoordinatorKilled, LaunchError, LaunchOptions
+        from coordinator.processes.launcher import CoordinatorKilled, LaunchError, LaunchOptions
 
         defaults = LaunchOptions()
         options = LaunchOptions(

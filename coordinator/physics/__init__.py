@@ -1,0 +1,1 @@
+"""The sliding-square lattice: the motion rules every driver shares."""

@@ -7,7 +7,7 @@ run: ``wait_ready``, ``order``, ``poll``, ``failure``, ``close``) and
 ``dgaps run --hosts FILE`` starts the coordinator and the coordinator host's
 own modules as on one machine; the modules of every ``[[hosts]]`` entry are
 started, signalled and stopped by that host's agent
-(``coordinator.runtime.host_agent``) on the launcher's orders. The
+(``coordinator.hosts.host_agent``) on the launcher's orders. The
 launcher waits for every agent's ``HostHello`` (its modules must be the
 hosts file's), answers with the module flags of the run (``HostRun``), then
 sends a ``HostOrder`` per start, kill, stop, continue or restart and waits,
@@ -19,7 +19,7 @@ their tokens go) and the run goes on.
 
 import time
 
-from coordinator.runtime.hosts_file import HostsPlan
+from coordinator.hosts.hosts_file import HostsPlan
 from protocol import messages as m
 from protocol.envelope import Seal
 from protocol.errors import ProtocolError

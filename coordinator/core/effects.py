@@ -2,12 +2,12 @@
 
 Core objects: the events (``Received``, ``Malformed``, ``ModuleGone``,
 ``Timer``, ``LauncherAnswer``) that a driver hands to
-``coordinator.runtime.coordinator_core.CoordinatorCore.handle(event, now)``,
+``coordinator.core.coordinator_core.CoordinatorCore.handle(event, now)``,
 and the effects it returns (``Send``, ``Broadcast``, ``Say``, ``Log``,
 ``Row``, ``SaveState``, ``Record``, ``AskLauncher``), and ``RunAborted``,
 what the core raises when the run cannot go on. A driver (the zenoh
-adapter ``coordinator.runtime.zenoh_coordinator``, the in-memory stack
-``coordinator.runtime.memory_stack``) turns transport deliveries into events
+adapter ``coordinator.core.zenoh_coordinator``, the in-memory stack
+``coordinator.simulation.memory_stack``) turns transport deliveries into events
 and carries out the effects in order: sending, printing, logging and writing
 are the driver's; deciding is the core's.
 
@@ -141,7 +141,7 @@ class AskLauncher:
     index: int
     """The fault's index in the plan."""
     action: str
-    """One of coordinator.runtime.fault_control.ACTIONS."""
+    """One of coordinator.faults.fault_control.ACTIONS."""
     module: int
     """The module acted on (-1: the coordinator itself)."""
 

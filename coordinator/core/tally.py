@@ -4,7 +4,7 @@ Core object: ``Tally`` (the metrics arrays ``dx`` / ``moves`` / ``rounds``
 and, on request, ``actions``; the counters of rejected, late and re-asked
 messages; the step and episode durations; ``timing`` for timing.json and
 ``counters`` / ``restore`` for the coordinator's checkpoint). The core
-(``coordinator.runtime.coordinator_core``) fills it; it does no I/O.
+(``coordinator.core.coordinator_core``) fills it; it does no I/O.
 """
 
 from collections import Counter

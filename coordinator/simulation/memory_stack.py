@@ -3,7 +3,7 @@
 Core objects: ``MemoryStack`` (one run: ``run`` to the end, or ``run_until``
 a checkpoint; ``kill`` a module, ``restart`` it; ``result``), ``Saved`` (a module's
 checkpoint in memory) and ``untimed_config`` (a run whose timeouts never fire
-while every module answers). It wires ``coordinator.runtime.coordinator_core``
+while every module answers). It wires ``coordinator.core.coordinator_core``
 to one ``module_node.node.ModuleNode`` per module, each with its
 ``Learner`` and its exchange core made as a module process makes them
 (``module_node.exchange.make_core``, the run's streams of
@@ -43,11 +43,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from coordinator.engine.local import RunResult
-from coordinator.runtime.coordinator_core import CoordinatorConfig, CoordinatorCore
-from coordinator.runtime.exchange_clock import ClockTiming
-from coordinator.runtime.effects import (
+from coordinator.core.coordinator_core import CoordinatorConfig, CoordinatorCore
+from coordinator.core.exchange_clock import ClockTiming
+from coordinator.core.effects import (
     AskLauncher, Broadcast, Log, ModuleGone, Received, Record, Row, SaveState, Say, Send, Timer)
-from coordinator.runtime.memory_bus import ready_links
+from coordinator.simulation.memory_bus import ready_links
 from module_node.exchange import make_core
 from module_node.learner import Learner
 from module_node.node import ModuleNode, Outgoing

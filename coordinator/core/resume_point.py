@@ -20,7 +20,7 @@ anything starts, what a resume will do) and by the coordinator (to do it).
 from dataclasses import dataclass
 from pathlib import Path
 
-from coordinator.runtime.journal import JOURNAL_FILE, recover_rows, state_files
+from coordinator.core.journal import JOURNAL_FILE, recover_rows, state_files
 from module_node import checkpoint
 
 

@@ -1,20 +1,20 @@
 """The coordinator process of the zenoh runtime: the core's driver over one zenoh session.
 
 Core objects: ``ZenohCoordinator`` (``prepare`` / ``run`` / ``write``: the
-core ``coordinator.runtime.coordinator_core.CoordinatorCore`` driven over a
+core ``coordinator.core.coordinator_core.CoordinatorCore`` driven over a
 transport, the run's files, the launcher's lines and fault requests),
 ``add_arguments`` and ``main`` (``python -m
-coordinator.runtime.zenoh_coordinator ...``, started by
-``coordinator.runtime.launcher``).
+coordinator.core.zenoh_coordinator ...``, started by
+``coordinator.processes.launcher``).
 
 This file does the I/O the core leaves out, and decides nothing: it turns
 the transport's deliveries into events (a message decoded and validated, or
 ``Malformed``; a module's liveliness token gone, ``ModuleGone``; nothing
 before the core's deadline, ``Timer``) and carries out the core's effects
-(``coordinator.runtime.effects``): messages sealed and put on the module's
+(``coordinator.core.effects``): messages sealed and put on the module's
 control key or the broadcast key, journal rows and the checkpoint
-(``coordinator.runtime.journal``), fault events, log lines, launcher lines
-on stdout and fault requests (``coordinator.runtime.fault_control``). The
+(``coordinator.core.journal``), fault events, log lines, launcher lines
+on stdout and fault requests (``coordinator.faults.fault_control``). The
 core is driven with wall-clock time (``time.time``), the launcher's clock,
 so that a fault's injection time and its detection compare. A launcher that
 goes away (the parent process changes) aborts the run. At the end it reads
@@ -42,15 +42,15 @@ from pathlib import Path
 import numpy as np
 
 from coordinator import results
-from coordinator.runtime import fault_plan
-from coordinator.runtime.coordinator_core import CoordinatorConfig, CoordinatorCore
-from coordinator.runtime.effects import (
+from coordinator.faults import fault_plan
+from coordinator.core.coordinator_core import CoordinatorConfig, CoordinatorCore
+from coordinator.core.effects import (
     AskLauncher, Broadcast, LauncherAnswer, Log, Malformed, ModuleGone, Received, Record, Row, RunAborted,
     SaveState, Say, Send, Timer)
-from coordinator.runtime.exchange_clock import ClockTiming
-from coordinator.runtime.fault_control import FaultControl
-from coordinator.runtime.journal import EventLog, Journal, save_state
-from coordinator.runtime.resume_point import resume_point
+from coordinator.core.exchange_clock import ClockTiming
+from coordinator.faults.fault_control import FaultControl
+from coordinator.core.journal import EventLog, Journal, save_state
+from coordinator.core.resume_point import resume_point
 from module_node import checkpoint
 from module_node.parent import CHECK_EVERY, LauncherWatch
 from protocol import experience, files
@@ -228,7 +228,7 @@ def _terminate(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m coordinator.runtime.zenoh_coordinator",
+    p = argparse.ArgumentParser(prog="python -m coordinator.core.zenoh_coordinator",
                                 description="The coordinator process of a dgaps run over zenoh.")
     add_arguments(p)
     args = p.parse_args(argv)

@@ -6,7 +6,7 @@ UpdateDone), ``finish`` (Shutdown, every Bye), the waits they are made of
 (``poll``: the next valid message, ``collect``: one reply from each module,
 ``ask``: the launcher's answer) and ``placements`` (the Placement of every
 live module). Each phase is a generator over a
-``coordinator.runtime.coordinator_core.CoordinatorCore``: it yields the
+``coordinator.core.coordinator_core.CoordinatorCore``: it yields the
 deadline it waits for and receives the next event (``effects.Wait``), and
 sends by appending effects to the core; the core's docstring says what each
 phase does in the protocol. Nothing here reads a clock or does I/O.
@@ -17,7 +17,7 @@ import logging
 import numpy as np
 
 from coordinator.physics.lattice import Lattice
-from coordinator.runtime.effects import (
+from coordinator.core.effects import (
     AskLauncher, LauncherAnswer, Malformed, ModuleGone, Received, RunAborted, Timer, Wait)
 from protocol import experience
 from protocol import messages as m

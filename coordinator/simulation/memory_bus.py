@@ -30,7 +30,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from coordinator.runtime.exchange_clock import ExchangeClock
+from coordinator.core.exchange_clock import ExchangeClock
 from coordinator.physics.lattice import Lattice
 from module_node.exchange import ExchangeCore, Outbox
 from protocol.messages import COORDINATOR_ID

@@ -5,12 +5,12 @@ Core objects: ``CoordinatorConfig`` (what one run's coordinator is told),
 returning a list of effects; ``deadline``, ``done``; ``resume``, ``state``
 and ``result`` for checkpoints and the run's files), ``Membership`` (who
 takes part), the phases of a run (``hellos``, ``episode``, ``finish``) are in
-``coordinator.runtime.phases``. Events and effects are the
-values of ``coordinator.runtime.effects``; the core never reads a clock, a
+``coordinator.core.phases``. Events and effects are the
+values of ``coordinator.core.effects``; the core never reads a clock, a
 socket, a file, the environment or stdout: ``now`` comes with every event,
 and sending, printing, logging and writing are effects its driver carries
-out (``coordinator.runtime.zenoh_coordinator`` over zenoh,
-``coordinator.runtime.memory_stack`` in memory). ``deadline`` says when the
+out (``coordinator.core.zenoh_coordinator`` over zenoh,
+``coordinator.simulation.memory_stack`` in memory). ``deadline`` says when the
 driver must call ``handle(Timer(), now)`` if nothing arrives before.
 
 It computes what ``coordinator.engine.local.run_local`` computes, message by
@@ -35,7 +35,7 @@ x_i(0) and dx), the condition's end of episode, then every module's
 ``UpdateDone``. Ends of episode: central (exchange ``central``) sums the
 modules' counters and sends the total back; the module exchanges get a
 ``Placement`` per module (faces, cell parity) before the ``EpisodeEnd`` and
-then the exchange clock (``coordinator.runtime.exchange_clock``) runs:
+then the exchange clock (``coordinator.core.exchange_clock``) runs:
 ``RoundTick``s against the modules' ``RoundDone``s and the clock's
 deadlines; the modules exchange among themselves. agree-step (``every
 step``) instead runs the clock for k rounds after every time step, after a
@@ -52,7 +52,7 @@ exchange is taken out of the clock, and its neighbours get a loss notice
 round. A lost module that says Hello again rejoins at the next episode's
 start; under central it first gets, as ``SharedUpdate``s, the updates of
 the shared theta it missed (its Hello says how many it has), so that it acts
-on the current shared policy. The fault plan (``coordinator.runtime.fault_plan.FaultScript``) is
+on the current shared policy. The fault plan (``coordinator.faults.fault_plan.FaultScript``) is
 executed at its episode and step: partitions in the Placements, the rest
 asked of the launcher (``AskLauncher``, answered by a ``LauncherAnswer``).
 Every completed episode gives a ``Row``, every ``checkpoint_every`` episodes a
@@ -71,12 +71,12 @@ import numpy as np
 
 from coordinator.engine.local import RunResult
 from coordinator.physics.lattice import initial_cells
-from coordinator.runtime.effects import (
+from coordinator.core.effects import (
     Broadcast, Effect, Event, Log, Record, Row, RunAborted, SaveState, Say, Send, Timer, Wait)
-from coordinator.runtime.exchange_clock import ClockTiming, clock_for
-from coordinator.runtime.fault_plan import FaultScript
-from coordinator.runtime.phases import episode, finish, hellos
-from coordinator.runtime.tally import Tally
+from coordinator.core.exchange_clock import ClockTiming, clock_for
+from coordinator.faults.fault_plan import FaultScript
+from coordinator.core.phases import episode, finish, hellos
+from coordinator.core.tally import Tally
 from module_node.gaps import Schedule
 from protocol import messages as m
 from protocol.errors import MisuseError
@@ -115,7 +115,7 @@ class CoordinatorConfig:
     resume: bool = False
     """Continue the run from its checkpoint (``CoordinatorCore.resume``)."""
     plan: tuple = field(default_factory=tuple)
-    """The run's resolved faults (coordinator.runtime.fault_plan.PlannedFault), executed at their episode and step."""
+    """The run's resolved faults (coordinator.faults.fault_plan.PlannedFault), executed at their episode and step."""
 
 
 class Membership:

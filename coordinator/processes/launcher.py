@@ -9,7 +9,7 @@ stop every child), ``LaunchResult``, ``LaunchError``, ``CoordinatorKilled``
 coordinator).
 
 The coordinator is started with subprocess; the modules are forked by the
-run's fork server (``coordinator.runtime.fork_server``: one process that
+run's fork server (``coordinator.processes.fork_server``: one process that
 imported their code once, never opens a zenoh session, and whose forks this
 launcher adopts as its own children), or started with subprocess when a
 ``module_command`` is given or the server cannot answer. Every child has its
@@ -23,7 +23,7 @@ themselves within a second of the launcher's death. Each child's stderr goes to
 ``run-<r>/logs/<name>.log``; a failure quotes the tail of the failing log.
 
 Faults (docs/faults.md): the coordinator asks for signals and restarts
-(``coordinator.runtime.fault_control``) and the launcher carries them out. Once every
+(``coordinator.faults.fault_control``) and the launcher carries them out. Once every
 module has said Hello, a module process that exits is the coordinator's
 business (it becomes an inert block): the launcher reports it but goes on;
 before that, any failed child stops the run. The launcher draws the run's
@@ -38,7 +38,7 @@ coordinator listens on a free loopback port and the modules connect to it
 connect endpoints, and they meet on that network (e.g. a router per host).
 Several hosts (``LaunchOptions.hosts``, docs/deployment.md): the modules of
 each host of the hosts file are started, signalled and stopped by that
-host's agent on the launcher's orders (``coordinator.runtime.remote_hosts``,
+host's agent on the launcher's orders (``coordinator.hosts.remote_hosts``,
 the one zenoh session the launcher then opens); the run id and key are the
 ones the agents were given.
 """
@@ -60,13 +60,13 @@ from pathlib import Path
 
 from coordinator import results
 from protocol import files
-from coordinator.runtime.exchange_clock import ClockTiming
-from coordinator.runtime.fault_control import ack_line, parse_request
-from coordinator.runtime.fork_server import ForkedProcess, ForkServer, subreaper
-from coordinator.runtime.hosts_file import HostsPlan
-from coordinator.runtime.remote_hosts import HostsError, RemoteHosts
-from coordinator.runtime.journal import EVENTS_FILE, JOURNAL_FILE, PREV_STATE_FILE, STATE_FILE
-from coordinator.runtime.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
+from coordinator.core.exchange_clock import ClockTiming
+from coordinator.faults.fault_control import ack_line, parse_request
+from coordinator.processes.fork_server import ForkedProcess, ForkServer, subreaper
+from coordinator.hosts.hosts_file import HostsPlan
+from coordinator.hosts.remote_hosts import HostsError, RemoteHosts
+from coordinator.core.journal import EVENTS_FILE, JOURNAL_FILE, PREV_STATE_FILE, STATE_FILE
+from coordinator.core.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
 from module_node import checkpoint
 from coordinator.physics.lattice import Lattice
 from module_node.parent import LAUNCHER_PID_ENV
@@ -411,9 +411,9 @@ def _impairment_flags(scenario: Scenario) -> list[str]:
 
 def _coordinator_argv(options: LaunchOptions, scenario_file: Path, run_id: str, condition: str, seed: int, run: int,
                       out: Path, network: list[str], resume: bool) -> list[str]:
-    """The coordinator process's command line (coordinator.runtime.zenoh_coordinator)."""
+    """The coordinator process's command line (coordinator.core.zenoh_coordinator)."""
     argv = [
-        options.python, "-m", "coordinator.runtime.zenoh_coordinator", str(scenario_file),
+        options.python, "-m", "coordinator.core.zenoh_coordinator", str(scenario_file),
         "--run-id", run_id, "--condition", condition, "--seed", str(seed), "--run", str(run),
         "--out", str(out), "--start-timeout", repr(options.start_timeout),
         "--reply-timeout", repr(options.reply_timeout), "--round-timeout", repr(options.round_timeout),
@@ -498,7 +498,7 @@ def launch_run(
                     *agreement, *_impairment_flags(scenario)]
     remote: RemoteHosts | None = None
     forking = options.module_command is None
-    # The fork server's modules become this process's children (see coordinator.runtime.fork_server).
+    # The fork server's modules become this process's children (see coordinator.processes.fork_server).
     with subreaper() if forking else nullcontext():
         t0 = time.perf_counter()
         try:
@@ -514,7 +514,7 @@ def launch_run(
             _reader(coord.stdout, lines)
             if forking:
                 # Started beside the coordinator: it imports while the coordinator opens its session.
-                children.start_server([options.python, "-m", "coordinator.runtime.fork_server", "--run-id", run_id,
+                children.start_server([options.python, "-m", "coordinator.processes.fork_server", "--run-id", run_id,
                                        "--run-dir", str(run_dir),
                                        *(["--compiled"] if CONDITIONS[condition].counters_travel else [])],
                                       logs / "fork-server.log")

@@ -19,7 +19,7 @@ checkpoint if there is no stopped process: a resumed run), ``restart``
 
 import time
 
-from coordinator.runtime.pipe_lines import PipeLines
+from coordinator.processes.pipe_lines import PipeLines
 
 ACTIONS = ("kill", "stop", "cont", "restart", "kill-coordinator")
 

@@ -3,7 +3,7 @@
 Core objects: ``hub`` (the coordinator's stand-in: spawns the peers, times
 the patterns, prints one JSON line), ``peer`` (a module's stand-in: echoes
 and exchanges), ``session`` (the zenoh session both open) and ``main``
-(``python protocol/zenoh_floor.py hub|peer ...``; ``dgaps bench-zenoh``
+(``python coordinator/rigs/zenoh_floor.py hub|peer ...``; ``dgaps bench-zenoh``
 starts the hub, the hub starts the peers).
 
 This file, ``protocol.transport_zenoh`` and ``protocol.router`` are the
@@ -280,7 +280,7 @@ def hub(args) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python protocol/zenoh_floor.py", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python coordinator/rigs/zenoh_floor.py", description=__doc__.split("\n")[0])
     roles = p.add_subparsers(dest="role", required=True)
     h = roles.add_parser("hub", help="spawn the peers, time every pattern, print one JSON line")
     h.add_argument("--listen", required=True, help="the hub's loopback endpoint, e.g. tcp/127.0.0.1:7447")

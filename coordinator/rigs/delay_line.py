@@ -3,7 +3,7 @@
 Core objects: ``DelayLine`` (``serve`` accepts connections on one address
 and relays each to a target, both directions through a
 ``protocol.impairment.Impairment`` with only ``latency_ms``) and ``main``
-(``python -m coordinator.runtime.delay_line --listen HOST:PORT --to
+(``python -m coordinator.rigs.delay_line --listen HOST:PORT --to
 HOST:PORT --latency-ms MS``; prints ``relaying`` once it listens, stops on
 SIGTERM).
 
@@ -104,7 +104,7 @@ def _address(text: str) -> tuple[str, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m coordinator.runtime.delay_line", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m coordinator.rigs.delay_line", description=__doc__.splitlines()[0])
     p.add_argument("--listen", type=_address, required=True, metavar="HOST:PORT")
     p.add_argument("--to", type=_address, required=True, metavar="HOST:PORT")
     p.add_argument("--latency-ms", type=float, required=True, metavar="MS", help="one-way delay of every byte")

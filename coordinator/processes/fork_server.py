@@ -1,7 +1,7 @@
 """The fork server: one process that imports a module's code once and forks every module process of a run.
 
 Core objects: ``serve`` (the server's life, ``python -m
-coordinator.runtime.fork_server``), ``ForkServer`` (the launcher's end: wait
+coordinator.processes.fork_server``), ``ForkServer`` (the launcher's end: wait
 until it is ready, have it fork a module), ``ForkedProcess`` (a forked
 module as the launcher holds it: the part of ``subprocess.Popen`` the
 launcher uses) and ``subreaper`` (the launcher adopts what the server forks).
@@ -51,7 +51,7 @@ import traceback
 from contextlib import contextmanager
 from pathlib import Path
 
-from coordinator.runtime.pipe_lines import PipeLines
+from coordinator.processes.pipe_lines import PipeLines
 
 READY = b"ready"
 """The server's first line: it has imported what its modules need."""
@@ -262,7 +262,7 @@ def serve(compiled: bool) -> int:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m coordinator.runtime.fork_server",
+    p = argparse.ArgumentParser(prog="python -m coordinator.processes.fork_server",
                                 description="Fork the module processes of one dgaps run (the launcher starts it).")
     p.add_argument("--run-id", required=True, help="the run's id (names the run on this command line)")
     p.add_argument("--run-dir", required=True, help="the run's directory (names the run on this command line)")

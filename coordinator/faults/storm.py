@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from coordinator import results
-from coordinator.runtime.launcher import processes_mentioning
+from coordinator.processes.launcher import processes_mentioning
 from module_node import checkpoint
 
 STORM_KINDS = ("kill + restart", "kill", "hang", "partition")

@@ -1,14 +1,14 @@
 """A run over several hosts on one machine: what tests/test_hosts.py and ``dgaps bench-hosts`` set up.
 
 Core objects: ``HostsTestbed`` (a context manager: network namespaces
-(``coordinator.runtime.netns.Testbed``), a ``dgaps router`` on each, a
+(``coordinator.rigs.netns.Testbed``), a ``dgaps router`` on each, a
 run key file and a hosts file; ``launch`` starts the host agents and
 ``dgaps run`` for one run, ``Launched.finish`` waits for them) and
 ``Launched``.
 
 Host ``a`` holds the bridge, its router, the launcher and the coordinator;
 every other host its router (connected to a's, directly or, with
-``latency_ms``, through a ``coordinator.runtime.delay_line`` on host a: a
+``latency_ms``, through a ``coordinator.rigs.delay_line`` on host a: a
 link of that one-way latency) and a host agent with the modules the
 placement gives it. Every process is started with the same
 commands a person types on real hosts (docs/deployment.md), through ``ip
@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from coordinator.runtime.netns import Lines, Testbed
+from coordinator.rigs.netns import Lines, Testbed
 from protocol.key_file import write_new_key
 from protocol.keys import new_run_id
 
@@ -115,7 +115,7 @@ class HostsTestbed:
         """Start the delay line of the k-th host's link on host a; the endpoint that host's router connects to."""
         a = self.net.first
         port = ROUTER_PORT + k
-        argv = [sys.executable, "-m", "coordinator.runtime.delay_line", "--listen", f"{a.address}:{port}",
+        argv = [sys.executable, "-m", "coordinator.rigs.delay_line", "--listen", f"{a.address}:{port}",
                 "--to", f"127.0.0.1:{ROUTER_PORT}", "--latency-ms", repr(self.latency_ms)]
         with self.log(f"delay-line-{k}") as log:
             proc = self.net.start(a.label, argv, log=log)

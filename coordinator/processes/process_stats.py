@@ -72,7 +72,7 @@ def read_cpu(pid: int) -> float | None:
 
 def module_stats(run_id: str) -> list[ProcessStats]:
     """The stats of every live module process of the run with this id."""
-    from coordinator.runtime.launcher import processes_mentioning
+    from coordinator.processes.launcher import processes_mentioning
 
     return [s for s in map(read_stats, processes_mentioning(run_id, MODULE_MARK)) if s is not None]
 
@@ -147,7 +147,7 @@ class CpuSampler:
         self._done = 0
 
     def __call__(self, episodes: int) -> None:
-        from coordinator.runtime.launcher import processes_mentioning
+        from coordinator.processes.launcher import processes_mentioning
 
         self._done += episodes
         self.cpu[self._done] = sum(c for c in map(read_cpu, processes_mentioning(self.run_id)) if c is not None)

@@ -1,0 +1,1 @@
+"""Test and benchmark rigs: network namespaces, a delay line, a several-host testbed, a hostile peer, the plain zenoh floor. Only tests, benchmarks and dgaps fuzz import this room; the product code never does."""
