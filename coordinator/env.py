@@ -4,7 +4,7 @@ Core objects: ``LatticeRobotEnv`` (a ``pettingzoo.ParallelEnv``),
 ``parallel_env(**kwargs)`` (one) and ``env(**kwargs)`` (its AEC form through
 PettingZoo's own ``parallel_to_aec``). Agents are ``"module_0"`` ...; each
 observes its 8-neighbour byte (``Discrete(256)``) and acts in ``Discrete(9)``
-(NOP and the eight moves, docs/model.md); an illegal move leaves it in place.
+(NOP and the eight moves, docs/explanation/model.md); an illegal move leaves it in place.
 
 It is the engine's world, not a copy: the moves are
 ``coordinator.physics.rules``, the start grid is ``coordinator.engine.local``'s
@@ -15,7 +15,7 @@ order keys per step, the modules act in ascending key order, a block of
 a reset without a seed goes on to the next episode's block, so episode e of
 an env seeded once is episode e of the engine's run.
 
-Schedules (docs/env.md):
+Schedules (docs/how-to/pettingzoo.md):
 - ``synchronous``: one ``step`` is one time step. Every module observed the
   state at its start; the moves are applied one at a time in the step's order,
   each checked against the state at that moment.

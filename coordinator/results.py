@@ -16,7 +16,7 @@ Layout of DIR:
   ``run-<r>/wire/module-<i>.json`` (``protocol.wire_count``): what each
   process put on and took off the wire, rows of (direction, episode, kind,
   messages, payload_bytes, sealed_bytes), written as the process stops (the
-  coordinator's header names the condition, seed and run); docs/runtime.md
+  coordinator's header names the condition, seed and run); docs/explanation/runtime.md
   lists the runtime's other files;
 - ``metrics.csv``: every run's rows, ordered by run then episode;
 - ``summary.json``: scenario, condition, seed, versions, wall time, and the

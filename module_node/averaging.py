@@ -1,9 +1,9 @@
-"""Synchronous averaging rounds, one module's side (agree-end, agree-rc; docs/model.md, "The conditions").
+"""Synchronous averaging rounds, one module's side (agree-end, agree-rc; docs/explanation/model.md, "The conditions").
 
 Core objects: ``AveragingCore`` (the state machine), ``partner_face`` (the
 pairwise matching rule, compiled, shared with the fast engine) and
 ``PAIRWISE_STREAK``. Interface: ``module_node.exchange``; semantics:
-docs/agreement.md.
+docs/explanation/agreement.md.
 
 Round r: the module sends its value x (agree-rc: with its counters C) to
 its partners of the round, and when every partner's share of round r has
@@ -19,7 +19,7 @@ C is averaged with the same weights. ``converged`` is the module's own test:
 |x_new - x_old| < tolerance in this round (pairwise: in each of the last
 ``PAIRWISE_STREAK`` rounds, a full cycle of matchings).
 
-Rounds are paced by the shares (docs/agreement.md, "The clock and the
+Rounds are paced by the shares (docs/explanation/agreement.md, "The clock and the
 cores' protocol"): ``RoundTick(episode, 0)`` opens round 0, and from then on a module
 opens round r + 1 by itself as soon as it knows round r was not the last:
 when it did not converge in round r itself (the exchange ends only after a
@@ -32,7 +32,7 @@ the module has already opened changes nothing; a tick that comes while a
 round is still open (the clock's round timeout: a share never came) closes
 that round with the shares that arrived and reports it late (``RoundDone``
 of the closed round, not converged: the clock has moved on and only counts
-it, but the coordinator hears that the module is alive; docs/faults.md).
+it, but the coordinator hears that the module is alive; docs/explanation/faults.md).
 
 Reports: a finished round is reported (``RoundDone``) when the module
 converged in it, when it is every ``REPORT_EVERY``-th round or the last one
@@ -55,7 +55,7 @@ PAIRWISE_STREAK = 4
 """Pairwise averaging: passing rounds in a row before a module reports converged."""
 REPORT_EVERY = 8
 """A round a module did not converge in is reported only if its number + 1 is a multiple of this
-(the clock's progress and the coordinator's silence watch; docs/agreement.md)."""
+(the clock's progress and the coordinator's silence watch; docs/explanation/agreement.md)."""
 
 
 @njit(plain=True)

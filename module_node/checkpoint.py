@@ -17,7 +17,7 @@ new generation first shifts the older ones down (``.prev`` to ``.prev2``,
 the current pair to ``.prev``), so a coordinator that died after some
 modules had already saved its next episode can still resume from the
 episode it completed, and a resume can fall back one generation further when
-a file of the newest common one is damaged (docs/faults.md); a note names
+a file of the newest common one is damaged (docs/explanation/faults.md); a note names
 its array by hash, so a crash between the renames never pairs a note with
 the wrong theta: ``load`` matches notes and arrays by hash, so a truncated
 or altered array, or a note that does not parse, is no checkpoint at all.

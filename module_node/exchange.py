@@ -7,7 +7,7 @@ buffer for messages that arrive before their episode, rejection counting),
 (agree-end, agree-rc), ``module_node.step_agreement`` (agree-step),
 ``module_node.flooding`` (flood-id) and ``module_node.gossip`` (gossip); the
 coordinator's side is ``coordinator.core.exchange_clock.ExchangeClock``.
-docs/agreement.md fixes the semantics; the fast engine
+docs/explanation/agreement.md fixes the semantics; the fast engine
 (``coordinator.engine.exchange_math``) computes the same numbers.
 
 Cores are sans-IO: they take messages and times and return what to send,
@@ -39,7 +39,7 @@ in memory):
    and the 256 x 9 counters to learn from; multiply alpha by alpha_scale when
    the condition's row says ``scaled``.
 
-A neighbour lost during an exchange (docs/faults.md): the coordinator tells
+A neighbour lost during an exchange (docs/explanation/faults.md): the coordinator tells
 the module ``core.restrict(keep, from_round, now)``, the neighbours it still
 has; from round ``from_round`` on (gossip, which has no rounds: at once) the
 others are no faces of it. The round in progress is not changed: a share

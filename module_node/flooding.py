@@ -1,7 +1,7 @@
 """Collection of experience by id (Algorithm 3, flood-id), one module's side.
 
 Core object: ``FloodingCore``. Interface: ``module_node.exchange``;
-semantics: docs/agreement.md.
+semantics: docs/explanation/agreement.md.
 
 The module keeps one entry (R, C) per module id it has seen, its own first.
 At ``RoundTick(r)`` it sends every entry that is new since the previous tick

@@ -1,4 +1,4 @@
-"""GAPS: policy-gradient learning with a Boltzmann table policy (docs/model.md, "The learner").
+"""GAPS: policy-gradient learning with a Boltzmann table policy (docs/explanation/model.md, "The learner").
 
 Core objects: ``policy`` (the Boltzmann table), ``sample`` (the one-uniform
 sampling rule), ``gaps_update`` (the once-per-episode update from counters)
@@ -75,7 +75,7 @@ def policy(theta: np.ndarray, beta: float) -> np.ndarray:
 
 
 def sample(probs_row: np.ndarray, u: float) -> int:
-    """The action for uniform u in [0, 1) from one policy row (docs/model.md, "The learner")."""
+    """The action for uniform u in [0, 1) from one policy row (docs/explanation/model.md, "The learner")."""
     return int(sample_row(np.ascontiguousarray(probs_row, dtype=np.float64), float(u)))
 
 

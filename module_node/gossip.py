@@ -1,7 +1,7 @@
 """Asynchronous push-sum gossip (Algorithm 4, gossip), one module's side.
 
 Core object: ``GossipCore``. Interface: ``module_node.exchange``;
-semantics: docs/agreement.md.
+semantics: docs/explanation/agreement.md.
 
 The module holds sums (s_R, s_C, w), starting at (R, C, 1). At the start of
 an exchange it draws, from its own gossip stream, G = gossip_rounds delays

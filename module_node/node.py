@@ -28,7 +28,7 @@ own displacement R_i and the oracle mean dx, and then, by condition:
 
 and then reports ``UpdateDone``. ``Shutdown`` ends the node (``stopped``).
 
-Faults (docs/faults.md): a ``Neighbours`` of the running episode is a loss
+Faults (docs/explanation/faults.md): a ``Neighbours`` of the running episode is a loss
 notice (a face neighbour died or hung): the core exchanges only with the
 listed ones from the notice's round on. An ``ObserveAll`` that marks this
 module dead (-1) means the coordinator counts it lost (it was hung, or too

@@ -19,7 +19,7 @@ counts and logs rejected messages (by reason) and writes checkpoints
 before it reports the episode's ``UpdateDone``, and at the end. ``--from-checkpoint``
 starts it from a checkpoint (``latest``: a module restarted after a kill;
 a number: a run resumed after its coordinator died). SIGCONT (a hung module
-continued) makes it say Hello again, to rejoin (docs/faults.md); after a
+continued) makes it say Hello again, to rejoin (docs/explanation/faults.md); after a
 stop of half zenoh's lease or more, when ``module_node.rejoin`` says (once
 the coordinator's liveliness token went and came back, or the links held).
 On its way out it writes its

@@ -12,7 +12,7 @@ has gone and come back, or ``SETTLE`` seconds passed without it going (the
 links held). While the token is gone the module asks for it every
 ``ASK_EVERY`` seconds, opens a new zenoh session once after
 ``REOPEN_AFTER`` seconds, and gives up after ``return_timeout`` seconds: a
-coordinator that is really gone does not come back (docs/faults.md, "A hang
+coordinator that is really gone does not come back (docs/explanation/faults.md, "A hang
 longer than the lease"). Times are the caller's ``now`` (monotonic seconds).
 """
 

@@ -1,7 +1,7 @@
-"""Per-step reward agreement, one module's side (agree-step; docs/model.md, "The conditions").
+"""Per-step reward agreement, one module's side (agree-step; docs/explanation/model.md, "The conditions").
 
 Core object: ``StepAgreementCore``. Interface: ``module_node.exchange``;
-semantics: docs/agreement.md.
+semantics: docs/explanation/agreement.md.
 
 The estimate x starts at 0 with the episode. After time step t the module
 is told its x-displacement in that step and its faces then

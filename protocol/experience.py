@@ -1,4 +1,4 @@
-"""Exact codecs for one module's episode experience (docs/protocol.md).
+"""Exact codecs for one module's episode experience (docs/reference/protocol.md).
 
 Core objects: ``SCHEMES`` and ``encode`` / ``decode`` (payload bytes <-> a
 256 x 9 float64 count table C[o, a]), ``merge_halve`` (the seed's pairwise

@@ -24,7 +24,7 @@ import numpy as np
 from protocol.jit import njit
 
 N_OBSERVATIONS = 256
-"""Observations o: 8 occupancy bits (docs/model.md, "The world")."""
+"""Observations o: 8 occupancy bits (docs/explanation/model.md, "The world")."""
 N_ACTIONS = 9
 """Actions: NOP and the eight directions."""
 TABLE_SHAPE = (N_OBSERVATIONS, N_ACTIONS)

@@ -7,7 +7,7 @@ command uses: its ``--key-file``, else ``DGAPS_RUN_KEY``, else none).
 
 The key never travels over the zenoh network: a person copies the file to
 each host over an encrypted channel (scp, a secrets manager), or sets
-``DGAPS_RUN_KEY`` there (docs/deployment.md). Commands pass it on to the
+``DGAPS_RUN_KEY`` there (docs/how-to/several-hosts.md). Commands pass it on to the
 processes they start in their environment, never on a command line (which
 other users can read in /proc).
 """

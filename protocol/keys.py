@@ -22,7 +22,7 @@ Layout, for run id R and module id i:
   coordinator watches ``dgaps/R/live/mod/*``, every module watches the
   coordinator's token.
 
-A run over several hosts (docs/deployment.md) adds, for host name H:
+A run over several hosts (docs/how-to/several-hosts.md) adds, for host name H:
 
 - ``dgaps/R/host/H/ctl``: launcher -> host agent H (HostRun, HostOrder, Shutdown);
 - ``dgaps/R/hosts/in``: host agents -> launcher (HostHello, HostAck, ModuleExit);

@@ -40,7 +40,7 @@ Beyond the design brief's base list: ``Placement`` (a module's four faces,
 with empty ones, its cell parity and its displacement in one step, which the
 exchange cores need and ``Neighbours`` cannot say).
 The host agents' kinds are beyond it too (runs over several hosts,
-docs/deployment.md).
+docs/how-to/several-hosts.md).
 """
 
 import math
@@ -68,7 +68,7 @@ MAX_TEXT = 4096  # UTF-8 bytes in a reason string
 HOST_NAME = re.compile(r"[0-9a-z][0-9a-z_-]{0,31}")
 """A host's name in a run over several hosts (a key element, so no '/')."""
 HOST_ACTIONS = ("start", "kill", "stop", "cont", "restart")
-"""What a host agent does to one of its modules (``HostOrder.action``; docs/deployment.md)."""
+"""What a host agent does to one of its modules (``HostOrder.action``; docs/how-to/several-hosts.md)."""
 DECODED_KEPT = 64
 """Experience payloads whose decoded counts ``experience_of`` keeps (the latest checked)."""
 INT_MAX = 2**63 - 1  # msgpack's signed range; larger ints are rejected

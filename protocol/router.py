@@ -4,7 +4,7 @@ Core objects: ``Router`` (one router session: ``endpoints``, ``zid``,
 ``close``) and ``resolved_endpoint`` (an endpoint with port 0 given a port
 that was free a moment ago, so that the router can say where it listens).
 
-A router is what the hosts of a run meet through (docs/deployment.md): one
+A router is what the hosts of a run meet through (docs/how-to/several-hosts.md): one
 per host; the coordinator, the host agents and the module processes of a
 host connect to their own host's router, and the routers connect to each
 other. It is an ordinary zenoh session (``protocol.transport_zenoh.zenoh_config``

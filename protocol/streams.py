@@ -1,4 +1,4 @@
-"""The random-number streams of a run (docs/model.md, "Random streams"), one place for the spawn keys.
+"""The random-number streams of a run (docs/explanation/model.md, "Random streams"), one place for the spawn keys.
 
 Core objects: ``module_stream`` / ``module_streams`` (a module's decision
 uniforms), ``coordinator_stream`` (the step order keys) and ``fault_stream``

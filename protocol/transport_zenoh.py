@@ -31,7 +31,7 @@ Sending: one express publisher per destination key (no batching: every
 message here is small and on a latency path), reliable, with congestion
 control BLOCK, because a dropped message would change the learning run.
 ``send(key, data, impaired=True)`` goes through the impairment instead
-(injected loss, duplication, delay, reordering; docs/faults.md): a sender
+(injected loss, duplication, delay, reordering; docs/explanation/faults.md): a sender
 thread puts each message on the wire when the impairment says it is due.
 
 Embedded default (no config file): peer mode, multicast scouting off, listen
@@ -88,7 +88,7 @@ The receive pool keeps zenoh's own default of two workers: closing a link
 can hold its worker for up to 10 s in close(2) (zenoh sets SO_LINGER 10 s
 on every TCP link, and a peer stopped past the lease leaves unsent bytes in
 the socket), and with one worker nothing else is received meanwhile: every
-module looks silent and is lost (docs/faults.md, "A hang longer than the
+module looks silent and is lost (docs/explanation/faults.md, "A hang longer than the
 lease")."""
 
 
@@ -108,7 +108,7 @@ RECEIVE_BUFFER = 4 * 1024 * 1024
 A stopped process's kernel still takes in what fits in its buffer, so what
 its peers send it within the lease is not left unsent in their sockets; a
 link closed with unsent bytes blocks a zenoh thread in close(2) for up to
-10 s (zenoh's SO_LINGER; docs/faults.md, "A hang longer than the lease").
+10 s (zenoh's SO_LINGER; docs/explanation/faults.md, "A hang longer than the lease").
 The default buffer (128 KB, grown only as the process reads) filled within
 a few seconds of central's broadcasts; memory is taken only as it fills."""
 
@@ -327,7 +327,7 @@ class ZenohTransport:
         """Close the session and open a new one with the same declarations (the main thread's call).
 
         For a process whose links lapsed and whose peers' tokens do not come
-        back (docs/faults.md): a new session links afresh, and its watch's
+        back (docs/explanation/faults.md): a new session links afresh, and its watch's
         history says who is there. Messages in flight to the old one are lost."""
         with self._lock:
             old, self._publishers = self._session, {}

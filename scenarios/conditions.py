@@ -1,7 +1,7 @@
 """The learning conditions as one table: what each one learns from, how it exchanges, when.
 
 Core objects: ``Condition`` (one row), ``CONDITIONS`` (name -> row, in the
-order of docs/model.md, "The conditions"; the engine's kernel code of a condition is its
+order of docs/explanation/model.md, "The conditions"; the engine's kernel code of a condition is its
 ``code``, its position here) and the vocabularies of the columns
 (``REWARDS``, ``COUNTERS``, ``EXCHANGES``, ``WHEN``, ``CLOCKS``).
 

@@ -1,6 +1,6 @@
 """A slow, plain reference driver: Lattice + the learner + the streams, step by step.
 
-It reads like docs/model.md, "The world" to "The learner", and is what the fast engine (and the
+It reads like docs/explanation/model.md, "The world" to "The learner", and is what the fast engine (and the
 zenoh runtime) must reproduce exactly, for the conditions without exchanges.
 ``lost = (i, e, t)``: module i dies as step t of episode e begins; from then
 on it is an inert block (it occupies its cell, decides nothing, learns

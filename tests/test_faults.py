@@ -2,7 +2,7 @@
 
 The process tests start real module and coordinator processes through
 ``coordinator.processes.launcher`` (or ``dgaps run``), inject faults from the
-scenario's [faults], and check what docs/faults.md promises: a dead module
+scenario's [faults], and check what docs/explanation/faults.md promises: a dead module
 is seen and becomes an inert block, a restarted one rejoins from its
 checkpoint, loss still learns, a killed coordinator's run resumes with every
 episode once, and a hostile publisher changes nothing. Every test checks
@@ -313,7 +313,7 @@ def test_a_killed_module_restarts_from_its_checkpoint_and_a_hung_one_is_seen_and
 LOSS_SETTINGS = ("learning.alpha_start=0.5", "learning.alpha_end=0.5", "agreement.max_rounds=6")
 LOSS_BOUND = 0.4
 """How far below the loss-free run's final smoothed dx a 20 %-loss run may end: measured over 6 seeds, the
-difference (loss - clean, same seed) was +0.01 on average, sd 0.12, so 0.4 is over 3 sd (docs/faults.md)."""
+difference (loss - clean, same seed) was +0.01 on average, sd 0.12, so 0.4 is over 3 sd (docs/explanation/faults.md)."""
 
 
 def test_twenty_percent_loss_on_agree_end_finishes_and_still_learns(tmp_path):

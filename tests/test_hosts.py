@@ -6,7 +6,7 @@ root they say why they cannot run) build a bridge and three namespaces with
 ``coordinator.rigs.hosts_testbed``: host a runs a ``dgaps router``, the
 launcher and the coordinator; hosts b and c a router each (connected to a's)
 and a ``dgaps host`` agent with modules 0-2 and 3-5 of a 6-module robot.
-Every process is started with the commands of docs/deployment.md. They check
+Every process is started with the commands of docs/how-to/several-hosts.md. They check
 that central and agree-rc runs equal the local engine's, and that faults
 across hosts (a hang and a kill carried out by the agents, a host cut off
 from the bridge and put back, a host agent killed) leave a finished run with

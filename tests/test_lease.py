@@ -1,6 +1,6 @@
 """A module hung for longer than zenoh's lease: the run goes on, the others stay, the hung one rejoins.
 
-Real processes and real zenoh on loopback (docs/faults.md, "A hang longer
+Real processes and real zenoh on loopback (docs/explanation/faults.md, "A hang longer
 than the lease"): a router on a free port, every process given a zenoh
 config file with a 2 s lease (so the test does not wait out the default
 10 s) and told to connect to the router; the processes then also link to

@@ -1,6 +1,6 @@
 """The sliding-square rules, by hand-drawn cases and by hypothesis properties.
 
-The properties check the compiled rules against a direct reading of docs/model.md
+The properties check the compiled rules against a direct reading of docs/explanation/model.md
 section 1 written here in plain Python (``reference_legal``).
 """
 
@@ -149,7 +149,7 @@ def test_far_travel_grows_the_grid():
     assert lat.observe(0) == 0b111000
 
 
-# -- properties against a plain reading of docs/model.md ---------------------
+# -- properties against a plain reading of docs/explanation/model.md ---------------------
 
 
 def occupied(cells: set, ground: bool, c) -> bool:

@@ -14,7 +14,7 @@ RIG_USERS = ("coordinator/rigs/", "coordinator/bench/", "coordinator/cli/bench",
 
 def test_layout_page_is_current():
     assert (ROOT / layout.PAGE).read_text() == layout.render(ROOT), \
-        "docs/layout.md is stale: run python -m coordinator.reference"
+        "docs/reference/layout.md is stale: run python -m coordinator.reference"
 
 
 def test_every_module_says_what_it_holds():

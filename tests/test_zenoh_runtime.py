@@ -152,7 +152,7 @@ def test_a_module_that_fails_to_start_stops_the_whole_run(tmp_path):
 
 def test_a_module_killed_from_outside_is_lost_and_the_run_finishes(tmp_path):
     # Not a planned fault: the coordinator sees the token go, the module becomes an
-    # inert block (docs/faults.md) and the launcher only reports the exit.
+    # inert block (docs/explanation/faults.md) and the launcher only reports the exit.
     out = tmp_path / "out"
     marker = f"--run-dir {out / 'run-0'}"
     note = out / "run-0" / "modules" / "module-0.json"

@@ -1,4 +1,4 @@
-"""Bandwidth of the agreement exchanges, counted at the transport (docs/model.md, "Measurements").
+"""Bandwidth of the agreement exchanges, counted at the transport (docs/explanation/model.md, "Measurements").
 
 Core objects: ``CountingBus`` (the in-memory bus, logging every message it
 carries with its size on the wire), ``wire_size``, ``PlayedEpisode`` /
@@ -13,7 +13,7 @@ over sampled episodes, every experience payload priced in every scheme of
 (the run's bytes on the wire per episode), ``memory_counts`` (the same
 run replayed on ``coordinator.simulation.memory_stack.MemoryStack``, every link
 counted), ``wire_report`` and ``format_wire``. ``coordinator.cli.bandwidth`` is the
-command line; docs/bandwidth.md says what is counted where.
+command line; docs/how-to/bandwidth.md says what is counted where.
 
 What is counted: every message the real exchange cores
 (``module_node.exchange.make_core``) and the coordinator's clock put on a
@@ -249,7 +249,7 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
     cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=GOSSIP_INTERVAL)
              for i in range(n)}
     clock = clock_for(condition, ag, TIMING)
-    # flood-id: ticks first, so rounds match the engine's count (docs/agreement.md).
+    # flood-id: ticks first, so rounds match the engine's count (docs/explanation/agreement.md).
     bus = CountingBus(seed, clock_first=condition == "flood-id")
     payload = {s: {"own": [], "averaged": []} for s in experience.SCHEMES}
     per_module = {s: [] for s in experience.SCHEMES}

@@ -1,4 +1,4 @@
-"""The statistics of docs/model.md, "Measurements", as the seed reports them.
+"""The statistics of docs/explanation/model.md, "Measurements", as the seed reports them.
 
 Core objects: ``mean_se`` (mean and standard error of the mean),
 ``curve_band`` (per-episode mean and standard error of smoothed curves over

@@ -10,7 +10,7 @@ floor), and runs ``dgaps`` under both schedules, ``agree-rc`` and
 ``flood-id`` (the scenario's schedule). It prints a row per run, as it finishes: the
 coordinator's mean step and episode times (``timing.json``; means, because
 the re-asks of the sequential schedule fall on some steps only), re-asks per
-step, exchange rounds per episode and the end of an episode per round. docs/deployment.md
+step, exchange rounds per episode and the end of an episode per round. docs/how-to/several-hosts.md
 gives the model these numbers fit and what they mean for 1000 modules.
 """
 

@@ -47,10 +47,10 @@ def add_arguments(p) -> None:
     p.add_argument("--condition", choices=CONDITIONS,
                    help=f"learning condition (default: agree-end; with --storm: {', '.join(STORM_CONDITIONS)})")
     p.add_argument("--storm", type=int, metavar="K",
-                   help="instead of the battery: K faults from a seeded mix over one run per condition (docs/faults.md)")
+                   help="instead of the battery: K faults from a seeded mix over one run per condition (docs/explanation/faults.md)")
     p.add_argument("--loss-study", action="store_true",
                    help="instead of the battery: learning under loss in the in-memory stack, against the loss-free "
-                        "run of each seed; a table and DIR/loss-study.png (docs/faults.md)")
+                        "run of each seed; a table and DIR/loss-study.png (docs/explanation/faults.md)")
     p.add_argument("--loss-rates", default="0.1,0.2,0.3,0.4", metavar="P,P,...",
                    help="--loss-study: the loss probabilities (default: 0.1,0.2,0.3,0.4)")
     p.add_argument("--duplicate", type=float, default=0.1, metavar="P",

@@ -1,4 +1,4 @@
-"""``dgaps host``: the host agent of one host of a run over several hosts (docs/deployment.md).
+"""``dgaps host``: the host agent of one host of a run over several hosts (docs/how-to/several-hosts.md).
 
 Core objects: ``add_arguments`` and ``main`` (checks the flags, reads the
 run key, runs ``coordinator.hosts.host_agent.run_host_agent``).

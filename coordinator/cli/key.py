@@ -1,4 +1,4 @@
-"""``dgaps key FILE``: write a fresh run key for a run over several hosts (docs/deployment.md).
+"""``dgaps key FILE``: write a fresh run key for a run over several hosts (docs/how-to/several-hosts.md).
 
 Core objects: ``add_arguments`` and ``main``. The file gets mode 0600 and is
 never overwritten; copy it to every host over an encrypted channel and give

@@ -1,4 +1,4 @@
-"""``dgaps router``: a zenoh router for one host of a run over several hosts (docs/deployment.md).
+"""``dgaps router``: a zenoh router for one host of a run over several hosts (docs/how-to/several-hosts.md).
 
 Core objects: ``add_arguments`` and ``main``. It opens a
 ``protocol.router.Router``, prints ``listening ENDPOINT`` for every endpoint

@@ -13,7 +13,7 @@ faults and rejected messages were, printed after the run) and ``main``.
 The engine, the launcher, numpy and matplotlib are imported inside the
 functions that use them, so that ``dgaps run --help`` stays fast.
 A zenoh run of more than ``ZENOH_UNASKED_EPISODES`` episodes needs an
-explicit --episodes (docs/runtime.md, "How long a zenoh run takes").
+explicit --episodes (docs/explanation/runtime.md, "How long a zenoh run takes").
 """
 
 import argparse
@@ -69,8 +69,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a module that takes longer to answer is lost: how soon a hang is seen (default: 5)")
     z.add_argument("--round-timeout", type=float, default=None, metavar="SECONDS",
                    help="an exchange round waits this long for a missing report (default: 1)")
-    fault_flags.add_arguments(p.add_argument_group("faults (--engine zenoh; docs/faults.md)"))
-    h = p.add_argument_group("several hosts (--engine zenoh; docs/deployment.md)")
+    fault_flags.add_arguments(p.add_argument_group("faults (--engine zenoh; docs/explanation/faults.md)"))
+    h = p.add_argument_group("several hosts (--engine zenoh; docs/how-to/several-hosts.md)")
     h.add_argument("--hosts", type=Path, metavar="FILE",
                    help="TOML hosts file: the modules each host agent (dgaps host) runs, the coordinator host's router")
     h.add_argument("--run-id", metavar="ID", help="the run's id, as every dgaps host was given it (needed with --hosts)")

@@ -26,7 +26,7 @@ schedules and rewards. Per step:
   (``Observe``; it reuses the step's uniform), and its move is applied at
   once. A decision depends only on the observation, so this is the
   sequential schedule exactly, with one round trip per step plus one per
-  changed observation (docs/runtime.md).
+  changed observation (docs/explanation/runtime.md).
 
 Per episode: ``EpisodeStart`` (alpha, beta, T; alpha multiplied by
 alpha_scale where the condition's row in ``scenarios.conditions`` says
@@ -42,7 +42,7 @@ step``) instead runs the clock for k rounds after every time step, after a
 per-step Placement that carries each module's displacement in the step. At
 the end: ``Shutdown`` and every module's ``Bye``.
 
-Faults (docs/faults.md): the core is the failure detector. A module whose
+Faults (docs/explanation/faults.md): the core is the failure detector. A module whose
 liveliness goes (``ModuleGone``), or that does not answer an expected
 message within ``reply_timeout`` (during an exchange: that sends nothing for
 that long), is lost: from then on an inert block that occupies its cell, is

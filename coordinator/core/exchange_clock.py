@@ -3,7 +3,7 @@
 Core objects: ``ExchangeClock`` (one exchange phase: ``start`` / ``handle``
 / ``poll``, ``deadline``, ``done``, ``rounds``, ``ended_by``),
 ``ClockTiming`` (its timeouts, seconds) and ``clock_for`` (condition ->
-clock, the mode being the condition's ``clock`` in ``scenarios.conditions``). The modules' side is ``module_node.exchange``; docs/agreement.md
+clock, the mode being the condition's ``clock`` in ``scenarios.conditions``). The modules' side is ``module_node.exchange``; docs/explanation/agreement.md
 fixes the semantics.
 
 It sends ``RoundTick``s to the live modules and reads their ``RoundDone``s;
@@ -41,7 +41,7 @@ Modes:
 module); ``ended_by`` says why it ended; ``timeouts`` counts the rounds of
 the exchange closed by ``round_timeout`` with a report missing. ``lose(i)``
 takes a module that was found dead or hung out of the running exchange: its
-report is no longer waited for (docs/faults.md).
+report is no longer waited for (docs/explanation/faults.md).
 """
 
 from collections import Counter

@@ -11,7 +11,7 @@ object a line, appended and fdatasync'ed).
 
 The journal's rows are exactly the rows of ``coordinator.results``'
 ``metrics.csv`` (same columns, floats as repr), so the final metrics.csv of
-a resumed run is the journal's content. docs/faults.md says how a resume
+a resumed run is the journal's content. docs/explanation/faults.md says how a resume
 uses these files.
 """
 

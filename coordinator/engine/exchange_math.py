@@ -1,4 +1,4 @@
-"""Exchanges as the fast engine computes them (docs/model.md and docs/agreement.md).
+"""Exchanges as the fast engine computes them (docs/explanation/model.md and docs/explanation/agreement.md).
 
 Core objects: the condition codes (``DGAPS`` ... ``CENTRAL``, each row's
 ``code`` in ``scenarios.conditions.CONDITIONS``), ``pack_params`` (the agreement settings as a float
@@ -24,7 +24,7 @@ live module i, or -1; ``neighbourhood`` compacts them into the arrays the
 rounds read (``mix_round``, whose vectors carry a pad slot, ``PAD``).
 Pairwise matchings use lattice-coordinate parity
 (``module_node.averaging.partner_face``, the one copy of the rule):
-``origin`` is the grid cell of lattice (0, 0). docs/engine.md says why each
+``origin`` is the grid cell of lattice (0, 0). docs/explanation/same-run.md says why each
 shortcut here gives the plain computation's bits.
 """
 
@@ -150,7 +150,7 @@ def padded(x):
 
 @njit
 def average(grid, pos, origin, live, pairwise, tolerance, max_rounds, x, with_m, m):
-    """Average x in place to convergence (docs/agreement.md); m = mixing matrix if with_m. Returns rounds."""
+    """Average x in place to convergence (docs/explanation/agreement.md); m = mixing matrix if with_m. Returns rounds."""
     n = x.shape[0]
     faces = np.empty((n, 4), dtype=np.int64)
     live_faces(grid, pos, live, faces)

@@ -11,7 +11,7 @@ module ``R`` and a counter-mixing matrix ``M`` (module i learns from
 sum_j M[i, j] C_j). Own counters are M = I; central is one shared theta with
 M = ones. The agreement conditions fill R and M in
 ``coordinator.engine.exchange_math``; agree-step's estimate is averaged after every
-time step inside ``play_steps`` (docs/agreement.md).
+time step inside ``play_steps`` (docs/explanation/agreement.md).
 """
 
 from collections.abc import Callable

@@ -6,7 +6,7 @@ stream, ``protocol.streams.fault_stream``) and ``FaultScript`` (the plan as
 the coordinator executes it: due, undone, cut off, done). Random fields are drawn in event
 order, module then episode then step, so the same seed gives the same plan.
 A step of T (the episode's length) means the episode's end: after its moves,
-when the end-of-episode exchange starts (docs/faults.md).
+when the end-of-episode exchange starts (docs/explanation/faults.md).
 """
 
 from dataclasses import dataclass

@@ -8,7 +8,7 @@ out), the commands ``Start``, ``Signal`` and ``StopAll``, ``check_module_flags``
 
 On one machine the launcher of ``dgaps run`` owns every module process; on
 several hosts it cannot see the remote ones, so each host runs an agent
-(docs/deployment.md). The agent joins the run's zenoh network through its
+(docs/how-to/several-hosts.md). The agent joins the run's zenoh network through its
 host's router, declares its liveliness token (``Keys.host_token``) and says
 ``HostHello`` (its name and modules) until the launcher answers ``HostRun``
 with the flags every module of the run gets. Then it carries out

@@ -6,7 +6,7 @@ Core objects: ``HostsPlan`` (the validated file: ``connect``, ``hosts``,
 key at fault) and ``parse_ids`` (``"0-2,5"`` -> (0, 1, 2, 5), also what
 ``dgaps host --modules`` takes).
 
-Format (docs/deployment.md)::
+Format (docs/how-to/several-hosts.md)::
 
     [coordinator]
     connect = ["tcp/127.0.0.1:7447"]   # the router on the coordinator's host

@@ -25,7 +25,7 @@ from protocol.jit import njit
 
 # ---------------------------------------------------------------------------
 # Directions: action index -> (dx, dy). Index 0 is NOP; 1..8 go clockwise
-# from north, as docs/model.md, "The world".
+# from north, as docs/explanation/model.md, "The world".
 NOP, N, NE, E, SE, S, SW, W, NW = range(9)
 DX = np.array([0, 0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
 DY = np.array([0, 1, 1, 0, -1, -1, -1, 0, 1], dtype=np.int64)

@@ -22,7 +22,7 @@ Children get the launcher's pid (``module_node.parent``) and stop by
 themselves within a second of the launcher's death. Each child's stderr goes to
 ``run-<r>/logs/<name>.log``; a failure quotes the tail of the failing log.
 
-Faults (docs/faults.md): the coordinator asks for signals and restarts
+Faults (docs/explanation/faults.md): the coordinator asks for signals and restarts
 (``coordinator.faults.fault_control``) and the launcher carries them out. Once every
 module has said Hello, a module process that exits is the coordinator's
 business (it becomes an inert block): the launcher reports it but goes on;
@@ -36,7 +36,7 @@ Network: with neither a zenoh config file nor connect endpoints, the
 coordinator listens on a free loopback port and the modules connect to it
 (the embedded default). Otherwise every process gets the config file and the
 connect endpoints, and they meet on that network (e.g. a router per host).
-Several hosts (``LaunchOptions.hosts``, docs/deployment.md): the modules of
+Several hosts (``LaunchOptions.hosts``, docs/how-to/several-hosts.md): the modules of
 each host of the hosts file are started, signalled and stopped by that
 host's agent on the launcher's orders (``coordinator.hosts.remote_hosts``,
 the one zenoh session the launcher then opens); the run id and key are the

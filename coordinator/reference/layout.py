@@ -1,4 +1,4 @@
-"""docs/layout.md from the tree: every tracked file and the first paragraph of what it says of itself.
+"""docs/reference/layout.md from the tree: every tracked file and the first paragraph of what it says of itself.
 
 Core objects: ``describe(path, text)`` (one file's line: a Python module's
 docstring, a TOML file's description, a Markdown page's title) and
@@ -11,7 +11,7 @@ import subprocess
 import tomllib
 from pathlib import Path
 
-PAGE = Path("docs/layout.md")
+PAGE = Path("docs/reference/layout.md")
 # Files with nothing of their own to say.
 FIXED = {
     ".ci/run": "what CI runs: a fresh venv, pip install -e '.[test]', the whole suite",

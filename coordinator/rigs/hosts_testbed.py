@@ -11,7 +11,7 @@ every other host its router (connected to a's, directly or, with
 ``latency_ms``, through a ``coordinator.rigs.delay_line`` on host a: a
 link of that one-way latency) and a host agent with the modules the
 placement gives it. Every process is started with the same
-commands a person types on real hosts (docs/deployment.md), through ``ip
+commands a person types on real hosts (docs/how-to/several-hosts.md), through ``ip
 netns exec``. The routers listen on their host's address and on loopback,
 port 7447 (each namespace has ports of its own), and the processes of a
 host connect to their router on 127.0.0.1.
