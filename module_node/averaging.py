@@ -1,9 +1,9 @@
 """Synchronous averaging rounds, one module's side (agree-end, agree-rc; docs/explanation/model.md, "The conditions").
 
-Core objects: ``AveragingCore`` (the state machine), ``partner_face`` (the
-pairwise matching rule, compiled, shared with the fast engine) and
-``PAIRWISE_STREAK``. Interface: ``module_node.exchange``; semantics:
-docs/explanation/agreement.md.
+Core objects: ``AveragingCore`` (the state machine) and ``REPORT_EVERY``;
+the pairwise matching (``partner_face``, ``PAIRWISE_STREAK``) is
+``module_node.agreement_math``'s, shared with the fast engine. Interface:
+``module_node.exchange``; semantics: docs/explanation/agreement.md.
 
 Round r: the module sends its value x (agree-rc: with its counters C) to
 its partners of the round, and when every partner's share of round r has
@@ -42,33 +42,19 @@ saying so (``coordinator.core.exchange_clock``).
 """
 
 import numpy as np
-from protocol.jit import njit
 
+from module_node.agreement_math import PAIRWISE_STREAK, partner_face
 from module_node.exchange import EARLY_LIMIT, END_ROUND, ExchangeCore, Outbox, encode_counts
 from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
 from protocol.experience import TABLE_SHAPE
 from protocol.errors import ProtocolError
+from scenarios.conditions import Condition
 from scenarios.loader import Agreement
 
-PAIRWISE_STREAK = 4
-"""Pairwise averaging: passing rounds in a row before a module reports converged."""
 REPORT_EVERY = 8
 """A round a module did not converge in is reported only if its number + 1 is a multiple of this
 (the clock's progress and the coordinator's silence watch; docs/explanation/agreement.md)."""
-
-
-@njit(plain=True)
-def partner_face(r, x_parity, y_parity):
-    """The face (0 N, 1 E, 2 S, 3 W) of a module's partner in pairwise round r.
-
-    Matching r mod 4: 0, east-west pairs whose west cell has even x; 1, odd x;
-    2, north-south pairs whose south cell has even y; 3, odd y.
-    """
-    match = r & 3
-    if match < 2:
-        return 1 if x_parity == match else 3
-    return 0 if y_parity == match - 2 else 2
 
 
 class AveragingCore(ExchangeCore):
@@ -82,6 +68,10 @@ class AveragingCore(ExchangeCore):
         self.accepts = (m.ExperienceShare,) if counters else (m.RewardShare,)
         self._need = PAIRWISE_STREAK if self.pairwise else 1
         self._reset(0.0, np.zeros(TABLE_SHAPE))
+
+    @classmethod
+    def for_condition(cls, rule: Condition, module: int, agreement: Agreement, **_) -> "AveragingCore":
+        return cls(module, agreement, counters=rule.counters == "exchange")
 
     @property
     def value(self) -> float:

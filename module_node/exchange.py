@@ -2,13 +2,15 @@
 
 Core objects: ``ExchangeCore`` (the base class: episode bookkeeping, the
 buffer for messages that arrive before their episode, rejection counting),
-``make_core`` (condition -> core, from the table
-``scenarios.conditions.CONDITIONS``), ``Outbox`` and ``END_ROUND``. The algorithms are in ``module_node.averaging``
-(agree-end, agree-rc), ``module_node.step_agreement`` (agree-step),
-``module_node.flooding`` (flood-id) and ``module_node.gossip`` (gossip); the
-coordinator's side is ``coordinator.core.exchange_clock.ExchangeClock``.
-docs/explanation/agreement.md fixes the semantics; the fast engine
-(``coordinator.engine.exchange_math``) computes the same numbers.
+``Outbox``, ``END_ROUND`` and ``encode_counts``. The algorithms are in
+``module_node.averaging`` (agree-end, agree-rc), ``module_node.step_agreement``
+(agree-step), ``module_node.flooding`` (flood-id) and ``module_node.gossip``
+(gossip), each importing this base; ``module_node.cores`` holds them by the
+conditions table's ``exchange`` field and builds a condition's core
+(``make_core``). The coordinator's side is
+``coordinator.core.exchange_clock.ExchangeClock``. docs/explanation/agreement.md fixes
+the semantics; the fast engine (``coordinator.engine.exchange_math``)
+computes the same numbers.
 
 Cores are sans-IO: they take messages and times and return what to send,
 an ``Outbox`` = ``list[tuple[int, Message]]`` of (destination, message), the
@@ -45,11 +47,13 @@ has; from round ``from_round`` on (gossip, which has no rounds: at once) the
 others are no faces of it. The round in progress is not changed: a share
 that never comes is waited for until the clock's timeout.
 
-agree-step differs in step 1: after every time step the module calls
+agree-step differs in step 1 (its row's ``when`` is "every step",
+``Condition.per_step``): after every time step the module calls
 ``core.step(episode, step, displacement, neighbours, position, now)`` (its
 x-displacement in that step and its faces then) and the coordinator's clock
 runs k rounds; ``start`` at the episode's end only closes the episode
-(its ``reward`` is not used: the estimate is).
+(its ``reward`` is not used: the estimate is). The other cores refuse
+``step``.
 
 Messages per condition (``protocol.messages``):
 
@@ -72,11 +76,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from protocol import experience
 from protocol.experience import TABLE_SHAPE
 from protocol import messages as m
 from protocol.errors import MisuseError
-from scenarios.conditions import CONDITIONS
+from scenarios.conditions import Condition
 from scenarios.loader import Agreement
 
 END_ROUND = 2**63 - 1
@@ -119,6 +122,15 @@ class ExchangeCore:
         self._early: list[m.Message] = []
         self._cut: tuple[int, frozenset[int]] | None = None
 
+    @classmethod
+    def for_condition(cls, rule: Condition, module: int, agreement: Agreement, *,
+                      gossip_rng: np.random.Generator | None, gossip_interval: float) -> "ExchangeCore":
+        """This core for module ``module`` under the condition ``rule`` (``module_node.cores.make_core``'s call).
+
+        A core that takes more than the module and the settings (the
+        counters flag, gossip's stream) overrides this."""
+        return cls(module, agreement)
+
     @property
     def wakeup(self) -> float | None:
         """When ``poll`` wants to be called (None: never)."""
@@ -155,6 +167,11 @@ class ExchangeCore:
         if early is not None:
             return early
         return self._receive(msg, now)
+
+    def step(self, episode: int, step: int, displacement: float, neighbours: Sequence[int | None],
+             position: Sequence[int], now: float) -> Outbox:
+        """Time step ``step`` of ``episode`` is over (only a per-step condition's core agrees after a step)."""
+        raise MisuseError(f"module {self.module}: {type(self).__name__} exchanges at the episode's end, not after a step")
 
     def restrict(self, keep, from_round: int, now: float) -> Outbox:
         """From round ``from_round`` on, exchange only with those current neighbours in ``keep``."""
@@ -249,35 +266,3 @@ def encode_counts(counts: np.ndarray) -> bytes:
     """Counters as the wire carries them (known valid: a message carrying them is not checked by decoding)."""
     return m.encode_experience(counts, EXPERIENCE_SCHEME)
 
-
-def make_core(condition: str, module: int, agreement: Agreement, *,
-              gossip_rng: np.random.Generator | None = None, gossip_interval: float = GOSSIP_INTERVAL) -> ExchangeCore | None:
-    """The exchange core of ``module`` under ``condition`` (None: the condition exchanges nothing).
-
-    gossip needs ``gossip_rng``, the module's ``protocol.streams.gossip_stream``
-    (it draws 2 * gossip_rounds doubles per episode), and ``gossip_interval``,
-    the seconds one unit of activation delay lasts.
-    """
-    # The algorithm modules import this one for the base class, so import them here.
-    from module_node.averaging import AveragingCore
-    from module_node.flooding import FloodingCore
-    from module_node.gossip import GossipCore
-    from module_node.step_agreement import StepAgreementCore
-
-    rule = CONDITIONS.get(condition)
-    if rule is None:
-        raise MisuseError(f"unknown condition {condition!r}")
-    if not rule.module_exchange:
-        return None
-    counters = rule.counters == "exchange"
-    if counters:
-        experience.warm_kernels()  # the core sends counters: load the codec now, not in the first exchange
-    if rule.exchange == "averaging":
-        return AveragingCore(module, agreement, counters=counters)
-    if rule.exchange == "step-averaging":
-        return StepAgreementCore(module, agreement)
-    if rule.exchange == "flooding":
-        return FloodingCore(module, agreement)
-    if gossip_rng is None:
-        raise MisuseError("gossip needs the module's gossip stream (gossip_rng)")
-    return GossipCore(module, agreement, gossip_rng, interval=gossip_interval)

@@ -22,6 +22,7 @@ from module_node.exchange import END_ROUND, ExchangeCore, Outbox, encode_counts
 from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
 from protocol.errors import MisuseError, ProtocolError
+from scenarios.conditions import Condition
 from scenarios.loader import Agreement
 
 
@@ -39,6 +40,13 @@ class GossipCore(ExchangeCore):
         self._times = np.empty(0)
         self._next = 0
         self._s, self._w = 0.0, 1.0
+
+    @classmethod
+    def for_condition(cls, rule: Condition, module: int, agreement: Agreement, *,
+                      gossip_rng: np.random.Generator | None, gossip_interval: float) -> "GossipCore":
+        if gossip_rng is None:
+            raise MisuseError("gossip needs the module's gossip stream (gossip_rng)")
+        return cls(module, agreement, gossip_rng, interval=gossip_interval)
 
     @property
     def estimate(self) -> float:

@@ -46,7 +46,6 @@ import numpy as np
 
 from module_node.exchange import ExchangeCore
 from module_node.learner import Learner
-from module_node.step_agreement import StepAgreementCore
 from protocol import experience
 from protocol import messages as m
 from protocol.messages import COORDINATOR_ID, NO_FACE, Placement
@@ -178,7 +177,7 @@ class ModuleNode:
         self._placement = msg
         self.neighbours = tuple(j for j in msg.faces if j != NO_FACE)
         if msg.step < len(self.learner.actions):
-            if not isinstance(self.core, StepAgreementCore):
+            if not self.rule.per_step:
                 raise _refuse("unexpected", f"Placement after step {msg.step}: only agree-step agrees per step")
             faces, parity = self._faces()
             return self._after_core(self.core.step(msg.episode, msg.step, msg.displacement, faces, parity, now))

@@ -44,8 +44,8 @@ from pathlib import Path
 from protocol.streams import gossip_stream, impairment_stream, module_stream
 from module_node import checkpoint
 from module_node.checkpoint import Checkpoint
-from module_node.exchange import make_core
-from module_node.averaging import partner_face
+from module_node.agreement_math import partner_face
+from module_node.cores import make_core
 from module_node.learner import Learner, warm_kernels
 from module_node.node import ModuleNode
 from module_node.parent import CHECK_EVERY, LauncherWatch

@@ -24,6 +24,7 @@ from module_node.averaging import AveragingCore
 from module_node.exchange import END_ROUND, Outbox
 from protocol.errors import MisuseError
 from protocol.experience import TABLE_SHAPE
+from scenarios.conditions import Condition
 from scenarios.loader import Agreement
 
 
@@ -35,6 +36,10 @@ class StepAgreementCore(AveragingCore):
         self.k = agreement.step_exchanges
         self._step = -1
         self._waiting: list[int] = []
+
+    @classmethod
+    def for_condition(cls, rule: Condition, module: int, agreement: Agreement, **_) -> "StepAgreementCore":
+        return cls(module, agreement)  # reward only: no counters flag
 
     def step(self, episode: int, step: int, displacement: float, neighbours: Sequence[int | None],
              position: Sequence[int], now: float) -> Outbox:

@@ -3,11 +3,12 @@
 Core objects: ``Condition`` (one row), ``CONDITIONS`` (name -> row, in the
 order of docs/explanation/model.md, "The conditions"; the engine's kernel code of a condition is its
 ``code``, its position here) and the vocabularies of the columns
-(``REWARDS``, ``COUNTERS``, ``EXCHANGES``, ``WHEN``, ``CLOCKS``).
+(``REWARDS``, ``COUNTERS``, ``EXCHANGES`` and its ``MODULE_EXCHANGES``,
+``WHEN``, ``CLOCKS``).
 
 Every consumer reads this table rather than naming conditions: the loader
 validates names against it, the module node picks its reward and its
-exchange core from it (``module_node.node``, ``module_node.exchange``), the
+exchange core from it (``module_node.node``, ``module_node.cores``), the
 coordinator its clock (``coordinator.core.exchange_clock``), alpha scaling
 and central's sum, and the engine its kernel code and alpha scaling
 (``coordinator.engine``). A new condition is one row here plus its
@@ -22,7 +23,9 @@ REWARDS = ("own", "mean", "exchange")
 """The reward in the update: own R_i, the oracle mean dx, or the exchange's result."""
 COUNTERS = ("own", "summed", "exchange")
 """The counters in the update: own, the sum over every module (the coordinator's), or the exchange's result."""
-EXCHANGES = ("none", "central", "averaging", "step-averaging", "flooding", "gossip")
+MODULE_EXCHANGES = ("averaging", "step-averaging", "flooding", "gossip")
+"""The algorithms by which the modules exchange among themselves (a core each, ``module_node.cores``)."""
+EXCHANGES = ("none", "central", *MODULE_EXCHANGES)
 """Who exchanges: nobody, the coordinator (central's sum), or the modules by one of the algorithms."""
 WHEN = ("never", "episode end", "every step")
 """When the exchange runs."""
@@ -58,7 +61,12 @@ class Condition:
     @property
     def module_exchange(self) -> bool:
         """The modules exchange among themselves (each needs an exchange core)."""
-        return self.exchange not in ("none", "central")
+        return self.exchange in MODULE_EXCHANGES
+
+    @property
+    def per_step(self) -> bool:
+        """The exchange runs after every time step (the module's core is told each step's displacement)."""
+        return self.when == "every step"
 
     @property
     def counters_travel(self) -> bool:

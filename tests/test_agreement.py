@@ -8,12 +8,15 @@ from coordinator.engine.local import run_local
 from coordinator.core.exchange_clock import ClockTiming, ExchangeClock, clock_for
 from coordinator.physics.lattice import Lattice
 from protocol.streams import gossip_stream
-from module_node.averaging import REPORT_EVERY, partner_face
-from module_node.exchange import END_ROUND, make_core
+from module_node.agreement_math import partner_face
+from module_node.averaging import REPORT_EVERY
+from module_node.cores import CORES, make_core
+from module_node.exchange import END_ROUND
 from protocol.messages import COORDINATOR_ID
 from module_node.gaps import gaps_update
 from protocol import messages as m
 from protocol.errors import MisuseError
+from scenarios.conditions import CONDITIONS
 from scenarios.loader import Agreement, load, replace
 from coordinator.simulation.memory_bus import Bus, exchange, faces
 
@@ -40,6 +43,26 @@ def setup(cells, condition, seed=0, **agreement):
 
 def degrees(lat):
     return np.array([len(lat.neighbours(i)) for i in range(lat.n)])
+
+
+# ---------------------------------------------------------------------------
+# The registry
+
+
+@pytest.mark.parametrize("condition", CONDITIONS)
+def test_the_core_of_a_condition_is_its_exchanges_and_only_a_per_step_one_takes_steps(condition):
+    rule = CONDITIONS[condition]
+    core = make_core(condition, 0, Agreement(), gossip_rng=gossip_stream(0, 0, 0), gossip_interval=1.0)
+    if not rule.module_exchange:
+        assert core is None
+        return
+    assert type(core) is CORES[rule.exchange]
+    faces = (1, None, None, None)
+    if rule.per_step:
+        assert core.step(0, 0, 1.0, faces, (0, 0), 0.0) == []
+    else:
+        with pytest.raises(MisuseError, match="episode's end"):
+            core.step(0, 0, 1.0, faces, (0, 0), 0.0)
 
 
 # ---------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from coordinator.cli.main import main
 from coordinator.core.exchange_clock import clock_for
 from coordinator.simulation.memory_bus import exchange
 from protocol.streams import gossip_stream
-from module_node.exchange import make_core
+from module_node.cores import make_core
 from protocol import experience
 from protocol import messages as m
 from scenarios.conditions import CONDITIONS

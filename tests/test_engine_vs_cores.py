@@ -20,7 +20,7 @@ from coordinator.engine.local import RunResult, condition_params, grid_origin, i
 from coordinator.core.exchange_clock import ClockTiming, clock_for
 from coordinator.physics.lattice import Lattice, initial_cells
 from protocol.streams import coordinator_stream, gossip_stream, module_streams
-from module_node.exchange import make_core
+from module_node.cores import make_core
 from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.conditions import CONDITIONS

@@ -29,7 +29,7 @@ from coordinator.results import read_metrics, smoothed
 from protocol.streams import coordinator_stream, module_stream
 from module_node import checkpoint
 from module_node.checkpoint import Checkpoint
-from module_node.exchange import make_core
+from module_node.cores import make_core
 from protocol.messages import COORDINATOR_ID
 from module_node.learner import Learner
 from module_node.node import ModuleNode

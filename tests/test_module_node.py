@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from protocol.streams import module_stream
-from module_node.exchange import make_core
+from module_node.cores import make_core
 from module_node.gaps import policy_row, sample_row
 from module_node.learner import Learner
 from module_node.node import ModuleNode, Outgoing

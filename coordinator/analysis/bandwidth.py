@@ -16,7 +16,7 @@ counted), ``wire_report`` and ``format_wire``. ``coordinator.cli.bandwidth`` is 
 command line; docs/how-to/bandwidth.md says what is counted where.
 
 What is counted: every message the real exchange cores
-(``module_node.exchange.make_core``) and the coordinator's clock put on a
+(``module_node.cores.make_core``) and the coordinator's clock put on a
 link of ``coordinator.simulation.memory_bus.Bus``, one per (sender, receiver) pair, at
 the lattice configuration the episode ended in. A message that carries
 experience (``ExperienceShare``, ``Flood``, ``Gossip``) is priced in every
@@ -47,7 +47,8 @@ from coordinator.physics.lattice import Lattice
 from coordinator.simulation.memory_bus import Bus, exchange
 from coordinator.simulation.memory_stack import MemoryStack, untimed_config
 from protocol.streams import evaluation_streams, gossip_stream
-from module_node.exchange import Outbox, make_core
+from module_node.cores import make_core
+from module_node.exchange import Outbox
 from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule
 from protocol import experience

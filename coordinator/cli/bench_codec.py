@@ -49,7 +49,7 @@ def exchange_in_memory() -> tuple[int, float]:
     from coordinator.core.exchange_clock import clock_for
     from coordinator.physics.lattice import Lattice
     from coordinator.simulation.memory_bus import Bus, exchange
-    from module_node.exchange import make_core
+    from module_node.cores import make_core
     from scenarios.loader import load
 
     agreement = load("locomotion-15").agreement

@@ -23,7 +23,7 @@ Faces: ``faces[i, f]`` is the live module on face f (0 N, 1 E, 2 S, 3 W) of
 live module i, or -1; ``neighbourhood`` compacts them into the arrays the
 rounds read (``mix_round``, whose vectors carry a pad slot, ``PAD``).
 Pairwise matchings use lattice-coordinate parity
-(``module_node.averaging.partner_face``, the one copy of the rule):
+(``module_node.agreement_math.partner_face``, the one copy of the rule):
 ``origin`` is the grid cell of lattice (0, 0). docs/explanation/same-run.md says why each
 shortcut here gives the plain computation's bits.
 """
@@ -32,7 +32,7 @@ import numpy as np
 from protocol.jit import njit
 
 from coordinator.physics import rules
-from module_node.averaging import PAIRWISE_STREAK, partner_face
+from module_node.agreement_math import PAIRWISE_STREAK, partner_face
 from scenarios.conditions import CONDITIONS
 
 DGAPS, DGAPS_MEAN, AGREE_STEP, AGREE_END, AGREE_RC, FLOOD_ID, GOSSIP, CENTRAL = (

@@ -6,7 +6,7 @@ checkpoint in memory) and ``untimed_config`` (a run whose timeouts never fire
 while every module answers). It wires ``coordinator.core.coordinator_core``
 to one ``module_node.node.ModuleNode`` per module, each with its
 ``Learner`` and its exchange core made as a module process makes them
-(``module_node.exchange.make_core``, the run's streams of
+(``module_node.cores.make_core``, the run's streams of
 ``protocol.streams``), with no process, socket or file: the coordinator's
 ``Send`` reaches one node, its ``Broadcast`` every node, a node's outgoing
 message the module or the coordinator it names. Every message is encoded
@@ -48,7 +48,7 @@ from coordinator.core.exchange_clock import ClockTiming
 from coordinator.core.effects import (
     AskLauncher, Broadcast, Log, ModuleGone, Received, Record, Row, SaveState, Say, Send, Timer)
 from coordinator.simulation.memory_bus import ready_links
-from module_node.exchange import make_core
+from module_node.cores import make_core
 from module_node.learner import Learner
 from module_node.node import ModuleNode, Outgoing
 from protocol import messages as m
