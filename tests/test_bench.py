@@ -2,11 +2,14 @@
 
 from pathlib import Path
 
+import pytest
+
 from coordinator.cli.main import main
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_bench_against_a_checkout_prints_both_times_and_the_ratio(capsys):
     # This very checkout stands in for "another" one: the child imports it from the path given.
     code = main(["bench", "--episodes", "200", "--condition", "central", "--condition", "dgaps",

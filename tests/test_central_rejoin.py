@@ -41,6 +41,7 @@ def test_a_restarted_module_catches_up_with_the_shared_theta_in_memory():
     assert stack.core.tally.rejected == {}
 
 
+@pytest.mark.slow
 def test_over_zenoh_a_restarted_and_a_continued_module_act_on_the_current_shared_theta(tmp_path):
     s = replace(small(9), "faults", events=[
         {"kind": "kill", "module": 2, "episode": 2, "step": 3, "duration": 2},

@@ -115,6 +115,7 @@ def test_bad_flag_is_one_clear_line(tmp_path, capsys, flags, names):
     assert len(err.splitlines()) == 1 and names in err
 
 
+@pytest.mark.slow
 def test_console_script_help_documents_every_flag():
     out = subprocess.run([sys.executable, "-m", "coordinator.cli.main", "run", "--help"],
                          capture_output=True, text=True, timeout=60, check=True).stdout
@@ -148,6 +149,7 @@ def alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_sigterm_stops_the_worker_processes(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli.main", "run", "locomotion-15", "--condition", "dgaps",
                              "--episodes", "1000000", "--runs", "2", "--workers", "2", "--out", str(tmp_path)],
@@ -190,6 +192,7 @@ def imported_by(argv: list[str]) -> list[str]:
 
 
 @pytest.mark.parametrize("command", [None, *COMMANDS])
+@pytest.mark.slow
 def test_help_imports_no_heavy_module(command):
     argv = ["--help"] if command is None else [command, "--help"]
     assert imported_by(argv) == []

@@ -11,6 +11,8 @@ from distributed import Client, LocalCluster
 
 from coordinator.cli.main import main
 
+pytestmark = pytest.mark.slow
+
 GRID = """
 [experiment]
 name = "grid"

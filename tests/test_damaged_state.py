@@ -25,7 +25,7 @@ from module_node import checkpoint
 from scenarios.loader import load, replace, resized
 from coordinator.processes.launcher import processes_mentioning
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 
 MODULES, EPISODES, STEPS, EVERY = 4, 10, 6, 2
 FLAGS = ["run", "locomotion-15", "--engine", "zenoh", "--modules", str(MODULES), "--episodes", str(EPISODES),

@@ -153,6 +153,7 @@ def test_a_scenario_object_and_its_resizing_are_the_env():
     assert e.positions.tolist() == [[0, 0], [1, 0], [0, 1], [1, 1]]
 
 
+@pytest.mark.slow
 def test_the_independent_q_example_trains_through_the_env(tmp_path):
     out = subprocess.run([sys.executable, str(ROOT / "examples" / "independent_q.py"), "--episodes", "6",
                           "--modules", "6", "--every", "3"], cwd=tmp_path, capture_output=True, text=True, timeout=120)

@@ -253,6 +253,7 @@ def replay(scenario, seed: int, actions: np.ndarray):
     return pos, dx
 
 
+@pytest.mark.slow
 def test_a_killed_module_is_seen_becomes_an_inert_block_and_its_neighbours_time_out(tmp_path):
     steps = 10
     scenario = with_events(small(6, steps),
@@ -283,6 +284,7 @@ def test_a_killed_module_is_seen_becomes_an_inert_block_and_its_neighbours_time_
     assert_gone(result.pids, str(tmp_path))
 
 
+@pytest.mark.slow
 def test_a_killed_module_restarts_from_its_checkpoint_and_a_hung_one_is_seen_and_resumes(tmp_path):
     scenario = with_events(small(7),
                            {"kind": "kill", "module": 2, "episode": 2, "step": 3, "duration": 2},
@@ -316,6 +318,7 @@ LOSS_BOUND = 0.4
 difference (loss - clean, same seed) was +0.01 on average, sd 0.12, so 0.4 is over 3 sd (docs/explanation/faults.md)."""
 
 
+@pytest.mark.slow
 def test_twenty_percent_loss_on_agree_end_finishes_and_still_learns(tmp_path):
     clean = small(60, 15, *LOSS_SETTINGS)
     lossy = replace(clean, "faults", loss=0.2)
@@ -330,6 +333,7 @@ def test_twenty_percent_loss_on_agree_end_finishes_and_still_learns(tmp_path):
     assert_gone(result.pids, str(tmp_path))
 
 
+@pytest.mark.slow
 def test_a_killed_coordinators_run_resumes_with_every_episode_once(tmp_path, capsys):
     from coordinator.cli.main import main
 
@@ -391,6 +395,7 @@ def _hostile(endpoint: str, stop: threading.Event, found: dict) -> None:
         me.close()
 
 
+@pytest.mark.slow
 def test_a_hostile_publisher_changes_nothing_and_is_counted(tmp_path):
     scenario = small(10)
     endpoint = free_loopback_endpoint()

@@ -21,7 +21,7 @@ from coordinator.processes.fork_server import NOT_ADOPTED, ForkedProcess, subrea
 from coordinator.processes.launcher import FORK_SERVER, _Children, processes_mentioning
 from protocol.keys import new_run_id
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 COMMAND = [sys.executable, "-m", "module_node"]
 

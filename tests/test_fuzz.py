@@ -53,6 +53,7 @@ def test_a_slice_of_the_stream_crashes_no_decoder_and_counts_every_reject():
     assert report["per_s"] > 0 and report["peak_rss_mib"] > 0
 
 
+@pytest.mark.slow
 def test_dgaps_fuzz_into_a_live_run_learns_nothing_and_counts_every_reject(tmp_path, capsys):
     out = tmp_path / "fuzz"
     rc = main(["fuzz", "--messages", "3000", "--live", "0.5", "--episodes", "20", "--rate", "500",

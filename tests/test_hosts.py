@@ -128,6 +128,7 @@ def test_the_host_agent_core_does_only_its_own_modules_orders():
         check_module_flags(["--seed", "1", "--condition", "nonsense"])
 
 
+@pytest.mark.slow
 def test_a_delay_line_holds_every_byte_back_by_its_latency_each_way_and_keeps_the_stream_whole():
     async def go():
         async def echo(reader, writer):
@@ -169,7 +170,8 @@ def test_a_delay_line_holds_every_byte_back_by_its_latency_each_way_and_keeps_th
       "--key-file", "KEY"], "--name 'B'"),
     (["host", "--run-id", "r1", "--name", "b", "--modules", "2-0", "--connect", "tcp/127.0.0.1:1", "--out", "OUT",
       "--key-file", "KEY"], "is not an increasing range"),
-    (["router", "--listen", "tcp/203.0.113.9:0"], "cannot listen on tcp/203.0.113.9:0"),
+    pytest.param(["router", "--listen", "tcp/203.0.113.9:0"], "cannot listen on tcp/203.0.113.9:0",
+                 marks=pytest.mark.slow),  # it opens a zenoh session
     (["key", "KEY"], "exists"),
 ])
 def test_bad_host_flags_are_one_line_errors(tmp_path, capsys, monkeypatch, argv, message):
@@ -197,6 +199,7 @@ def _router(*args: str) -> tuple[subprocess.Popen, Lines]:
     return proc, Lines(proc.stdout)
 
 
+@pytest.mark.slow
 def test_two_routers_meet_as_routers_and_stop_cleanly_on_sigterm_and_on_ctrl_c():
     procs = []
     try:
@@ -238,6 +241,7 @@ def _running(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_a_testbed_removes_its_namespaces_links_and_processes_when_what_runs_in_it_fails():
     _need_namespaces()
     with pytest.raises(RuntimeError, match="what runs in the testbed failed"):
@@ -281,6 +285,7 @@ def scenario(episodes: int = EPISODES):
 
 
 @pytest.mark.parametrize("condition", ["central", "agree-rc"])
+@pytest.mark.slow
 def test_a_run_over_three_namespace_hosts_is_the_local_run(hosts, tmp_path, condition):
     t0 = time.perf_counter()
     run = hosts.launch(tmp_path / "out", small(["--condition", condition]))
@@ -312,6 +317,7 @@ def _wait(what: str, predicate, timeout: float = 60.0) -> None:
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_faults_across_hosts_leave_a_finished_run_with_every_episode_once(hosts, tmp_path):
     """An agent hangs and continues module 1 and kills and restarts module 4 (the run's fault plan); then host b
     is cut off from the bridge until the coordinator has lost its modules, and put back; then host c's agent is

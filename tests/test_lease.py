@@ -9,11 +9,15 @@ each other directly (gossip), as in the embedded default.
 
 import json
 
+import pytest
+
 from coordinator.processes.launcher import LaunchOptions, launch_run
 from coordinator.results import read_metrics
 from protocol.router import Router
 from tests.test_faults import small, with_events
 from tests.test_zenoh_runtime import assert_gone
+
+pytestmark = pytest.mark.slow
 
 LEASE_MS = 2000
 HANG_EPISODES = 80

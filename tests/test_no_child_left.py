@@ -22,7 +22,7 @@ import pytest
 from coordinator.processes.launcher import processes_mentioning
 from tests.test_zenoh_runtime import sigint_as_a_terminal_sends_it
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 BUDGET_S = 30.0
 """Seconds of tries after the first, unsignalled run that measures when each phase comes (at least one per phase)."""

@@ -17,12 +17,14 @@ def test_this_process_reads_back_its_own_status():
     assert s.threads >= 1
 
 
+@pytest.mark.slow
 def test_a_gone_process_reads_as_none():
     p = subprocess.Popen([sys.executable, "-c", "pass"])
     p.wait(30)
     assert ps.read_stats(p.pid) is None
 
 
+@pytest.mark.slow
 def test_the_module_processes_of_a_run_are_found_by_its_id_and_kept_at_their_largest():
     run_id = new_run_id()
     # A stand-in module: its command line names module_node and the run id, as a real one's does.

@@ -4,7 +4,11 @@ import ast
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from coordinator.reference import layout
+
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 # The only product files allowed to import the rigs: the benchmark and fuzz commands' own rooms.

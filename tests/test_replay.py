@@ -118,6 +118,7 @@ def _replay_while_running(peer: Replayer, stop: threading.Event, choose, done: l
             done.append(peer.replay(keep))
 
 
+@pytest.mark.slow
 def test_replayed_genuine_messages_change_nothing_and_are_counted(tmp_path):
     scenario = small(12)
     endpoint = free_loopback_endpoint()
@@ -139,6 +140,7 @@ def test_replayed_genuine_messages_change_nothing_and_are_counted(tmp_path):
     assert_gone(result.pids, str(tmp_path))
 
 
+@pytest.mark.slow
 def test_after_a_restart_the_old_incarnations_messages_are_refused_and_the_new_one_rejoins(tmp_path):
     victim = 2
     scenario = replace(small(30), "faults", events=[

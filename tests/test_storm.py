@@ -43,6 +43,7 @@ def test_took_part_follows_losses_and_rejoins():
     assert part[2].tolist() == [True] * 9 + [False]
 
 
+@pytest.mark.slow
 def test_a_small_storm_over_agree_end_is_clean(tmp_path, capsys):
     out = tmp_path / "storm"
     rc = main(["faults", "locomotion-15", "--modules", "6", "--episodes", "40", "--set", "episode.steps=15",
@@ -62,6 +63,7 @@ def test_bad_storm_flags_are_one_line_errors(tmp_path, capsys):
     assert "--storm must be at least 1" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_killed_module_is_reaped_during_the_run(tmp_path):
     """The launcher polls every child as it checks for failures, so a module the run SIGKILLs is no zombie."""
     import sys

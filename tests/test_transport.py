@@ -35,6 +35,7 @@ def test_wake_key_is_a_key_of_the_subscription():
     assert wake_key("dgaps/r/coord/in") == "dgaps/r/coord/in"
 
 
+@pytest.mark.slow
 def test_recv_times_out_then_delivers_in_order_and_skips_empty_payloads(pair):
     receiver, sender = pair
     got = [e for e in iter(lambda: receiver.recv(0.5), None) if not isinstance(e, Presence)]
@@ -54,6 +55,7 @@ def test_recv_times_out_then_delivers_in_order_and_skips_empty_payloads(pair):
     assert receiver.recv(0.05) is None
 
 
+@pytest.mark.slow
 def test_post_from_another_thread_ends_a_wait_without_timeout(pair):
     receiver, _ = pair
     while receiver.recv(0.3) is not None:
@@ -64,6 +66,7 @@ def test_post_from_another_thread_ends_a_wait_without_timeout(pair):
     assert time.monotonic() - t < 5.0
 
 
+@pytest.mark.slow
 def test_a_token_that_goes_is_seen_while_waiting():
     endpoint = free_loopback_endpoint()
     with ZenohTransport(ZenohOptions(listen=(endpoint,)), INBOX, watch=TOKENS) as receiver:
@@ -75,6 +78,7 @@ def test_a_token_that_goes_is_seen_while_waiting():
         assert receiver.recv(10.0) == Presence("dgaps/t1/live/mod/0", False)
 
 
+@pytest.mark.slow
 def test_recv_after_close_says_closed_every_time():
     t = ZenohTransport(ZenohOptions(listen=(free_loopback_endpoint(),)), INBOX)
     t.close()
@@ -83,6 +87,7 @@ def test_recv_after_close_says_closed_every_time():
             t.recv(0.1)
 
 
+@pytest.mark.slow
 def test_a_reopened_session_hears_and_is_heard_again_and_sees_the_tokens_that_are_there(pair):
     receiver, sender = pair
     assert receiver.recv(10.0) == Presence("dgaps/t1/live/mod/0", True)

@@ -61,6 +61,7 @@ def report(zenoh_run):
     return bw.wire_report(zenoh_run[0] / "run-0")
 
 
+@pytest.mark.slow
 def test_every_process_wrote_its_counts(zenoh_run, report):
     out, _ = zenoh_run
     files = sorted(p.name for p in (out / "run-0" / wire_count.WIRE_DIR).iterdir())
@@ -74,6 +75,7 @@ def test_every_process_wrote_its_counts(zenoh_run, report):
         assert episodes == set(range(EPISODES))  # counted per episode, by the message's own episode
 
 
+@pytest.mark.slow
 def test_what_is_put_is_what_is_delivered(report):
     kinds = report["kinds"]
     for kind in ONE_RECEIVER:
@@ -89,6 +91,7 @@ def test_what_is_put_is_what_is_delivered(report):
     assert "rejected" not in kinds
 
 
+@pytest.mark.slow
 def test_the_envelope_adds_the_same_bytes_to_every_message(zenoh_run, report):
     _, run_id = zenoh_run
     header = len(Seal(run_id, run_key(run_id)[0], sender=0).seal(b"", "any/key"))
@@ -97,6 +100,7 @@ def test_the_envelope_adds_the_same_bytes_to_every_message(zenoh_run, report):
             assert d["sealed_bytes"] - d["payload_bytes"] == header * d["messages"], (kind, direction)
 
 
+@pytest.mark.slow
 def test_wire_counts_are_the_run_in_memory(report):
     mem = report["memory"]
     assert mem is not None
@@ -108,6 +112,7 @@ def test_wire_counts_are_the_run_in_memory(report):
     assert set(mem["kinds"]) == set(report["kinds"])
 
 
+@pytest.mark.slow
 def test_the_command_prints_them_side_by_side(zenoh_run, tmp_path):
     out, _ = zenoh_run
     buf = io.StringIO()
@@ -120,6 +125,7 @@ def test_the_command_prints_them_side_by_side(zenoh_run, tmp_path):
     assert saved[0]["kinds"] == json.loads(json.dumps(bw.wire_report(out / "run-0", memory=False)["kinds"]))
 
 
+@pytest.mark.slow
 def test_tensorboard_logs_the_bytes_each_episode_put_on_the_wire(zenoh_run, tmp_path):
     out, _ = zenoh_run
     tensorboard.log_run_dir(out, tmp_path, "agree-rc", [0])

@@ -28,6 +28,7 @@ PACKAGES = ("coordinator", "module_node", "protocol", "scenarios", "tests", "exa
 FLOOR = Path(importlib.util.find_spec("coordinator.rigs.zenoh_floor").origin)
 
 
+@pytest.mark.slow
 def test_the_floor_times_every_pattern_and_stops_its_peers():
     endpoint = free_loopback_endpoint()
     done = subprocess.run([sys.executable, str(FLOOR), "hub", "--listen", endpoint, "--graph", "1;0,2;1",
@@ -50,6 +51,7 @@ def _imported(path) -> list[str]:
                       else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])]
 
 
+@pytest.mark.slow
 def test_only_the_transport_the_router_and_the_floor_import_zenoh_and_the_floor_imports_no_dgaps_code():
     importing = {str(path.relative_to(ROOT)) for d in PACKAGES for path in (ROOT / d).rglob("*.py")
                  if any(n.split(".")[0] == "zenoh" for n in _imported(path))}
@@ -71,6 +73,7 @@ def test_bench_zenoh_and_bench_cpu_bad_input_is_one_line_exit_2(argv, needle, ca
     assert len(err.strip().splitlines()) == 1 and needle in err
 
 
+@pytest.mark.slow
 def test_bench_cpu_sets_each_pattern_beside_its_floor_and_the_cores_work(capsys):
     assert main(["bench-cpu", "--modules", "4", "--episodes", "30", "--floor-steps", "200", "--floor-rounds", "100"]) == 0
     out = capsys.readouterr().out.splitlines()

@@ -62,6 +62,7 @@ CONDITIONS = ["dgaps", "central", "dgaps-mean", "agree-end", "agree-rc", "flood-
 
 @pytest.mark.parametrize("schedule", ["sequential", "synchronous"])
 @pytest.mark.parametrize("condition", CONDITIONS)
+@pytest.mark.slow
 def test_zenoh_run_is_the_local_run(tmp_path, condition, schedule):
     scenario = small(schedule)
     result = launch_run(scenario, condition, seed=11, run=0, out=tmp_path, options=OPTIONS)
@@ -92,6 +93,7 @@ HUB = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_two_runs_on_one_zenoh_network_do_not_hear_each_other(tmp_path):
     # Both runs join one network through a hub peer that hears every dgaps key:
     # only the run ids in the keys keep them apart.
@@ -139,6 +141,7 @@ FAILING_MODULE = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_a_module_that_fails_to_start_stops_the_whole_run(tmp_path):
     wrapper = tmp_path / "wrapper.py"
     wrapper.write_text(FAILING_MODULE)
@@ -150,6 +153,7 @@ def test_a_module_that_fails_to_start_stops_the_whole_run(tmp_path):
     assert_gone(info.value.pids, str(tmp_path))
 
 
+@pytest.mark.slow
 def test_a_module_killed_from_outside_is_lost_and_the_run_finishes(tmp_path):
     # Not a planned fault: the coordinator sees the token go, the module becomes an
     # inert block (docs/explanation/faults.md) and the launcher only reports the exit.
@@ -190,6 +194,7 @@ def sigint_as_a_terminal_sends_it() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+@pytest.mark.slow
 def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "coordinator.cli.main", "run", "locomotion-15", "--engine", "zenoh",
@@ -252,6 +257,7 @@ def test_scenario_toml_loads_back_to_the_same_scenario():
     assert again == scenario
 
 
+@pytest.mark.slow
 def test_gossip_runs_over_zenoh(tmp_path):
     # Asynchronous in real time, so only what precedes the first update is the engine's.
     scenario = with_overrides(small("synchronous", episodes=3), ["agreement.gossip_rounds=20"])
@@ -266,6 +272,7 @@ def test_gossip_runs_over_zenoh(tmp_path):
     assert_gone(result.pids, str(tmp_path))
 
 
+@pytest.mark.slow
 def test_dgaps_run_engine_zenoh_writes_what_the_local_engine_writes(tmp_path, capsys):
     from coordinator.cli.main import main
 
