@@ -1,9 +1,14 @@
-"""`dgaps bench`: its table, and ``--against`` timing another checkout's engine in a child process."""
+"""`dgaps bench`: one command with sub-commands; the engine's table and ``--against`` timing another checkout's
+engine in a child process; the codec table; the JSON record ``--record`` writes."""
 
+import json
+import math
+import subprocess
 from pathlib import Path
 
 import pytest
 
+from coordinator.bench.record import SCHEMA, write_record
 from coordinator.cli.main import main
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -12,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.mark.slow
 def test_bench_against_a_checkout_prints_both_times_and_the_ratio(capsys):
     # This very checkout stands in for "another" one: the child imports it from the path given.
-    code = main(["bench", "--episodes", "200", "--condition", "central", "--condition", "dgaps",
+    code = main(["bench", "engine", "--episodes", "200", "--condition", "central", "--condition", "dgaps",
                  "--env-episodes", "0", "--against", str(ROOT)])
     out = capsys.readouterr().out.splitlines()
     assert code == 0
@@ -26,6 +31,71 @@ def test_bench_against_a_checkout_prints_both_times_and_the_ratio(capsys):
 
 
 def test_bench_against_something_that_is_not_a_checkout_is_one_line(tmp_path, capsys):
-    assert main(["bench", "--episodes", "5", "--against", str(tmp_path)]) == 2
+    assert main(["bench", "engine", "--episodes", "5", "--against", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not a dgaps checkout" in err
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["bench", "engine", "--condition", "nope"], "--condition nope: not one of"),
+    (["bench", "engine", "--repeat", "0"], "--repeat must be at least 1"),
+    (["bench", "hosts", "--modules", "1"], "--modules must be at least 2"),
+    (["bench", "hosts", "--latency-ms", "-1"], "--latency-ms must be non-negative"),
+    (["bench", "codec", "--repeat", "0"], "--repeat must be at least 1"),
+    (["bench"], "the following arguments are required: BENCHMARK"),
+    (["bench", "walk"], "invalid choice: 'walk'"),
+    (["bench-zenoh"], "invalid choice: 'bench-zenoh'"),
+])
+def test_bench_bad_input_is_one_line_exit_2(argv, needle, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1].count(needle) == 1 and "error" in err.strip().splitlines()[-1]
+
+
+@pytest.mark.slow  # git says the commit
+def test_bench_codec_prints_every_codec_and_records_the_same_figures(tmp_path, capsys):
+    assert main(["bench", "codec", "--repeat", "3", "--record", str(tmp_path / "records")]) == 0
+    out = capsys.readouterr().out.splitlines()
+    (path,) = (tmp_path / "records").glob("codec-*.json")
+    assert out[-1] == f"recorded in {path}"
+    record = json.loads(path.read_text())
+    assert record["schema"] == SCHEMA and record["bench"] == "codec"
+    assert record["command"] == ["dgaps", "bench", "codec", "--repeat", "3", "--record", str(tmp_path / "records")]
+    codecs = record["figures"]["codecs"]
+    assert len(codecs) == 9  # eight encodings and the merge
+    for row in codecs:
+        line = next(x for x in out if x.startswith(row["what"]))
+        cells = line[len(row["what"]):].split()
+        assert int(cells[0]) == row["bytes"] > 0
+        assert float(cells[1]) == round(row["encode_us"], 1) and row["encode_us"] > 0
+    exchange = record["figures"]["exchange"]
+    assert exchange["rounds"] > 0 and exchange["ms_per_round"] > 0
+    assert f"{exchange['rounds']} rounds, {exchange['ms_per_round']:.2f} ms per round" in out[-2]
+
+
+@pytest.mark.slow  # git says the commit
+def test_a_record_names_the_commit_and_the_machine_and_never_overwrites(tmp_path):
+    figures = {"a": 1.5, "nan": math.nan, "rows": [{"x": math.inf}]}
+    first = write_record(tmp_path, "engine", figures, ["bench", "engine"])
+    second = write_record(tmp_path, "engine", figures, ["bench", "engine"])
+    assert first != second and first.name.startswith("engine-") and first.suffix == ".json"
+    record = json.loads(first.read_text())
+    assert record["figures"] == {"a": 1.5, "nan": None, "rows": [{"x": None}]}
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert record["commit"]["sha"] == head.stdout.strip() and isinstance(record["commit"]["dirty"], bool)
+    m = record["machine"]
+    assert m["cores"] >= 1 and m["cpu_count"] >= m["cores"] and m["memory_mb"] > 0
+    assert len(m["load_average"]) == 3 and m["python"].count(".") == 2
+    assert m["numba"] != "not installed" and m["zenoh"] != "not installed"
+    assert record["written"].endswith("Z") and record["command"] == ["dgaps", "bench", "engine"]
+
+
+def test_a_record_directory_that_cannot_be_written_is_refused_before_any_work(tmp_path, capsys):
+    (tmp_path / "a-file").write_text("not a directory")
+    assert main(["bench", "codec", "--record", str(tmp_path / "a-file" / "x")]) == 2
+    err = capsys.readouterr()
+    assert err.out == "" and "--record" in err.err and len(err.err.strip().splitlines()) == 1

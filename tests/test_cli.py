@@ -18,6 +18,7 @@ import coordinator
 import coordinator.cli.progress as progress_mod
 from coordinator.analysis.errors import AnalysisError
 from coordinator.analysis.evaluation import evaluate_dir
+from coordinator.cli.bench import SUBCOMMANDS
 from coordinator.cli.main import COMMANDS, main, resume_command
 from coordinator.cli.progress import JournalProgress, Progress
 from coordinator.results import METRIC_COLUMNS, read_metrics
@@ -191,10 +192,10 @@ def imported_by(argv: list[str]) -> list[str]:
     return out.stdout.strip().splitlines()[-1].split()[1:]
 
 
-@pytest.mark.parametrize("command", [None, *COMMANDS])
+@pytest.mark.parametrize("command", [None, *COMMANDS, *(f"bench {sub}" for sub in SUBCOMMANDS)])
 @pytest.mark.slow
 def test_help_imports_no_heavy_module(command):
-    argv = ["--help"] if command is None else [command, "--help"]
+    argv = ["--help"] if command is None else [*command.split(), "--help"]
     assert imported_by(argv) == []
 
 

@@ -166,7 +166,7 @@ def test_the_independent_q_example_trains_through_the_env(tmp_path):
 def test_bench_prints_the_envs_steps_beside_the_engines(capsys):
     from coordinator.cli.main import main
 
-    assert main(["bench", "--episodes", "20", "--condition", "dgaps", "--env-episodes", "1"]) == 0
+    assert main(["bench", "engine", "--episodes", "20", "--condition", "dgaps", "--env-episodes", "1"]) == 0
     lines = capsys.readouterr().out.splitlines()
     rows = {line.split()[0]: line.split()[1:] for line in lines if line.split() and line.split()[0] in
             ("dgaps", "sequential", "synchronous")}

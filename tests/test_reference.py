@@ -12,8 +12,7 @@ pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 # The only product files allowed to import the rigs: the benchmark and fuzz commands' own rooms.
-RIG_USERS = ("coordinator/rigs/", "coordinator/bench/", "coordinator/cli/bench", "coordinator/cli/fuzz.py",
-             "coordinator/analysis/fuzzing.py")
+RIG_USERS = ("coordinator/rigs/", "coordinator/bench/", "coordinator/cli/fuzz.py", "coordinator/analysis/fuzzing.py")
 
 
 def test_layout_page_is_current():

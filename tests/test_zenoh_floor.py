@@ -1,4 +1,4 @@
-"""The zenoh floor of ``dgaps bench-zenoh``: plain zenoh-python, every pattern timed, every process stopped.
+"""The zenoh floor of ``dgaps bench zenoh``: plain zenoh-python, every pattern timed, every process stopped.
 
 ``coordinator/rigs/zenoh_floor.py`` runs as a script with real zenoh sessions on
 loopback (a free port, a random run id in the keys): the hub spawns its
@@ -61,11 +61,11 @@ def test_only_the_transport_the_router_and_the_floor_import_zenoh_and_the_floor_
 
 
 @pytest.mark.parametrize("argv,needle", [
-    (["bench-zenoh", "--modules", "1"], "--modules must be at least 2"),
-    (["bench-zenoh", "--rounds", "0"], "--rounds must be at least 1"),
-    (["bench-zenoh", "--episodes", "0"], "--episodes must be at least 1"),
-    (["bench-cpu", "--modules", "1"], "--modules must be at least 2"),
-    (["bench-cpu", "--floor-rounds", "0"], "--floor-rounds must be at least 1"),
+    (["bench", "zenoh", "--modules", "1"], "--modules must be at least 2"),
+    (["bench", "zenoh", "--rounds", "0"], "--rounds must be at least 1"),
+    (["bench", "zenoh", "--episodes", "0"], "--episodes must be at least 1"),
+    (["bench", "cpu", "--modules", "1"], "--modules must be at least 2"),
+    (["bench", "cpu", "--floor-rounds", "0"], "--floor-rounds must be at least 1"),
 ])
 def test_bench_zenoh_and_bench_cpu_bad_input_is_one_line_exit_2(argv, needle, capsys):
     assert main(argv) == 2
@@ -74,8 +74,9 @@ def test_bench_zenoh_and_bench_cpu_bad_input_is_one_line_exit_2(argv, needle, ca
 
 
 @pytest.mark.slow
-def test_bench_cpu_sets_each_pattern_beside_its_floor_and_the_cores_work(capsys):
-    assert main(["bench-cpu", "--modules", "4", "--episodes", "30", "--floor-steps", "200", "--floor-rounds", "100"]) == 0
+def test_bench_cpu_sets_each_pattern_beside_its_floor_and_the_cores_work(capsys, tmp_path):
+    assert main(["bench", "cpu", "--modules", "4", "--episodes", "30", "--floor-steps", "200", "--floor-rounds", "100",
+                 "--record", str(tmp_path)]) == 0
     out = capsys.readouterr().out.splitlines()
     rows = [line for line in out if line.startswith(("synchronous step", "sequential step", "exchange round"))]
     assert len(rows) == 3, out
@@ -85,3 +86,13 @@ def test_bench_cpu_sets_each_pattern_beside_its_floor_and_the_cores_work(capsys)
         assert bound == pytest.approx((floor + cores) / floor, rel=0.05, abs=0.02) and bound > 1, row
         assert ratio == pytest.approx(ours / floor, rel=0.05, abs=0.02), row
     assert processes_mentioning("dgaps-bench-cpu-") == []
+    # The record holds the figures the table printed, with the command line that made them.
+    (path,) = tmp_path.glob("cpu-*.json")
+    record = json.loads(path.read_text())
+    assert record["bench"] == "cpu" and record["command"][:3] == ["dgaps", "bench", "cpu"]
+    patterns = record["figures"]["patterns"]
+    assert len(patterns) == 3 and record["figures"]["modules"] == 4
+    for row, p in zip(rows, patterns.values()):
+        ours, floor, cores, bound, ratio = map(float, row.split()[-5:])
+        assert (round(p["dgaps_ms"], 2), round(p["floor_ms"], 2), round(p["cores_ms"], 2)) == (ours, floor, cores)
+        assert row.startswith(p["label"])

@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.errors import UserError
 from scenarios.loader import load
 
 

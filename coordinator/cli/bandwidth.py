@@ -15,7 +15,8 @@ import json
 import sys
 from pathlib import Path
 
-from coordinator.cli.errors import UserError, writable_dir
+from coordinator.cli.flags import writable_dir
+from coordinator.errors import UserError
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario, load, with_overrides
 

@@ -1,76 +1,38 @@
-"""``dgaps bench``: the engine's module-steps per second, per condition, and the env's.
+"""``dgaps bench engine|zenoh|cpu|hosts|codec``: the benchmarks, one sub-command each, and ``--record DIR``.
 
-Core objects: ``main``, ``env_rate`` and ``OtherEngine`` (another checkout's
-engine in a child process, for ``--against``). A module-step is one module's
-decision and move. The first call of each condition compiles (or loads the
-numba cache) and is not timed. Engine times are the process's CPU seconds:
-the engine runs on one thread, and on a shared machine wall time would count
-the other programs' work as well. On such a machine only ratios taken in one
-run mean anything, so ``--against TREE`` times the engine of another
-checkout of the project (say the commit before a change, from ``git
-worktree add``) beside this one: the two run one after the other,
-condition by condition, ``--repeat`` times each, and the table gives both
-medians and their ratio. The env lines time
-``coordinator.env`` through its Python API under both schedules, random
-actions drawn beforehand: an env step is one module's turn (sequential) or one
-time step of every module (synchronous).
-The engine and the env are imported when the command runs.
+Core objects: ``SUBCOMMANDS`` (name -> one line of help, its flags, its
+run), ``add_arguments`` and ``main``. Each run checks its flags and calls its
+function of ``coordinator.bench`` (imported when it runs), which prints the
+table line by line and returns the figures; with ``--record DIR`` they are
+written to ``DIR/<sub-command>-<timestamp>.json`` with the command line, the
+commit and the machine (``coordinator.bench.record``).
 """
 
 import argparse
-import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.cli.flags import at_least, writable_dir
+from coordinator.errors import UserError
 from scenarios.conditions import CONDITIONS
-from scenarios.loader import load
 
-# The child: the other tree first on sys.path; one "condition episodes" line in, CPU seconds out.
-_CHILD = """
-import sys, time
-sys.path.insert(0, sys.argv[1])
-from coordinator.engine.local import run_local
-from scenarios.loader import load
-scenario = load(sys.argv[2])
-print("ready", flush=True)
-for line in sys.stdin:
-    condition, episodes = line.split()
-    run_local(scenario, condition, episodes=10)
-    t = time.process_time()
-    run_local(scenario, condition, episodes=int(episodes))
-    print(time.process_time() - t, flush=True)
-"""
+DEFAULT_SCENARIO = "locomotion-15"
 
 
-class OtherEngine:
-    """The engine of the checkout at ``tree``, in a child process that times one condition per request."""
-
-    def __init__(self, tree: Path, scenario: str):
-        self._proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(tree), scenario], cwd=tree,
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        if self._proc.stdout.readline().strip() != "ready":
-            self.close()
-            raise UserError(f"--against {tree}: its engine did not start")
-
-    def seconds(self, condition: str, episodes: int) -> float:
-        self._proc.stdin.write(f"{condition} {episodes}\n")
-        self._proc.stdin.flush()
-        return float(self._proc.stdout.readline())
-
-    def close(self) -> None:
-        try:
-            self._proc.stdin.close()
-            self._proc.wait(timeout=10)
-        except (OSError, subprocess.TimeoutExpired):
-            self._proc.kill()
-            self._proc.wait(timeout=10)
+def _say(line: str) -> None:
+    print(line, flush=True)
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?", default="locomotion-15", help="scenario (default: locomotion-15)")
+def _note(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _scenario(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help=f"scenario (default: {DEFAULT_SCENARIO})")
+
+
+def _engine_flags(p: argparse.ArgumentParser) -> None:
+    _scenario(p)
     p.add_argument("--episodes", type=int, default=10000, metavar="N", help="episodes timed per condition (default: 10000)")
     p.add_argument("--condition", action="append", metavar="NAME",
                    help=f"condition to time; repeatable (default: every one: {', '.join(CONDITIONS)})")
@@ -82,87 +44,124 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="episodes of the PettingZoo env timed per schedule (default: 20; 0: none)")
 
 
-def env_rate(scenario, schedule: str, episodes: int) -> tuple[float, float]:
-    """(env steps/s, module-steps/s) of the PettingZoo env over `episodes` episodes of random actions."""
-    import numpy as np
+def _engine(args) -> dict:
+    from coordinator.bench.engine import bench_engine
 
-    from coordinator.env import parallel_env
-
-    env = parallel_env(scenario=scenario, schedule=schedule)
-    n, steps = len(env.possible_agents), env.max_cycles
-    draws = np.random.default_rng(0).integers(9, size=(episodes, steps * n, n)).tolist()
-    env.reset(seed=0)
-    env.step(dict.fromkeys(env.agents, 0))  # the first calls load the compiled rules
-    calls = 0
-    start = time.perf_counter()
-    for e in range(episodes):
-        obs, infos = env.reset(seed=0 if e == 0 else None)
-        for row in draws[e]:
-            if not env.agents:
-                break
-            if schedule == "sequential":
-                active = infos[env.agents[0]]["active_agent"]
-                actions = {active: row[0]}
-            else:
-                actions = dict(zip(env.agents, row))
-            obs, rewards, terminations, truncations, infos = env.step(actions)
-            calls += 1
-    el = time.perf_counter() - start
-    return calls / el, episodes * steps * n / el
-
-
-def main(args) -> int:
-    from coordinator.engine.local import run_local
-
-    scenario = load(args.scenario)
     conditions = args.condition or list(CONDITIONS)
     for c in conditions:
         if c not in CONDITIONS:
             raise UserError(f"--condition {c}: not one of {', '.join(CONDITIONS)}")
-    if args.env_episodes < 0:
-        raise UserError(f"--env-episodes must be non-negative, got {args.env_episodes}")
-    if args.episodes < 1 or args.repeat < 1:
-        raise UserError("--episodes and --repeat must be at least 1")
-    if args.against is not None and not (args.against / "coordinator" / "engine" / "local.py").is_file():
-        raise UserError(f"--against {args.against}: not a dgaps checkout with coordinator/engine/local.py")
-    n, steps = scenario.robot.modules, scenario.episode.steps
+    at_least(("--episodes", args.episodes, 1), ("--repeat", args.repeat, 1), ("--env-episodes", args.env_episodes, 0))
+    return bench_engine(args.scenario, episodes=args.episodes, conditions=conditions, against=args.against,
+                        repeat=args.repeat, env_episodes=args.env_episodes, say=_say)
 
-    def seconds(condition: str) -> float:
-        run_local(scenario, condition, episodes=10)
-        t = time.process_time()
-        run_local(scenario, condition, episodes=args.episodes)
-        return time.process_time() - t
 
-    other = OtherEngine(args.against.resolve(), args.scenario) if args.against is not None else None
+def _zenoh_flags(p: argparse.ArgumentParser) -> None:
+    _scenario(p)
+    p.add_argument("--modules", type=int, action="append", metavar="N", help="robot sizes; repeatable (default: 6 15 30)")
+    p.add_argument("--episodes", type=int, default=3, metavar="E", help="episodes of each dgaps run (default: 3)")
+    p.add_argument("--rounds", type=int, default=30, metavar="K",
+                   help="agree-rc's exchange capped at K rounds an episode (default: 30)")
+    p.add_argument("--floor-steps", type=int, default=200, metavar="S",
+                   help="timed steps of each floor step pattern (default: 200)")
+    p.add_argument("--pings", type=int, default=1000, metavar="K",
+                   help="adapter ping-pong round trips timed (default: 1000)")
+
+
+def _zenoh(args) -> dict:
+    from coordinator.bench.runtime import bench_zenoh
+
+    sizes = args.modules or [6, 15, 30]
+    at_least(*(("--modules", n, 2) for n in sizes), ("--episodes", args.episodes, 1), ("--rounds", args.rounds, 1),
+             ("--floor-steps", args.floor_steps, 1), ("--pings", args.pings, 1))
+    return bench_zenoh(args.scenario, sizes=sizes, episodes=args.episodes, rounds=args.rounds,
+                       floor_steps=args.floor_steps, pings=args.pings, say=_say)
+
+
+def _cpu_flags(p: argparse.ArgumentParser) -> None:
+    _scenario(p)
+    p.add_argument("--modules", type=int, default=15, metavar="N", help="robot size (default: 15)")
+    p.add_argument("--episodes", type=int, default=3, metavar="E",
+                   help="episodes measured, between a first and a last one left out (default: 3)")
+    p.add_argument("--floor-steps", type=int, default=500, metavar="S",
+                   help="steps the floor times of each step pattern (default: 500)")
+    p.add_argument("--floor-rounds", type=int, default=500, metavar="K",
+                   help="exchange rounds the floor times (default: 500)")
+
+
+def _cpu(args) -> dict:
+    from coordinator.bench.cpu import bench_cpu
+
+    at_least(("--modules", args.modules, 2), ("--episodes", args.episodes, 1), ("--floor-steps", args.floor_steps, 1),
+             ("--floor-rounds", args.floor_rounds, 1))
+    return bench_cpu(args.scenario, modules=args.modules, episodes=args.episodes, floor_steps=args.floor_steps,
+                     floor_rounds=args.floor_rounds, say=_say, note=_note)
+
+
+def _hosts_flags(p: argparse.ArgumentParser) -> None:
+    _scenario(p)
+    p.add_argument("--modules", type=int, default=6, metavar="N", help="robot size, split over two hosts (default: 6)")
+    p.add_argument("--latency-ms", type=float, action="append", metavar="MS",
+                   help="one-way latency of each host link; repeatable (default: 0 1 5)")
+    p.add_argument("--episodes", type=int, default=10, metavar="E", help="episodes of each dgaps run (default: 10)")
+    p.add_argument("--agree-episodes", type=int, default=3, metavar="E", help="episodes of the agree-rc run (default: 3)")
+    p.add_argument("--pings", type=int, default=300, metavar="K", help="round trips timed for the floor (default: 300)")
+
+
+def _hosts(args) -> dict | None:
+    from coordinator.bench.host_links import RunFailed, bench_hosts
+
+    if any(ms < 0 for ms in args.latency_ms or ()):
+        raise UserError("--latency-ms must be non-negative")
+    at_least(("--modules", args.modules, 2), ("--episodes", args.episodes, 1),
+             ("--agree-episodes", args.agree_episodes, 1), ("--pings", args.pings, 1))
     try:
-        print(f"{scenario.scenario.name}: N = {n}, T = {steps}, {args.episodes} episodes per condition, one core"
-              + (f"; beside {args.against}, alternately, median of {args.repeat}" if other else ""))
-        print(f"{'condition':<12} {'seconds':>8} {'module-steps/s':>15} {'episodes/s':>11}"
-              + (f" {'other s':>8} {'speed-up':>9}" if other else ""))
-        for c in conditions:
-            ours, theirs = [], []
-            for _ in range(args.repeat):
-                ours.append(seconds(c))
-                if other:
-                    theirs.append(other.seconds(c, args.episodes))
-            el = statistics.median(ours)
-            line = f"{c:<12} {el:8.3f} {args.episodes * steps * n / el:15,.0f} {args.episodes / el:11,.0f}"
-            if other:
-                old = statistics.median(theirs)
-                line += f" {old:8.3f} {old / el:8.2f}x"
-            print(line, flush=True)
-    finally:
-        if other:
-            other.close()
-    if args.env_episodes:
-        try:
-            import pettingzoo  # noqa: F401
-        except ImportError:
-            print("env: pettingzoo is not installed (pip install -e '.[env]')")
-            return 0
-        print(f"PettingZoo env through its Python API, {args.env_episodes} episodes of random actions per schedule")
-        print(f"{'schedule':<12} {'env steps/s':>11} {'module-steps/s':>15}")
-        for schedule in ("sequential", "synchronous"):
-            calls, module_steps = env_rate(scenario, schedule, args.env_episodes)
-            print(f"{schedule:<12} {calls:11,.0f} {module_steps:15,.0f}")
+        return bench_hosts(args.scenario, modules=args.modules, latencies_ms=args.latency_ms, episodes=args.episodes,
+                           agree_episodes=args.agree_episodes, pings=args.pings, say=_say)
+    except RunFailed as exc:
+        _note(f"dgaps bench hosts: error: {exc}")
+        return None
+
+
+def _codec_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--repeat", type=int, default=300, metavar="K", help="calls per timed batch (default: 300)")
+
+
+def _codec(args) -> dict:
+    from coordinator.bench.codec import bench_codec
+
+    at_least(("--repeat", args.repeat, 1))
+    return bench_codec(repeat=args.repeat, say=_say)
+
+
+SUBCOMMANDS = {
+    "engine": ("the engine's module-steps per second per condition, and the PettingZoo env's", _engine_flags, _engine),
+    "zenoh": ("the zenoh runtime beside a plain zenoh-python floor, pattern by pattern", _zenoh_flags, _zenoh),
+    "cpu": ("CPU per step and per exchange round: the runtime, its floor, the cores' own work", _cpu_flags, _cpu),
+    "hosts": ("what a host link's latency costs a run over several hosts (root: network namespaces)", _hosts_flags,
+              _hosts),
+    "codec": ("microseconds per call of the experience codecs and the exchange messages", _codec_flags, _codec),
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="bench", required=True, metavar="BENCHMARK", parser_class=type(p))
+    for name, (help_text, flags, _) in SUBCOMMANDS.items():
+        s = sub.add_parser(name, help=help_text, description=help_text)
+        flags(s)
+        s.add_argument("--record", type=Path, metavar="DIR",
+                       help="also write the figures, the command line, the commit and the machine to "
+                            f"DIR/{name}-<timestamp>.json")
+
+
+def main(args) -> int:
+    if args.record is not None:
+        writable_dir(args.record, "--record")
+    figures = SUBCOMMANDS[args.bench][2](args)
+    if figures is None:
+        return 1
+    if args.record is not None:
+        from coordinator.bench.record import write_record
+
+        print(f"recorded in {write_record(args.record, args.bench, figures, args.command_line)}")
     return 0

@@ -33,7 +33,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.errors import UserError
 from scenarios.loader import Scenario
 
 TOPIC = "dgaps-progress"

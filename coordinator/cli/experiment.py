@@ -27,8 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coordinator.cli.cluster import add_cluster_argument
-from coordinator.cli.errors import UserError, writable_dir
+from coordinator.cli.flags import writable_dir
 from coordinator.cli.run import run_local_runs, summarize
+from coordinator.errors import UserError
 from scenarios.experiment import EXPERIMENT_DIR, Condition, Experiment, load_experiment, shipped_experiments
 from scenarios.loader import Scenario, shown_source
 

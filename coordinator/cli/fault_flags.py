@@ -3,7 +3,7 @@
 Core objects: ``add_arguments`` (``--fault``, ``--loss``, ``--duplicate``,
 ``--delay-ms``, ``--reorder``), ``parse_fault`` (one ``--fault`` text -> one
 ``[[faults.events]]`` table) and ``apply`` (scenario + flags -> scenario;
-a bad flag is a ``coordinator.cli.errors.UserError`` naming it).
+a bad flag is a ``coordinator.errors.UserError`` naming it).
 
 ``--fault KIND:KEY=VALUE,KEY=VALUE...``: KIND is a ``FaultEvent`` kind
 (kill, hang, partition, kill-coordinator), the keys its fields (module,
@@ -17,7 +17,7 @@ values.
 
 from dataclasses import fields
 
-from coordinator.cli.errors import UserError
+from coordinator.errors import UserError
 from scenarios.loader import FAULT_KINDS, FaultEvent, Scenario, ScenarioError, replace
 
 IMPAIRMENTS = (("--loss", "loss"), ("--duplicate", "duplicate"), ("--delay-ms", "delay_ms"), ("--reorder", "reorder"))

@@ -29,7 +29,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from coordinator.cli.errors import UserError, writable_dir
+from coordinator.cli.flags import writable_dir
+from coordinator.errors import UserError
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario, load, replace, resized, with_overrides
 

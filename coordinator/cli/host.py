@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.errors import UserError
 
 
 def add_arguments(p) -> None:

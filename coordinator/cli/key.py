@@ -7,7 +7,7 @@ it to ``dgaps run --key-file`` and ``dgaps host --key-file``.
 
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.errors import UserError
 from protocol.key_file import write_new_key
 
 

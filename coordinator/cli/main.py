@@ -1,7 +1,8 @@
 """The ``dgaps`` command line: one subcommand per module, registered below.
 
 Core objects: ``COMMANDS`` (subcommand name -> module path and one line of
-help; each module has ``add_arguments(parser)`` and ``main(args) -> int``),
+help; each module has ``add_arguments(parser)`` and ``main(args) -> int``;
+``args.command_line`` holds the words after ``dgaps``),
 ``build_parser`` and ``main``. Bad input is one clear line on stderr and exit
 status 2; an interrupted command says how to continue it.
 
@@ -18,7 +19,7 @@ import sys
 import threading
 
 from coordinator.analysis.errors import AnalysisError
-from coordinator.cli.errors import UserError
+from coordinator.errors import UserError
 from scenarios.loader import ScenarioError
 
 COMMANDS = {
@@ -32,11 +33,8 @@ COMMANDS = {
     "render": ("coordinator.cli.render", "draw a learned policy's gait as a PNG strip and an animated GIF"),
     "bandwidth": ("coordinator.cli.bandwidth", "bytes per exchange message and per module-episode for every experience encoding"),
     "faults": ("coordinator.cli.faults", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
-    "bench": ("coordinator.cli.bench", "print the engine's module-steps per second"),
-    "bench-zenoh": ("coordinator.cli.bench_zenoh", "the zenoh runtime beside a plain zenoh-python floor, pattern by pattern"),
-    "bench-cpu": ("coordinator.cli.bench_cpu", "CPU per step and per exchange round: the runtime, its floor, the cores' own work"),
+    "bench": ("coordinator.cli.bench", "benchmarks (engine, zenoh, cpu, hosts, codec): numbers printed, --record keeps them"),
     "fuzz": ("coordinator.cli.fuzz", "hostile input at volume: every decoder, and a live run that must not learn from it"),
-    "bench-hosts": ("coordinator.cli.bench_hosts", "print what a host link's latency costs a run over several hosts (root)"),
     "router": ("coordinator.cli.router", "a zenoh router for one host of a run over several hosts"),
     "host": ("coordinator.cli.host", "the host agent of one host of a run over several hosts: starts, watches, stops its modules"),
     "key": ("coordinator.cli.key", "write a fresh run key file (mode 600) for a run over several hosts"),
@@ -81,7 +79,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
         if name == chosen:
             mod = importlib.import_module(module)
             mod.add_arguments(p)
-            p.set_defaults(_main=mod.main)
+            p.set_defaults(_main=mod.main, command_line=list(argv))
     return parser
 
 

@@ -11,7 +11,7 @@ matplotlib and the engine are imported when the command runs.
 import argparse
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.errors import UserError
 
 PER_ROW = 8
 """Frames per row of the PNG strip."""

@@ -10,7 +10,7 @@ prints ``stopped`` and exits 0.
 
 import threading
 
-from coordinator.cli.errors import UserError
+from coordinator.errors import UserError
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 """Where a router listens when told nothing: zenoh's own port, every interface (as zenohd)."""

@@ -24,7 +24,8 @@ import time
 from pathlib import Path
 
 from coordinator.cli import fault_flags
-from coordinator.cli.errors import UserError, writable_dir
+from coordinator.cli.flags import writable_dir
+from coordinator.errors import UserError
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Faults, Scenario, load, replace, resized, shown_source, with_overrides
 

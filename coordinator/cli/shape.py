@@ -13,7 +13,7 @@ import itertools
 import json
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from coordinator.cli.cluster import add_cluster_argument
 from coordinator.cli.experiment import Cell, check_grid_flags, claim_out, run_cells
-from coordinator.cli.errors import writable_dir
+from coordinator.cli.flags import writable_dir
 from scenarios.experiment import Condition
 from scenarios.loader import replace, shown_source
 from scenarios.sweep import SWEEP_DIR, Sweep, load_sweep, shipped_sweeps

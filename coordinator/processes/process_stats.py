@@ -3,7 +3,7 @@
 Core objects: ``ProcessStats`` (one process: RSS, PSS, threads),
 ``read_stats`` (one pid), ``read_cpu`` (one pid's CPU seconds), ``module_stats`` (every module process of a run,
 found by its run id on the command line), ``Summary`` / ``summarise`` (the
-medians and maxima ``dgaps bench-zenoh`` prints), ``ModuleSampler`` (a
+medians and maxima ``dgaps bench zenoh`` prints), ``ModuleSampler`` (a
 ``launch_run`` progress callback that samples them after every episode),
 ``CpuSampler`` (one that reads the CPU all of a run's processes have used
 after every episode) and ``capacity`` (how many module processes this machine's memory holds).

@@ -7,7 +7,7 @@ and relays each to a target, both directions through a
 HOST:PORT --latency-ms MS``; prints ``relaying`` once it listens, stops on
 SIGTERM).
 
-This kernel has no ``tc netem``, so ``dgaps bench-hosts`` puts one of these
+This kernel has no ``tc netem``, so ``dgaps bench hosts`` puts one of these
 on each host link instead: a host's router connects to the delay line,
 which connects to the coordinator host's router. Chunks are delayed, never
 dropped or reordered (a byte stream must stay whole); a chunk read at time

@@ -1,4 +1,4 @@
-"""A run over several hosts on one machine: what tests/test_hosts.py and ``dgaps bench-hosts`` set up.
+"""A run over several hosts on one machine: what tests/test_hosts.py and ``dgaps bench hosts`` set up.
 
 Core objects: ``HostsTestbed`` (a context manager: network namespaces
 (``coordinator.rigs.netns.Testbed``), a ``dgaps router`` on each, a

@@ -3,7 +3,7 @@
 Core objects: ``hub`` (the coordinator's stand-in: spawns the peers, times
 the patterns, prints one JSON line), ``peer`` (a module's stand-in: echoes
 and exchanges), ``session`` (the zenoh session both open) and ``main``
-(``python coordinator/rigs/zenoh_floor.py hub|peer ...``; ``dgaps bench-zenoh``
+(``python coordinator/rigs/zenoh_floor.py hub|peer ...``; ``dgaps bench zenoh``
 starts the hub, the hub starts the peers).
 
 This file, ``protocol.transport_zenoh`` and ``protocol.router`` are the
@@ -36,7 +36,7 @@ arguments):
 
 Each timed pattern also gives the CPU it cost (``*_cpu_ms``: user + sys of
 the hub and every peer, from /proc, per step or round), since with more
-processes than cores every pattern is CPU-bound (``dgaps bench-cpu``).
+processes than cores every pattern is CPU-bound (``dgaps bench cpu``).
 
 Every wait is bounded: the hub and each peer run a watchdog that ends the
 process after ``--deadline`` seconds (a peer also when its parent is gone),

@@ -1,20 +1,13 @@
-"""The CLI's error for bad input from the person at the keyboard.
+"""Checks of command-line values that several commands share, each failing with a ``UserError`` naming the flag.
 
-Core objects: ``UserError`` and ``writable_dir`` (an output directory
-checked before any work). ``coordinator.cli.main`` prints a UserError (and
-the scenario, experiment and analysis errors) as one line and exits with
-status 2.
-It has a module of its own so that command modules can raise it without
-importing the entry point (``python -m coordinator.cli.main`` would otherwise
-hold two copies of the class).
+Core objects: ``writable_dir`` (an output directory checked before any
+work) and ``at_least`` (integer flags and their least values).
 """
 
 import tempfile
 from pathlib import Path
 
-
-class UserError(Exception):
-    """Bad input from the person at the keyboard: printed as one line, exit status 2."""
+from coordinator.errors import UserError
 
 
 def writable_dir(path: Path, flag: str = "--out") -> None:
@@ -33,3 +26,10 @@ def writable_dir(path: Path, flag: str = "--out") -> None:
                 p.rmdir()
             except OSError:
                 pass
+
+
+def at_least(*checks: tuple[str, int | None, int]) -> None:
+    """UserError for the first (flag, value, least) whose value is below least (None: not given, not checked)."""
+    for flag, value, least in checks:
+        if value is not None and value < least:
+            raise UserError(f"{flag} must be at least {least}, got {value}")

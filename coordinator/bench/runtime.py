@@ -1,12 +1,11 @@
-"""``dgaps bench-zenoh``: the zenoh runtime beside its floor, pattern by pattern, in one run.
+"""``dgaps bench zenoh``: the zenoh runtime beside its floor, pattern by pattern, in one run.
 
-Core objects: ``add_arguments``, ``main``, ``Measured`` (one robot size's
-dgaps figures, read from two real runs' ``timing.json``, metrics and wire
-counts), ``floor`` (the same patterns in plain zenoh-python:
-``coordinator/rigs/zenoh_floor.py``, started as a script) and ``pingpong`` (one side
-of the adapter's round trip; ``python -m coordinator.cli.bench_zenoh
-ping|pong ENDPOINT COUNT [router]``, ``router``: both sides connect to a
-router there, as ``dgaps bench-hosts`` measures a host link).
+Core objects: ``bench_zenoh`` (the table, line by line, and its figures),
+``Measured`` (one robot size's dgaps figures, read from two real runs'
+``timing.json``, metrics and wire counts), ``floor`` (the same patterns in
+plain zenoh-python: ``coordinator/rigs/zenoh_floor.py``, started as a
+script), ``sealed_sizes`` and ``adapter_rtt`` (the adapter's own round trip,
+two ``coordinator.bench.pingpong`` processes).
 
 For each robot size N it runs, one after the other: agree-rc under the
 synchronous schedule (``--episodes`` episodes of T = 50, the exchange capped
@@ -14,7 +13,7 @@ at ``--rounds`` rounds), dgaps under the sequential schedule, and the floor
 with N peers on the robot's own face graph (its initial configuration),
 sent the byte sizes the two runs really put on the wire (their
 ``run-<r>/wire/`` counts: ObserveAll, Act, Observe, ExperienceShare, sealed)
-and the sequential run's re-asks per step. It prints one row per pattern:
+and the sequential run's re-asks per step. It says one row per pattern:
 dgaps's figure, the floor's and their ratio:
 
 - synchronous step: the coordinator's median step (ObserveAll out, N Acts);
@@ -31,10 +30,10 @@ episode; ``coordinator.processes.process_stats``) and how many such modules
 this machine's memory holds.
 
 Numbers, not assertions: the machine is shared, so compare rows of one
-run. The launcher is imported when the command runs.
+run. The launcher is imported when the benchmark runs.
 """
 
-import argparse
+import dataclasses
 import importlib.util
 import itertools
 import json
@@ -45,89 +44,37 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from coordinator.cli.errors import UserError
+from coordinator.bench import pingpong
+from coordinator.errors import UserError
 from scenarios.loader import load, replace, resized
 
-PING_KEY = "dgaps/bench/{role}"
 STOP_TIMEOUT = 30.0
 """Seconds each process of a dgaps run may take to exit at its end (16-31 processes exiting at once on a
 loaded machine can outlast the launcher's default)."""
 FLOOR_DEADLINE = 600.0
 """Seconds the floor's hub and peers may take before they give up (their watchdogs)."""
+PING_TIMEOUT = 120.0
+"""Seconds the adapter's ping-pong may take in all."""
+STEPS = 50
+"""T of every dgaps run of the benchmark."""
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?", default="locomotion-15", help="scenario (default: locomotion-15)")
-    p.add_argument("--modules", type=int, action="append", metavar="N", help="robot sizes; repeatable (default: 6 15 30)")
-    p.add_argument("--episodes", type=int, default=3, metavar="E", help="episodes of each dgaps run (default: 3)")
-    p.add_argument("--rounds", type=int, default=30, metavar="K",
-                   help="agree-rc's exchange capped at K rounds an episode (default: 30)")
-    p.add_argument("--floor-steps", type=int, default=200, metavar="S",
-                   help="timed steps of each floor step pattern (default: 200)")
-    p.add_argument("--pings", type=int, default=1000, metavar="K",
-                   help="adapter ping-pong round trips timed (default: 1000)")
-
-
-def pingpong(role: str, endpoint: str, count: int, through_router: bool = False) -> int:
-    """One side of the floor: 'ping' listens (or, through_router, both connect to a router at endpoint),
-    times count round trips and prints median and p99 (us)."""
-    from protocol.transport_zenoh import Delivery, ZenohOptions, ZenohTransport
-
-    me, other = ("ping", "pong") if role == "ping" else ("pong", "ping")
-    listening = role == "ping" and not through_router
-    options = ZenohOptions(listen=(endpoint,)) if listening else ZenohOptions(connect=(endpoint,))
-    t = ZenohTransport(options, PING_KEY.format(role=me))
-    key = PING_KEY.format(role=other)
-    payload = bytes(64)
-    try:
-        if role == "pong":
-            while True:
-                event = t.recv(30.0)
-                if event is None:
-                    return 1
-                if isinstance(event, Delivery):
-                    if event.payload == b"stop":
-                        return 0
-                    t.send(key, event.payload)
-        # Wait for the other side: ask until it answers.
-        deadline = time.monotonic() + 30
-        while not isinstance(t.recv(0.05), Delivery):
-            if time.monotonic() > deadline:
-                return 1
-            t.send(key, payload)
-        while t.recv(0.2) is not None:
-            pass
-        times = []
-        for _ in range(count + 100):
-            t0 = time.perf_counter()
-            t.send(key, payload)
-            while not isinstance(t.recv(5.0), Delivery):
-                pass
-            times.append(time.perf_counter() - t0)
-        t.send(key, b"stop")
-        times = sorted(times[100:])
-        print(f"{times[len(times) // 2] * 1e6:.1f} {times[int(len(times) * 0.99)] * 1e6:.1f}", flush=True)
-        return 0
-    finally:
-        t.close()
-
-
-def _adapter_rtt(pings: int) -> tuple[float, float]:
+def adapter_rtt(pings: int) -> tuple[float, float]:
     """Median and p99 round trip (us) between two processes through protocol.transport_zenoh."""
     from protocol.transport_zenoh import SMALL_RUNTIME, free_loopback_endpoint
 
     endpoint = free_loopback_endpoint()
     env = {**SMALL_RUNTIME, **os.environ}
-    me = [sys.executable, "-m", "coordinator.cli.bench_zenoh"]
-    ping = subprocess.Popen([*me, "ping", endpoint, str(pings)], stdout=subprocess.PIPE, text=True, env=env)
+    ping = subprocess.Popen(pingpong.command("ping", endpoint, pings), stdout=subprocess.PIPE, text=True, env=env)
     pong = None
     try:
         time.sleep(0.3)
-        pong = subprocess.Popen([*me, "pong", endpoint, "0"], env=env)
-        out, _ = ping.communicate(timeout=120)
+        pong = subprocess.Popen(pingpong.command("pong", endpoint, 0), env=env)
+        out, _ = ping.communicate(timeout=PING_TIMEOUT)
         median, p99 = (float(v) for v in out.split())
         return median, p99
     finally:
@@ -162,7 +109,7 @@ class Measured:
     """condition -> its module processes' memory and threads (coordinator.processes.process_stats.Summary)."""
 
 
-def _sealed_sizes(run_dir: Path) -> dict[str, float]:
+def sealed_sizes(run_dir: Path) -> dict[str, float]:
     """Mean sealed bytes per put, by kind, over every process of a run."""
     from coordinator.analysis.bandwidth import read_wire, wire_by_kind
 
@@ -171,12 +118,12 @@ def _sealed_sizes(run_dir: Path) -> dict[str, float]:
 
 
 def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
-    from coordinator.results import read_metrics
     from coordinator.processes.launcher import LaunchOptions, launch_run
     from coordinator.processes.process_stats import ModuleSampler
+    from coordinator.results import read_metrics
     from protocol.keys import new_run_id
 
-    s = replace(resized(base, n), "episode", episodes=episodes, steps=50)
+    s = replace(resized(base, n), "episode", episodes=episodes, steps=STEPS)
     runs = {}
     memory = {}
     for name, condition, schedule in (("sync", "agree-rc", "synchronous"), ("seq", "dgaps", "sequential")):
@@ -188,7 +135,7 @@ def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
         res = launch_run(sc, condition, seed=0, run=0, out=out, progress=sampler,
                          options=LaunchOptions(stop_timeout=STOP_TIMEOUT, run_id=sampler.run_id))
         memory[condition] = sampler.summary()
-        runs[name] = (res.timing, read_metrics(out / "run-0" / "metrics.csv")["rounds"], _sealed_sizes(out / "run-0"))
+        runs[name] = (res.timing, read_metrics(out / "run-0" / "metrics.csv")["rounds"], sealed_sizes(out / "run-0"))
     sync, sync_rounds, sync_sizes = runs["sync"]
     seq, _, seq_sizes = runs["seq"]
     mean_rounds = statistics.mean(sync_rounds)
@@ -226,52 +173,56 @@ def floor(n: int, width: int, sizes: dict, reasks: float, steps: int, rounds: in
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def main(args) -> int:
-    sizes = args.modules or [6, 15, 30]
-    for n in sizes:
-        if n < 2:
-            raise UserError(f"--modules must be at least 2, got {n}")
-    for flag, v in (("--episodes", args.episodes), ("--rounds", args.rounds), ("--floor-steps", args.floor_steps),
-                    ("--pings", args.pings)):
-        if v < 1:
-            raise UserError(f"{flag} must be at least 1, got {v}")
-    base = load(args.scenario)
-    median, p99 = _adapter_rtt(args.pings)
-    print(f"round trip between two processes through protocol.transport_zenoh: median {median:.0f} us, p99 {p99:.0f} us")
-    print(f"{'pattern':<44} {'N':>3} {'dgaps':>9} {'floor':>9} {'ratio':>6}")
-    measured = []
-    with tempfile.TemporaryDirectory(prefix="dgaps-bench-") as tmp:
-        for n in sizes:
-            m = _measure(base, n, args.episodes, args.rounds, Path(tmp))
-            f = floor(n, base.robot.width, m.sizes, m.reasks, args.floor_steps, args.rounds)
-            share = m.sizes["experience_share"]
-            for label, ours, theirs, unit in (
-                    ("synchronous step, median", m.sync_step_ms, f["step_ms"], "ms"),
-                    (f"sequential step, mean ({m.reasks:.2f} re-asks)", m.seq_step_ms, f["sequential_ms"], "ms"),
-                    (f"exchange round ({share / 1e3:.1f} kB shares, {m.rounds:.0f} rounds)", m.round_ms,
-                     f["round_ms"], "ms"),
-                    ("start-up until every Hello", m.startup_s, f["startup_s"], "s")):
-                print(f"{label:<44} {n:>3} {ours:7.2f}{unit:>2} {theirs:7.2f}{unit:>2} {ours / theirs:6.2f}", flush=True)
-            measured.append(m)
-    print("dgaps: the runtime (two runs per N: agree-rc synchronous, dgaps sequential); floor: coordinator/rigs/zenoh_floor.py, "
-          "plain zenoh-python, same processes, same keys and sizes; ratio: dgaps / floor")
-    for m in measured:
-        _print_memory(m)
-    return 0
+def _patterns(m: Measured, f: dict) -> dict:
+    """Each pattern's row: its label, dgaps's figure, the floor's, the unit and their ratio."""
+    share = m.sizes["experience_share"]
+    rows = {}
+    for key, label, ours, theirs, unit in (
+            ("synchronous_step", "synchronous step, median", m.sync_step_ms, f["step_ms"], "ms"),
+            ("sequential_step", f"sequential step, mean ({m.reasks:.2f} re-asks)", m.seq_step_ms,
+             f["sequential_ms"], "ms"),
+            ("exchange_round", f"exchange round ({share / 1e3:.1f} kB shares, {m.rounds:.0f} rounds)", m.round_ms,
+             f["round_ms"], "ms"),
+            ("startup", "start-up until every Hello", m.startup_s, f["startup_s"], "s")):
+        rows[key] = {"label": label, "dgaps": ours, "floor": theirs, "unit": unit, "ratio": ours / theirs}
+    return rows
 
 
-def _print_memory(m: Measured) -> None:
+def _memory_lines(m: Measured) -> list[str]:
     """Each condition's module processes (median, each at its largest) and how many this machine's memory holds."""
     from coordinator.processes import process_stats
 
     total = process_stats.memory_total_mb()
-    for condition, mem in m.memory.items():
-        if mem is not None:
-            print(f"module process ({condition}, {m.modules} modules): RSS {mem.rss_mb:.1f} MB (largest "
-                  f"{mem.rss_max_mb:.1f}), PSS {mem.pss_mb:.1f} MB, threads {mem.threads} (largest {mem.threads_max}); "
-                  f"this machine's {total / 1024:.0f} GiB hold about {process_stats.capacity(mem, total)} such modules")
+    return [f"module process ({condition}, {m.modules} modules): RSS {mem.rss_mb:.1f} MB (largest "
+            f"{mem.rss_max_mb:.1f}), PSS {mem.pss_mb:.1f} MB, threads {mem.threads} (largest {mem.threads_max}); "
+            f"this machine's {total / 1024:.0f} GiB hold about {process_stats.capacity(mem, total)} such modules"
+            for condition, mem in m.memory.items() if mem is not None]
 
 
-if __name__ == "__main__":
-    role, endpoint, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    sys.exit(pingpong(role, endpoint, count, through_router=sys.argv[4:] == ["router"]))
+def bench_zenoh(name: str, *, sizes: list[int], episodes: int, rounds: int, floor_steps: int, pings: int,
+                say: Callable[[str], None] = print) -> dict:
+    """The runtime beside its floor at every robot size, saying the table line by line; returns the figures."""
+    base = load(name)
+    median, p99 = adapter_rtt(pings)
+    say(f"round trip between two processes through protocol.transport_zenoh: median {median:.0f} us, p99 {p99:.0f} us")
+    say(f"{'pattern':<44} {'N':>3} {'dgaps':>9} {'floor':>9} {'ratio':>6}")
+    measured, figures = [], {}
+    with tempfile.TemporaryDirectory(prefix="dgaps-bench-") as tmp:
+        for n in sizes:
+            m = _measure(base, n, episodes, rounds, Path(tmp))
+            rows = _patterns(m, floor(n, base.robot.width, m.sizes, m.reasks, floor_steps, rounds))
+            for r in rows.values():
+                say(f"{r['label']:<44} {n:>3} {r['dgaps']:7.2f}{r['unit']:>2} {r['floor']:7.2f}{r['unit']:>2} "
+                    f"{r['ratio']:6.2f}")
+            measured.append(m)
+            figures[str(n)] = {"patterns": rows, "sizes": m.sizes, "reasks_per_step": m.reasks,
+                               "rounds_per_episode": m.rounds,
+                               "memory": {c: None if mem is None else dataclasses.asdict(mem)
+                                          for c, mem in m.memory.items()}}
+    say("dgaps: the runtime (two runs per N: agree-rc synchronous, dgaps sequential); floor: "
+        "coordinator/rigs/zenoh_floor.py, plain zenoh-python, same processes, same keys and sizes; ratio: dgaps / floor")
+    for m in measured:
+        for line in _memory_lines(m):
+            say(line)
+    return {"scenario": base.scenario.name, "episodes": episodes, "rounds": rounds, "floor_steps": floor_steps,
+            "adapter_rtt_us": {"median": median, "p99": p99}, "modules": figures}
