@@ -49,6 +49,9 @@ def add_arguments(p) -> None:
                    help=f"learning condition (default: agree-end; with --storm: {', '.join(STORM_CONDITIONS)})")
     p.add_argument("--storm", type=int, metavar="K",
                    help="instead of the battery: K faults from a seeded mix over one run per condition (docs/explanation/faults.md)")
+    p.add_argument("--sample-every", type=float, metavar="SECONDS",
+                   help="--storm: a soak; sample every process's memory, descriptors and threads this often into "
+                        "DIR/samples.jsonl, print the slopes per hour, exit 1 on a leak (docs/explanation/faults.md)")
     p.add_argument("--loss-study", action="store_true",
                    help="instead of the battery: learning under loss in the in-memory stack, against the loss-free "
                         "run of each seed; a table and DIR/loss-study.png (docs/explanation/faults.md)")
@@ -280,6 +283,41 @@ def loss_study_main(args, scenario: Scenario) -> int:
     return 0
 
 
+def storm_main(args, scenario: Scenario, options: "LaunchOptions", say) -> int:
+    """--storm, and with --sample-every a soak: the table (and the slopes), exit 1 if a row fails or a process leaks."""
+    from contextlib import nullcontext
+
+    from coordinator.cli.progress import Progress
+    from coordinator.faults.soak import Sampler, leaks, slope_table, slopes
+
+    if args.storm < 1:
+        raise UserError(f"--storm must be at least 1, got {args.storm}")
+    if args.episodes < 6 or scenario.robot.modules < 3:
+        raise UserError("--storm needs at least 6 --episodes and 3 modules")
+    if args.sample_every is not None and not args.sample_every > 0:
+        raise UserError(f"--sample-every must be positive, got {args.sample_every:g}")
+    conditions = STORM_CONDITIONS if args.condition is None else (args.condition,)
+    progress = Progress(args.episodes * len(conditions), "storm")
+    sampler = (nullcontext() if args.sample_every is None
+               else Sampler(args.out, args.out / "samples.jsonl", args.sample_every, say))
+    try:
+        with sampler:
+            rows = run_storm(scenario, conditions, args.storm, args.seed, args.out, options, say, progress)
+    finally:
+        progress.close()
+    leaked = []
+    if args.sample_every is not None:
+        fits = slopes(sampler.samples)
+        leaked = leaks(fits)
+        for row in rows:
+            row.update(slopes=fits, leaks=leaked)
+    print(json.dumps(rows, indent=2) if args.json else storm_table(rows))
+    if args.sample_every is not None and not args.json:
+        print(slope_table(fits))
+        print("leaks: " + ("; ".join(leaked) if leaked else "none"))
+    return 0 if all(storm_ok(r) for r in rows) and not leaked else 1
+
+
 def main(args) -> int:
     from coordinator.cli.progress import Progress
     from coordinator.processes.launcher import LaunchOptions
@@ -315,18 +353,9 @@ def main(args) -> int:
             raise UserError("--loss-study and --storm are two different commands: give one")
         return loss_study_main(args, scenario)
     if args.storm is not None:
-        if args.storm < 1:
-            raise UserError(f"--storm must be at least 1, got {args.storm}")
-        if args.episodes < 6 or scenario.robot.modules < 3:
-            raise UserError("--storm needs at least 6 --episodes and 3 modules")
-        conditions = STORM_CONDITIONS if args.condition is None else (args.condition,)
-        progress = Progress(args.episodes * len(conditions), "storm")
-        try:
-            rows = run_storm(scenario, conditions, args.storm, args.seed, args.out, options, say, progress)
-        finally:
-            progress.close()
-        print(json.dumps(rows, indent=2) if args.json else storm_table(rows))
-        return 0 if all(storm_ok(r) for r in rows) else 1
+        return storm_main(args, scenario, options, say)
+    if args.sample_every is not None:
+        raise UserError("--sample-every samples a storm: give --storm K too")
     condition = args.condition or "agree-end"
     progress = Progress(args.episodes * len(battery_scenarios(scenario)), "faults")
     try:
