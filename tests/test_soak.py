@@ -5,7 +5,7 @@ import json
 import pytest
 
 from coordinator.cli.main import main
-from coordinator.faults.soak import LEAK_PER_HOUR, MIN_SAMPLES, WARM_UP, Sample, leaks, read_samples, slopes
+from coordinator.faults.soak import LEAK_PER_HOUR, MIN_MINUTES, WARM_UP, Sample, leaks, read_samples, slopes
 from coordinator.processes.launcher import processes_mentioning
 
 
@@ -33,12 +33,14 @@ def test_memory_growing_past_the_limit_is_a_leak_and_the_warm_up_is_left_out():
 
 
 def test_a_short_lived_process_is_listed_but_not_judged():
-    [row] = slopes(_series(4, "module 2 x", WARM_UP + MIN_SAMPLES - 1, fds_per_min=10))
+    [row] = slopes(_series(4, "module 2 x", WARM_UP + int(MIN_MINUTES), fds_per_min=10))
     assert not row["judged"] and row["fds_per_h"] is None and leaks([row]) == []
+    [row] = slopes(_series(4, "module 2 x", WARM_UP + int(MIN_MINUTES) + 1, fds_per_min=10))
+    assert row["judged"] and row["fds_per_h"] == pytest.approx(600.0)
 
 
 @pytest.mark.slow
-def test_a_short_soak_samples_every_process_of_the_run_and_finds_no_leak(tmp_path, capsys):
+def test_a_short_soak_samples_every_process_of_the_run(tmp_path, capsys):
     out = tmp_path / "soak"
     rc = main(["faults", "locomotion-15", "--modules", "6", "--episodes", "120", "--set", "episode.steps=15",
                "--set", "learning.alpha_start=0.5", "--set", "learning.alpha_end=0.5", "--storm", "8",
@@ -47,11 +49,10 @@ def test_a_short_soak_samples_every_process_of_the_run_and_finds_no_leak(tmp_pat
     assert row["finished"] and row["episodes_once"] and row["learned_only_taking_part"], row
     roles = {s.role.split()[0] for s in read_samples(out / "samples.jsonl")}
     assert roles == {"coordinator", "fork", "module"}
-    judged = [r for r in row["slopes"] if r["judged"]]
-    assert any(r["role"].startswith("module") for r in judged) and any(r["role"].startswith("coordinator") for r in judged)
-    assert all(r["fds"][0] > 0 and r["threads"][0] > 0 for r in row["slopes"])
-    assert rc == (0 if not row["leaks"] else 1)
-    assert [x for x in row["leaks"] if "fds" in x or "threads" in x] == []
+    assert all(r["fds"][0] > 0 and r["threads"][0] > 0 and r["uss_mb"][0] > 0 for r in row["slopes"])
+    assert max(r["samples"] for r in row["slopes"] if r["role"].startswith("module")) >= 10
+    assert not any(r["judged"] for r in row["slopes"])  # a minute or two: too short to judge a slope per hour
+    assert rc == 0 and row["leaks"] == []
     assert processes_mentioning(str(out)) == []
 
 

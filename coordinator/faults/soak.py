@@ -1,7 +1,7 @@
 """A soak: a long storm with the run's processes sampled every minute, and the slopes per hour of what they hold.
 
 Core objects: ``sample`` (every live process with a folder on its command
-line: role, resident and proportional memory, open descriptors, threads),
+line: role, resident and private memory, open descriptors, threads),
 ``Sampler`` (a thread that samples every ``period`` seconds and appends a
 JSON line per process to a file), ``slopes`` (per process that lived long
 enough: the least-squares slope per hour of each figure), ``LEAK_PER_HOUR``
@@ -11,7 +11,11 @@ A process is its pid: a module killed and restarted is a new process whose
 figures start again, so each pid's figures are fitted on their own. The
 first ``WARM_UP`` samples of a pid are left out (a process loads its code
 and opens its sessions in its first minute), and a pid with fewer than
-``MIN_SAMPLES`` samples after them is listed but not judged. The limits are
+``MIN_SAMPLES`` samples after them, or fitted over less than
+``MIN_MINUTES``, is listed but not judged (a descriptor opened once in a
+minute is 60 an hour). Private memory (USS: the pages no other process
+maps) is judged rather than PSS, which rises when the processes sharing a
+page die, though nothing was kept. The limits are
 per process: a descriptor or thread left behind once a minute (one a
 fault) is 60 an hour, and memory kept per episode, 1 KB at one episode a
 second, is 3.5 MB an hour.
@@ -30,7 +34,9 @@ WARM_UP = 2
 """Samples of each process left out of its fit."""
 MIN_SAMPLES = 5
 """Samples after the warm-up a process needs to be judged."""
-LEAK_PER_HOUR = {"rss_mb": 10.0, "pss_mb": 10.0, "fds": 5.0, "threads": 2.0}
+MIN_MINUTES = 10.0
+"""Minutes after the warm-up a process needs to be judged."""
+LEAK_PER_HOUR = {"rss_mb": 10.0, "uss_mb": 10.0, "fds": 5.0, "threads": 2.0}
 """A process whose figure grows faster than this per hour leaks."""
 FIGURES = tuple(LEAK_PER_HOUR)
 
@@ -45,7 +51,8 @@ class Sample:
     role: str
     """'coordinator', 'fork server' or 'module I', then the folder of the run it names."""
     rss_mb: float
-    pss_mb: float
+    uss_mb: float
+    """Private memory (Private_Clean + Private_Dirty of /proc/PID/smaps_rollup)."""
     fds: int
     """Open file descriptors (entries of /proc/PID/fd)."""
     threads: int
@@ -72,6 +79,8 @@ def sample(folder: str, t: float) -> list[Sample]:
     for pid in processes_mentioning(folder):
         stats = read_stats(pid)
         try:
+            rollup = Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()
+            uss_kb = sum(int(line.split()[1]) for line in rollup if line.startswith(("Private_Clean:", "Private_Dirty:")))
             fds = len(os.listdir(f"/proc/{pid}/fd"))
             words = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").replace("\0", " ").split()
         except OSError:
@@ -79,7 +88,7 @@ def sample(folder: str, t: float) -> list[Sample]:
         role = _role(words)
         if stats is not None and role is not None:
             out.append(Sample(round(t, 1), pid, role, round(stats.rss_kb / 1024, 2),
-                              round(stats.pss_kb / 1024, 2), fds, stats.threads))
+                              round(uss_kb / 1024, 2), fds, stats.threads))
     return out
 
 
@@ -134,16 +143,18 @@ def _slope_per_hour(ts: list[float], ys: list[float]) -> float:
 def slopes(samples: list[Sample]) -> list[dict]:
     """Per pid, in order of first sight: role, samples, minutes fitted, first and last of each figure, slope per hour.
 
-    'judged' is False for a pid with fewer than MIN_SAMPLES samples after WARM_UP (its slopes are None)."""
+    'judged' is False for a pid with fewer than MIN_SAMPLES samples after WARM_UP, or fitted over less than
+    MIN_MINUTES (its slopes are None)."""
     by_pid: dict[int, list[Sample]] = {}
     for s in samples:
         by_pid.setdefault(s.pid, []).append(s)
     rows = []
     for pid, series in by_pid.items():
         fit = series[WARM_UP:]
-        judged = len(fit) >= MIN_SAMPLES
+        minutes = (fit[-1].t - fit[0].t) / 60 if fit else 0.0
+        judged = len(fit) >= MIN_SAMPLES and minutes >= MIN_MINUTES
         row = {"pid": pid, "role": series[0].role, "samples": len(series), "judged": judged,
-               "minutes": round((fit[-1].t - fit[0].t) / 60, 1) if fit else 0.0}
+               "minutes": round(minutes, 1)}
         for name in FIGURES:
             values = [getattr(s, name) for s in fit] or [getattr(series[-1], name)]
             row[name] = (values[0], values[-1])
@@ -160,7 +171,7 @@ def leaks(rows: list[dict]) -> list[str]:
 
 def slope_table(rows: list[dict]) -> str:
     """A line per process: its figures first and last, and their slopes per hour."""
-    head = ("process", "pid", "samples", "min", "RSS MB", "/h", "PSS MB", "/h", "fds", "/h", "threads", "/h")
+    head = ("process", "pid", "samples", "min", "RSS MB", "/h", "USS MB", "/h", "fds", "/h", "threads", "/h")
     body = []
     for r in rows:
         line = [r["role"], str(r["pid"]), str(r["samples"]), f"{r['minutes']:.0f}"]
@@ -175,4 +186,4 @@ def slope_table(rows: list[dict]) -> str:
     limits = ", ".join(f"{k} {v:g}" for k, v in LEAK_PER_HOUR.items())
     return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:],
                       f"(a leak: a slope above {limits} per hour, in a process with {MIN_SAMPLES} samples or more "
-                      f"after its first {WARM_UP})"])
+                      f"over {MIN_MINUTES:g} minutes or more after its first {WARM_UP})"])
