@@ -26,10 +26,11 @@ from coordinator.env import LatticeRobotEnv
 from module_node.gaps import Schedule
 from module_node.learner import Learner
 from protocol.streams import module_stream
+from scenarios.conditions import CONDITIONS
 from scenarios.loader import Scenario, replace
 
-REWARD_OF = {"dgaps": "own", "dgaps-mean": "mean"}
-"""The conditions whose learning needs no exchange, and the env reward each learns from."""
+REWARD_OF = {c.name: c.reward for c in CONDITIONS.values() if c.exchange == "none"}
+"""The conditions whose learning needs no exchange, and the env reward each learns from (the table's)."""
 THETA_TOLERANCE = 1e-12
 
 

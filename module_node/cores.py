@@ -11,11 +11,12 @@ from types import MappingProxyType
 import numpy as np
 
 from module_node.averaging import AveragingCore
-from module_node.exchange import GOSSIP_INTERVAL, ExchangeCore
+from module_node.exchange import ExchangeCore
 from module_node.flooding import FloodingCore
 from module_node.gossip import GossipCore
 from module_node.step_agreement import StepAgreementCore
 from protocol import experience
+from protocol.constants import GOSSIP_INTERVAL
 from protocol.errors import MisuseError
 from scenarios.conditions import CONDITIONS, MODULE_EXCHANGES
 from scenarios.loader import Agreement

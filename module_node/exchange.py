@@ -88,8 +88,6 @@ EARLY_LIMIT = 256
 """Messages of a later episode a core keeps until its start; more are rejected."""
 EXPERIENCE_SCHEME = "rle"
 """Counters on the wire."""
-GOSSIP_INTERVAL = 0.001
-"""Default seconds per unit of gossip activation delay (mean 0.5 ms between a module's pushes)."""
 
 Outbox = list[tuple[int, m.Message]]
 

@@ -31,7 +31,7 @@ class GossipCore(ExchangeCore):
 
     accepts = (m.Gossip,)
 
-    def __init__(self, module: int, agreement: Agreement, rng: np.random.Generator, *, interval: float = 1.0):
+    def __init__(self, module: int, agreement: Agreement, rng: np.random.Generator, *, interval: float):
         super().__init__(module, agreement)
         if not interval > 0:
             raise MisuseError(f"gossip interval must be positive, got {interval!r}")

@@ -53,6 +53,7 @@ import msgpack
 import numpy as np
 
 from protocol import experience
+from protocol.constants import HOST_ACTIONS
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
 
 PROTOCOL_VERSION = 1
@@ -67,8 +68,6 @@ MAX_MODULES = 1 << 16  # bounds ids and list lengths
 MAX_TEXT = 4096  # UTF-8 bytes in a reason string
 HOST_NAME = re.compile(r"[0-9a-z][0-9a-z_-]{0,31}")
 """A host's name in a run over several hosts (a key element, so no '/')."""
-HOST_ACTIONS = ("start", "kill", "stop", "cont", "restart")
-"""What a host agent does to one of its modules (``HostOrder.action``; docs/how-to/several-hosts.md)."""
 DECODED_KEPT = 64
 """Experience payloads whose decoded counts ``experience_of`` keeps (the latest checked)."""
 INT_MAX = 2**63 - 1  # msgpack's signed range; larger ints are rejected

@@ -57,15 +57,13 @@ from pathlib import Path
 
 import zenoh
 
+from protocol.constants import LOGGED_REJECTS
 from protocol.envelope import Seal
 from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
 from protocol.wire_count import WireCount
 
 log = logging.getLogger("dgaps.transport")
-
-LOGGED_REJECTS = 20
-"""Envelopes that did not open, logged one by one; after that only counted."""
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 SMALL_RUNTIME = {

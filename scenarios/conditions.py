@@ -1,6 +1,8 @@
 """The learning conditions as one table: what each one learns from, how it exchanges, when.
 
-Core objects: ``Condition`` (one row), ``CONDITIONS`` (name -> row, in the
+Core objects: ``Condition`` (one row), ``ConditionName`` (the names, one
+member per row: code that names a condition uses a member, never a string),
+``CONDITIONS`` (name -> row, in the
 order of docs/explanation/model.md, "The conditions"; the engine's kernel code of a condition is its
 ``code``, its position here) and the vocabularies of the columns
 (``REWARDS``, ``COUNTERS``, ``EXCHANGES`` and its ``MODULE_EXCHANGES``,
@@ -17,7 +19,22 @@ algorithm.
 
 # numba: compiled kernels read this file's constants.
 from dataclasses import dataclass
+from enum import StrEnum
 from types import MappingProxyType
+
+
+class ConditionName(StrEnum):
+    """The name of each row of ``CONDITIONS``, in its order (a member equals its string)."""
+
+    DGAPS = "dgaps"
+    DGAPS_MEAN = "dgaps-mean"
+    AGREE_STEP = "agree-step"
+    AGREE_END = "agree-end"
+    AGREE_RC = "agree-rc"
+    FLOOD_ID = "flood-id"
+    GOSSIP = "gossip"
+    CENTRAL = "central"
+
 
 REWARDS = ("own", "mean", "exchange")
 """The reward in the update: own R_i, the oracle mean dx, or the exchange's result."""
@@ -76,8 +93,9 @@ class Condition:
 
 def _rows(*rows: tuple) -> MappingProxyType:
     table = {}
+    assert tuple(row[0] for row in rows) == tuple(ConditionName), "one row per name, in the names' order"
     for code, row in enumerate(rows):
-        c = Condition(row[0], code, *row[1:])
+        c = Condition(str(row[0]), code, *row[1:])  # plain strings: argparse and messages show them as such
         for value, allowed in ((c.reward, REWARDS), (c.counters, COUNTERS), (c.exchange, EXCHANGES),
                                (c.when, WHEN), (c.clock, CLOCKS)):
             assert value in allowed, (c.name, value)
@@ -88,20 +106,20 @@ def _rows(*rows: tuple) -> MappingProxyType:
 
 CONDITIONS = _rows(
     # name, reward, counters, exchange, when, clock, scaled, shared, summary
-    ("dgaps", "own", "own", "none", "never", "none", False, False,
+    (ConditionName.DGAPS, "own", "own", "none", "never", "none", False, False,
      "each module learns from its own displacement and its own counters; nothing is exchanged"),
-    ("dgaps-mean", "mean", "own", "none", "never", "none", False, False,
+    (ConditionName.DGAPS_MEAN, "mean", "own", "none", "never", "none", False, False,
      "each module learns from the robot's true mean displacement (an oracle) and its own counters"),
-    ("agree-step", "exchange", "own", "step-averaging", "every step", "fixed", False, False,
+    (ConditionName.AGREE_STEP, "exchange", "own", "step-averaging", "every step", "fixed", False, False,
      "neighbours average a running displacement estimate k rounds after every time step"),
-    ("agree-end", "exchange", "own", "averaging", "episode end", "converge", False, False,
+    (ConditionName.AGREE_END, "exchange", "own", "averaging", "episode end", "converge", False, False,
      "neighbours average their rewards to convergence at the episode's end; own counters"),
-    ("agree-rc", "exchange", "exchange", "averaging", "episode end", "converge", True, False,
+    (ConditionName.AGREE_RC, "exchange", "exchange", "averaging", "episode end", "converge", True, False,
      "neighbours average rewards and counters together at the episode's end (alpha scaled)"),
-    ("flood-id", "exchange", "exchange", "flooding", "episode end", "flood", False, False,
+    (ConditionName.FLOOD_ID, "exchange", "exchange", "flooding", "episode end", "flood", False, False,
      "every module floods its reward and counters by id; each sums what it collects (equals central without loss)"),
-    ("gossip", "exchange", "exchange", "gossip", "episode end", "gossip", True, False,
+    (ConditionName.GOSSIP, "exchange", "exchange", "gossip", "episode end", "gossip", True, False,
      "asynchronous push-sum gossip of rewards and counters with random neighbours (alpha scaled)"),
-    ("central", "mean", "summed", "central", "episode end", "none", False, True,
+    (ConditionName.CENTRAL, "mean", "summed", "central", "episode end", "none", False, True,
      "one shared policy learns from the mean displacement and every module's counters, summed by the coordinator"),
 )

@@ -22,7 +22,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from scenarios.conditions import CONDITIONS
+from scenarios.conditions import CONDITIONS, ConditionName
 
 SCHEDULES = ("sequential", "synchronous")
 UPDATES = ("neighbors", "pairwise")
@@ -46,7 +46,7 @@ class ScenarioInfo:
     """Short name, used in output files."""
     description: str = ""
     """One line for people."""
-    condition: str = "agree-rc"
+    condition: str = ConditionName.AGREE_RC.value
     """Default condition (scenarios/conditions.py) when the command line names none."""
 
 

@@ -18,9 +18,8 @@ from protocol import messages as m
 from protocol.errors import MisuseError
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Agreement, load, replace
-from coordinator.simulation.memory_bus import Bus, exchange, faces
+from coordinator.simulation.memory_bus import BUS_TIMING, Bus, exchange, faces
 
-TIMING = ClockTiming(gossip_limit=1e12)
 L_SHAPE = [(0, 0), (1, 0), (2, 0), (0, 1), (1, 1), (0, 2), (0, 3)]
 # A 2 x 5 block with a 5-long arm along the ground: the tip has one neighbour.
 PROTRUSION = [(x, y) for y in range(2) for x in range(5)] + [(5 + k, 0) for k in range(5)]
@@ -38,7 +37,7 @@ def setup(cells, condition, seed=0, **agreement):
     ag = Agreement(**agreement)
     cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=1.0)
              for i in range(lat.n)}
-    return lat, cores, clock_for(condition, ag, TIMING)
+    return lat, cores, clock_for(condition, ag, BUS_TIMING)
 
 
 def degrees(lat):

@@ -11,7 +11,7 @@ import pytest
 from coordinator.analysis import bandwidth as bw
 from coordinator.cli.main import main
 from coordinator.core.exchange_clock import clock_for
-from coordinator.simulation.memory_bus import exchange
+from coordinator.simulation.memory_bus import BUS_TIMING, exchange
 from protocol.streams import gossip_stream
 from module_node.cores import make_core
 from protocol import experience
@@ -150,7 +150,7 @@ def test_wire_size_is_the_encoded_length():
         bus = bw.CountingBus(4, clock_first=condition == "flood-id")
         cores = {i: make_core(condition, i, s.agreement, gossip_rng=gossip_stream(3, 0, i), gossip_interval=1.0)
                  for i in range(s.robot.modules)}
-        clock = clock_for(condition, s.agreement, bw.TIMING)
+        clock = clock_for(condition, s.agreement, BUS_TIMING)
         for e, ep in enumerate(played):
             bus.clear()
             exchange(bus, cores, clock, e, ep.lattice, ep.rewards, ep.counts)

@@ -17,7 +17,7 @@ import pytest
 from coordinator.engine import exchange_math as xm
 from coordinator.checks import assert_same_run
 from coordinator.engine.local import RunResult, condition_params, grid_origin, initial_state, run_local
-from coordinator.core.exchange_clock import ClockTiming, clock_for
+from coordinator.core.exchange_clock import clock_for
 from coordinator.physics.lattice import Lattice, initial_cells
 from protocol.streams import coordinator_stream, gossip_stream, module_streams
 from module_node.cores import make_core
@@ -25,10 +25,9 @@ from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import load, replace
-from coordinator.simulation.memory_bus import Bus, exchange, faces
+from coordinator.simulation.memory_bus import BUS_TIMING, Bus, exchange, faces
 
 EPISODES = 50
-TIMING = ClockTiming(gossip_limit=1e12)  # virtual time: the bus decides when rounds end
 
 
 def scenario(update: str):
@@ -61,7 +60,7 @@ def drive(s, condition, seed, run):
     coord = coordinator_stream(seed, run)
     cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, run, i), gossip_interval=1.0)
              for i in range(n)}
-    clock = clock_for(condition, ag, TIMING)
+    clock = clock_for(condition, ag, BUS_TIMING)
     bus = Bus(seed=seed + 17, clock_first=condition == "flood-id", wire=False)
     params = condition_params(s)
     probs, scratch = np.empty(9), np.empty(9)

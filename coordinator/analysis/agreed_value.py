@@ -25,6 +25,7 @@ import numpy as np
 from coordinator.analysis.evaluation import open_run_dir, play_trial
 from coordinator.engine import exchange_math as xm
 from coordinator.engine.local import grid_origin, initial_state
+from scenarios.conditions import ConditionName as C
 
 
 def grid_of(cells: np.ndarray, scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -99,7 +100,7 @@ def agreement_during_learning(scenario, *, seed: int, runs: list[int], episodes:
     s = replace(scenario, "episode", episodes=episodes)
     out = []
     for r in runs:
-        res = run_local(s, "agree-end", seed=seed, run=r, record_actions=True)
+        res = run_local(s, C.AGREE_END, seed=seed, run=r, record_actions=True)
         for e in range(episodes):
             a = res.agreed[e]
             out.append(EpisodeAgreement(float(res.dx[e]), float(a.mean()), float(a.max() - a.min()), float("nan"),

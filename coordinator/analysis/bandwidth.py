@@ -42,9 +42,9 @@ from coordinator import results
 from coordinator.engine.local import grid_origin, initial_state, play_episode, run_local
 from coordinator.analysis.errors import AnalysisError
 from coordinator.analysis.evaluation import policy_tables
-from coordinator.core.exchange_clock import ClockTiming, clock_for
+from coordinator.core.exchange_clock import clock_for
 from coordinator.physics.lattice import Lattice
-from coordinator.simulation.memory_bus import Bus, exchange
+from coordinator.simulation.memory_bus import BUS_TIMING, Bus, exchange
 from coordinator.simulation.memory_stack import MemoryStack, untimed_config
 from protocol.streams import evaluation_streams, gossip_stream
 from module_node.cores import make_core
@@ -54,18 +54,16 @@ from module_node.gaps import Schedule
 from protocol import experience
 from protocol import messages as m
 from protocol import wire_count
+from protocol.constants import VIRTUAL_GOSSIP_INTERVAL
+from scenarios.conditions import CONDITIONS, ConditionName as C
 from scenarios.loader import Scenario, ScenarioError, load, replace, shown_source
 
 TIME_ORDER_SCHEMES = ("history", "sorted")
 """Schemes that need a module's own (o, a) history: undefined for averaged counters."""
-MEASURED_EXCHANGES = ("agree-rc", "agree-end", "flood-id", "gossip")
+MEASURED_EXCHANGES = (C.AGREE_RC, C.AGREE_END, C.FLOOD_ID, C.GOSSIP)
 """The conditions whose modules exchange at an episode's end (the table's), in the report's order."""
 SWEEP_STEPS = (10, 25, 50, 100, 200)
 """Episode lengths T of the bytes-against-T sweep."""
-TIMING = ClockTiming(gossip_limit=1e12)
-"""Virtual time on the bus: rounds end when their messages are in, never by a timeout."""
-GOSSIP_INTERVAL = 1.0
-"""Seconds of virtual time per unit of gossip activation delay."""
 
 _EMPTY = experience.encode(np.zeros(experience.TABLE_SHAPE), "sparse")
 
@@ -247,11 +245,11 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
         raise AnalysisError(f"cannot measure {condition!r} (known: {', '.join(MEASURED_EXCHANGES)})")
     n = scenario.robot.modules
     ag = scenario.agreement
-    cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=GOSSIP_INTERVAL)
+    cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=VIRTUAL_GOSSIP_INTERVAL)
              for i in range(n)}
-    clock = clock_for(condition, ag, TIMING)
+    clock = clock_for(condition, ag, BUS_TIMING)
     # flood-id: ticks first, so rounds match the engine's count (docs/explanation/agreement.md).
-    bus = CountingBus(seed, clock_first=condition == "flood-id")
+    bus = CountingBus(seed, clock_first=CONDITIONS[condition].clock == "flood")
     payload = {s: {"own": [], "averaged": []} for s in experience.SCHEMES}
     per_module = {s: [] for s in experience.SCHEMES}
     wire_message, wire_module, wire_coordinator, rounds = [], [], [], []
@@ -327,7 +325,7 @@ def _policy_summary(name: str, played: Sequence[PlayedEpisode], beta: float, **e
     }
 
 
-def measure(scenario: Scenario, *, condition: str = "central", episodes: int = 20000, sample: int = 20,
+def measure(scenario: Scenario, *, condition: str = C.CENTRAL, episodes: int = 20000, sample: int = 20,
             seed: int = 0, exchanges: Iterable[str] = MEASURED_EXCHANGES,
             train_progress: Callable[[np.ndarray], None] | None = None,
             exchange_progress: Callable[[int], None] | None = None) -> dict:
@@ -379,7 +377,7 @@ def sweep(scenario: Scenario, steps: Iterable[int] = SWEEP_STEPS, *, sample: int
         s = replace(replace(scenario, "episode", steps=t), "agreement", max_rounds=1)
         theta = np.zeros(experience.TABLE_SHAPE)
         played = [play_sample(s, theta, s.learning.beta_start, seed=seed, episode=k) for k in range(sample)]
-        got = measure_exchange(s, "agree-rc", played, seed=seed)
+        got = measure_exchange(s, C.AGREE_RC, played, seed=seed)
         bound = history_bound(t)
         out["steps"].append(t)
         out["bound_bytes_packed"].append(bound["bytes_packed"])
@@ -544,7 +542,7 @@ class _CountingStack(MemoryStack):
 def memory_counts(scenario: Scenario, condition: str, seed: int, run: int) -> dict[tuple[int, int, str], list[int]]:
     """The same run in memory (``MemoryStack``): messages and encoded bytes per (sender, episode, kind), link by link."""
     stack = _CountingStack(untimed_config(scenario, condition, seed=seed, run=run), seed=seed,
-                           clock_first=condition == "flood-id")
+                           clock_first=CONDITIONS[condition].clock == "flood")
     stack.run()
     return stack.links_log
 

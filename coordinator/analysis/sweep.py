@@ -27,12 +27,13 @@ from matplotlib.figure import Figure
 from coordinator import results
 from coordinator.analysis.statistics import mean_se
 from protocol import files
+from scenarios.conditions import ConditionName as C
 
 BANDS = {"stuck": (9.0, 10.0), "low": (0.0, 2.5), "half": (2.5, 7.5)}
 """Band name -> (lowest, highest) mean non-gait count out of 10 trials, inclusive."""
 PATTERN = {
-    "locomotion-15": {"dgaps": "stuck", "central": "low", "agree-rc": "low"},
-    "locomotion-20": {"dgaps": "stuck", "central": "half", "agree-rc": "half"},
+    "locomotion-15": {C.DGAPS: "stuck", C.CENTRAL: "low", C.AGREE_RC: "low"},
+    "locomotion-20": {C.DGAPS: "stuck", C.CENTRAL: "half", C.AGREE_RC: "half"},
 }
 """Table 5.1 as bands: scenario -> condition -> band."""
 HEATMAP_FILE = "sweep-heatmap.png"

@@ -79,6 +79,7 @@ from coordinator.core.phases import episode, finish, hellos
 from coordinator.core.tally import Tally
 from module_node.gaps import Schedule
 from protocol import messages as m
+from protocol.constants import REPLY_TIMEOUT, START_TIMEOUT
 from protocol.errors import MisuseError
 from protocol.streams import coordinator_stream
 from scenarios.conditions import CONDITIONS
@@ -104,11 +105,11 @@ class CoordinatorConfig:
     """Run index r; files go to OUT/run-<r>/."""
     record_actions: bool = False
     """Keep the actions (episodes x T x N int8, -1 where a module took no decision)."""
-    start_timeout: float = 120.0
+    start_timeout: float = START_TIMEOUT
     """Seconds to wait for every module's Hello (and for a restarted module's)."""
-    reply_timeout: float = 5.0
+    reply_timeout: float = REPLY_TIMEOUT
     """Seconds a module may take to answer (or, during an exchange, stay silent) before it counts as lost."""
-    clock: ClockTiming = ClockTiming(round_timeout=1.0)
+    clock: ClockTiming = ClockTiming()
     """The exchange clock's timeouts (a round times out only when a module fails to report)."""
     checkpoint_every: int = 0
     """Checkpoint the coordinator's state every K episodes, as the modules do (0: never; no resume)."""

@@ -141,7 +141,7 @@ class AskLauncher:
     index: int
     """The fault's index in the plan."""
     action: str
-    """One of coordinator.faults.fault_control.ACTIONS."""
+    """One of protocol.constants.FAULT_ACTIONS."""
     module: int
     """The module acted on (-1: the coordinator itself)."""
 

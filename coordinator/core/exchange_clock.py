@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 from module_node.exchange import END_ROUND, Outbox
 from protocol import messages as m
+from protocol.constants import FLOOD_PERIOD, GOSSIP_LIMIT, GOSSIP_SETTLE, ROUND_TIMEOUT
 from protocol.errors import MisuseError
 from scenarios.conditions import CLOCKS, CONDITIONS
 from scenarios.loader import Agreement
@@ -61,13 +62,13 @@ MODES = tuple(mode for mode in CLOCKS if mode != "none")
 class ClockTiming:
     """How long the clock waits, in seconds of the driver's clock."""
 
-    round_timeout: float = 1.0
+    round_timeout: float = ROUND_TIMEOUT
     """converge/fixed: a round closes after this long even if some RoundDone is missing."""
-    flood_period: float = 0.02
+    flood_period: float = FLOOD_PERIOD
     """flood: the length of one flooding round."""
-    gossip_settle: float = 0.05
+    gossip_settle: float = GOSSIP_SETTLE
     """gossip: wait after the last module's report, for pushes in flight."""
-    gossip_limit: float = 30.0
+    gossip_limit: float = GOSSIP_LIMIT
     """gossip: the exchange ends this long after its start at the latest."""
 
 

@@ -11,8 +11,7 @@ from collections import Counter
 
 import numpy as np
 
-LOGGED_REJECTS = 20
-"""Rejected messages logged one by one; after that only counted."""
+from protocol.constants import LOGGED_REJECTS
 
 
 class Tally:

@@ -55,6 +55,7 @@ from module_node import checkpoint
 from module_node.parent import CHECK_EVERY, LauncherWatch
 from protocol import experience, files
 from protocol import messages as m
+from protocol.constants import FLOOD_PERIOD, REPLY_TIMEOUT, ROUND_TIMEOUT, START_TIMEOUT
 from protocol.envelope import Seal, run_key
 from protocol.errors import ProtocolError
 from protocol.keys import Keys, check_run_id
@@ -194,13 +195,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to connect to; repeatable")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file to start from")
     p.add_argument("--record-actions", action="store_true", help="write run-<r>/actions.npy")
-    p.add_argument("--start-timeout", type=float, default=120.0, metavar="SECONDS", help="wait this long for every Hello (default: 120)")
-    p.add_argument("--reply-timeout", type=float, default=5.0, metavar="SECONDS",
-                   help="a module that takes longer to answer is lost (default: 5)")
-    p.add_argument("--round-timeout", type=float, default=1.0, metavar="SECONDS",
-                   help="an exchange round closes after this long without every report (default: 1)")
-    p.add_argument("--flood-period", type=float, default=ClockTiming().flood_period, metavar="SECONDS",
-                   help=f"flood-id: length of one flooding round (default: {ClockTiming().flood_period})")
+    p.add_argument("--start-timeout", type=float, default=START_TIMEOUT, metavar="SECONDS",
+                   help=f"wait this long for every Hello (default: {START_TIMEOUT:g})")
+    p.add_argument("--reply-timeout", type=float, default=REPLY_TIMEOUT, metavar="SECONDS",
+                   help=f"a module that takes longer to answer is lost (default: {REPLY_TIMEOUT:g})")
+    p.add_argument("--round-timeout", type=float, default=ROUND_TIMEOUT, metavar="SECONDS",
+                   help=f"an exchange round closes after this long without every report (default: {ROUND_TIMEOUT:g})")
+    p.add_argument("--flood-period", type=float, default=FLOOD_PERIOD, metavar="SECONDS",
+                   help=f"flood-id: length of one flooding round (default: {FLOOD_PERIOD:g})")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="K",
                    help="write the coordinator's checkpoint every K episodes, as the modules do (default: never)")
     p.add_argument("--resume", action="store_true", help="continue the run in DIR/run-<r>/ from its checkpoint")

@@ -33,11 +33,11 @@ from protocol.jit import njit
 
 from coordinator.physics import rules
 from module_node.agreement_math import PAIRWISE_STREAK, partner_face
-from scenarios.conditions import CONDITIONS
+from scenarios.conditions import CONDITIONS, ConditionName as C
 
 DGAPS, DGAPS_MEAN, AGREE_STEP, AGREE_END, AGREE_RC, FLOOD_ID, GOSSIP, CENTRAL = (
     CONDITIONS[name].code for name in
-    ("dgaps", "dgaps-mean", "agree-step", "agree-end", "agree-rc", "flood-id", "gossip", "central"))
+    (C.DGAPS, C.DGAPS_MEAN, C.AGREE_STEP, C.AGREE_END, C.AGREE_RC, C.FLOOD_ID, C.GOSSIP, C.CENTRAL))
 
 # Indices into the parameter vector.
 P_PAIRWISE, P_TOLERANCE, P_MAX_ROUNDS, P_STEP_EXCHANGES, P_FLOOD_TIMEOUT, P_GOSSIP_ROUNDS = range(6)

@@ -1,6 +1,6 @@
 """What the coordinator asks its launcher to do to processes, and the launcher's answer.
 
-Core objects: ``ACTIONS``, ``request_line`` / ``parse_request`` (coordinator
+Core objects: ``request_line`` / ``parse_request`` (coordinator
 -> launcher, on the coordinator's stdout), ``ack_line`` / ``parse_ack``
 (launcher -> coordinator, on its stdin) and ``FaultControl`` (the
 coordinator's side: ``request`` sends one request and waits, bounded, for
@@ -14,18 +14,18 @@ acted) or ``failed INDEX REASON``. Actions: ``kill`` (SIGKILL a module),
 ``stop`` (SIGSTOP), ``cont`` (SIGCONT, or a restart from the latest
 checkpoint if there is no stopped process: a resumed run), ``restart``
 (start a new process of a module from its latest checkpoint) and
-``kill-coordinator`` (SIGKILL the coordinator; no answer comes).
+``kill-coordinator`` (SIGKILL the coordinator; no answer comes): the
+vocabulary ``protocol.constants.FAULT_ACTIONS``.
 """
 
 import time
 
 from coordinator.processes.pipe_lines import PipeLines
-
-ACTIONS = ("kill", "stop", "cont", "restart", "kill-coordinator")
+from protocol.constants import FAULT_ACTIONS
 
 
 def request_line(index: int, action: str, module: int) -> str:
-    if action not in ACTIONS:
+    if action not in FAULT_ACTIONS:
         raise ValueError(f"unknown fault action {action!r}")
     return f"fault {index} {action} {module}"
 
@@ -33,7 +33,7 @@ def request_line(index: int, action: str, module: int) -> str:
 def parse_request(rest: str) -> tuple[int, str, int]:
     """(index, action, module) from the words after 'fault'; ValueError if malformed."""
     index, action, module = rest.split()
-    if action not in ACTIONS:
+    if action not in FAULT_ACTIONS:
         raise ValueError(f"unknown fault action {action!r}")
     return int(index), action, int(module)
 

@@ -53,6 +53,7 @@ from coordinator import results
 from module_node import process as module_process
 from module_node.parent import LAUNCHER_PID_ENV
 from protocol import messages as m
+from protocol.constants import HELLO_INTERVAL, HOST_START_TIMEOUT, STOP_TIMEOUT
 from protocol.envelope import RUN_KEY_ENV, Seal, parse_run_key
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
@@ -204,11 +205,11 @@ class HostAgentConfig:
     """The run key, hex (from the key file or DGAPS_RUN_KEY; passed to the modules in their environment)."""
     zenoh_config: str | None = None
     """A zenoh JSON5 file for the agent and its modules; None: clients of the router (CLIENT_CONFIG)."""
-    start_timeout: float = 300.0
+    start_timeout: float = HOST_START_TIMEOUT
     """Give up when the launcher has not answered a HostHello in this many seconds."""
-    stop_timeout: float = 5.0
+    stop_timeout: float = STOP_TIMEOUT
     """Seconds a module process gets to exit after SIGTERM before it is killed."""
-    hello_interval: float = 0.2
+    hello_interval: float = HELLO_INTERVAL
     """Seconds between HostHellos until the launcher answers."""
     python: str = sys.executable
     """The interpreter that runs the modules."""

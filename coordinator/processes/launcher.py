@@ -60,7 +60,6 @@ from pathlib import Path
 
 from coordinator import results
 from protocol import files
-from coordinator.core.exchange_clock import ClockTiming
 from coordinator.faults.fault_control import ack_line, parse_request
 from coordinator.processes.fork_server import ForkedProcess, ForkServer, subreaper
 from coordinator.hosts.hosts_file import HostsPlan
@@ -71,6 +70,7 @@ from module_node import checkpoint
 from coordinator.physics.lattice import Lattice
 from module_node.parent import LAUNCHER_PID_ENV
 from module_node.process import warm_caches
+from protocol.constants import FLOOD_PERIOD, REPLY_TIMEOUT, ROUND_TIMEOUT, START_TIMEOUT, STOP_TIMEOUT
 from protocol.envelope import RUN_KEY_ENV
 from protocol.keys import new_run_id
 from protocol.transport_zenoh import SMALL_RUNTIME
@@ -97,15 +97,15 @@ class LaunchOptions:
     """The coordinator writes run-<r>/actions.npy."""
     checkpoint_every: int = 0
     """Modules and coordinator save their state every K episodes (0: only at the end; no resume)."""
-    start_timeout: float = 120.0
+    start_timeout: float = START_TIMEOUT
     """Seconds for the coordinator to open its session and for every module to say Hello."""
-    reply_timeout: float = 5.0
+    reply_timeout: float = REPLY_TIMEOUT
     """Seconds a module may take to answer before the coordinator counts it lost (a hang is seen this late)."""
-    round_timeout: float = 1.0
+    round_timeout: float = ROUND_TIMEOUT
     """Seconds an exchange round waits for a missing report."""
-    flood_period: float = ClockTiming().flood_period
+    flood_period: float = FLOOD_PERIOD
     """flood-id: seconds one flooding round lasts (a flood later than that lands in the next round)."""
-    stop_timeout: float = 5.0
+    stop_timeout: float = STOP_TIMEOUT
     """Seconds a child gets to exit (at the end, or after terminate) before it is killed."""
     python: str = sys.executable
     """The interpreter that runs the coordinator."""

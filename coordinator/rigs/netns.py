@@ -25,8 +25,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-STOP_TIMEOUT = 5.0
-"""Seconds a process gets after SIGTERM before it is killed."""
+from protocol.constants import STOP_TIMEOUT
+
 BRIDGE = "br0"
 
 

@@ -1,6 +1,7 @@
 """An in-memory network for exchange cores and the coordinator's clock (no sockets).
 
-Core objects: ``Bus`` (links, virtual time, delivery), ``ready_links`` (which
+Core objects: ``Bus`` (links, virtual time, delivery), ``BUS_TIMING`` (the
+clock's timing there) and ``FOREVER``, ``ready_links`` (which
 links may deliver next, shared with ``memory_stack``), ``faces`` (every
 module's N, E, S, W neighbours on a ``Lattice``) and ``exchange`` (one
 end-of-episode exchange: start every core and the clock, run to the end,
@@ -30,13 +31,20 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from coordinator.core.exchange_clock import ExchangeClock
+from coordinator.core.exchange_clock import ClockTiming, ExchangeClock
 from coordinator.physics.lattice import Lattice
 from module_node.exchange import ExchangeCore, Outbox
 from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
 
 Impair = Callable[[int, int, m.Message], bool]
+
+FOREVER = 1e12
+"""Virtual seconds: a timeout this long never fires where every module answers (time moves only when nothing is
+in flight)."""
+BUS_TIMING = ClockTiming(gossip_limit=FOREVER)
+"""The clock's timing on the bus: gossip ends by its reports, never by its limit; a lost share still closes its
+round at the round timeout."""
 
 
 class Bus:

@@ -47,11 +47,12 @@ from coordinator.core.coordinator_core import CoordinatorConfig, CoordinatorCore
 from coordinator.core.exchange_clock import ClockTiming
 from coordinator.core.effects import (
     AskLauncher, Broadcast, Log, ModuleGone, Received, Record, Row, SaveState, Say, Send, Timer)
-from coordinator.simulation.memory_bus import ready_links
+from coordinator.simulation.memory_bus import FOREVER, ready_links
 from module_node.cores import make_core
 from module_node.learner import Learner
 from module_node.node import ModuleNode, Outgoing
 from protocol import messages as m
+from protocol.constants import VIRTUAL_GOSSIP_INTERVAL
 from protocol.errors import ProtocolError
 from protocol.experience import TABLE_SHAPE
 from protocol.impairment import Impairment
@@ -59,9 +60,6 @@ from protocol.streams import gossip_stream, impairment_stream, module_stream
 
 PID = 1
 """The process id every in-memory module says in its Hello."""
-FOREVER = 1e12
-"""Virtual seconds: a timeout this long never fires where every module answers (time moves only when nothing is
-in flight)."""
 
 
 def untimed_config(scenario, condition: str, *, seed: int, run: int, run_id: str = "mem", **kw) -> CoordinatorConfig:
@@ -88,7 +86,7 @@ class Saved:
 class MemoryStack:
     """The run of `cfg` (a CoordinatorConfig) in memory; `seed` draws the delivery order."""
 
-    def __init__(self, cfg: CoordinatorConfig, *, seed: int = 0, gossip_interval: float = 1.0, clock_first: bool = False,
+    def __init__(self, cfg: CoordinatorConfig, *, seed: int = 0, gossip_interval: float = VIRTUAL_GOSSIP_INTERVAL, clock_first: bool = False,
                  saved: dict[int, Saved] | None = None, kill_at: tuple[int, int, int] | None = None):
         self.cfg = cfg
         self.clock_first = clock_first
