@@ -7,3 +7,6 @@ figures with the command line, the commit and the machine. Benchmarks print
 numbers and assert nothing: on a shared machine only ratios taken in one run
 mean anything.
 """
+
+STEPS = 50
+"""T of every run over zenoh that a benchmark makes (one host or several)."""

@@ -57,6 +57,7 @@ def exchange_in_memory() -> tuple[int, float]:
     from coordinator.simulation.memory_bus import Bus, exchange
     from module_node.cores import make_core
     from protocol import experience as E
+    from scenarios.conditions import ConditionName as C
     from scenarios.loader import load
 
     agreement = load("locomotion-15").agreement
@@ -68,8 +69,8 @@ def exchange_in_memory() -> tuple[int, float]:
     rewards = rng.random(15)
     best = None
     for seed in range(3):  # the first warms up; the best of the others
-        cores = {i: make_core("agree-rc", i, agreement) for i in range(15)}
-        clock = clock_for("agree-rc", agreement)
+        cores = {i: make_core(C.AGREE_RC, i, agreement) for i in range(15)}
+        clock = clock_for(C.AGREE_RC, agreement)
         t0 = time.perf_counter()
         exchange(Bus(seed), cores, clock, 0, lattice, rewards, counts)
         elapsed = time.perf_counter() - t0

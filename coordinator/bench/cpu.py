@@ -32,11 +32,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from coordinator.bench.runtime import STOP_TIMEOUT, floor, sealed_sizes
+from coordinator.bench.runtime import LOADED_STOP_TIMEOUT, floor, sealed_sizes
+from scenarios.conditions import ConditionName as C
 from coordinator.errors import UserError
 from scenarios.loader import load, replace, resized
 
-RUNS = {"sync": ("dgaps", "synchronous"), "seq": ("dgaps", "sequential"), "rc": ("agree-rc", "synchronous")}
+RUNS = {"sync": (C.DGAPS, "synchronous"), "seq": (C.DGAPS, "sequential"), "rc": (C.AGREE_RC, "synchronous")}
 """The zenoh runs measured: name -> condition, schedule."""
 
 
@@ -53,7 +54,7 @@ def zenoh_cpu(scenario, condition: str, out: Path) -> tuple[float, int, int, dic
 
     sampler = CpuSampler(new_run_id())
     res = launch_run(scenario, condition, seed=0, run=0, out=out, progress=sampler,
-                     options=LaunchOptions(stop_timeout=STOP_TIMEOUT, run_id=sampler.run_id))
+                     options=LaunchOptions(stop_timeout=LOADED_STOP_TIMEOUT, run_id=sampler.run_id))
     done = sorted(sampler.cpu)
     if len(done) < 3:
         raise UserError(f"the {condition} run's episodes were too short to sample (progress lines come at most "

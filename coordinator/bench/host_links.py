@@ -22,17 +22,14 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from coordinator.bench import pingpong
+from coordinator.bench import STEPS, pingpong
 from coordinator.errors import UserError
+from scenarios.conditions import ConditionName as C
 
-ROWS = (("dgaps", "synchronous"), ("dgaps", "sequential"), ("agree-rc", None), ("flood-id", None))
+ROWS = ((C.DGAPS, "synchronous"), (C.DGAPS, "sequential"), (C.AGREE_RC, None), (C.FLOOD_ID, None))
 """The runs at every latency: condition, schedule (None: the scenario's)."""
-STEPS = 50
-"""T of every run."""
 LATENCIES_MS = (0.0, 1.0, 5.0)
 """The one-way link latencies measured unless others are asked for."""
-FLOOR_TIMEOUT = 120.0
-"""Seconds the floor's ping-pong may take."""
 RUN_TIMEOUT = 1800.0
 """Seconds one run over the testbed may take."""
 LOG_TAIL_CHARS = 1500
@@ -51,7 +48,7 @@ def _floor(testbed, pings: int) -> float:
     ping = testbed.net.start("a", pingpong.command("ping", LOCAL_ROUTER, pings, through_router=True))
     pong = testbed.net.start("b", pingpong.command("pong", LOCAL_ROUTER, 0, through_router=True))
     try:
-        line = Lines(ping.stdout).wait_for(lambda text: len(text.split()) == 2, FLOOR_TIMEOUT)
+        line = Lines(ping.stdout).wait_for(lambda text: len(text.split()) == 2, pingpong.PING_TIMEOUT)
         return float(line.split()[0]) / 1e3
     finally:
         Testbed.stop(ping)
@@ -99,7 +96,7 @@ def bench_hosts(name: str, *, modules: int, latencies_ms: list[float] | None = N
                     schedule = schedule or base.episode.schedule
                     out = Path(tmp) / f"run-{k}-{j}"
                     run = testbed.launch(out, [name, "--modules", str(modules), "--condition", condition,
-                                               "--episodes", str(agree_episodes if condition == "agree-rc" else episodes),
+                                               "--episodes", str(agree_episodes if condition == C.AGREE_RC else episodes),
                                                "--set", f"episode.steps={STEPS}",
                                                "--set", f"episode.schedule={schedule}"])
                     if run.finish(RUN_TIMEOUT) != 0:

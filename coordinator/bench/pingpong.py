@@ -17,6 +17,8 @@ WARMUP = 100
 """Untimed round trips before the timed ones."""
 WAIT_S = 30.0
 """Seconds each side waits for the other before it gives up (exit status 1)."""
+PING_TIMEOUT = 120.0
+"""Seconds a benchmark waits for the ping side's result (the whole ping-pong)."""
 
 
 def pingpong(role: str, endpoint: str, count: int, through_router: bool = False) -> int:

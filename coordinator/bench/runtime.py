@@ -48,19 +48,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from coordinator.bench import pingpong
+from coordinator.bench import STEPS, pingpong
 from coordinator.errors import UserError
+from scenarios.conditions import ConditionName as C
 from scenarios.loader import load, replace, resized
 
-STOP_TIMEOUT = 30.0
+LOADED_STOP_TIMEOUT = 30.0
 """Seconds each process of a dgaps run may take to exit at its end (16-31 processes exiting at once on a
 loaded machine can outlast the launcher's default)."""
 FLOOR_DEADLINE = 600.0
 """Seconds the floor's hub and peers may take before they give up (their watchdogs)."""
-PING_TIMEOUT = 120.0
-"""Seconds the adapter's ping-pong may take in all."""
-STEPS = 50
-"""T of every dgaps run of the benchmark."""
 
 
 def adapter_rtt(pings: int) -> tuple[float, float]:
@@ -74,7 +71,7 @@ def adapter_rtt(pings: int) -> tuple[float, float]:
     try:
         time.sleep(0.3)
         pong = subprocess.Popen(pingpong.command("pong", endpoint, 0), env=env)
-        out, _ = ping.communicate(timeout=PING_TIMEOUT)
+        out, _ = ping.communicate(timeout=pingpong.PING_TIMEOUT)
         median, p99 = (float(v) for v in out.split())
         return median, p99
     finally:
@@ -126,14 +123,14 @@ def _measure(base, n: int, episodes: int, rounds: int, tmp: Path) -> Measured:
     s = replace(resized(base, n), "episode", episodes=episodes, steps=STEPS)
     runs = {}
     memory = {}
-    for name, condition, schedule in (("sync", "agree-rc", "synchronous"), ("seq", "dgaps", "sequential")):
+    for name, condition, schedule in (("sync", C.AGREE_RC, "synchronous"), ("seq", C.DGAPS, "sequential")):
         sc = replace(s, "episode", schedule=schedule)
-        if condition == "agree-rc":
+        if condition == C.AGREE_RC:
             sc = replace(sc, "agreement", max_rounds=rounds)
         out = tmp / f"{n}-{name}"
         sampler = ModuleSampler(new_run_id())
         res = launch_run(sc, condition, seed=0, run=0, out=out, progress=sampler,
-                         options=LaunchOptions(stop_timeout=STOP_TIMEOUT, run_id=sampler.run_id))
+                         options=LaunchOptions(stop_timeout=LOADED_STOP_TIMEOUT, run_id=sampler.run_id))
         memory[condition] = sampler.summary()
         runs[name] = (res.timing, read_metrics(out / "run-0" / "metrics.csv")["rounds"], sealed_sizes(out / "run-0"))
     sync, sync_rounds, sync_sizes = runs["sync"]

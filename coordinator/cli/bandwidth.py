@@ -17,7 +17,7 @@ from pathlib import Path
 
 from coordinator.cli.flags import writable_dir
 from coordinator.errors import UserError
-from scenarios.conditions import CONDITIONS
+from scenarios.conditions import CONDITIONS, ConditionName as C
 from scenarios.loader import Scenario, load, with_overrides
 
 REPORT_FILE = "bandwidth.json"
@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", type=Path, metavar="RUNDIR",
                    help="a zenoh run's directory (DIR or DIR/run-<r>): its wire counts beside the same run in memory")
     p.add_argument("--no-memory", action="store_true", help="with --run: the wire counts only, no in-memory replay")
-    p.add_argument("--condition", choices=CONDITIONS, default="central",
+    p.add_argument("--condition", choices=CONDITIONS, default=C.CENTRAL,
                    help="condition the learned policy is trained under (default: central)")
     p.add_argument("--exchange", action="append", metavar="NAME",
                    help="exchange condition to measure, repeatable (default: every condition that exchanges at an "

@@ -31,13 +31,14 @@ from pathlib import Path
 
 from coordinator.cli.flags import writable_dir
 from coordinator.errors import UserError
-from scenarios.conditions import CONDITIONS
+from protocol.constants import START_TIMEOUT
+from scenarios.conditions import CONDITIONS, ConditionName as C
 from scenarios.loader import Scenario, load, replace, resized, with_overrides
 
 MAX_ROUNDS = 30
-STORM_CONDITIONS = ("central", "agree-end", "agree-rc")
+STORM_CONDITIONS = (C.CENTRAL, C.AGREE_END, C.AGREE_RC)
 """The conditions a storm runs, unless --condition names one."""
-LOSS_CONDITIONS = ("agree-end", "agree-rc")
+LOSS_CONDITIONS = (C.AGREE_END, C.AGREE_RC)
 """The conditions a loss study runs, unless --condition names one (the others exchange nothing between modules)."""
 
 
@@ -339,10 +340,10 @@ def main(args) -> int:
     scenario = replace(scenario, "agreement", max_rounds=min(scenario.agreement.max_rounds, MAX_ROUNDS))
     scenario = replace(scenario, "faults", loss=0.0, duplicate=0.0, delay_ms=0.0, reorder=0.0, events=[])
     options = LaunchOptions(checkpoint_every=1, reply_timeout=args.reply_timeout, round_timeout=args.round_timeout,
-                            start_timeout=120.0)
+                            start_timeout=START_TIMEOUT)
     say = (lambda text: print(text, file=sys.stderr, flush=True))
     what = (f"a loss study, {', '.join(LOSS_CONDITIONS) if args.condition is None else args.condition}"
-            if args.loss_study else args.condition or "agree-end")
+            if args.loss_study else args.condition or C.AGREE_END)
     say(f"dgaps faults: {scenario.scenario.name}, {scenario.robot.modules} modules, T = {scenario.episode.steps}, "
         f"{args.episodes} episodes, {what}{f', a storm of {args.storm}' if args.storm else ''}, seed {args.seed}, "
         f"reply timeout {args.reply_timeout:g} s, "
@@ -356,7 +357,7 @@ def main(args) -> int:
         return storm_main(args, scenario, options, say)
     if args.sample_every is not None:
         raise UserError("--sample-every samples a storm: give --storm K too")
-    condition = args.condition or "agree-end"
+    condition = args.condition or C.AGREE_END
     progress = Progress(args.episodes * len(battery_scenarios(scenario)), "faults")
     try:
         rows = run_battery(scenario, condition, args.seed, args.out, options, say, progress)

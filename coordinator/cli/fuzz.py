@@ -25,7 +25,7 @@ from pathlib import Path
 
 from coordinator.cli.flags import writable_dir
 from coordinator.errors import UserError
-from scenarios.conditions import CONDITIONS
+from scenarios.conditions import CONDITIONS, ConditionName as C
 
 TOP_REASONS = 8
 """Reasons printed per decoder (--json has all)."""
@@ -40,7 +40,7 @@ def add_arguments(p) -> None:
     p.add_argument("--modules", type=int, default=6, metavar="N", help="the live run's modules (default: 6)")
     p.add_argument("--episodes", type=int, default=20, metavar="E", help="the live run's episodes (default: 20)")
     p.add_argument("--steps", type=int, default=15, metavar="T", help="the live run's episode length (default: 15)")
-    p.add_argument("--condition", choices=CONDITIONS, default="agree-end", help="the live run's condition (default: agree-end)")
+    p.add_argument("--condition", choices=CONDITIONS, default=C.AGREE_END, help="the live run's condition (default: %(default)s)")
     p.add_argument("--rate", type=float, default=2000.0, metavar="PER_S",
                    help="messages per second the hostile peer publishes at most (default: 2000)")
     p.add_argument("--out", type=Path, default=Path("runs/fuzz"), metavar="DIR",

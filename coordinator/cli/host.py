@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from coordinator.errors import UserError
+from protocol.constants import HOST_START_TIMEOUT
 
 
 def add_arguments(p) -> None:
@@ -23,8 +24,8 @@ def add_arguments(p) -> None:
                    help="the run key (dgaps key FILE; mode 600); default: the DGAPS_RUN_KEY environment variable")
     p.add_argument("--zenoh-config", metavar="FILE",
                    help="zenoh JSON5 config file for the agent and its modules (default: clients of the router)")
-    p.add_argument("--start-timeout", type=float, default=300.0, metavar="SECONDS",
-                   help="give up when dgaps run has not answered in this long (default: 300)")
+    p.add_argument("--start-timeout", type=float, default=HOST_START_TIMEOUT, metavar="SECONDS",
+                   help=f"give up when dgaps run has not answered in this long (default: {HOST_START_TIMEOUT:g})")
 
 
 def main(args) -> int:

@@ -26,6 +26,7 @@ from pathlib import Path
 from coordinator.cli import fault_flags
 from coordinator.cli.flags import writable_dir
 from coordinator.errors import UserError
+from protocol.constants import REPLY_TIMEOUT, ROUND_TIMEOUT
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import Faults, Scenario, load, replace, resized, shown_source, with_overrides
 
@@ -67,9 +68,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "nothing (default: 1; 0: only at the end, no resume)")
     z.add_argument("--record-actions", action="store_true", help="write run-<r>/actions.npy (episodes x T x N)")
     z.add_argument("--reply-timeout", type=float, default=None, metavar="SECONDS",
-                   help="a module that takes longer to answer is lost: how soon a hang is seen (default: 5)")
+                   help=f"a module that takes longer to answer is lost: how soon a hang is seen (default: {REPLY_TIMEOUT:g})")
     z.add_argument("--round-timeout", type=float, default=None, metavar="SECONDS",
-                   help="an exchange round waits this long for a missing report (default: 1)")
+                   help=f"an exchange round waits this long for a missing report (default: {ROUND_TIMEOUT:g})")
     fault_flags.add_arguments(p.add_argument_group("faults (--engine zenoh; docs/explanation/faults.md)"))
     h = p.add_argument_group("several hosts (--engine zenoh; docs/how-to/several-hosts.md)")
     h.add_argument("--hosts", type=Path, metavar="FILE",
