@@ -28,7 +28,7 @@ Schedules (docs/how-to/pettingzoo.md):
   ``max_cycles`` counts time steps.
 
 Rewards (``reward=``): ``"own"``: each module's own x displacement in the
-step; ``"mean"``: the robot's mean displacement in the step (the seed's
+step; ``"mean"``: the robot's mean displacement in the step (the thesis's
 common reward). An episode's own rewards add up to R_i = x_i(T) - x_i(0).
 """
 

@@ -1,7 +1,7 @@
 """Exact codecs for one module's episode experience (docs/reference/protocol.md).
 
 Core objects: ``SCHEMES`` and ``encode`` / ``decode`` (payload bytes <-> a
-256 x 9 float64 count table C[o, a]), ``merge_halve`` (the seed's pairwise
+256 x 9 float64 count table C[o, a]), ``merge_halve`` (the thesis's pairwise
 merge of two ``rle`` payloads), ``counts_from_history``, ``cost`` and
 ``scheme_of``, and ``warm_kernels``. The bit-level work is done by the
 compiled kernels of ``protocol.experience_kernels``; this module checks our
@@ -95,7 +95,7 @@ def scheme_of(data) -> str:
 
 
 def merge_halve(a, b) -> bytes:
-    """The seed's merge of two rle payloads: align, combine, re-sort, halve.
+    """The thesis's merge of two rle payloads: align, combine, re-sort, halve.
 
     Decoding the result gives exactly (decode(a) + decode(b)) / 2.
     """

@@ -36,11 +36,10 @@ never decoded. Every field of the frequent kinds has a fast check as well
 (a plain value of the right type, in range, or bytes checked before):
 ``encode`` and ``decode`` try those first and run the full checks, which
 name the problem, only when one fails.
-Beyond the design brief's base list: ``Placement`` (a module's four faces,
-with empty ones, its cell parity and its displacement in one step, which the
-exchange cores need and ``Neighbours`` cannot say).
-The host agents' kinds are beyond it too (runs over several hosts,
-docs/how-to/several-hosts.md).
+``Placement`` carries a module's four faces, with empty ones, its cell
+parity and its displacement in one step, which the exchange cores need and
+``Neighbours`` cannot say. The host agents' kinds serve runs over several
+hosts (docs/how-to/several-hosts.md).
 """
 
 import math

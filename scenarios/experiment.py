@@ -1,7 +1,7 @@
 """Experiment files: TOML naming scenarios, conditions and budgets, validated into an ``Experiment``.
 
 Core objects: ``Condition`` (one labelled learning condition with its
-scenario overrides), ``Reference`` (the seed's numbers for one scenario),
+scenario overrides), ``Reference`` (the thesis's numbers for one scenario),
 ``Experiment``, ``load_experiment`` (a shipped name like 'reward-agreement' or
 a path), ``shipped_experiments`` and ``ExperimentError``, whose one-line
 message names the file and the key at fault.
@@ -22,7 +22,7 @@ Layout of a file::
     condition = "agree-rc"
     learning = { alpha_scale = 1.0 }   # any scenario section but [scenario]
 
-    [reference.locomotion-15]          # optional: the seed's numbers, shown beside ours
+    [reference.locomotion-15]          # optional: the thesis's numbers, shown beside ours
     figure = "5-5"
     kruskal = "chi2(2, 27) = 25.31, p < 1e-5"
     non_gait = { agree-rc-scale10 = "1.1 ± 1.0" }
@@ -59,11 +59,11 @@ class Condition:
 @dataclass(frozen=True, slots=True)
 class Reference:
     figure: str = ""
-    """The seed's figure or table these numbers come from."""
+    """The thesis's figure or table these numbers come from."""
     kruskal: str = ""
-    """The seed's Kruskal-Wallis result on the speed of learning, as printed there."""
+    """The thesis's Kruskal-Wallis result on the speed of learning, as printed there."""
     non_gait: dict = field(default_factory=dict)
-    """The seed's non-gait count of 10 trials per condition label (Table 5.1), as printed there."""
+    """The thesis's non-gait count of 10 trials per condition label (Table 5.1), as printed there."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,7 +13,7 @@ default. ``load_text`` parses fragments too (defaults fill what is missing),
 for code that needs one section's defaults.
 
 Every field is typed and range-checked from the dataclass annotations and the
-``_RANGES`` table, so adding a field is one line in a dataclass.
+``RANGES`` table, so adding a field is one line in a dataclass.
 """
 
 import dataclasses
@@ -37,7 +37,7 @@ class ScenarioError(ValueError):
 
 
 # ---------------------------------------------------------------------------
-# Sections. One dataclass per TOML table; defaults are the seed's chapter 5.
+# Sections. One dataclass per TOML table; defaults are the thesis's chapter 5.
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,7 +97,7 @@ class Agreement:
     max_rounds: int = 1000
     """Exchange rounds at most, at an episode's end."""
     step_exchanges: int = 2
-    """Exchanges per time step for agree-step (the seed's k = 2)."""
+    """Exchanges per time step for agree-step (the thesis's k = 2)."""
     flood_timeout: int = 3
     """flood-id ends after this many rounds in which no module saw a new id."""
     gossip_rounds: int = 200
@@ -162,7 +162,7 @@ SECTIONS = {
 }
 
 # (low, high) inclusive bounds; None = unbounded on that side.
-_RANGES = {
+RANGES = {
     ("robot", "modules"): (1, 400),
     ("robot", "width"): (1, 400),
     ("episode", "steps"): (1, 100000),
@@ -188,7 +188,7 @@ _RANGES = {
     ("event", "step"): (-1, None),
     ("event", "duration"): (0, None),
 }
-_CHOICES = {
+CHOICES = {
     ("scenario", "condition"): CONDITIONS,
     ("episode", "schedule"): SCHEDULES,
     ("agreement", "update"): UPDATES,
@@ -216,11 +216,11 @@ def _check_value(where: str, section: str, key: str, value, kind, name: str | No
         ok = isinstance(value, str)
     if not ok:
         raise ScenarioError(f"{where}: {name} must be {kind.__name__}, got {type(value).__name__} {value!r}")
-    lo, hi = _RANGES.get((section, key), (None, None))
+    lo, hi = RANGES.get((section, key), (None, None))
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         span = f"{lo if lo is not None else '-inf'}..{hi if hi is not None else 'inf'}"
         raise ScenarioError(f"{where}: {name} = {value} outside {span}")
-    choices = _CHOICES.get((section, key))
+    choices = CHOICES.get((section, key))
     if choices is not None and value not in choices:
         raise ScenarioError(f"{where}: {name} = {value!r} is not one of {', '.join(choices)}")
     return value

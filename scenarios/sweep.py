@@ -29,7 +29,7 @@ Layout of a file::
 The reward's normalisation: GAPS updates theta by alpha * R * (counters), and
 every agreement is linear in R, so measuring R in other units is the same as
 multiplying alpha by a constant c: per module (c = 1: R is a module's
-displacement in cells, dx for the robot, the seed's reward),
+displacement in cells, dx for the robot, the thesis's reward),
 per step (c = 1/T: cells per time step) and per robot (c = N: the modules'
 displacements summed). The agreement tolerance is multiplied by c too, so an
 averaging stops after the same rounds as it would on the unscaled R.

@@ -97,7 +97,7 @@ def test_pairwise_averaging_converges_to_the_exact_mean():
 
 
 def test_protrusion_agrees_far_below_the_plain_mean():
-    """The seed's figure 5-4 effect: the arm's few links weigh little in neighbour averaging."""
+    """The thesis's figure 5-4 effect: the arm's few links weigh little in neighbour averaging."""
     lat, cores, clock = setup(PROTRUSION, "agree-end", tolerance=1e-10, max_rounds=20000)
     rewards = np.zeros(lat.n)
     rewards[-1] = 15.0  # only the tip moved; the plain mean is 1

@@ -1,4 +1,4 @@
-"""``dgaps bandwidth``: the table, the JSON, the plot, the seed's 2T bound, and the transport's byte counts."""
+"""``dgaps bandwidth``: the table, the JSON, the plot, the thesis's 2T bound, and the transport's byte counts."""
 
 import contextlib
 import io

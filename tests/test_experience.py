@@ -1,4 +1,4 @@
-"""Experience codecs: exact round-trips, the seed's worked examples, the RLE
+"""Experience codecs: exact round-trips, the thesis's worked examples, the RLE
 merge, sizes, and fuzzing that only ProtocolError escapes a decoder."""
 
 import numpy as np
@@ -121,7 +121,7 @@ def test_count_mode_choice():
 
 
 # --------------------------------------------------------------------------
-# The seed's example (o1: a1 a2 a1 a4 a4, o2: a2, o3: a3 a3), worked by hand
+# The thesis's example (o1: a1 a2 a1 a4 a4, o2: a2, o3: a3 a3), worked by hand
 
 SEED_HISTORY = np.array([(1, 1), (2, 2), (1, 2), (3, 3), (1, 1), (1, 4), (3, 3), (1, 4)])
 

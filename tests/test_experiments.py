@@ -1,4 +1,4 @@
-"""Reproducing the seed's experiments: evaluate, experiment (with resume), render, statistics, bad files."""
+"""Reproducing the thesis's experiments: evaluate, experiment (with resume), render, statistics, bad files."""
 
 import json
 import math

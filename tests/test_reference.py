@@ -1,23 +1,35 @@
-"""The generated pages of the docs are current, and the rooms keep their boundaries."""
+"""The generated pages of the docs are current and hold what they say, and the rooms keep their boundaries.
 
+Fast except the zenoh run directory (marked slow): pages rendered and the
+site built in this process.
+"""
+
+import argparse
 import ast
-import subprocess
+import html
+import re
 from pathlib import Path
 
 import pytest
 
-from coordinator.reference import layout
-
-pytestmark = pytest.mark.slow
+from coordinator.cli.main import main as dgaps
+from coordinator.reference import PAGES, cli, layout, performance, run_directory
 
 ROOT = Path(__file__).resolve().parents[1]
 # The only product files allowed to import the rigs: the benchmark and fuzz commands' own rooms.
 RIG_USERS = ("coordinator/rigs/", "coordinator/bench/", "coordinator/cli/fuzz.py", "coordinator/analysis/fuzzing.py")
 
 
-def test_layout_page_is_current():
-    assert (ROOT / layout.PAGE).read_text() == layout.render(ROOT), \
-        "docs/reference/layout.md is stale: run python -m coordinator.reference"
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.PAGE))
+def test_every_generated_page_is_current(page):
+    assert (ROOT / page.PAGE).read_text() == page.render(ROOT), \
+        f"{page.PAGE} is stale: run python -m coordinator.reference"
+
+
+def test_every_plot_of_the_performance_page_is_written():
+    for name, (_, record) in performance.latest(ROOT).items():
+        if performance.chart(record) is not None:
+            assert (ROOT / performance.plot_path(name)).is_file(), name
 
 
 def test_every_module_says_what_it_holds():
@@ -37,8 +49,42 @@ def _imports(text: str) -> set[str]:
 
 
 def test_product_code_does_not_import_the_rigs():
-    files = subprocess.run(["git", "ls-files", "*.py"], cwd=ROOT, capture_output=True, text=True,
-                           check=True).stdout.split()
+    files = [p for p in layout.tracked(ROOT) if p.endswith(".py")]
     offenders = [f for f in files if not f.startswith(("tests/",) + RIG_USERS)
                  and any(n.startswith("coordinator.rigs") for n in _imports((ROOT / f).read_text()))]
     assert offenders == []
+
+
+def test_the_cli_page_lists_every_command_and_flag_as_the_site_renders_it(tmp_path):
+    from mkdocs.commands.build import build
+    from mkdocs.config import load_config
+
+    config = load_config(str(ROOT / "mkdocs.yml"), site_dir=str(tmp_path / "site"), strict=True)
+    build(config)
+    page = html.unescape((tmp_path / "site" / "reference" / "cli" / "index.html").read_text())
+    ids = re.findall(r'<h[2-4] id="([^"]+)"', page)
+    for words, parser in cli.commands():
+        anchor = "dgaps-" + words.replace(" ", "-")
+        assert anchor in ids, anchor
+        section = page[page.index(f'id="{anchor}"'):]
+        for action in parser._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            for option in action.option_strings:
+                assert f"<code>{option}</code>" in section, (words, option)
+
+
+def test_a_local_run_directory_holds_the_table_and_no_more(tmp_path):
+    out = tmp_path / "run"
+    assert dgaps(["run", "locomotion-15", "--modules", "3", "--episodes", "2", "--out", str(out)]) == 0
+    assert run_directory.unlisted(out) == []
+    assert run_directory.missing(out, "local") == []
+
+
+@pytest.mark.slow
+def test_a_zenoh_run_directory_holds_the_table_and_no_more(tmp_path):
+    out = tmp_path / "run"
+    assert dgaps(["run", "locomotion-15", "--engine", "zenoh", "--modules", "3", "--episodes", "2",
+                  "--condition", "agree-rc", "--record-actions", "--out", str(out)]) == 0
+    assert run_directory.unlisted(out) == []
+    assert run_directory.missing(out, "zenoh") == []

@@ -1,4 +1,4 @@
-"""The shipped scenarios say what the issue says, and the loader names what is wrong."""
+"""The shipped scenarios hold the thesis's settings, and the loader names what is wrong."""
 
 import pytest
 
@@ -6,7 +6,7 @@ from scenarios.conditions import CONDITIONS
 from scenarios.loader import ScenarioError, load, load_text, with_overrides
 
 
-def test_locomotion_15_is_the_seeds_setting():
+def test_locomotion_15_is_the_thesis_setting():
     s = load("scenarios/locomotion-15.toml")
     assert (s.robot.modules, s.robot.width, s.episode.steps, s.episode.episodes) == (15, 3, 50, 100000)
     lr = s.learning

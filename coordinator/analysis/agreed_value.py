@@ -1,4 +1,4 @@
-"""What neighbour averaging agrees on at an episode's end, against the robot's mean reward (the seed's figure 5-4a).
+"""What neighbour averaging agrees on at an episode's end, against the robot's mean reward (the thesis's figure 5-4a).
 
 Core objects: ``grid_of`` (an engine grid holding a configuration),
 ``EpisodeAgreement`` / ``episode_agreement`` (one episode of a learned
@@ -13,7 +13,7 @@ streams, final beta, no learning) of a learned policy, so the configurations
 are those the policy really reaches. At its end every module's reward is its
 own eastward displacement; the exchange is the engine's own compiled
 ``coordinator.engine.exchange_math.average`` with the scenario's tolerance
-and round limit, as agree-end and agree-rc run it. The seed's example
+and round limit, as agree-end and agree-rc run it. The thesis's example
 configuration gave R_agree = 0.63 against R_mean = 2.4.
 """
 

@@ -5,7 +5,7 @@ carries with its size on the wire), ``wire_size``, ``PlayedEpisode`` /
 ``play_sample`` (one episode of a policy with the engine's compiled
 ``play_episode``), ``measure_exchange`` (one exchange condition's messages
 over sampled episodes, every experience payload priced in every scheme of
-``protocol.experience.SCHEMES``), ``history_bound`` (the seed's 2T symbols),
+``protocol.experience.SCHEMES``), ``history_bound`` (the thesis's 2T symbols),
 ``measure`` (the whole report: an untrained and a learned policy),
 ``sweep`` (own-experience bytes per message against the episode length T),
 ``format_table`` and ``plot_sweep``; for a real zenoh run, ``read_wire``
@@ -191,7 +191,7 @@ def stats(values: Sequence[float]) -> dict | None:
 
 
 def history_bound(steps: int) -> dict:
-    """The seed's size of a history message: 2T symbols, in bytes two ways, and the history codec's size."""
+    """The thesis's size of a history message: 2T symbols, in bytes two ways, and the history codec's size."""
     return {
         "symbols": 2 * steps,
         "bytes_at_8_bits_per_symbol": 2 * steps,
@@ -440,7 +440,7 @@ def format_table(report: dict) -> str:
     lines = [
         f"{report['scenario']}: {report['modules']} modules, T = {report['steps']} decisions per module and episode, "
         f"seed {report['seed']}",
-        f"seed's bound for a history message: 2T = {b['symbols']} symbols = {b['bytes_at_8_bits_per_symbol']} bytes "
+        f"the thesis's bound for a history message: 2T = {b['symbols']} symbols = {b['bytes_at_8_bits_per_symbol']} bytes "
         f"at 8 bits a symbol, {b['bytes_packed']} bytes at 8-bit o + 4-bit a "
         f"(the history codec: {b['history_payload']} bytes with its tag and length)",
     ]

@@ -1,4 +1,4 @@
-"""Test trials of learned policies (docs/explanation/model.md, "Measurements"), and the seed's stuck count.
+"""Test trials of learned policies (docs/explanation/model.md, "Measurements"), and the thesis's stuck count.
 
 Core objects: ``RunDirectory`` / ``open_run_dir`` (a run directory's scenario,
 condition, seed and learned policies), ``play_trial`` (one test trial: the

@@ -1,4 +1,4 @@
-"""The shape of learned gaits: how compact the robot stays while it walks (the seed's figure 5-7 claim).
+"""The shape of learned gaits: how compact the robot stays while it walks (the thesis's figure 5-7 claim).
 
 Core objects: ``frame_shape`` (one configuration's bounding-box aspect ratio
 and layer count), ``TrialShape`` / ``trial_shape`` (a test trial's shape over
@@ -12,9 +12,9 @@ evaluate`` plays it (same streams, so trial k here is trial k there):
   rectangle of 15 modules has 0.6, a two-layer thread of 15 modules about 4;
 - layers: the number of distinct rows the modules occupy (its height).
 A trial's shape is the mean over steps T..2T, the same second half that
-decides whether it is a gait. Only gait trials (not stuck) count: the seed's
+decides whether it is a gait. Only gait trials (not stuck) count: the thesis's
 claim is about "acceptable gait policies". A policy's shape is the mean over
-its gait trials; a policy with none has no shape. The seed's claim,
+its gait trials; a policy with none has no shape. The thesis's claim,
 "agreement gaits stay blobby, central's unfold into a two-layer thread", is
 tested per policy with a two-sided Mann-Whitney U test (scipy) on the aspect
 ratio and on the layer count, and with the share of gait trials that are a

@@ -46,7 +46,7 @@ from coordinator.analysis.errors import AnalysisError
 from protocol import files
 
 WITHIN = 0.10
-"""A lossy run's final smoothed dx is within this share of the loss-free run's (issue 14's bound)."""
+"""A lossy run's final smoothed dx is within this share of the loss-free run's (the bound the study checks per random seed)."""
 
 
 @dataclass(frozen=True, slots=True)

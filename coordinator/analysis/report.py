@@ -11,7 +11,7 @@ Layout written into DIR (the experiment's output folder):
   standard-error band over runs, one line per condition;
 - ``<scenario>-speed.png``: box plot of the speed of learning per condition;
 - ``statistics.json``: every number of the report;
-- ``report.md``: the above tied together, with the seed's numbers beside ours.
+- ``report.md``: the above tied together, with the thesis's numbers beside ours.
 """
 
 import json
@@ -176,7 +176,7 @@ def write_report(out: Path, exp: Experiment, dirs: dict[tuple[str, str], Path], 
         exp.description,
         "",
         f"From `{shown_source(exp.source, EXPERIMENT_DIR)}`: {len(runs)} run(s) per condition, seed {seed}, {trials} test trial(s) per "
-        f"learned policy; the seed used 10 runs of 100,000 episodes and 10 trials. Last invocation's wall "
+        f"learned policy; the thesis used 10 runs of 100,000 episodes and 10 trials. Last invocation's wall "
         f"time {wall_s:.0f} s.",
         "",
         f"- Learning curves: dx per episode smoothed over {results.WINDOW} episodes, mean and standard error over runs.",

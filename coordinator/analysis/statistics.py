@@ -1,4 +1,4 @@
-"""The statistics of docs/explanation/model.md, "Measurements", as the seed reports them.
+"""The statistics of docs/explanation/model.md, "Measurements", as the thesis reports them.
 
 Core objects: ``mean_se`` (mean and standard error of the mean),
 ``curve_band`` (per-episode mean and standard error of smoothed curves over
@@ -54,7 +54,7 @@ def learning_speed(dx: Sequence[float], window: int = WINDOW) -> int:
 
 
 def format_p(p: float) -> str:
-    """p as the seed writes it: 'p < 1e-6' below 1e-4, else 'p = 0.0002' (two significant digits)."""
+    """p as the thesis writes it: 'p < 1e-6' below 1e-4, else 'p = 0.0002' (two significant digits)."""
     if math.isnan(p):
         return "p undefined"
     if p < 1e-4:

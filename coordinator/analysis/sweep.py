@@ -10,10 +10,10 @@ Table 5.1's pattern, the question the shipped sweep asks: with 15 modules
 dgaps is stuck in 10 of 10 trials, central in 0.1 and agreement on R and C in
 1.1; with 20 modules dgaps 10, central 5 and agreement 6. As bands of the
 mean non-gait count out of 10: "stuck" is at least 9, "low" at most 2.5,
-"about half" from 2.5 to 7.5 (the seed's 5 ± 1.7 and 6 ± 1.6 lie within).
+"about half" from 2.5 to 7.5 (the thesis's 5 ± 1.7 and 6 ± 1.6 lie within).
 A setting reproduces the pattern in a scenario when every condition of the
 pattern falls in its band there. The bands are judged per scenario, because
-the seed itself used another rate at 20 modules than at 15.
+the thesis itself used another rate at 20 modules than at 15.
 """
 
 import json

@@ -8,7 +8,7 @@ the agreed value over the mean and of their difference, how often the agreed
 value is below the mean, and how far it is from the (1 + degree)-weighted
 mean; writes agreed.json into --out. ``--learn SCENARIO`` adds the episodes of
 agree-end learning runs themselves (``--runs`` runs of ``--episodes``
-episodes), the configurations the seed's figure 5-4a example comes from.
+episodes), the configurations the thesis's figure 5-4a example comes from.
 """
 
 import argparse

@@ -8,7 +8,7 @@ worker processes for ``local``) and ``run_on_cluster`` (submit the tasks,
 write each run's files as its result arrives, show progress).
 
 Why the client writes the files: a worker sends back the run's result (its
-metrics and final parameters, a few MB at the seed's budget), so the workers
+metrics and final parameters, a few MB at the thesis's budget), so the workers
 need no disk shared with the client, and the run directory is written by the
 same ``coordinator.results.write_run`` as without a cluster. A run is
 computed from its seed alone, so the same seeds give the same files whichever

@@ -24,7 +24,7 @@ from scenarios.loader import ScenarioError
 
 COMMANDS = {
     "run": ("coordinator.cli.run", "run learning: the in-process engine or N module processes over zenoh"),
-    "experiment": ("coordinator.cli.experiment", "run a named experiment of the seed's chapter 5 and write its report"),
+    "experiment": ("coordinator.cli.experiment", "run a named experiment of the thesis's chapter 5 and write its report"),
     "list": ("coordinator.cli.listing", "list the shipped scenarios, the conditions and the shipped experiments"),
     "evaluate": ("coordinator.cli.evaluate", "test every learned policy of a run directory: non-gait trials (Table 5.1)"),
     "sweep": ("coordinator.cli.sweep", "learning rate x schedule x reward normalisation: non-gait counts and dx as a heat map"),

@@ -1,4 +1,4 @@
-"""``dgaps shape``: how compact learned gaits are, per condition, and the test of the seed's figure 5-7 claim.
+"""``dgaps shape``: how compact learned gaits are, per condition, and the test of the thesis's figure 5-7 claim.
 
 Core objects: ``add_arguments`` and ``main``. Each DIR is a run directory
 (one condition); its label is the folder's name. Prints per condition the

@@ -7,16 +7,18 @@ by its package docstring).
 """
 
 import ast
-import subprocess
 import tomllib
 from pathlib import Path
+
+from dulwich.repo import Repo
 
 PAGE = Path("docs/reference/layout.md")
 # Files with nothing of their own to say.
 FIXED = {
-    ".ci/run": "what CI runs: a fresh venv, pip install -e '.[test]', the whole suite",
+    ".ci/run": "what CI runs: a fresh venv, pip install -e '.[test]', the docs site built strictly, the whole suite",
+    "mkdocs.yml": "the documentation site: MkDocs with the Material theme, the pages of docs/ in their sections",
     ".gitignore": "venvs, caches, build output and the default run folders",
-    "README.md": "what dgaps is, the main job and the tests as commands, every command",
+    "README.md": "what dgaps is, the main job and the tests as commands, the commands, where the docs are",
     "pyproject.toml": "package metadata, dependencies and extras, the dgaps script, pytest's markers",
     "CHANGELOG.md": "what changed, release by release",
 }
@@ -57,15 +59,16 @@ def describe(path: str, text: str) -> str:
 
 
 def tracked(root: Path) -> list[str]:
-    out = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True, check=True).stdout
-    return sorted(p for p in out.splitlines() if (root / p).is_file())
+    """The files git tracks under root (its index, read in process: no git command runs)."""
+    paths = (p.decode() for p in Repo(str(root)).open_index().paths())
+    return sorted(p for p in paths if (root / p).is_file())
 
 
 def render(root: Path) -> str:
     """The page: a section a directory, a line a file (pictures and data files left out)."""
     groups: dict[str, list[str]] = {}
     for path in tracked(root):
-        if Path(path).suffix not in {".py", ".toml", ".md", ""} or path == str(PAGE):
+        if Path(path).suffix not in {".py", ".toml", ".md", ".yml", ""} or path == str(PAGE):
             continue
         groups.setdefault(str(Path(path).parent), []).append(path)
     lines = [HEADER]
