@@ -6,6 +6,8 @@ process, a zenoh session, a network namespace or Dask is marked ``slow``; the gu
 unmarked test that does, naming what it started.
 """
 
+import os
+import signal
 import socket
 import sys
 from collections.abc import Sequence
@@ -140,3 +142,33 @@ def out(tmp_path):
 def run_id():
     """A fresh random run id, for zenoh keys no other run on the machine uses."""
     return new_run_id()
+
+
+def _sigint_at_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture(scope="session")
+def sigint_at_default():
+    """Popen's preexec_fn: SIGINT at its default, whatever this test process inherited.
+
+    A background job of a non-interactive shell (`cmd &` in a script, as a CI runner may start pytest)
+    inherits SIGINT ignored, and a launcher rightly keeps an ignored SIGINT ignored; a test of Ctrl-C
+    must send it to a launcher that has it.
+    """
+    return _sigint_at_default
+
+
+def _assert_gone(pids, marker: str) -> None:
+    from coordinator.processes.launcher import processes_mentioning
+
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert processes_mentioning(marker) == []
+
+
+@pytest.fixture(scope="session")
+def assert_gone():
+    """assert_gone(pids, marker): none of pids lives, and no process has marker on its command line."""
+    return _assert_gone

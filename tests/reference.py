@@ -84,3 +84,21 @@ def reference_run(scenario: Scenario, condition: str, seed: int, run: int, episo
         all_dx.append(dx)
         all_actions.append(actions)
     return ReferenceRun(np.array(all_dx), np.array(all_actions), theta[0] if shared else theta)
+
+
+def replay(scenario, seed: int, actions: np.ndarray):
+    """Positions (episodes x T+1 x N x 2) and dx from the recorded actions, with the coordinator's order keys."""
+    e_count, steps, n = actions.shape
+    rng = coordinator_stream(seed, 0)
+    pos = np.zeros((e_count, steps + 1, n, 2), dtype=np.int64)
+    dx = np.zeros(e_count)
+    for e in range(e_count):
+        lat = Lattice(initial_cells(n, scenario.robot.width), scenario.robot.ground)
+        pos[e, 0] = lat.positions
+        for t in range(steps):
+            for i in np.argsort(rng.random(n), kind="mergesort"):
+                if actions[e, t, i] >= 0:  # -1: no decision (lost)
+                    lat.apply(int(i), int(actions[e, t, i]))
+            pos[e, t + 1] = lat.positions
+        dx[e] = (pos[e, -1, :, 0] - pos[e, 0, :, 0]).mean()
+    return pos, dx

@@ -13,19 +13,19 @@ import numpy as np
 import pytest
 
 from coordinator.processes.launcher import LaunchOptions, launch_run
-from coordinator.simulation.memory_stack import MemoryStack
+from coordinator.simulation.memory_stack import MemoryStack, untimed_config
 from module_node import checkpoint
-from tests.test_full_stack import SEED, config, scenario
-from tests.test_replay import small
-from tests.test_zenoh_runtime import assert_gone
-from scenarios.loader import replace
 
 pytestmark = pytest.mark.timeout(240)
 
+SEED = 11
 
-def test_a_restarted_module_catches_up_with_the_shared_theta_in_memory():
-    s = scenario("sequential")
-    stack = MemoryStack(config(s, "central", checkpoint_every=2), seed=7, kill_at=(2, 3, 4))
+
+def test_a_restarted_module_catches_up_with_the_shared_theta_in_memory(small):
+    s = small(12, 8, width=2, fast_learning=True, max_rounds=60,
+              settings=["agreement.tolerance=1e-3", "agreement.gossip_rounds=12"])
+    config = untimed_config(s, "central", seed=SEED, run=2, record_actions=True, checkpoint_every=2)
+    stack = MemoryStack(config, seed=7, kill_at=(2, 3, 4))
     stack.run_until(lambda: len(stack.rows) >= 6)
     assert stack.saved[2].episodes_done == 2  # its checkpoint is older than its death
     before = stack.saved[2].theta.copy()
@@ -42,8 +42,8 @@ def test_a_restarted_module_catches_up_with_the_shared_theta_in_memory():
 
 
 @pytest.mark.slow
-def test_over_zenoh_a_restarted_and_a_continued_module_act_on_the_current_shared_theta(tmp_path):
-    s = replace(small(9), "faults", events=[
+def test_over_zenoh_a_restarted_and_a_continued_module_act_on_the_current_shared_theta(tmp_path, small, assert_gone):
+    s = small(9, max_rounds=8, events=[
         {"kind": "kill", "module": 2, "episode": 2, "step": 3, "duration": 2},
         {"kind": "hang", "module": 4, "episode": 4, "step": 5, "duration": 2}])
     options = LaunchOptions(checkpoint_every=1, reply_timeout=1.0, start_timeout=60.0)

@@ -24,18 +24,9 @@ from module_node.cores import make_core
 from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule, policy_row, sample_row, update_row
 from scenarios.conditions import CONDITIONS
-from scenarios.loader import load, replace
 from coordinator.simulation.memory_bus import BUS_TIMING, Bus, exchange, faces
 
 EPISODES = 50
-
-
-def scenario(update: str):
-    s = load("locomotion-15")
-    s = replace(s, "robot", modules=6, width=2)
-    s = replace(s, "episode", steps=8)
-    s = replace(s, "learning", alpha_start=0.5, alpha_end=0.2, alpha_decay=20)
-    return replace(s, "agreement", update=update, tolerance=1e-3, max_rounds=300, gossip_rounds=12)
 
 
 def engine_view(lat: Lattice, width: int, steps: int):
@@ -127,8 +118,9 @@ CASES = [
 
 
 @pytest.mark.parametrize("condition,update", CASES)
-def test_engine_equals_cores(condition, update):
-    s = scenario(update)
+def test_engine_equals_cores(condition, update, small):
+    s = small(steps=8, width=2, fast_learning=True, max_rounds=300,
+              settings=[f"agreement.update={update}", "agreement.tolerance=1e-3", "agreement.gossip_rounds=12"])
     res = run_local(s, condition, seed=11, run=2, episodes=EPISODES, record_actions=True)
     got, theta, rejected = drive(s, condition, seed=11, run=2)
     cores = RunResult(dx=None, alpha=None, beta=None, moves=None, rounds=got["rounds"], theta=theta,

@@ -23,10 +23,10 @@ from coordinator.engine.local import run_local
 from coordinator.core.exchange_clock import ClockTiming, ExchangeClock
 from coordinator.cli.fault_flags import parse_fault
 from coordinator.core.journal import Journal, recover_rows
-from coordinator.physics.lattice import Lattice, initial_cells
-from coordinator.processes.launcher import LaunchOptions, launch_run
+from coordinator.physics.lattice import initial_cells
+from coordinator.processes.launcher import LaunchOptions, launch_run, processes_mentioning
 from coordinator.results import read_metrics, smoothed
-from protocol.streams import coordinator_stream, module_stream
+from protocol.streams import module_stream
 from module_node import checkpoint
 from module_node.checkpoint import Checkpoint
 from module_node.cores import make_core
@@ -37,20 +37,12 @@ from protocol import messages as m
 from protocol.envelope import Seal
 from protocol.errors import MAX_PAYLOAD, ProtocolError
 from protocol.transport_zenoh import Delivery, ZenohOptions, ZenohTransport, free_loopback_endpoint
-from scenarios.loader import Agreement, load, replace, with_overrides
-from tests.test_zenoh_runtime import assert_gone, processes_mentioning
+from scenarios.loader import Agreement, replace
+from tests.reference import replay
 
 N = 6
-
-
-def small(episodes: int, steps: int = 10, *settings: str):
-    s = replace(load("locomotion-15"), "robot", modules=N, width=3)
-    s = replace(s, "episode", episodes=episodes, steps=steps, schedule="sequential")
-    return with_overrides(s, ["agreement.max_rounds=8", *settings])
-
-
-def with_events(scenario, *events: dict):
-    return replace(scenario, "faults", events=list(events))
+ROUNDS = 8
+"""The averaging rounds an exchange may take here: few keep the exchange conditions quick."""
 
 
 # ---------------------------------------------------------------------------
@@ -201,12 +193,12 @@ def test_bad_fault_flags_are_one_line_errors(tmp_path, capsys, flags, message):
     assert processes_mentioning(str(tmp_path)) == []
 
 
-def test_the_fault_battery_is_a_valid_plan_for_any_size():
+def test_the_fault_battery_is_a_valid_plan_for_any_size(small):
     from coordinator.faults.fault_plan import plan
     from coordinator.cli.faults import battery_scenarios, table
 
     for n, episodes in ((6, 4), (15, 12)):
-        base = replace(small(episodes), "robot", modules=n, width=3)
+        base = small(episodes, max_rounds=ROUNDS, modules=n)
         cases = battery_scenarios(base)
         assert list(cases)[0] == "none" and len(cases) == 8
         for name, sc in cases.items():
@@ -235,30 +227,12 @@ def test_bad_faults_flags_are_one_line_errors(tmp_path, capsys, flags, message):
 # Real processes
 
 
-def replay(scenario, seed: int, actions: np.ndarray):
-    """Positions (episodes x T+1 x N x 2) and dx from the recorded actions, with the coordinator's order keys."""
-    e_count, steps, n = actions.shape
-    rng = coordinator_stream(seed, 0)
-    pos = np.zeros((e_count, steps + 1, n, 2), dtype=np.int64)
-    dx = np.zeros(e_count)
-    for e in range(e_count):
-        lat = Lattice(initial_cells(n, scenario.robot.width), scenario.robot.ground)
-        pos[e, 0] = lat.positions
-        for t in range(steps):
-            for i in np.argsort(rng.random(n), kind="mergesort"):
-                if actions[e, t, i] >= 0:  # -1: no decision (lost)
-                    lat.apply(int(i), int(actions[e, t, i]))
-            pos[e, t + 1] = lat.positions
-        dx[e] = (pos[e, -1, :, 0] - pos[e, 0, :, 0]).mean()
-    return pos, dx
-
-
 @pytest.mark.slow
-def test_a_killed_module_is_seen_becomes_an_inert_block_and_its_neighbours_time_out(tmp_path):
+def test_a_killed_module_is_seen_becomes_an_inert_block_and_its_neighbours_time_out(tmp_path, small, assert_gone):
     steps = 10
-    scenario = with_events(small(6, steps),
-                           {"kind": "kill", "module": 4, "episode": 2, "step": 5},  # mid-episode
-                           {"kind": "kill", "module": 1, "episode": 3, "step": steps})  # as its exchange starts
+    scenario = small(6, steps, max_rounds=ROUNDS, events=[
+        {"kind": "kill", "module": 4, "episode": 2, "step": 5},  # mid-episode
+        {"kind": "kill", "module": 1, "episode": 3, "step": steps}])  # as its exchange starts
     options = LaunchOptions(record_actions=True, round_timeout=0.2, reply_timeout=2.0, start_timeout=60.0)
     result = launch_run(scenario, "agree-end", seed=5, run=0, out=tmp_path, options=options)
     lost = {ev["module"]: ev for ev in result.faults["events"] if ev["event"] == "lost"}
@@ -285,10 +259,10 @@ def test_a_killed_module_is_seen_becomes_an_inert_block_and_its_neighbours_time_
 
 
 @pytest.mark.slow
-def test_a_killed_module_restarts_from_its_checkpoint_and_a_hung_one_is_seen_and_resumes(tmp_path):
-    scenario = with_events(small(7),
-                           {"kind": "kill", "module": 2, "episode": 2, "step": 3, "duration": 2},
-                           {"kind": "hang", "module": 4, "episode": 3, "step": 5, "duration": 1})
+def test_a_killed_module_restarts_from_its_checkpoint_and_a_hung_one_is_seen_and_resumes(tmp_path, small, assert_gone):
+    scenario = small(7, max_rounds=ROUNDS, events=[
+        {"kind": "kill", "module": 2, "episode": 2, "step": 3, "duration": 2},
+        {"kind": "hang", "module": 4, "episode": 3, "step": 5, "duration": 1}])
     options = LaunchOptions(record_actions=True, checkpoint_every=1, reply_timeout=0.5, start_timeout=60.0)
     result = launch_run(scenario, "dgaps-mean", seed=2, run=0, out=tmp_path, options=options)
     faults = result.faults
@@ -319,8 +293,8 @@ difference (loss - clean, same seed) was +0.01 on average, sd 0.12, so 0.4 is ov
 
 
 @pytest.mark.slow
-def test_twenty_percent_loss_on_agree_end_finishes_and_still_learns(tmp_path):
-    clean = small(60, 15, *LOSS_SETTINGS)
+def test_twenty_percent_loss_on_agree_end_finishes_and_still_learns(tmp_path, small, assert_gone):
+    clean = small(60, 15, max_rounds=ROUNDS, settings=LOSS_SETTINGS)
     lossy = replace(clean, "faults", loss=0.2)
     options = LaunchOptions(round_timeout=0.05, reply_timeout=2.0, start_timeout=60.0)
     result = launch_run(lossy, "agree-end", seed=1, run=0, out=tmp_path, options=options)
@@ -334,10 +308,9 @@ def test_twenty_percent_loss_on_agree_end_finishes_and_still_learns(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_killed_coordinators_run_resumes_with_every_episode_once(tmp_path, capsys):
+def test_a_killed_coordinators_run_resumes_with_every_episode_once(tmp_path, capsys, small, out):
     from coordinator.cli.main import main
 
-    out = tmp_path / "out"
     argv = ["run", "locomotion-15", "--engine", "zenoh", "--modules", str(N), "--episodes", "10",
             "--set", "episode.steps=12", "--condition", "dgaps", "--checkpoint-every", "2",
             "--fault", "kill-coordinator:episode=5,step=7", "--out", str(out)]
@@ -351,7 +324,7 @@ def test_a_killed_coordinators_run_resumes_with_every_episode_once(tmp_path, cap
     metrics = read_metrics(out / "run-0" / "metrics.csv")
     assert metrics["episode"].tolist() == list(range(10))
     # continued exactly: same streams, same theta (dx, moves, rounds; theta exactly)
-    assert_same_run(run_of_dir(out / "run-0"), run_local(small(10, 12), "dgaps", seed=0))
+    assert_same_run(run_of_dir(out / "run-0"), run_local(small(10, 12, max_rounds=ROUNDS), "dgaps", seed=0))
     events = json.loads((out / "summary.json").read_text())["faults"]["0"]["events"]
     assert [ev["event"] for ev in events] == ["injected", "resumed"]
     assert events[1]["episode"] == 4  # from the last checkpoint: episode 4 was played again, counted once
@@ -396,8 +369,8 @@ def _hostile(endpoint: str, stop: threading.Event, found: dict) -> None:
 
 
 @pytest.mark.slow
-def test_a_hostile_publisher_changes_nothing_and_is_counted(tmp_path):
-    scenario = small(10)
+def test_a_hostile_publisher_changes_nothing_and_is_counted(tmp_path, small, assert_gone):
+    scenario = small(10, max_rounds=ROUNDS)
     endpoint = free_loopback_endpoint()
     stop, found = threading.Event(), {}
     hostile = threading.Thread(target=_hostile, args=(endpoint, stop, found))

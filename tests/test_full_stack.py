@@ -19,18 +19,11 @@ from coordinator.engine.local import run_local
 from coordinator.core.coordinator_core import CoordinatorConfig
 from coordinator.simulation.memory_stack import MemoryStack, untimed_config
 from scenarios.conditions import CONDITIONS
-from scenarios.loader import load, replace
 from tests.reference import reference_run
 
 EPISODES = 12
 SEED = 11
-
-
-def scenario(schedule: str, episodes: int = EPISODES):
-    s = replace(load("locomotion-15"), "robot", modules=6, width=2)
-    s = replace(s, "episode", steps=8, episodes=episodes, schedule=schedule)
-    s = replace(s, "learning", alpha_start=0.5, alpha_end=0.2, alpha_decay=20)
-    return replace(s, "agreement", tolerance=1e-3, max_rounds=60, gossip_rounds=12)
+AGREEMENT = ("agreement.tolerance=1e-3", "agreement.gossip_rounds=12")
 
 
 def config(s, condition: str, **kw) -> CoordinatorConfig:
@@ -39,8 +32,8 @@ def config(s, condition: str, **kw) -> CoordinatorConfig:
 
 @pytest.mark.parametrize("schedule", ["sequential", "synchronous"])
 @pytest.mark.parametrize("condition", list(CONDITIONS))
-def test_the_stack_in_memory_is_the_engine(condition, schedule):
-    s = scenario(schedule)
+def test_the_stack_in_memory_is_the_engine(condition, schedule, small):
+    s = small(EPISODES, 8, width=2, schedule=schedule, fast_learning=True, max_rounds=60, settings=AGREEMENT)
     stack = MemoryStack(config(s, condition), seed=5, clock_first=condition == "flood-id")
     got = stack.run()
     want = run_local(s, condition, seed=SEED, run=2, record_actions=True)
@@ -51,8 +44,8 @@ def test_the_stack_in_memory_is_the_engine(condition, schedule):
 
 
 @pytest.mark.parametrize("condition", ["dgaps", "dgaps-mean"])
-def test_a_module_lost_mid_run_is_an_inert_block(condition):
-    s = scenario("sequential")
+def test_a_module_lost_mid_run_is_an_inert_block(condition, small):
+    s = small(EPISODES, 8, width=2, fast_learning=True, max_rounds=60, settings=AGREEMENT)
     lost = (4, 3, 5)  # module 4 dies as step 5 of episode 3 begins
     stack = MemoryStack(config(s, condition, checkpoint_every=1), seed=2, kill_at=lost)
     got = stack.run()
@@ -64,8 +57,8 @@ def test_a_module_lost_mid_run_is_an_inert_block(condition):
 
 
 @pytest.mark.parametrize("condition", ["agree-rc", "gossip"])
-def test_a_run_resumed_from_checkpoints_is_the_run_that_never_stopped(condition):
-    s = scenario("sequential")
+def test_a_run_resumed_from_checkpoints_is_the_run_that_never_stopped(condition, small):
+    s = small(EPISODES, 8, width=2, fast_learning=True, max_rounds=60, settings=AGREEMENT)
     first = MemoryStack(config(s, condition, checkpoint_every=4), seed=3)
     first.run_until(lambda: len(first.states) == 2 and len(first.rows) >= 9)  # the coordinator dies in episode 9
     assert first.states[-1]["episodes_done"] == 8

@@ -40,8 +40,7 @@ from coordinator.rigs.netns import Lines, unavailable
 from protocol import messages as m
 from protocol.errors import ProtocolError
 from protocol.key_file import read_key, write_new_key
-from scenarios.loader import load, replace, with_overrides
-from tests.test_faults import replay
+from tests.reference import replay
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -273,24 +272,18 @@ def hosts(tmp_path_factory):
     assert not any(testbed.net.first.netns in line for line in os.popen("ip netns list"))
 
 
-def small(condition_args: list[str], episodes: int = EPISODES) -> list[str]:
+def run_args(condition_args: list[str], episodes: int = EPISODES) -> list[str]:
     return ["locomotion-15", "--modules", "6", "--episodes", str(episodes), "--set", f"episode.steps={STEPS}",
             "--set", "agreement.max_rounds=12", "--record-actions", *condition_args]
 
 
-def scenario(episodes: int = EPISODES):
-    s = replace(load("locomotion-15"), "robot", modules=6, width=3)
-    s = replace(s, "episode", episodes=episodes, steps=STEPS)
-    return with_overrides(s, ["agreement.max_rounds=12"])
-
-
 @pytest.mark.parametrize("condition", ["central", "agree-rc"])
 @pytest.mark.slow
-def test_a_run_over_three_namespace_hosts_is_the_local_run(hosts, tmp_path, condition):
+def test_a_run_over_three_namespace_hosts_is_the_local_run(hosts, tmp_path, condition, small):
     t0 = time.perf_counter()
-    run = hosts.launch(tmp_path / "out", small(["--condition", condition]))
+    run = hosts.launch(tmp_path / "out", run_args(["--condition", condition]))
     assert run.finish(RUN_TIMEOUT) == 0, (tmp_path / "out" / "run-0" / "logs" / "coordinator.log").read_text()[-2000:]
-    local = run_local(scenario(), condition, seed=0, record_actions=True)
+    local = run_local(small(EPISODES, STEPS, max_rounds=12), condition, seed=0, record_actions=True)
     assert_same_run(run_of_dir(tmp_path / "out" / "run-0"), local, theta_tol=1e-9)  # rounds too: equal here
     timing = json.loads((tmp_path / "out" / "run-0" / "timing.json").read_text())
     for host in PLACEMENT:
@@ -318,13 +311,13 @@ def _wait(what: str, predicate, timeout: float = 60.0) -> None:
 
 
 @pytest.mark.slow
-def test_faults_across_hosts_leave_a_finished_run_with_every_episode_once(hosts, tmp_path):
+def test_faults_across_hosts_leave_a_finished_run_with_every_episode_once(hosts, tmp_path, small):
     """An agent hangs and continues module 1 and kills and restarts module 4 (the run's fault plan); then host b
     is cut off from the bridge until the coordinator has lost its modules, and put back; then host c's agent is
     killed."""
     episodes = 40
     out = tmp_path / "out"
-    args = small(["--condition", "dgaps", "--reply-timeout", "1", "--round-timeout", "0.3",
+    args = run_args(["--condition", "dgaps", "--reply-timeout", "1", "--round-timeout", "0.3",
                   "--fault", "hang:module=1,episode=1,step=3,duration=1",
                   "--fault", "kill:module=4,episode=3,step=3,duration=1"], episodes)
     run = hosts.launch(out, args)
@@ -360,7 +353,7 @@ def test_faults_across_hosts_leave_a_finished_run_with_every_episode_once(hosts,
     metrics = read_metrics(out / "run-0" / "metrics.csv")
     assert metrics["episode"].tolist() == list(range(episodes))
     actions = np.load(out / "run-0" / "actions.npy")
-    _, dx = replay(scenario(episodes), 0, actions)
+    _, dx = replay(small(episodes, STEPS, max_rounds=12), 0, actions)
     assert np.array_equal(dx, metrics["dx"])
     assert (actions[killed_after + 2:, :, 3:] == -1).all()  # inert blocks after their agent died
     assert hosts.net.leftovers("c") == [hosts.routers["c"].pid]  # the modules died with their agent

@@ -14,8 +14,6 @@ import pytest
 from coordinator.processes.launcher import LaunchOptions, launch_run
 from coordinator.results import read_metrics
 from protocol.router import Router
-from tests.test_faults import small, with_events
-from tests.test_zenoh_runtime import assert_gone
 
 pytestmark = pytest.mark.slow
 
@@ -24,7 +22,7 @@ HANG_EPISODES = 80
 """Episodes the module stays stopped: at 0.08 s or more an episode (T = 30, six modules), over the lease thrice."""
 
 
-def test_a_module_hung_past_the_lease_rejoins_and_no_other_is_lost(tmp_path):
+def test_a_module_hung_past_the_lease_rejoins_and_no_other_is_lost(tmp_path, small, assert_gone, out):
     config = tmp_path / "zenoh.json5"
     config.write_text(json.dumps({
         "mode": "peer", "scouting": {"multicast": {"enabled": False}},
@@ -32,9 +30,8 @@ def test_a_module_hung_past_the_lease_rejoins_and_no_other_is_lost(tmp_path):
         "transport": {"link": {"tx": {"lease": LEASE_MS}}},
     }))
     episodes = HANG_EPISODES + 20
-    scenario = with_events(small(episodes, 30), {"kind": "hang", "module": 2, "episode": 2, "step": 3,
-                                                  "duration": HANG_EPISODES})
-    out = tmp_path / "out"
+    scenario = small(episodes, 30, max_rounds=8, events=[
+        {"kind": "hang", "module": 2, "episode": 2, "step": 3, "duration": HANG_EPISODES}])
     with Router(("tcp/127.0.0.1:0",), config_file=str(config)) as router:
         options = LaunchOptions(zenoh_config=str(config), connect=router.endpoints, reply_timeout=1.0,
                                 start_timeout=60.0, checkpoint_every=1)

@@ -23,17 +23,11 @@ from coordinator.core.exchange_clock import ClockTiming
 from coordinator.simulation.memory_stack import MemoryStack
 from protocol.impairment import Impairment
 from protocol.streams import impairment_stream
-from scenarios.loader import load, replace, resized
+from scenarios.loader import replace
 
 SEED = 3
 TIMING = ClockTiming(round_timeout=0.1)
-
-
-def small(episodes: int = 8):
-    s = resized(load("locomotion-15"), 4)
-    s = replace(s, "episode", steps=8, episodes=episodes)
-    s = replace(s, "learning", alpha_start=0.5, alpha_end=0.5)
-    return replace(s, "agreement", tolerance=1e-2, max_rounds=30)
+LEARNING = ("learning.alpha_start=0.5", "learning.alpha_end=0.5", "agreement.tolerance=1e-2")
 
 
 def stack(s, condition: str) -> MemoryStack:
@@ -43,8 +37,8 @@ def stack(s, condition: str) -> MemoryStack:
 
 
 @pytest.mark.parametrize("condition", ["agree-end", "agree-rc"])
-def test_without_loss_the_stack_learns_from_the_engines_agreed_rewards(condition):
-    s = small()
+def test_without_loss_the_stack_learns_from_the_engines_agreed_rewards(condition, small):
+    s = small(8, 8, modules=4, max_rounds=30, settings=LEARNING)
     st = stack(s, condition)
     r = st.run()
     ref = run_local(s, condition, seed=SEED, record_actions=True)
@@ -54,8 +48,8 @@ def test_without_loss_the_stack_learns_from_the_engines_agreed_rewards(condition
     assert st.impairment == {}
 
 
-def test_loss_drops_what_each_modules_stream_says_and_every_episode_ends():
-    s = replace(small(), "faults", loss=0.3, duplicate=0.1)
+def test_loss_drops_what_each_modules_stream_says_and_every_episode_ends(small):
+    s = replace(small(8, 8, modules=4, max_rounds=30, settings=LEARNING), "faults", loss=0.3, duplicate=0.1)
     first, again = stack(s, "agree-end"), stack(s, "agree-end")
     r, r2 = first.run(), again.run()
     assert np.array_equal(r.dx, r2.dx) and np.array_equal(r.theta, r2.theta)  # reproducible
@@ -72,8 +66,8 @@ def test_loss_drops_what_each_modules_stream_says_and_every_episode_ends():
         assert 0.2 < im.dropped / sends < 0.4, (i, im.dropped, sends)
 
 
-def test_a_lossy_point_beside_the_loss_free_one():
-    s = small(episodes=10)
+def test_a_lossy_point_beside_the_loss_free_one(small):
+    s = small(10, 8, modules=4, max_rounds=30, settings=LEARNING)
     clean = lossless_point(s, "agree-end", SEED)
     lossy = lossy_point(s, "agree-end", SEED, 0.4, 0.1, TIMING, 1.0)
     assert clean.dropped == 0 and lossy.dropped > 0

@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 
 from coordinator.processes.launcher import processes_mentioning
-from tests.test_zenoh_runtime import sigint_as_a_terminal_sends_it
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -34,9 +33,9 @@ def _command(out) -> list[str]:
             "--checkpoint-every", "2", "--out", str(out)]
 
 
-def _start(out) -> subprocess.Popen:
+def _start(out, preexec_fn) -> subprocess.Popen:
     return subprocess.Popen(_command(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True,
-                            preexec_fn=sigint_as_a_terminal_sends_it)
+                            preexec_fn=preexec_fn)
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -54,11 +53,11 @@ def _moments(out) -> dict[str, float]:
     return {name: seen for name, seen in marks.items() if seen()}
 
 
-def test_signals_at_random_moments_of_start_up_run_and_shutdown_leave_no_process(tmp_path):
+def test_signals_at_random_moments_of_start_up_run_and_shutdown_leave_no_process(tmp_path, sigint_at_default):
     rng = np.random.default_rng(14)
     first = tmp_path / "clean"
     t0 = time.monotonic()
-    proc = _start(first)
+    proc = _start(first, sigint_at_default)
     reached: dict[str, float] = {}
     try:
         while proc.poll() is None and time.monotonic() - t0 < 120:
@@ -82,7 +81,7 @@ def test_signals_at_random_moments_of_start_up_run_and_shutdown_leave_no_process
         at = lo + rng.random() * max(0.0, hi - lo)
         sig = signal.SIGINT if rng.random() < 0.5 else signal.SIGTERM
         out = tmp_path / f"try-{tries}"
-        proc = _start(out)
+        proc = _start(out, sigint_at_default)
         try:
             time.sleep(at)
             if proc.poll() is None:
@@ -106,9 +105,9 @@ def test_signals_at_random_moments_of_start_up_run_and_shutdown_leave_no_process
     assert sum(rc == 130 for _, _, rc in aimed) >= len(windows) - 1, aimed  # the signals came before the end
 
 
-def test_children_of_a_killed_launcher_stop_by_themselves(tmp_path):
+def test_children_of_a_killed_launcher_stop_by_themselves(tmp_path, sigint_at_default):
     out = tmp_path / "out"
-    proc = _start(out)
+    proc = _start(out, sigint_at_default)
     try:
         deadline = time.monotonic() + 90
         while len(processes_mentioning(str(out))) < 1 + 1 + 3 and time.monotonic() < deadline:

@@ -19,8 +19,6 @@ from coordinator.processes.launcher import LaunchOptions, launch_run
 from protocol.envelope import WINDOW, Seal, stamp_of
 from protocol.errors import ProtocolError
 from protocol.transport_zenoh import Delivery, ZenohOptions, ZenohTransport, free_loopback_endpoint
-from scenarios.loader import load, replace, with_overrides
-from tests.test_zenoh_runtime import assert_gone
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -104,12 +102,6 @@ class Replayer:
         self.me.close()
 
 
-def small(episodes: int):
-    s = replace(load("locomotion-15"), "robot", modules=N, width=3)
-    s = replace(s, "episode", episodes=episodes, steps=10, schedule="sequential")
-    return with_overrides(s, ["agreement.max_rounds=8"])
-
-
 def _replay_while_running(peer: Replayer, stop: threading.Event, choose, done: list) -> None:
     """Replay what choose() picks of what was captured so far, again and again, until the run ends."""
     while not stop.wait(0.05):
@@ -119,8 +111,8 @@ def _replay_while_running(peer: Replayer, stop: threading.Event, choose, done: l
 
 
 @pytest.mark.slow
-def test_replayed_genuine_messages_change_nothing_and_are_counted(tmp_path):
-    scenario = small(12)
+def test_replayed_genuine_messages_change_nothing_and_are_counted(tmp_path, small, assert_gone):
+    scenario = small(12, max_rounds=8)
     endpoint = free_loopback_endpoint()
     peer, stop, done = Replayer(endpoint), threading.Event(), []
     t = threading.Thread(target=_replay_while_running, args=(peer, stop, lambda: lambda s: True, done))
@@ -141,9 +133,9 @@ def test_replayed_genuine_messages_change_nothing_and_are_counted(tmp_path):
 
 
 @pytest.mark.slow
-def test_after_a_restart_the_old_incarnations_messages_are_refused_and_the_new_one_rejoins(tmp_path):
+def test_after_a_restart_the_old_incarnations_messages_are_refused_and_the_new_one_rejoins(tmp_path, small, assert_gone):
     victim = 2
-    scenario = replace(small(30), "faults", events=[
+    scenario = small(30, max_rounds=8, events=[
         {"kind": "kill", "module": victim, "episode": 2, "step": 3, "duration": 2}])
     endpoint = free_loopback_endpoint()
     peer, stop, done = Replayer(endpoint), threading.Event(), []

@@ -1,11 +1,15 @@
-"""The two tiers hold: a test not marked slow that starts a process, a socket or a zenoh session fails.
+"""The suite's shape: two tiers, and test files that share through conftest.py's fixtures.
+
+A test not marked slow that starts a process, a socket or a zenoh session fails.
 
 A fresh pytest runs a few tests under this suite's conftest: each unmarked one that starts something
 only a slow test may (a subprocess, a multiprocessing child, a network socket, a zenoh session; one of
 them catching the guard's exception) must fail naming what it started, and the same under the slow
 mark must pass. The fast tier's own run (``-m "not slow"``) is checked by the guard itself.
+No test file imports another: what they share is a fixture or a helper module (tests/reference.py).
 """
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -13,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow
+TESTS = Path(__file__).resolve().parent
 
 CASES = '''
 import multiprocessing
@@ -77,8 +81,9 @@ WHAT = {"start_a_process": "a process", "start_a_spawned_child": "a process (for
         "start_and_hide_it": "a process"}
 
 
+@pytest.mark.slow
 def test_a_fast_test_that_starts_a_process_a_socket_or_a_session_fails(tmp_path):
-    shutil.copy(Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
+    shutil.copy(TESTS / "conftest.py", tmp_path / "conftest.py")
     (tmp_path / "test_cases.py").write_text(CASES)
     out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rA", "-p", "no:cacheprovider", "--strict-markers",
                           "-o", "markers=slow: marked slow", "test_cases.py"],
@@ -89,3 +94,18 @@ def test_a_fast_test_that_starts_a_process_a_socket_or_a_session_fails(tmp_path)
     for work, what in WHAT.items():
         assert f"FAILED test_cases.py::test_fast[{work}]" in out.stdout
         assert f"test_cases.py::test_fast[{work}] started {what} but is not marked slow" in out.stdout, out.stdout
+
+
+def test_no_test_file_imports_another():
+    found = []
+    for path in sorted(TESTS.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):  # from tests.test_x import y, from tests import test_x
+                names = [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            found += [f"{path.name}: {n}" for n in names if any(p.startswith(("test_", "conftest")) for p in n.split("."))]
+    assert len(list(TESTS.glob("test_*.py"))) > 20  # the glob sees the suite
+    assert found == []

@@ -24,31 +24,19 @@ from coordinator.engine.local import run_local
 from coordinator.processes.launcher import LaunchError, LaunchOptions, launch_run, processes_mentioning, scenario_toml
 from coordinator.results import read_metrics
 from module_node import checkpoint
-from scenarios.loader import load, load_text, replace, with_overrides
+from scenarios.loader import load_text
 
 pytestmark = pytest.mark.timeout(240)
 
 N = 6
 EPISODES = 20
 STEPS = 15
+ROUNDS = 12
+"""Fewer averaging rounds keep the exchange conditions quick; both engines use the same limit."""
 OPTIONS = LaunchOptions(record_actions=True, start_timeout=60.0, reply_timeout=30.0, flood_period=0.1)
 """flood_period (only flood-id has one): its rounds are real time, and a flood delayed past its round (a process
 descheduled on a loaded machine for 20 ms, the default round) ends the flood early, so the run leaves the
 engine's. 0.1 s rides that out."""
-
-
-def small(schedule: str, episodes: int = EPISODES, steps: int = STEPS):
-    s = replace(load("locomotion-15"), "robot", modules=N, width=3)
-    s = replace(s, "episode", episodes=episodes, steps=steps, schedule=schedule)
-    # Fewer averaging rounds keep the exchange conditions quick; both engines use the same limit.
-    return with_overrides(s, ["agreement.max_rounds=12"])
-
-
-def assert_gone(pids, marker: str) -> None:
-    for pid in pids:
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
-    assert processes_mentioning(marker) == []
 
 
 def assert_zenoh_run_is_local(out: Path, scenario, condition: str, seed: int) -> None:
@@ -63,8 +51,8 @@ CONDITIONS = ["dgaps", "central", "dgaps-mean", "agree-end", "agree-rc", "flood-
 @pytest.mark.parametrize("schedule", ["sequential", "synchronous"])
 @pytest.mark.parametrize("condition", CONDITIONS)
 @pytest.mark.slow
-def test_zenoh_run_is_the_local_run(tmp_path, condition, schedule):
-    scenario = small(schedule)
+def test_zenoh_run_is_the_local_run(tmp_path, condition, schedule, small, assert_gone):
+    scenario = small(EPISODES, STEPS, schedule=schedule, max_rounds=ROUNDS)
     result = launch_run(scenario, condition, seed=11, run=0, out=tmp_path, options=OPTIONS)
     assert_zenoh_run_is_local(tmp_path, scenario, condition, seed=11)
     assert result.timing["episodes"] == EPISODES
@@ -94,7 +82,7 @@ HUB = textwrap.dedent("""
 
 
 @pytest.mark.slow
-def test_two_runs_on_one_zenoh_network_do_not_hear_each_other(tmp_path):
+def test_two_runs_on_one_zenoh_network_do_not_hear_each_other(tmp_path, small, assert_gone):
     # Both runs join one network through a hub peer that hears every dgaps key:
     # only the run ids in the keys keep them apart.
     hub = subprocess.Popen([sys.executable, "-c", HUB], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -102,7 +90,7 @@ def test_two_runs_on_one_zenoh_network_do_not_hear_each_other(tmp_path):
         endpoint = hub.stdout.readline().strip()
         assert endpoint.startswith("tcp/127.0.0.1:")
         options = LaunchOptions(record_actions=True, connect=(endpoint,), start_timeout=60.0)
-        scenario = small("sequential", episodes=6)
+        scenario = small(6, STEPS, max_rounds=ROUNDS)
         outcome = {}
 
         def go(name, seed):
@@ -142,22 +130,21 @@ FAILING_MODULE = textwrap.dedent("""
 
 
 @pytest.mark.slow
-def test_a_module_that_fails_to_start_stops_the_whole_run(tmp_path):
+def test_a_module_that_fails_to_start_stops_the_whole_run(tmp_path, small, assert_gone):
     wrapper = tmp_path / "wrapper.py"
     wrapper.write_text(FAILING_MODULE)
     options = LaunchOptions(module_command=(sys.executable, str(wrapper)), start_timeout=60.0)
     with pytest.raises(LaunchError, match=r"module 3 exited with status 1") as info:
-        launch_run(small("sequential", episodes=5), "dgaps", seed=0, run=0, out=tmp_path / "out", options=options)
+        launch_run(small(5, STEPS, max_rounds=ROUNDS), "dgaps", seed=0, run=0, out=tmp_path / "out", options=options)
     assert "module 3 refuses to start" in str(info.value)
     assert len(info.value.pids) == 1 + N
     assert_gone(info.value.pids, str(tmp_path))
 
 
 @pytest.mark.slow
-def test_a_module_killed_from_outside_is_lost_and_the_run_finishes(tmp_path):
+def test_a_module_killed_from_outside_is_lost_and_the_run_finishes(tmp_path, small, assert_gone, out):
     # Not a planned fault: the coordinator sees the token go, the module becomes an
     # inert block (docs/explanation/faults.md) and the launcher only reports the exit.
-    out = tmp_path / "out"
     marker = f"--run-dir {out / 'run-0'}"
     note = out / "run-0" / "modules" / "module-0.json"
 
@@ -172,7 +159,7 @@ def test_a_module_killed_from_outside_is_lost_and_the_run_finishes(tmp_path):
     killer = threading.Thread(target=kill_module_2)
     killer.start()
     try:
-        result = launch_run(small("sequential", episodes=300), "dgaps", seed=0, run=0, out=out,
+        result = launch_run(small(300, STEPS, max_rounds=ROUNDS), "dgaps", seed=0, run=0, out=out,
                             options=LaunchOptions(checkpoint_every=1))
     finally:
         killer.join(70)
@@ -184,24 +171,13 @@ def test_a_module_killed_from_outside_is_lost_and_the_run_finishes(tmp_path):
     assert_gone(result.pids, str(tmp_path))
 
 
-def sigint_as_a_terminal_sends_it() -> None:
-    """Popen's preexec_fn: SIGINT at its default, whatever this test process inherited.
-
-    A background job of a non-interactive shell (`cmd &` in a script, as a CI runner may start pytest)
-    inherits SIGINT ignored, and a launcher rightly keeps an ignored SIGINT ignored; a test of Ctrl-C
-    must send it to a launcher that has it.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 @pytest.mark.slow
-def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(tmp_path):
-    out = tmp_path / "out"
+def test_ctrl_c_on_dgaps_run_stops_every_child_and_keeps_checkpoints(assert_gone, out, sigint_at_default):
     cmd = [sys.executable, "-m", "coordinator.cli.main", "run", "locomotion-15", "--engine", "zenoh",
            "--modules", str(N), "--episodes", "5000", "--condition", "dgaps", "--checkpoint-every", "3",
            "--out", str(out)]
     launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True,
-                                preexec_fn=sigint_as_a_terminal_sends_it)
+                                preexec_fn=sigint_at_default)
     note = out / "run-0" / "modules" / "module-0.json"
     try:
         deadline = time.monotonic() + 90
@@ -258,9 +234,9 @@ def test_scenario_toml_loads_back_to_the_same_scenario():
 
 
 @pytest.mark.slow
-def test_gossip_runs_over_zenoh(tmp_path):
+def test_gossip_runs_over_zenoh(tmp_path, small, assert_gone):
     # Asynchronous in real time, so only what precedes the first update is the engine's.
-    scenario = with_overrides(small("synchronous", episodes=3), ["agreement.gossip_rounds=20"])
+    scenario = small(3, STEPS, schedule="synchronous", max_rounds=ROUNDS, settings=["agreement.gossip_rounds=20"])
     result = launch_run(scenario, "gossip", seed=4, run=0, out=tmp_path, options=OPTIONS)
     local = run_local(scenario, "gossip", seed=4, record_actions=True)
     actions = np.load(tmp_path / "run-0" / "actions.npy")
