@@ -18,6 +18,11 @@ Layout, for run id R and module id i:
 - ``dgaps/R/mod/**/i/**``: what module i subscribes to (its ctl, the
   exchange keys that name it and the broadcast), one subscription so that
   messages from one sender arrive in the order sent;
+- ``dgaps/R/mod/watch/x``: coordinator -> its watchers (``protocol.telemetry``:
+  one message an episode, when the run was started with a watcher); a
+  watcher subscribes to ``dgaps/R/mod/**/x``, this key and every exchange
+  key, so that it counts the bytes each link carries with one subscription
+  (no module's subscription matches it: no chunk is a module id);
 - ``dgaps/R/live/coord`` and ``dgaps/R/live/mod/i``: liveliness tokens; the
   coordinator watches ``dgaps/R/live/mod/*``, every module watches the
   coordinator's token.
@@ -77,6 +82,15 @@ class Keys:
 
     def module_subscription(self, module: int) -> str:
         return f"{self.prefix}/mod/**/{int(module)}/**"
+
+    @property
+    def watch(self) -> str:
+        return f"{self.prefix}/mod/watch/x"
+
+    @property
+    def watched(self) -> str:
+        """What a watcher subscribes to: the watch key and every exchange key."""
+        return f"{self.prefix}/mod/**/x"
 
     @property
     def broadcast(self) -> str:

@@ -31,6 +31,7 @@ COMMANDS = {
     "shape": ("coordinator.cli.shape", "how compact learned gaits are (aspect ratio, layers), per condition, with tests"),
     "agreed": ("coordinator.cli.agreed", "the value neighbour averaging agrees on vs the mean reward, over many episodes"),
     "render": ("coordinator.cli.render", "draw a learned policy's gait as a PNG strip and an animated GIF"),
+    "watch": ("coordinator.cli.watch", "a finished run in the Rerun viewer: its recording, or one made from its actions"),
     "bandwidth": ("coordinator.cli.bandwidth", "bytes per exchange message and per module-episode for every experience encoding"),
     "faults": ("coordinator.cli.faults", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
     "bench": ("coordinator.cli.bench", "benchmarks (engine, zenoh, cpu, hosts, codec): numbers printed, --record keeps them"),

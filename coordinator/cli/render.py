@@ -24,6 +24,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--every", type=int, default=5, metavar="K", help="one frame every K steps (default: 5)")
     p.add_argument("--trial", type=int, default=0, metavar="K", help="which test trial's random streams (default: 0)")
     p.add_argument("--seed", type=int, metavar="S", help="root seed of the trial's streams (default: the runs' seed)")
+    p.add_argument("--rerun", nargs="?", const="spawn", metavar="ADDRESS",
+                   help="log a test trial of every finished run's policy (or --run's) to a Rerun viewer, side by side "
+                        "on one step timeline, instead of the PNG and GIF (spawn one, or send to ADDRESS)")
+    p.add_argument("--rerun-save", type=Path, metavar="FILE.rrd", help="with or without --rerun: write that recording")
     p.add_argument("--out", type=Path, metavar="FILE",
                    help="the PNG strip; the GIF goes beside it with .gif (default: DIR/render-run-<r>.png)")
 
@@ -89,7 +93,28 @@ def render(path: Path, *, run: int | None = None, steps: int | None = None, ever
     return png, gif
 
 
+def _rerun(args) -> int:
+    from coordinator.analysis.evaluation import open_run_dir
+    from coordinator.viz.recording import MissingSdk, Target
+    from coordinator.viz.sessions import record_trials
+
+    rd = open_run_dir(args.dir)
+    runs = list(rd.runs) if args.run is None else [args.run]
+    if not set(runs) <= set(rd.runs):
+        raise UserError(f"{args.dir}: no finished run {args.run} (have: {', '.join(map(str, rd.runs))})")
+    try:
+        record_trials(args.dir, runs, Target(viewer=args.rerun, save=args.rerun_save), steps=args.steps,
+                      trial=args.trial, seed=args.seed)
+    except (MissingSdk, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    print(f"logged trial {args.trial} of run(s) {', '.join(map(str, runs))}"
+          + (f" to {args.rerun_save}" if args.rerun_save else ""))
+    return 0
+
+
 def main(args) -> int:
+    if args.rerun is not None or args.rerun_save is not None:
+        return _rerun(args)
     png, gif = render(args.dir, run=args.run, steps=args.steps, every=args.every, trial=args.trial,
                       seed=args.seed, out=args.out)
     print(f"written {png} and {gif}")

@@ -59,6 +59,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                             "run whose coordinator died continues from its last checkpoint")
     again.add_argument("--force", action="store_true",
                        help="replace the run in --out: its runs, tables, summary, plots and renders are removed first")
+    v = p.add_argument_group("the Rerun viewer (the viz extra; docs/how-to/watch.md)")
+    v.add_argument("--rerun", nargs="?", const="spawn", metavar="ADDRESS",
+                   help="log the run to a Rerun viewer: spawn one, or send to one at ADDRESS "
+                        "(rerun+http://HOST:9876/proxy); over zenoh live, episode by episode")
+    v.add_argument("--rerun-save", nargs="?", const=True, metavar="FILE.rrd",
+                   help="write the recording to FILE.rrd (default: DIR/run-<r>/recording.rrd, what dgaps watch opens)")
     z = p.add_argument_group("--engine zenoh")
     z.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file for every process (default: peer mode on loopback)")
     z.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
@@ -108,6 +114,24 @@ def hosts_options(args, scenario: Scenario) -> dict:
     if args.runs != 1:
         raise UserError("--hosts runs one run per command (the host agents serve one run id): use --runs 1")
     return {"hosts": hosts, "run_id": args.run_id, "run_key": key}
+
+
+def watch_target(args) -> "Target | None":
+    """Where --rerun and --rerun-save send the recording (None: neither given); UserError without the viz extra."""
+    if args.rerun is None and args.rerun_save is None:
+        return None
+    from coordinator.viz.recording import MissingSdk, Target, require_sdk
+
+    try:
+        require_sdk()
+        if args.rerun_save is True:
+            return Target(viewer=args.rerun, in_run_dir=True)
+        if args.rerun_save is not None and args.runs != 1:
+            raise UserError(f"--rerun-save {args.rerun_save} names one file: use --runs 1, or --rerun-save alone "
+                            f"(each run's recording in its run-<r>/)")
+        return Target(viewer=args.rerun, save=None if args.rerun_save is None else Path(args.rerun_save))
+    except (MissingSdk, ValueError) as exc:
+        raise UserError(str(exc)) from None
 
 
 def _asked_for_episodes(args) -> bool:
@@ -381,6 +405,7 @@ def main(args) -> int:
     if args.tensorboard:
         tensorboard.require_writer()
     several = hosts_options(args, scenario) if args.engine == "zenoh" else {}
+    watch = watch_target(args)
     condition = args.condition or scenario.scenario.condition
     out: Path = args.out
     writable_dir(out)
@@ -398,7 +423,7 @@ def main(args) -> int:
             zenoh_config=args.zenoh_config, connect=tuple(args.connect), record_actions=args.record_actions,
             checkpoint_every=1 if args.checkpoint_every is None else args.checkpoint_every,
             reply_timeout=args.reply_timeout or defaults.reply_timeout,
-            round_timeout=args.round_timeout or defaults.round_timeout, **several)
+            round_timeout=args.round_timeout or defaults.round_timeout, watch=watch, **several)
         todo, cont, notes = resumable(out, scenario, condition, args.seed, runs) if args.resume else (runs, set(), {})
         for r, note in notes.items():
             print(f"dgaps run: run {r}: {note}", file=sys.stderr)
@@ -423,6 +448,10 @@ def main(args) -> int:
         todo = [r for r in runs if r not in finished]
         if todo:
             run_local_runs(scenario, condition, args.seed, todo, out, args.workers)
+        if watch is not None:
+            from coordinator.viz.sessions import record_local_runs
+
+            record_local_runs(scenario, condition, args.seed, todo, out, watch)
     wall = time.perf_counter() - start
     results.assemble(out, runs)
     summary = summarize(out, scenario, condition, args.seed, runs, wall, args.engine, extra)

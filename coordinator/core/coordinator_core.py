@@ -117,6 +117,8 @@ class CoordinatorConfig:
     """Continue the run from its checkpoint (``CoordinatorCore.resume``)."""
     plan: tuple = field(default_factory=tuple)
     """The run's resolved faults (coordinator.faults.fault_plan.PlannedFault), executed at their episode and step."""
+    watch: bool = False
+    """Give out a ``Frame`` at every episode's start and after every step, for a watcher (nothing else changes)."""
 
 
 class Membership:

@@ -4,7 +4,8 @@ Core objects: the events (``Received``, ``Malformed``, ``ModuleGone``,
 ``Timer``, ``LauncherAnswer``) that a driver hands to
 ``coordinator.core.coordinator_core.CoordinatorCore.handle(event, now)``,
 and the effects it returns (``Send``, ``Broadcast``, ``Say``, ``Log``,
-``Row``, ``SaveState``, ``Record``, ``AskLauncher``), and ``RunAborted``,
+``Row``, ``SaveState``, ``Record``, ``AskLauncher``, and ``Frame`` for a
+run that is watched), and ``RunAborted``,
 what the core raises when the run cannot go on. A driver (the zenoh
 adapter ``coordinator.core.zenoh_coordinator``, the in-memory stack
 ``coordinator.simulation.memory_stack``) turns transport deliveries into events
@@ -18,6 +19,8 @@ one put per sender on a key its neighbours subscribe to) is a change to
 
 from collections.abc import Generator
 from dataclasses import dataclass
+
+import numpy as np
 
 from protocol import messages as m
 
@@ -146,7 +149,19 @@ class AskLauncher:
     """The module acted on (-1: the coordinator itself)."""
 
 
-Effect = Send | Broadcast | Say | Log | Row | SaveState | Record | AskLauncher
+@dataclass(frozen=True, slots=True, eq=False)
+class Frame:
+    """The robot at an episode's start (step 0) or after step t - 1 (step t), for a watcher to show."""
+
+    episode: int
+    step: int
+    positions: np.ndarray
+    """N x 2 int: every module's cell (the lattice's copy)."""
+    at: float
+    """When, on the driver's clock."""
+
+
+Effect = Send | Broadcast | Say | Log | Row | SaveState | Record | AskLauncher | Frame
 
 
 class RunAborted(Exception):

@@ -18,7 +18,7 @@ import numpy as np
 
 from coordinator.physics.lattice import Lattice
 from coordinator.core.effects import (
-    AskLauncher, LauncherAnswer, Malformed, ModuleGone, Received, RunAborted, Timer, Wait)
+    AskLauncher, Frame, LauncherAnswer, Malformed, ModuleGone, Received, RunAborted, Timer, Wait)
 from protocol import experience
 from protocol import messages as m
 from protocol.errors import MisuseError
@@ -193,10 +193,12 @@ def episode(core, e: int) -> Wait:
     core.started = True
     moves = rounds = 0
     x_before = x0
+    _frame(core, lattice, e, 0)
     for t in range(core.steps):
         core.step = t
         yield from _inject(core, e, t)
         moves += yield from _play_step(core, lattice, e, t)
+        _frame(core, lattice, e, t + 1)
         if core.per_step:
             x_now = lattice.positions[:, 0]
             _place(core, lattice, e, t, x_now - x_before, first_round=t * core.k)
@@ -219,6 +221,11 @@ def episode(core, e: int) -> Wait:
     core.tally.rounds[e] = rounds
     yield from collect(core, "UpdateDone", m.UpdateDone, e, core.members.live)
     core.tally.episode_seconds.append(core.now - t0)
+
+
+def _frame(core, lattice: Lattice, e: int, t: int) -> None:
+    if core.cfg.watch:
+        core._out.append(Frame(e, t, lattice.positions, core.now))
 
 
 def _play_step(core, lattice: Lattice, e: int, t: int) -> Wait:

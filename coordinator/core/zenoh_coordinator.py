@@ -14,7 +14,11 @@ before the core's deadline, ``Timer``) and carries out the core's effects
 (``coordinator.core.effects``): messages sealed and put on the module's
 control key or the broadcast key, journal rows and the checkpoint
 (``coordinator.core.journal``), fault events, log lines, launcher lines
-on stdout and fault requests (``coordinator.faults.fault_control``). The
+on stdout and fault requests (``coordinator.faults.fault_control``). A
+watched run (``--watch``) also hands every effect and event to a
+``coordinator.viz.tap.Tap`` and puts each episode it closes, and the run's
+end, on the watch key (``protocol.telemetry``), after waiting up to the
+start timeout for a watcher to subscribe. The
 core is driven with wall-clock time (``time.time``), the launcher's clock,
 so that a fault's injection time and its detection compare. A launcher that
 goes away (the parent process changes) aborts the run. At the end it reads
@@ -53,7 +57,8 @@ from coordinator.core.journal import EventLog, Journal, save_state
 from coordinator.core.resume_point import resume_point
 from module_node import checkpoint
 from module_node.parent import CHECK_EVERY, LauncherWatch
-from protocol import experience, files
+from coordinator.viz.tap import Tap
+from protocol import experience, files, telemetry
 from protocol import messages as m
 from protocol.constants import FLOOD_PERIOD, REPLY_TIMEOUT, ROUND_TIMEOUT, START_TIMEOUT
 from protocol.envelope import Seal, run_key
@@ -90,6 +95,7 @@ class ZenohCoordinator:
         self.events = EventLog(self.run_dir)
         self._control_keys = [self.keys.module_control(i) for i in range(self.core.n)]
         self._launcher = LauncherWatch()
+        self.tap = Tap(self.core.n, self.core.steps) if cfg.watch else None
 
     def prepare(self) -> None:
         """Open the journal and the event log: fresh, or (resume) from the checkpoint."""
@@ -118,7 +124,11 @@ class ZenohCoordinator:
             deadline = self.core.deadline
             wait = CHECK_EVERY if deadline is None else min(CHECK_EVERY, max(0.0, deadline - time.time()))
             event = self._next_event(wait)
+            if self.tap is not None:
+                self.tap.event(event)
             self._carry_out(self.core.handle(event, time.time()))
+        if self.tap is not None:
+            self.transport.send(self.keys.watch, telemetry.encode(telemetry.RunEnd(self.core.episodes)))
 
     def _next_event(self, timeout: float | None):
         delivery = self.transport.recv(timeout)
@@ -136,6 +146,10 @@ class ZenohCoordinator:
         pending = list(effects)
         while pending:
             effect = pending.pop(0)
+            if self.tap is not None:
+                view = self.tap.effect(effect)
+                if view is not None:
+                    self.transport.send(self.keys.watch, telemetry.encode(view))
             if isinstance(effect, Send):
                 self.transport.send(self._control_keys[effect.module], m.encode(effect.message))
             elif isinstance(effect, Broadcast):
@@ -206,6 +220,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="K",
                    help="write the coordinator's checkpoint every K episodes, as the modules do (default: never)")
     p.add_argument("--resume", action="store_true", help="continue the run in DIR/run-<r>/ from its checkpoint")
+    p.add_argument("--watch", action="store_true",
+                   help="put every episode on the watch key for a watcher (coordinator.viz.observer), once one subscribed")
     p.add_argument("--fault-control", action="store_true",
                    help="carry out the scenario's kill/hang faults through the launcher (requests on stdout, answers on stdin)")
 
@@ -246,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
             run=args.run, record_actions=args.record_actions,
             start_timeout=args.start_timeout, reply_timeout=args.reply_timeout,
             clock=ClockTiming(round_timeout=args.round_timeout, flood_period=args.flood_period),
-            checkpoint_every=args.checkpoint_every, resume=args.resume, plan=tuple(plan))
+            checkpoint_every=args.checkpoint_every, resume=args.resume, plan=tuple(plan), watch=args.watch)
         control = FaultControl(sys.stdout, sys.stdin.fileno(), args.start_timeout) if args.fault_control else None
         keys = Keys(args.run_id)
         key, authenticated = run_key(args.run_id)
@@ -275,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"resume {coordinator.core.first_episode}", flush=True)
         print("expect " + " ".join(map(str, sorted(coordinator.core.members.live))), flush=True)
         print("joined", flush=True)
+        if cfg.watch and not transport.wait_matching(keys.watch, args.start_timeout):
+            raise RunAborted(f"no watcher subscribed to {keys.watch} within {args.start_timeout:g} s")
         coordinator.run()
         coordinator.write()
         finished = True

@@ -18,7 +18,9 @@ started is stopped before ``launch_run`` returns or raises: terminate, wait
 up to ``stop_timeout``, kill; SIGINT and SIGTERM are held while a child is
 started and registered and while the children are stopped, and a last
 sweep kills any child of this process with the run id on its command line.
-Children get the launcher's pid (``module_node.parent``) and stop by
+A watched run (``LaunchOptions.watch``) adds an observer process
+(``coordinator.viz.observer``) on the coordinator's network, started once
+the coordinator's session is open. Children get the launcher's pid (``module_node.parent``) and stop by
 themselves within a second of the launcher's death. Each child's stderr goes to
 ``run-<r>/logs/<name>.log``; a failure quotes the tail of the failing log.
 
@@ -66,6 +68,7 @@ from coordinator.hosts.hosts_file import HostsPlan
 from coordinator.hosts.remote_hosts import HostsError, RemoteHosts
 from coordinator.core.journal import EVENTS_FILE, JOURNAL_FILE, PREV_STATE_FILE, STATE_FILE
 from coordinator.core.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
+from coordinator.viz.recording import Target
 from module_node import checkpoint
 from coordinator.physics.lattice import Lattice
 from module_node.parent import LAUNCHER_PID_ENV
@@ -117,6 +120,8 @@ class LaunchOptions:
     """The run's id (with hosts: the one the host agents were given); None: a fresh random one."""
     run_key: str | None = None
     """The run key, hex (with hosts: the one the host agents have); None: a fresh random one."""
+    watch: Target | None = None
+    """Where an observer process (coordinator.viz.observer) logs the run to Rerun; None: the run is not watched."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -422,9 +427,19 @@ def _coordinator_argv(options: LaunchOptions, scenario_file: Path, run_id: str, 
     ]
     if options.record_actions:
         argv.append("--record-actions")
+    if options.watch is not None:
+        argv.append("--watch")
     if resume:
         argv.append("--resume")
     return argv
+
+
+def _observer_argv(options: LaunchOptions, scenario: Scenario, run_id: str, run_dir: Path,
+                   network: list[str]) -> list[str]:
+    """The observer process's command line (coordinator.viz.observer)."""
+    return [options.python, "-m", "coordinator.viz.observer", "--run-id", run_id,
+            "--modules", str(scenario.robot.modules), *([] if scenario.robot.ground else ["--no-ground"]),
+            *network, *options.watch.for_run(run_dir).flags()]
 
 
 def _wait_exited(children: _Children, timeout: float) -> None:
@@ -617,6 +632,10 @@ def launch_run(
                     raise LaunchError(f"the coordinator did not open its session; {logs / 'coordinator.log'}:\n"
                                       f"{_tail(logs / 'coordinator.log')}", children.pids)
                 pump(0.05)
+            if options.watch is not None:
+                children.start("observer", _observer_argv(options, scenario, run_id, run_dir, network or
+                                                          ["--connect", state["listening"][0]]),
+                               logs / "observer.log")
             if children.server is not None and not children.server.wait_ready(max(0.0, deadline - time.monotonic())):
                 check("while the fork server imported")
                 raise LaunchError(f"the fork server did not get ready; {logs / 'fork-server.log'}:\n"
