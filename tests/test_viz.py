@@ -4,12 +4,12 @@ In memory first: the telemetry codec and its bad input; the tap fed by the
 in-memory stack, whose frames must be the robot the coordinator moved (the
 replay of the recorded actions) and whose states must follow the fault
 events; a watched run must be the unwatched run. Then recordings, read back
-through ``rerun rrd verify`` and ``rerun.chunk`` with the Rerun command
-line's analytics off: a local run's recording, ``dgaps watch``, ``dgaps
+through ``rerun.chunk``: a local run's recording, ``dgaps watch``, ``dgaps
 render --rerun``. Then real processes (``slow``): a short zenoh run with a
-kill, recorded live by the observer, whose every frame, lost and rejoined
-module and dx must be what the run's own files say; and the same run
-unwatched, which must learn the same.
+kill, recorded live by the observer, checked by ``rerun rrd verify`` (its
+analytics off) and read back, whose every frame, lost and rejoined module
+and dx must be what the run's own files say; and the same run unwatched,
+which must learn the same.
 """
 
 import json
@@ -65,7 +65,7 @@ class WatchedStack(MemoryStack):
 
 
 @pytest.fixture(scope="module")
-def rerun_env(tmp_path_factory):
+def rerun_env(tmp_path_factory):  # for slow tests: it runs the Rerun command line
     """An environment for the Rerun command line with its usage analytics off."""
     require_sdk()
     return analytics_off_env(tmp_path_factory.mktemp("rerun-home"))
@@ -178,7 +178,7 @@ def test_without_the_sdk_the_error_is_one_line_naming_the_extra(monkeypatch, tmp
 
 
 # -- recordings, read back ---------------------------------------------------------------
-def test_a_local_runs_recording_holds_every_frame_state_and_metric(tmp_path, rerun_env):
+def test_a_local_runs_recording_holds_every_frame_state_and_metric(tmp_path):
     s = small(episodes=5)
     from coordinator.engine.local import run_local
 
@@ -188,7 +188,6 @@ def test_a_local_runs_recording_holds_every_frame_state_and_metric(tmp_path, rer
     for v in views_of_result(s, SEED, 0, result):
         rec.episode(v)
     rec.close()
-    assert "verified without error" in verify(path, rerun_env)
     back = read(path)
     frames = s.episode.steps + 1
     assert sorted(back.frames) == list(range(5 * frames))
@@ -200,12 +199,11 @@ def test_a_local_runs_recording_holds_every_frame_state_and_metric(tmp_path, rer
     assert [back.metrics["rounds"][e] for e in range(5)] == list(result.rounds)
 
 
-def test_dgaps_run_local_rerun_save_then_watch_and_render(tmp_path, capsys, rerun_env):
+def test_dgaps_run_local_rerun_save_then_watch_and_render(tmp_path, capsys):
     out = tmp_path / "r"
     assert dgaps(["run", "locomotion-15", "--modules", "6", "--episodes", "4", "--set", "episode.steps=10",
                   "--out", str(out), "--rerun-save"]) == 0
     own = out / "run-0" / "recording.rrd"
-    verify(own, rerun_env)
     dx = results.read_metrics(out / "run-0" / "metrics.csv")["dx"]
     assert [read(own).metrics["dx"][e] for e in range(4)] == list(dx)
     # The local engine keeps no actions: a new recording needs them.
@@ -216,7 +214,11 @@ def test_dgaps_run_local_rerun_save_then_watch_and_render(tmp_path, capsys, reru
     assert png.stat().st_size > 10_000
     trials = tmp_path / "trials.rrd"
     assert dgaps(["render", str(out), "--rerun-save", str(trials)]) == 0
-    verify(trials, rerun_env)
+    from rerun.chunk import RrdReader
+
+    rows = sum(c.num_rows for c in RrdReader(str(trials)).stream() if c.entity_path == "/policies/run-0/modules"
+               and not c.is_static)
+    assert rows == 2 * 10 + 1  # a test trial lasts 2T steps: every frame from the start
 
 
 # -- real processes ------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""``dgaps bench engine|zenoh|cpu|hosts|codec``: the benchmarks, one sub-command each, and ``--record DIR``.
+"""``dgaps bench engine|zenoh|cpu|hosts|codec|watch``: the benchmarks, one sub-command each, and ``--record DIR``.
 
 Core objects: ``SUBCOMMANDS`` (name -> one line of help, its flags, its
 run), ``add_arguments`` and ``main``. Each run checks its flags and calls its
@@ -134,6 +134,26 @@ def _codec(args) -> dict:
     return bench_codec(repeat=args.repeat, say=_say)
 
 
+def _watch_flags(p: argparse.ArgumentParser) -> None:
+    _scenario(p)
+    p.add_argument("--modules", type=int, default=15, metavar="N", help="robot size (default: 15)")
+    p.add_argument("--episodes", type=int, default=100, metavar="E", help="episodes of each run (default: 100)")
+    p.add_argument("--condition", default="central", choices=CONDITIONS, help="learning condition (default: central)")
+    p.add_argument("--pairs", type=int, default=2, metavar="K", help="unwatched and watched runs, K of each (default: 2)")
+
+
+def _watch(args) -> dict:
+    from coordinator.bench.watch import bench_watch
+    from coordinator.viz.recording import MissingSdk
+
+    at_least(("--modules", args.modules, 2), ("--episodes", args.episodes, 1), ("--pairs", args.pairs, 1))
+    try:
+        return bench_watch(args.scenario, modules=args.modules, episodes=args.episodes, condition=args.condition,
+                           pairs=args.pairs, say=_say)
+    except MissingSdk as exc:
+        raise UserError(str(exc)) from None
+
+
 SUBCOMMANDS = {
     "engine": ("the engine's module-steps per second per condition, and the PettingZoo env's", _engine_flags, _engine),
     "zenoh": ("the zenoh runtime beside a plain zenoh-python floor, pattern by pattern", _zenoh_flags, _zenoh),
@@ -141,6 +161,8 @@ SUBCOMMANDS = {
     "hosts": ("what a host link's latency costs a run over several hosts (root: network namespaces)", _hosts_flags,
               _hosts),
     "codec": ("microseconds per call of the experience codecs and the exchange messages", _codec_flags, _codec),
+    "watch": ("what watching a zenoh run in Rerun costs: wall time watched and not, the recording's size",
+              _watch_flags, _watch),
 }
 
 

@@ -24,6 +24,7 @@ import logging
 import re
 import signal
 import sys
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -40,6 +41,8 @@ log = logging.getLogger("dgaps.observer")
 
 OBSERVER_ID = -2
 """The observer's sender id in its Seal (it never sends; -1 is the coordinator's)."""
+LOGGING_CPU = "logging CPU"
+"""The words before the CPU milliseconds an episode's logging took, in the observer's last log line."""
 _RECEIVERS = re.compile(r"/mod/((?:\d+/)+)x$")
 
 
@@ -79,6 +82,8 @@ class Observer:
         self.recording = recording
         self.bytes = LinkBytes()
         self.episodes = 0
+        self.logging_s = 0.0
+        """CPU seconds spent logging to Rerun (what the coordinator would spend, if it logged itself)."""
         self.done = False
 
     def take(self, delivery) -> None:
@@ -100,7 +105,9 @@ class Observer:
         if isinstance(item, telemetry.RunEnd):
             self.done = True
             return
+        t0 = time.process_time()
         self.recording.episode(item, self.bytes.take(item.episode))
+        self.logging_s += time.process_time() - t0
         self.episodes += 1
 
 
@@ -150,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         recording.close()
-    log.info("recorded %d episode(s)", observer.episodes)
+    log.info("recorded %d episode(s); %s %.3f ms an episode", observer.episodes, LOGGING_CPU,
+             1e3 * observer.logging_s / max(1, observer.episodes))
     return 0
 
 

@@ -50,6 +50,9 @@ HALF = 0.45
 WARNING_EVENTS = ("injected", "lost", "not done", "did not rejoin")
 """Fault events logged at WARN; the rest (restarted, rejoined, healed, ...) at INFO."""
 INSTALL_HINT = "pip install 'dgaps[viz]'"
+METRICS_BATCH = 10
+"""Episodes whose metrics and paths go out together, one chunk an entity (a chunk carries about 2 KB of schema,
+more than such a row): the viewer's plots lag the robot by up to this many episodes."""
 BATCH_SECONDS = 2.0
 """How long rows logged one at a time wait to be sent together (how far the viewer's plots lag behind)."""
 RUN_RECORDING = "recording.rrd"
@@ -123,6 +126,7 @@ class Recording:
             sinks.append(rr.FileSink(str(target.save)))
         self.rec.set_sinks(*sinks, default_blueprint=self._blueprint())
         self._dx: list[float] = []
+        self._pending: list[tuple[int, int, float, dict, np.ndarray]] = []  # (episode, step, at, metrics, com path)
         self._static(ground)
 
     def _blueprint(self):
@@ -144,6 +148,7 @@ class Recording:
             rec.log("robot/ground", rr.LineStrips2D([[(-1e4, -0.5), (1e4, -0.5)]], colors=[(120, 100, 80)]),
                     static=True)
         rec.log("agreement/value", rr.SeriesLines(names=[f"module {i}" for i in range(self.modules)]), static=True)
+        rec.log("robot/com_path", rr.LineStrips2D.from_fields(colors=[(40, 40, 40)]), static=True)
 
     # -- one episode ----------------------------------------------------------------
     def episode(self, view: EpisodeView, link_bytes: dict[tuple[int, int], int] | None = None) -> None:
@@ -161,11 +166,10 @@ class Recording:
         com = view.positions.mean(axis=1)
         rec.send_columns("robot/com", indexes=index, columns=rr.Points2D.columns(positions=com))
         last = self._at_last_frame(view, steps[-1], live)
-        rec.log("robot/com_path", rr.LineStrips2D([com], colors=[(40, 40, 40)]))
         if len(view.faces):
             self._links(view, link_bytes)
         self._rounds(view)
-        self._metrics(view, link_bytes)
+        self._metrics(view, link_bytes, steps[-1], com)
         self._events(view, last)
 
     def _at_last_frame(self, view: EpisodeView, step: int, live: bool) -> int:
@@ -205,16 +209,33 @@ class Recording:
         rec.send_columns("robot/modules", indexes=index, columns=rr.Boxes2D.columns(
             centers=centers, class_ids=states.reshape(-1)).partition([view.modules] * rounds))
 
-    def _metrics(self, view: EpisodeView, link_bytes) -> None:
-        rr, rec = self.rr, self.rec
+    def _metrics(self, view: EpisodeView, link_bytes, step: int, com: np.ndarray) -> None:
         self._dx.append(view.dx)
         recent = self._dx[-WINDOW:]
         values = {"dx": view.dx, "dx_smoothed": sum(recent) / len(recent), "rounds": view.rounds,
                   "alpha": view.alpha, "beta": view.beta}
         if link_bytes is not None:
             values["bytes_per_module"] = sum(link_bytes.values()) / view.modules
-        for name, value in values.items():
-            rec.log(f"metrics/{name}", rr.Scalars(float(value)))
+        self._pending.append((view.episode, int(step), float(view.at[-1]), values, com))
+        if len(self._pending) >= METRICS_BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        """The buffered episodes' metrics and centre-of-mass paths, one chunk an entity."""
+        rr, rec, rows = self.rr, self.rec, self._pending
+        if not rows:
+            return
+        index = [rr.TimeColumn("episode", sequence=[r[0] for r in rows]), rr.TimeColumn("step", sequence=[r[1] for r in rows])]
+        if all(r[2] > 0 for r in rows):
+            index.append(rr.TimeColumn("time", timestamp=[r[2] for r in rows]))
+        for name in rows[-1][3]:
+            have = [r for r in rows if name in r[3]]
+            if len(have) == len(rows):
+                rec.send_columns(f"metrics/{name}", indexes=index,
+                                 columns=rr.Scalars.columns(scalars=[r[3][name] for r in rows]))
+        rec.send_columns("robot/com_path", indexes=index,
+                         columns=rr.LineStrips2D.columns(strips=[r[4] for r in rows]).partition([1] * len(rows)))
+        self._pending = []
 
     def _events(self, view: EpisodeView, last: int) -> None:
         rr, rec = self.rr, self.rec
@@ -229,6 +250,7 @@ class Recording:
 
     def close(self) -> None:
         """Flush everything to the sinks and end the recording."""
+        self._flush()
         self.rec.flush()
         self.rec.disconnect()
 
