@@ -413,6 +413,10 @@ class ZenohTransport:
         except zenoh.ZError:
             return False  # the session closed
 
+    def matched(self, key: str) -> bool:
+        """Whether some subscriber matches key now (no wait)."""
+        return self._publisher(key).matching_status.matching
+
     def wait_matching(self, key: str, timeout: float) -> bool:
         """Wait until some subscriber matches key; False on timeout."""
         pub = self._publisher(key)

@@ -16,9 +16,11 @@ control key or the broadcast key, journal rows and the checkpoint
 (``coordinator.core.journal``), fault events, log lines, launcher lines
 on stdout and fault requests (``coordinator.faults.fault_control``). A
 watched run (``--watch``) also hands every effect and event to a
-``coordinator.viz.tap.Tap`` and puts each episode it closes, and the run's
-end, on the watch key (``protocol.telemetry``), after waiting up to the
-start timeout for a watcher to subscribe. The
+``coordinator.viz.tap.Tap`` and puts each episode it closes on the watch
+key (``protocol.telemetry``) once a watcher subscribed (until then they
+are held, so that a watcher slow to start misses nothing and the run does
+not wait for it), and at the end the run's end, after waiting up to the
+start timeout for a watcher. The
 core is driven with wall-clock time (``time.time``), the launcher's clock,
 so that a fault's injection time and its detection compare. A launcher that
 goes away (the parent process changes) aborts the run. At the end it reads
@@ -96,6 +98,7 @@ class ZenohCoordinator:
         self._control_keys = [self.keys.module_control(i) for i in range(self.core.n)]
         self._launcher = LauncherWatch()
         self.tap = Tap(self.core.n, self.core.steps) if cfg.watch else None
+        self._views: list[bytes] = []  # episodes held until a watcher subscribes
 
     def prepare(self) -> None:
         """Open the journal and the event log: fresh, or (resume) from the checkpoint."""
@@ -128,7 +131,10 @@ class ZenohCoordinator:
                 self.tap.event(event)
             self._carry_out(self.core.handle(event, time.time()))
         if self.tap is not None:
-            self.transport.send(self.keys.watch, telemetry.encode(telemetry.RunEnd(self.core.episodes)))
+            if not self.transport.wait_matching(self.keys.watch, self.cfg.start_timeout):
+                log.warning("no watcher subscribed to %s: the run's episodes were not shown", self.keys.watch)
+            self._views.append(telemetry.encode(telemetry.RunEnd(self.core.episodes)))
+            self._show()
 
     def _next_event(self, timeout: float | None):
         delivery = self.transport.recv(timeout)
@@ -149,7 +155,8 @@ class ZenohCoordinator:
             if self.tap is not None:
                 view = self.tap.effect(effect)
                 if view is not None:
-                    self.transport.send(self.keys.watch, telemetry.encode(view))
+                    self._views.append(telemetry.encode(view))
+                    self._show()
             if isinstance(effect, Send):
                 self.transport.send(self._control_keys[effect.module], m.encode(effect.message))
             elif isinstance(effect, Broadcast):
@@ -167,6 +174,13 @@ class ZenohCoordinator:
             elif isinstance(effect, AskLauncher):
                 done_at, why = self.control.request(effect.index, effect.action, effect.module)
                 pending = self.core.handle(LauncherAnswer(effect.index, done_at, why), time.time()) + pending
+
+    def _show(self) -> None:
+        """Put the held episodes on the watch key, if a watcher is there."""
+        if self._views and self.transport.matched(self.keys.watch):
+            for data in self._views:
+                self.transport.send(self.keys.watch, data)
+            self._views = []
 
     def write(self):
         """Every module's theta from its checkpoint, and the run's files; the RunResult."""
@@ -291,8 +305,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"resume {coordinator.core.first_episode}", flush=True)
         print("expect " + " ".join(map(str, sorted(coordinator.core.members.live))), flush=True)
         print("joined", flush=True)
-        if cfg.watch and not transport.wait_matching(keys.watch, args.start_timeout):
-            raise RunAborted(f"no watcher subscribed to {keys.watch} within {args.start_timeout:g} s")
         coordinator.run()
         coordinator.write()
         finished = True

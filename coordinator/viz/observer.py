@@ -15,8 +15,9 @@ coordinator's ``protocol.telemetry`` messages on the watch key and every
 exchange message, whose envelope says its sender and whose key its
 receivers; the body says its episode. It opens every envelope with the run
 key (``DGAPS_RUN_KEY``), so it takes nothing a stranger put. It ends at the
-coordinator's ``RunEnd``, or when the coordinator's liveliness token goes,
-or when its launcher does.
+coordinator's ``RunEnd``, or ``DRAIN`` seconds after the coordinator's
+liveliness token went and nothing more came (the token's going is seen
+before messages still queued), or when its launcher goes.
 """
 
 import argparse
@@ -41,6 +42,8 @@ log = logging.getLogger("dgaps.observer")
 
 OBSERVER_ID = -2
 """The observer's sender id in its Seal (it never sends; -1 is the coordinator's)."""
+DRAIN = 2.0
+"""Seconds of silence after the coordinator's token went before the observer stops taking its messages."""
 LOGGING_CPU = "logging CPU"
 """The words before the CPU milliseconds an episode's logging took, in the observer's last log line."""
 _RECEIVERS = re.compile(r"/mod/((?:\d+/)+)x$")
@@ -82,6 +85,8 @@ class Observer:
         self.recording = recording
         self.bytes = LinkBytes()
         self.episodes = 0
+        self.ending = False
+        """The coordinator's token went: what it sent before is taken until nothing more comes."""
         self.logging_s = 0.0
         """CPU seconds spent logging to Rerun (what the coordinator would spend, if it logged itself)."""
         self.done = False
@@ -89,8 +94,11 @@ class Observer:
     def take(self, delivery) -> None:
         if isinstance(delivery, Presence):
             if delivery.key == self.keys.coordinator_token and not delivery.alive:
-                log.warning("the coordinator went away after %d episode(s)", self.episodes)
-                self.done = True
+                self.ending = True
+            return
+        if delivery is None and self.ending:
+            log.warning("the coordinator went away after %d episode(s)", self.episodes)
+            self.done = True
             return
         if not isinstance(delivery, Delivery):
             return
@@ -151,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
                 if launcher.gone():
                     log.error("the launcher went away")
                     return 1
-                observer.take(transport.recv(CHECK_EVERY))
+                observer.take(transport.recv(DRAIN if observer.ending else CHECK_EVERY))
     except ConnectionError as exc:
         log.error("%s", exc)
         return 2
