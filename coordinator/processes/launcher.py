@@ -20,7 +20,8 @@ started and registered and while the children are stopped, and a last
 sweep kills any child of this process with the run id on its command line.
 A watched run (``LaunchOptions.watch``) adds an observer process
 (``coordinator.viz.observer``) on the coordinator's network, started once
-the coordinator's session is open. Children get the launcher's pid (``module_node.parent``) and stop by
+the coordinator's session is open; the modules start once it says it is
+subscribed. Children get the launcher's pid (``module_node.parent``) and stop by
 themselves within a second of the launcher's death. Each child's stderr goes to
 ``run-<r>/logs/<name>.log``; a failure quotes the tail of the failing log.
 
@@ -68,6 +69,8 @@ from coordinator.hosts.hosts_file import HostsPlan
 from coordinator.hosts.remote_hosts import HostsError, RemoteHosts
 from coordinator.core.journal import EVENTS_FILE, JOURNAL_FILE, PREV_STATE_FILE, STATE_FILE
 from coordinator.core.zenoh_coordinator import ACTIONS_FILE, FAULTS_FILE, TIMING_FILE
+from coordinator.processes.pipe_lines import PipeLines
+from coordinator.viz.observer import READY as OBSERVER_READY
 from coordinator.viz.recording import Target
 from module_node import checkpoint
 from coordinator.physics.lattice import Lattice
@@ -442,6 +445,14 @@ def _observer_argv(options: LaunchOptions, scenario: Scenario, run_id: str, run_
             *network, *options.watch.for_run(run_dir).flags()]
 
 
+def _start_observer(children: _Children, argv: list[str], log_path: Path, deadline: float) -> None:
+    """Start the observer and wait for its "watching" (subscribed): the modules start after, so it misses nothing."""
+    proc = children.start("observer", argv, log_path, stdout=subprocess.PIPE)
+    line = PipeLines(proc.stdout.fileno()).next(deadline)
+    if line != OBSERVER_READY:
+        raise LaunchError(f"the observer did not start watching; {log_path}:\n{_tail(log_path)}", children.pids)
+
+
 def _wait_exited(children: _Children, timeout: float) -> None:
     """After the coordinator's done: every process exits (the stopped ones killed) with status 0, else LaunchError."""
     children.kill_stopped()
@@ -633,9 +644,9 @@ def launch_run(
                                       f"{_tail(logs / 'coordinator.log')}", children.pids)
                 pump(0.05)
             if options.watch is not None:
-                children.start("observer", _observer_argv(options, scenario, run_id, run_dir, network or
-                                                          ["--connect", state["listening"][0]]),
-                               logs / "observer.log")
+                _start_observer(children, _observer_argv(options, scenario, run_id, run_dir, network or
+                                                         ["--connect", state["listening"][0]]),
+                                logs / "observer.log", deadline)
             if children.server is not None and not children.server.wait_ready(max(0.0, deadline - time.monotonic())):
                 check("while the fork server imported")
                 raise LaunchError(f"the fork server did not get ready; {logs / 'fork-server.log'}:\n"

@@ -42,6 +42,8 @@ log = logging.getLogger("dgaps.observer")
 
 OBSERVER_ID = -2
 """The observer's sender id in its Seal (it never sends; -1 is the coordinator's)."""
+READY = b"watching"
+"""The observer's one line on stdout, once it is subscribed (the launcher starts the modules then)."""
 DRAIN = 2.0
 """Seconds of silence after the coordinator's token went before the observer stops taking its messages."""
 LOGGING_CPU = "logging CPU"
@@ -155,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         with ZenohTransport(options, keys.watched, watch=keys.coordinator_token,
                             seal=Seal(args.run_id, key, sender=OBSERVER_ID)) as transport:
             log.info("watching run %s", args.run_id)
+            print(READY.decode(), flush=True)
             while not observer.done:
                 if launcher.gone():
                     log.error("the launcher went away")
