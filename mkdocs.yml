@@ -38,6 +38,7 @@ nav:
       - Several hosts: how-to/several-hosts.md
       - The PettingZoo environment: how-to/pettingzoo.md
       - TensorBoard: how-to/tensorboard.md
+      - The Rerun viewer: how-to/watch.md
   - Reference:
       - Commands: reference/cli.md
       - The command line's conventions: reference/command-line.md
