@@ -359,3 +359,23 @@ def test_faults_across_hosts_leave_a_finished_run_with_every_episode_once(hosts,
     assert hosts.net.leftovers("c") == [hosts.routers["c"].pid]  # the modules died with their agent
     print(f"faults across hosts: {episodes} episodes, each once; host b cut off for {cut_s:.1f} s; host c's agent "
           f"killed after episode {killed_after}")
+
+
+@pytest.mark.slow
+def test_a_run_over_hosts_is_watched_through_the_routers(hosts, tmp_path):
+    from coordinator.viz.readback import read
+    from coordinator.viz.replay import replay_positions
+    from scenarios.loader import load
+
+    out = tmp_path / "out"
+    run = hosts.launch(out, run_args(["--condition", "agree-rc", "--rerun-save"]))
+    assert run.finish(RUN_TIMEOUT) == 0, (out / "run-0" / "logs" / "observer.log").read_text()[-2000:]
+    back = read(out / "run-0" / "recording.rrd")
+    scenario = load(out / "run-0" / "scenario.toml")
+    frames = STEPS + 1
+    for e, positions in enumerate(replay_positions(scenario, 0, 0, np.load(out / "run-0" / "actions.npy"))):
+        for t in range(frames):
+            assert np.array_equal(back.frames[e * frames + t][1], positions[t]), (e, t)
+    assert [back.metrics["dx"][e] for e in range(EPISODES)] == list(read_metrics(out / "run-0" / "metrics.csv")["dx"])
+    # The modules on hosts b and c exchange among themselves; the observer on host a counted their bytes.
+    assert all(back.metrics["bytes_per_module"][e] > 0 for e in range(EPISODES))
