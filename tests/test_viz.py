@@ -23,7 +23,7 @@ from coordinator.checks import assert_same_run
 from coordinator.cli.main import main as dgaps
 from coordinator.simulation.memory_stack import MemoryStack, untimed_config
 from coordinator.viz.readback import analytics_off_env, read, verify
-from coordinator.viz.recording import MissingSdk, Recording, Target, require_sdk
+from coordinator.viz.recording import MissingSdk, Recording, Target, ViewerUnreachable, require_sdk
 from coordinator.viz.replay import replay_positions, views_of_result
 from coordinator.viz.tap import Tap
 from protocol import telemetry
@@ -267,3 +267,17 @@ def test_a_watched_zenoh_run_learns_what_the_unwatched_one_does(tmp_path):
     assert (watched / "recording.rrd").is_file()
     assert (watched / "metrics.csv").read_text() == (plain / "metrics.csv").read_text()
     assert np.array_equal(np.load(watched / "theta.npy"), np.load(plain / "theta.npy"))
+
+
+@pytest.mark.slow
+def test_a_viewer_that_cannot_be_reached_is_named_and_the_file_beside_it_is_whole(tmp_path):
+    s = small(episodes=3)
+    stack = WatchedStack(untimed_config(s, "agree-end", seed=SEED, run=0, record_actions=True, watch=True), seed=1)
+    stack.run()
+    path = tmp_path / "beside.rrd"
+    rec = Recording(Target(viewer="rerun+http://127.0.0.1:9/proxy", save=path), "unreachable", 6)
+    for v in stack.views:
+        rec.episode(v)
+    with pytest.raises(ViewerUnreachable, match="viewer could not be reached"):
+        rec.close()
+    assert [read(path).metrics["dx"][e] for e in range(3)] == [v.dx for v in stack.views]

@@ -95,7 +95,7 @@ def render(path: Path, *, run: int | None = None, steps: int | None = None, ever
 
 def _rerun(args) -> int:
     from coordinator.analysis.evaluation import open_run_dir
-    from coordinator.viz.recording import MissingSdk, Target
+    from coordinator.viz.recording import MissingSdk, Target, ViewerUnreachable
     from coordinator.viz.sessions import record_trials
 
     rd = open_run_dir(args.dir)
@@ -105,7 +105,7 @@ def _rerun(args) -> int:
     try:
         record_trials(args.dir, runs, Target(viewer=args.rerun, save=args.rerun_save), steps=args.steps,
                       trial=args.trial, seed=args.seed)
-    except (MissingSdk, ValueError) as exc:
+    except (MissingSdk, ValueError, ViewerUnreachable) as exc:
         raise UserError(str(exc)) from None
     print(f"logged trial {args.trial} of run(s) {', '.join(map(str, runs))}"
           + (f" to {args.rerun_save}" if args.rerun_save else ""))

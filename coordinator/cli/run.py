@@ -451,7 +451,12 @@ def main(args) -> int:
         if watch is not None:
             from coordinator.viz.sessions import record_local_runs
 
-            record_local_runs(scenario, condition, args.seed, todo, out, watch)
+            from coordinator.viz.recording import ViewerUnreachable
+
+            try:
+                record_local_runs(scenario, condition, args.seed, todo, out, watch)
+            except ViewerUnreachable as exc:
+                print(f"dgaps run: warning: {exc}", file=sys.stderr)
     wall = time.perf_counter() - start
     results.assemble(out, runs)
     summary = summarize(out, scenario, condition, args.seed, runs, wall, args.engine, extra)

@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args) -> int:
     from coordinator.analysis.evaluation import open_run_dir
     from coordinator import results
-    from coordinator.viz.recording import RUN_RECORDING, MissingSdk, Target
+    from coordinator.viz.recording import RUN_RECORDING, MissingSdk, Target, ViewerUnreachable
     from coordinator.viz.replay import ReplayError
     from coordinator.viz.sessions import open_in_viewer, record_run_dir
 
@@ -48,6 +48,6 @@ def main(args) -> int:
         elif args.save is None and args.connect is None:
             open_in_viewer(path)
             print(f"opened {path} in the Rerun viewer")
-    except (MissingSdk, ReplayError, ValueError) as exc:
+    except (MissingSdk, ReplayError, ValueError, ViewerUnreachable) as exc:
         raise UserError(str(exc)) from None
     return 0

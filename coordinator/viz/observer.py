@@ -29,7 +29,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from coordinator.viz.recording import MissingSdk, Recording, Target
+from coordinator.viz.recording import MissingSdk, Recording, Target, ViewerUnreachable
 from module_node.parent import CHECK_EVERY, LauncherWatch
 from protocol import messages as m
 from protocol import telemetry
@@ -167,7 +167,10 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     finally:
-        recording.close()
+        try:
+            recording.close()
+        except ViewerUnreachable as exc:
+            log.warning("%s", exc)  # the run itself is whole: it is no failure of the run
     log.info("recorded %d episode(s); %s %.3f ms an episode", observer.episodes, LOGGING_CPU,
              1e3 * observer.logging_s / max(1, observer.episodes))
     return 0

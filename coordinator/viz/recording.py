@@ -2,7 +2,7 @@
 
 Core objects: ``Target`` (where a recording goes: a viewer spawned or at an
 address, and/or a file), ``require_sdk`` (the SDK, or a one-line error
-naming the extra), ``Recording`` (``episode(view, link_bytes)`` logs one
+naming the extra; ``MissingSdk``), ``ViewerUnreachable``, ``Recording`` (``episode(view, link_bytes)`` logs one
 ``protocol.telemetry.EpisodeView``; ``close``), ``ENTITIES`` and
 ``TIMELINES``. It computes nothing about the run: what it logs is what the
 view holds, laid out for the viewer.
@@ -61,6 +61,10 @@ RUN_RECORDING = "recording.rrd"
 
 class MissingSdk(RuntimeError):
     """The Rerun SDK is not installed."""
+
+
+class ViewerUnreachable(RuntimeError):
+    """The viewer a recording was sent to could not be reached (a file it also went to is whole)."""
 
 
 def require_sdk():
@@ -251,8 +255,12 @@ class Recording:
     def close(self) -> None:
         """Flush everything to the sinks and end the recording."""
         self._flush()
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            self.rec.flush()
+        except RuntimeError as exc:  # the SDK's word for a gRPC sink that never connected
+            raise ViewerUnreachable(f"the Rerun viewer could not be reached: {exc}") from None
+        finally:
+            self.rec.disconnect()
 
 
 def held_values(values: np.ndarray) -> np.ndarray:
