@@ -258,6 +258,9 @@ def test_a_zenoh_run_with_a_kill_recorded_live_is_what_its_files_say(tmp_path, r
     dx = results.read_metrics(run_dir / "metrics.csv")["dx"]
     assert [back.metrics["dx"][e] for e in range(len(dx))] == list(dx)
     assert back.metrics["bytes_per_module"][0] > 0  # the observer counted the exchange's bytes
+    carried = [int(label.removesuffix(" B")) for label in back.links[0]]
+    assert len(carried) >= 5 and min(carried) > 0  # 6 modules face-connected: at least 5 links, each one used
+    assert sum(carried) == back.metrics["bytes_per_module"][0] * 6
 
 
 @pytest.mark.slow

@@ -3,7 +3,8 @@
 Core objects: ``verify`` (the SDK's ``rerun rrd verify`` on a file, with
 the usage analytics of that command line off: ``analytics_off_env``),
 ``Readback`` (``read(path)``: the frames of ``robot/modules`` on the step
-timeline, each metric per episode, the event lines) for tests and for
+timeline, each metric per episode, the event lines, the rounds' values,
+the links' labels) for tests and for
 ``coordinator.viz.frames``.
 """
 
@@ -51,6 +52,8 @@ class Readback:
     """(episode, step, level, text) of every event line."""
     rounds: dict[int, np.ndarray] = field(default_factory=dict)
     """round -> the modules' values of agreement/value."""
+    links: dict[int, list[str]] = field(default_factory=dict)
+    """episode -> the labels of robot/links (the bytes each link carried)."""
 
 
 def read(path: Path) -> Readback:
@@ -72,6 +75,9 @@ def read(path: Path) -> Readback:
         elif entity == "events" and "TextLog:text" in cols:
             for e, s, level, text in zip(cols["episode"], cols["step"], cols["TextLog:level"], cols["TextLog:text"]):
                 out.events.append((int(e), int(s), level[0], text[0]))
+        elif entity == "robot/links" and "episode" in cols:
+            for e, labels in zip(cols["episode"], cols["LineStrips2D:labels"]):
+                out.links[int(e)] = list(labels)
         elif entity == "agreement/value" and "round" in cols:
             for r, v in zip(cols["round"], cols["Scalars:scalars"]):
                 out.rounds[int(r)] = np.asarray(v, dtype=float)

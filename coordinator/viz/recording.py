@@ -51,7 +51,7 @@ WARNING_EVENTS = ("injected", "lost", "not done", "did not rejoin")
 """Fault events logged at WARN; the rest (restarted, rejoined, healed, ...) at INFO."""
 INSTALL_HINT = "pip install 'dgaps[viz]'"
 METRICS_BATCH = 10
-"""Episodes whose metrics and paths go out together, one chunk an entity (a chunk carries about 2 KB of schema,
+"""Episodes whose metrics, paths and links go out together, one chunk an entity (a chunk carries about 2 KB of schema,
 more than such a row): the viewer's plots lag the robot by up to this many episodes."""
 BATCH_SECONDS = 2.0
 """How long rows logged one at a time wait to be sent together (how far the viewer's plots lag behind)."""
@@ -130,7 +130,7 @@ class Recording:
             sinks.append(rr.FileSink(str(target.save)))
         self.rec.set_sinks(*sinks, default_blueprint=self._blueprint())
         self._dx: list[float] = []
-        self._pending: list[tuple[int, int, float, dict, np.ndarray]] = []  # (episode, step, at, metrics, com path)
+        self._pending: list[dict] = []  # the last frames' logs of episodes not yet sent (``_ends``)
         self._static(ground)
 
     def _blueprint(self):
@@ -153,6 +153,7 @@ class Recording:
                     static=True)
         rec.log("agreement/value", rr.SeriesLines(names=[f"module {i}" for i in range(self.modules)]), static=True)
         rec.log("robot/com_path", rr.LineStrips2D.from_fields(colors=[(40, 40, 40)]), static=True)
+        rec.log("robot/links", rr.LineStrips2D.from_fields(radii=[0.08]), static=True)
 
     # -- one episode ----------------------------------------------------------------
     def episode(self, view: EpisodeView, link_bytes: dict[tuple[int, int], int] | None = None) -> None:
@@ -170,10 +171,10 @@ class Recording:
         com = view.positions.mean(axis=1)
         rec.send_columns("robot/com", indexes=index, columns=rr.Points2D.columns(positions=com))
         last = self._at_last_frame(view, steps[-1], live)
-        if len(view.faces):
-            self._links(view, link_bytes)
         self._rounds(view)
-        self._metrics(view, link_bytes, steps[-1], com)
+        self._pending.append(self._ends(view, link_bytes, last, com))
+        if len(self._pending) >= METRICS_BATCH:
+            self._flush()
         self._events(view, last)
 
     def _at_last_frame(self, view: EpisodeView, step: int, live: bool) -> int:
@@ -184,16 +185,15 @@ class Recording:
             self.rec.set_time("time", timestamp=float(view.at[-1]))
         return int(step)
 
-    def _links(self, view: EpisodeView, link_bytes) -> None:
-        rr = self.rr
+    @staticmethod
+    def _links(view: EpisodeView, link_bytes) -> tuple[list, list, list]:
+        """The exchange's links as strips, their colours and labels (bytes carried)."""
         end = view.positions[-1]
         pairs = sorted({(min(i, j), max(i, j)) for i in range(view.modules) for j in view.faces[i] if j >= 0})
         carried = [None if link_bytes is None else link_bytes.get(p, 0) for p in pairs]
         top = max([c for c in carried if c] or [1])
-        self.rec.log("robot/links", rr.LineStrips2D(
-            [[end[i], end[j]] for i, j in pairs], radii=0.08,
-            colors=[_strip_colour(0.0 if c is None else c / top) for c in carried],
-            labels=[f"{c} B" if c is not None else "" for c in carried]))
+        return ([[end[i], end[j]] for i, j in pairs], [_strip_colour(0.0 if c is None else c / top) for c in carried],
+                [f"{c} B" if c is not None else "" for c in carried])
 
     def _rounds(self, view: EpisodeView) -> None:
         rr, rec = self.rr, self.rec
@@ -213,32 +213,43 @@ class Recording:
         rec.send_columns("robot/modules", indexes=index, columns=rr.Boxes2D.columns(
             centers=centers, class_ids=states.reshape(-1)).partition([view.modules] * rounds))
 
-    def _metrics(self, view: EpisodeView, link_bytes, step: int, com: np.ndarray) -> None:
+    def _ends(self, view: EpisodeView, link_bytes, step: int, com: np.ndarray) -> dict:
+        """What the episode logs once, at its last frame: metrics, the centre of mass's path, the links."""
         self._dx.append(view.dx)
         recent = self._dx[-WINDOW:]
         values = {"dx": view.dx, "dx_smoothed": sum(recent) / len(recent), "rounds": view.rounds,
                   "alpha": view.alpha, "beta": view.beta}
         if link_bytes is not None:
             values["bytes_per_module"] = sum(link_bytes.values()) / view.modules
-        self._pending.append((view.episode, int(step), float(view.at[-1]), values, com))
-        if len(self._pending) >= METRICS_BATCH:
-            self._flush()
+        return {"episode": view.episode, "step": step, "at": float(view.at[-1]), "values": values, "com": com,
+                "links": self._links(view, link_bytes) if len(view.faces) else None}
+
+    def _index(self, rows: list[dict]) -> list:
+        rr = self.rr
+        index = [rr.TimeColumn("episode", sequence=[r["episode"] for r in rows]),
+                 rr.TimeColumn("step", sequence=[r["step"] for r in rows])]
+        if all(r["at"] > 0 for r in rows):
+            index.append(rr.TimeColumn("time", timestamp=[r["at"] for r in rows]))
+        return index
 
     def _flush(self) -> None:
-        """The buffered episodes' metrics and centre-of-mass paths, one chunk an entity."""
+        """The buffered episodes' metrics, centre-of-mass paths and links, one chunk an entity."""
         rr, rec, rows = self.rr, self.rec, self._pending
         if not rows:
             return
-        index = [rr.TimeColumn("episode", sequence=[r[0] for r in rows]), rr.TimeColumn("step", sequence=[r[1] for r in rows])]
-        if all(r[2] > 0 for r in rows):
-            index.append(rr.TimeColumn("time", timestamp=[r[2] for r in rows]))
-        for name in rows[-1][3]:
-            have = [r for r in rows if name in r[3]]
-            if len(have) == len(rows):
+        index = self._index(rows)
+        for name in rows[-1]["values"]:
+            if all(name in r["values"] for r in rows):
                 rec.send_columns(f"metrics/{name}", indexes=index,
-                                 columns=rr.Scalars.columns(scalars=[r[3][name] for r in rows]))
+                                 columns=rr.Scalars.columns(scalars=[r["values"][name] for r in rows]))
         rec.send_columns("robot/com_path", indexes=index,
-                         columns=rr.LineStrips2D.columns(strips=[r[4] for r in rows]).partition([1] * len(rows)))
+                         columns=rr.LineStrips2D.columns(strips=[r["com"] for r in rows]).partition([1] * len(rows)))
+        linked = [r for r in rows if r["links"] is not None]
+        if linked:
+            sizes = [len(r["links"][0]) for r in linked]
+            rec.send_columns("robot/links", indexes=self._index(linked), columns=rr.LineStrips2D.columns(
+                strips=[s for r in linked for s in r["links"][0]], colors=[c for r in linked for c in r["links"][1]],
+                labels=[t for r in linked for t in r["links"][2]]).partition(sizes))
         self._pending = []
 
     def _events(self, view: EpisodeView, last: int) -> None:
