@@ -19,7 +19,6 @@ import pytest
 
 from coordinator.processes.fork_server import NOT_ADOPTED, ForkedProcess, subreaper
 from coordinator.processes.launcher import FORK_SERVER, _Children, processes_mentioning
-from protocol.keys import new_run_id
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -39,9 +38,8 @@ def _children(tmp_path: Path, run_id: str) -> _Children:
 
 
 @contextmanager
-def _running(tmp_path: Path):
+def _running(tmp_path: Path, run_id: str):
     """(run id, _Children with a ready fork server) as the launcher holds them; every process of it gone after."""
-    run_id = new_run_id()
     with subreaper():
         children = _children(tmp_path, run_id)
         try:
@@ -57,8 +55,8 @@ def _flags(run_id: str, tmp_path: Path, i: int) -> list[str]:
             "--listen", "tcp/127.0.0.1:0", "--start-timeout", "60"]
 
 
-def test_a_forked_module_is_this_process_child_with_its_own_session_log_status_and_command_line(tmp_path):
-    with _running(tmp_path) as (run_id, children):
+def test_a_forked_module_is_this_process_child_with_its_own_session_log_status_and_command_line(tmp_path, run_id):
+    with _running(tmp_path, run_id) as (run_id, children):
         bad_log = tmp_path / "module-0.log"
         bad = children.start_module("module 0", COMMAND, [*_flags(run_id, tmp_path, 0), "--seed", "-3"], bad_log, 60)
         assert isinstance(bad, ForkedProcess)
@@ -97,8 +95,8 @@ def test_a_forked_module_is_this_process_child_with_its_own_session_log_status_a
         assert not Path(f"/proc/{waiting.pid}").exists()  # reaped here: no zombie
 
 
-def test_stop_all_stops_the_server_its_modules_and_a_module_never_registered(tmp_path):
-    with _running(tmp_path) as (run_id, children):
+def test_stop_all_stops_the_server_its_modules_and_a_module_never_registered(tmp_path, run_id):
+    with _running(tmp_path, run_id) as (run_id, children):
         known = children.start_module("module 0", COMMAND, _flags(run_id, tmp_path, 0), tmp_path / "m0.log", 60)
         # Forked but never registered (as if the launcher lost the answer): the last sweep must find it.
         lost = children.server.fork(_flags(run_id, tmp_path, 1), "lost module " + run_id, tmp_path / "m1.log", 60)
@@ -108,8 +106,8 @@ def test_stop_all_stops_the_server_its_modules_and_a_module_never_registered(tmp
     assert not Path(f"/proc/{lost.pid}").exists()  # killed and reaped by the sweep
 
 
-def test_modules_outlive_their_fork_server_and_the_next_start_goes_through_subprocess(tmp_path):
-    with _running(tmp_path) as (run_id, children):
+def test_modules_outlive_their_fork_server_and_the_next_start_goes_through_subprocess(tmp_path, run_id):
+    with _running(tmp_path, run_id) as (run_id, children):
         first = children.start_module("module 0", COMMAND, _flags(run_id, tmp_path, 0), tmp_path / "m0.log", 60)
         server = next(proc for name, proc, _ in children.procs if name == FORK_SERVER)
         server.kill()

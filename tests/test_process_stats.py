@@ -7,7 +7,6 @@ import sys
 import pytest
 
 from coordinator.processes import process_stats as ps
-from protocol.keys import new_run_id
 
 
 def test_this_process_reads_back_its_own_status():
@@ -25,8 +24,7 @@ def test_a_gone_process_reads_as_none():
 
 
 @pytest.mark.slow
-def test_the_module_processes_of_a_run_are_found_by_its_id_and_kept_at_their_largest():
-    run_id = new_run_id()
+def test_the_module_processes_of_a_run_are_found_by_its_id_and_kept_at_their_largest(run_id):
     # A stand-in module: its command line names module_node and the run id, as a real one's does.
     code = "import sys, time; sys.stdout.write('up\\n'); sys.stdout.flush(); time.sleep(60)"
     mine = subprocess.Popen([sys.executable, "-c", code, ps.MODULE_MARK, "--run-id", run_id], stdout=subprocess.PIPE)

@@ -9,24 +9,29 @@ close).
 
 import threading
 import time
+from types import SimpleNamespace
 
 import pytest
 
 from protocol.transport_zenoh import (
     Delivery, Presence, TransportClosed, Wakeup, ZenohOptions, ZenohTransport, free_loopback_endpoint, wake_key)
 
-INBOX = "dgaps/t1/coord/in"
-TOKENS = "dgaps/t1/live/mod/*"
+
+@pytest.fixture
+def keys(run_id):
+    """The coordinator's inbox, the module tokens it watches, module 0's subscription, token and control key."""
+    run = f"dgaps/{run_id}"
+    return SimpleNamespace(inbox=f"{run}/coord/in", tokens=f"{run}/live/mod/*", module=f"{run}/mod/**/0/**",
+                           token=f"{run}/live/mod/0", ctl=f"{run}/mod/0/ctl")
 
 
 @pytest.fixture
-def pair():
+def pair(keys):
     """A receiver listening on a free loopback port (watching module tokens) and a sender connected to it."""
     endpoint = free_loopback_endpoint()
-    with ZenohTransport(ZenohOptions(listen=(endpoint,)), INBOX, watch=TOKENS) as receiver:
-        with ZenohTransport(ZenohOptions(connect=(endpoint,)), "dgaps/t1/mod/**/0/**",
-                            token="dgaps/t1/live/mod/0") as sender:
-            assert sender.wait_matching(INBOX, 10.0)
+    with ZenohTransport(ZenohOptions(listen=(endpoint,)), keys.inbox, watch=keys.tokens) as receiver:
+        with ZenohTransport(ZenohOptions(connect=(endpoint,)), keys.module, token=keys.token) as sender:
+            assert sender.wait_matching(keys.inbox, 10.0)
             yield receiver, sender
 
 
@@ -36,22 +41,22 @@ def test_wake_key_is_a_key_of_the_subscription():
 
 
 @pytest.mark.slow
-def test_recv_times_out_then_delivers_in_order_and_skips_empty_payloads(pair):
+def test_recv_times_out_then_delivers_in_order_and_skips_empty_payloads(pair, keys):
     receiver, sender = pair
     got = [e for e in iter(lambda: receiver.recv(0.5), None) if not isinstance(e, Presence)]
     assert got == []  # only the sender's token appeared
     t = time.monotonic()
     assert receiver.recv(0.2) is None
     assert 0.19 <= time.monotonic() - t < 2.0
-    sender.send(INBOX, b"")  # an empty payload is a wake, never a message
+    sender.send(keys.inbox, b"")  # an empty payload is a wake, never a message
     for k in range(50):
-        sender.send(INBOX, b"m%d" % k)
+        sender.send(keys.inbox, b"m%d" % k)
     events = []
     while len(events) < 50:
         event = receiver.recv(5.0)
         assert event is not None, f"only {len(events)} of 50 messages arrived"
         events.append(event)
-    assert events == [Delivery(INBOX, b"m%d" % k) for k in range(50)]
+    assert events == [Delivery(keys.inbox, b"m%d" % k) for k in range(50)]
     assert receiver.recv(0.05) is None
 
 
@@ -67,20 +72,20 @@ def test_post_from_another_thread_ends_a_wait_without_timeout(pair):
 
 
 @pytest.mark.slow
-def test_a_token_that_goes_is_seen_while_waiting():
+def test_a_token_that_goes_is_seen_while_waiting(keys):
     endpoint = free_loopback_endpoint()
-    with ZenohTransport(ZenohOptions(listen=(endpoint,)), INBOX, watch=TOKENS) as receiver:
-        sender = ZenohTransport(ZenohOptions(connect=(endpoint,)), "dgaps/t1/mod/**/0/**", token="dgaps/t1/live/mod/0")
+    with ZenohTransport(ZenohOptions(listen=(endpoint,)), keys.inbox, watch=keys.tokens) as receiver:
+        sender = ZenohTransport(ZenohOptions(connect=(endpoint,)), keys.module, token=keys.token)
         try:
-            assert receiver.recv(10.0) == Presence("dgaps/t1/live/mod/0", True)
+            assert receiver.recv(10.0) == Presence(keys.token, True)
         finally:
             sender.close()
-        assert receiver.recv(10.0) == Presence("dgaps/t1/live/mod/0", False)
+        assert receiver.recv(10.0) == Presence(keys.token, False)
 
 
 @pytest.mark.slow
-def test_recv_after_close_says_closed_every_time():
-    t = ZenohTransport(ZenohOptions(listen=(free_loopback_endpoint(),)), INBOX)
+def test_recv_after_close_says_closed_every_time(keys):
+    t = ZenohTransport(ZenohOptions(listen=(free_loopback_endpoint(),)), keys.inbox)
     t.close()
     for _ in range(2):
         with pytest.raises(TransportClosed):
@@ -88,16 +93,16 @@ def test_recv_after_close_says_closed_every_time():
 
 
 @pytest.mark.slow
-def test_a_reopened_session_hears_and_is_heard_again_and_sees_the_tokens_that_are_there(pair):
+def test_a_reopened_session_hears_and_is_heard_again_and_sees_the_tokens_that_are_there(pair, keys):
     receiver, sender = pair
-    assert receiver.recv(10.0) == Presence("dgaps/t1/live/mod/0", True)
+    assert receiver.recv(10.0) == Presence(keys.token, True)
     receiver.reopen()
     seen = [receiver.recv(10.0)]  # the old watch may say the token went as its session closed
-    while seen[-1] != Presence("dgaps/t1/live/mod/0", True):
-        assert seen[-1] == Presence("dgaps/t1/live/mod/0", False), seen
+    while seen[-1] != Presence(keys.token, True):
+        assert seen[-1] == Presence(keys.token, False), seen
         seen.append(receiver.recv(10.0))
-    assert sender.wait_matching(INBOX, 10.0)
-    sender.send(INBOX, b"after")
-    assert receiver.recv(10.0) == Delivery(INBOX, b"after")
-    receiver.send("dgaps/t1/mod/0/ctl", b"back")
-    assert sender.recv(10.0) == Delivery("dgaps/t1/mod/0/ctl", b"back")
+    assert sender.wait_matching(keys.inbox, 10.0)
+    sender.send(keys.inbox, b"after")
+    assert receiver.recv(10.0) == Delivery(keys.inbox, b"after")
+    receiver.send(keys.ctl, b"back")
+    assert sender.recv(10.0) == Delivery(keys.ctl, b"back")
