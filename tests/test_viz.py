@@ -29,15 +29,9 @@ from coordinator.viz.tap import Tap
 from protocol import telemetry
 from protocol.errors import ProtocolError
 from protocol.telemetry import ACTING, LOST, RESTARTED, EpisodeView, RunEnd
-from scenarios.loader import load, replace
+from scenarios.loader import load
 
 SEED = 3
-
-
-def small(episodes: int = 6, steps: int = 8, modules: int = 6):
-    s = replace(load("locomotion-15"), "robot", modules=modules, width=3)
-    s = replace(s, "episode", steps=steps, episodes=episodes, schedule="sequential")
-    return replace(s, "learning", alpha_start=0.5, alpha_end=0.2, alpha_decay=20)
 
 
 class WatchedStack(MemoryStack):
@@ -113,8 +107,8 @@ def test_bad_telemetry_is_a_protocol_error_naming_what_is_wrong(data, says):
 
 
 # -- the tap ----------------------------------------------------------------------------
-def test_the_tap_shows_the_robot_the_coordinator_moved_and_marks_the_lost_module():
-    s = small()
+def test_the_tap_shows_the_robot_the_coordinator_moved_and_marks_the_lost_module(small):
+    s = small(6, 8, fast_learning=True)
     lost = (4, 2, 5)  # module 4 dies as step 5 of episode 2 begins
     stack = WatchedStack(untimed_config(s, "agree-end", seed=SEED, run=1, record_actions=True, watch=True),
                          seed=2, kill_at=lost)
@@ -159,8 +153,8 @@ def test_a_rejoined_module_is_restarted_in_its_first_episode_back():
     assert c.states[:, 1].tolist() == [RESTARTED] * 2 and d.states[:, 1].tolist() == [ACTING] * 2
 
 
-def test_watching_changes_nothing_in_the_run():
-    s = small(steps=6)
+def test_watching_changes_nothing_in_the_run(small):
+    s = small(6, 6, fast_learning=True)
     runs = [MemoryStack(untimed_config(s, "agree-rc", seed=SEED, run=0, record_actions=True, watch=w), seed=4).run()
             for w in (False, True)]
     assert_same_run(runs[1], runs[0], theta_tol=0.0)
@@ -178,8 +172,8 @@ def test_without_the_sdk_the_error_is_one_line_naming_the_extra(monkeypatch, tmp
 
 
 # -- recordings, read back ---------------------------------------------------------------
-def test_a_local_runs_recording_holds_every_frame_state_and_metric(tmp_path):
-    s = small(episodes=5)
+def test_a_local_runs_recording_holds_every_frame_state_and_metric(tmp_path, small):
+    s = small(5, 8, fast_learning=True)
     from coordinator.engine.local import run_local
 
     result = run_local(s, "agree-end", seed=SEED, run=0, record_actions=True)
@@ -273,8 +267,8 @@ def test_a_watched_zenoh_run_learns_what_the_unwatched_one_does(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_viewer_that_cannot_be_reached_is_named_and_the_file_beside_it_is_whole(tmp_path):
-    s = small(episodes=3)
+def test_a_viewer_that_cannot_be_reached_is_named_and_the_file_beside_it_is_whole(tmp_path, small):
+    s = small(3, 8, fast_learning=True)
     stack = WatchedStack(untimed_config(s, "agree-end", seed=SEED, run=0, record_actions=True, watch=True), seed=1)
     stack.run()
     path = tmp_path / "beside.rrd"
