@@ -88,3 +88,27 @@ def test_a_zenoh_run_directory_holds_the_table_and_no_more(tmp_path):
                   "--condition", "agree-rc", "--record-actions", "--out", str(out)]) == 0
     assert run_directory.unlisted(out) == []
     assert run_directory.missing(out, "zenoh") == []
+
+
+def test_the_performance_page_shows_a_record_as_the_bench_writes_it(tmp_path, monkeypatch):
+    from coordinator.bench import record
+
+    # git and platform.platform() start processes: the commit and the machine as a record holds them.
+    monkeypatch.setattr(record, "commit", lambda: {"sha": "a" * 40, "dirty": False})
+    monkeypatch.setattr(record, "machine", lambda: {"cores": 2, "memory_mb": 15990.1, "load_average": [1.2, 0.9, 0.7]})
+    figures = {"scenario": "locomotion-15", "modules": 15, "episodes": 10000, "against": None,
+               "conditions": {"dgaps": {"seconds": 1.11, "module_steps_per_s": 6.74e6},
+                              "central": {"seconds": 0.89, "module_steps_per_s": 8.47e6}},
+               "env": {"sequential": {"env_steps_per_s": 114e3}}}
+    record.write_record(tmp_path / performance.RECORDS, "engine", figures, ["bench", "engine", "--record", "x"])
+    (tmp_path / performance.PLOTS).mkdir(parents=True)
+    assert performance.write_plots(tmp_path) == [performance.plot_path("engine")]
+    page = performance.render(tmp_path)
+    assert "## dgaps bench engine" in page and "dgaps bench engine --record x" in page
+    assert "commit `aaaaaaaaaaaa`" in page and "cores 2; memory_mb 15,990; load_average 1.2, 0.9, 0.7" in page
+    assert "| conditions | seconds | module_steps_per_s |" in page
+    assert "| dgaps | 1.11 | 6,740,000 |" in page and "| central | 0.89 | 8,470,000 |" in page
+    assert "| env | env_steps_per_s |" in page and "| sequential | 114,000 |" in page
+    assert "| against | - |" in page
+    assert "![dgaps bench engine](performance-engine.png)" in page
+    assert (tmp_path / performance.plot_path("engine")).stat().st_size > 1000

@@ -49,47 +49,64 @@ def latest(root: Path) -> dict[str, tuple[Path, dict]]:
     return dict(sorted(out.items()))
 
 
+def _scalar(value) -> bool:
+    return not isinstance(value, (dict, list))
+
+
+def rows_of(figures, key: str = "name") -> list[dict] | None:
+    """Figures that read as a table's rows: a list of flat maps, or a map of flat maps (each row then starts
+    with its key, in a column named `key`); None for anything else."""
+    if isinstance(figures, list) and figures and all(isinstance(r, dict) and all(map(_scalar, r.values()))
+                                                     for r in figures):
+        return figures
+    if (isinstance(figures, dict) and figures and all(isinstance(v, dict) or v is None for v in figures.values())
+            and all(_scalar(x) for v in figures.values() if v for x in v.values())):
+        return [{key: name, **(row or {})} for name, row in figures.items()]
+    return None
+
+
 def _rows_table(rows: list[dict]) -> list[str]:
     columns = list(dict.fromkeys(k for row in rows for k in row))
-    return table(tuple(columns), [tuple(cell(_shown(row.get(c, ""))) for c in columns) for row in rows])
+    return table(tuple(cell(c) for c in columns), [tuple(cell(_shown(row.get(c, ""))) for c in columns) for row in rows])
 
 
 def _shown(value) -> str:
+    if value is None:
+        return "-"
     if isinstance(value, float):
-        return f"{value:.4g}"
+        return f"{value:,.0f}" if abs(value) >= 100 else f"{value:.3g}"
     if isinstance(value, (list, tuple)):
         return ", ".join(_shown(v) for v in value)
     return str(value)
 
 
-def tables(figures) -> list[tuple[str, list[str]]]:
-    """A record's figures as (title, table lines): a list of rows is one table, a map of scalars a two-column
-    table, a map of such figures a titled table per key."""
-    if isinstance(figures, list) and all(isinstance(r, dict) for r in figures):
-        return [("", _rows_table(figures))] if figures else []
-    if isinstance(figures, dict):
-        scalars = {k: v for k, v in figures.items() if not isinstance(v, (dict, list))}
-        out = [("", table(("figure", "value"), [(cell(k), cell(_shown(v))) for k, v in scalars.items()]))] \
-            if scalars else []
-        for key, value in figures.items():
-            if isinstance(value, (dict, list)):
-                out += [(f"{key} {title}".strip(), lines) for title, lines in tables(value)]
-        return out
-    return [("", [cell(_shown(figures))])]
+def tables(figures, title: str = "") -> list[tuple[str, list[str]]]:
+    """A record's figures as (title, table lines): rows (``rows_of``) are one table; a map's scalars a
+    two-column table, and each of its other values its own tables, titled by the keys that lead to them."""
+    rows = rows_of(figures, title.split(" ")[-1] or "name")
+    if rows is not None:
+        return [(title, _rows_table(rows))]
+    if not isinstance(figures, dict):
+        return [(title, [cell(_shown(figures))])]
+    scalars = [(cell(k), cell(_shown(v))) for k, v in figures.items() if _scalar(v)]
+    out = [(title, table(("figure", "value"), scalars))] if scalars else []
+    for key, value in figures.items():
+        if not _scalar(value) and value:
+            out += tables(value, f"{title} {key}".strip())
+    return out
 
 
-def _first_rows(figures) -> list[dict] | None:
-    if isinstance(figures, list) and figures and all(isinstance(r, dict) for r in figures):
-        return figures
-    if isinstance(figures, dict):
-        return next((rows for rows in map(_first_rows, figures.values()) if rows), None)
-    return None
+def _first_rows(figures, key: str = "name") -> list[dict] | None:
+    rows = rows_of(figures, key)
+    if rows is not None or not isinstance(figures, dict):
+        return rows
+    return next((r for r in (_first_rows(v, k) for k, v in figures.items()) if r), None)
 
 
 def chart(record: dict) -> tuple[list[dict], str, str] | None:
     """What a record's plot shows: the rows of its first table, their first text column (the bars' labels)
     and their first numeric column (the bars' lengths); None when it has no such table."""
-    rows = _first_rows(record.get("figures"))
+    rows = _first_rows(record["figures"])
     if not rows:
         return None
     columns = list(dict.fromkeys(k for row in rows for k in row))
