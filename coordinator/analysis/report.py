@@ -1,4 +1,4 @@
-"""The report of an experiment: learning curves, speed of learning, test trials, seed beside ours.
+"""The report of an experiment: learning curves, speed of learning, test trials, the thesis's numbers beside ours.
 
 Core objects: ``ConditionData`` / ``load_condition`` (one condition's runs
 from its run directory), ``curve_figure`` and ``speed_figure`` (PNG files,
@@ -126,26 +126,26 @@ def _pm(pair) -> str:
 
 def _scenario_section(exp: Experiment, name: str, stats: dict) -> list[str]:
     ref = exp.references.get(name)
-    lines = [f"## {name}" + (f" (seed: figure {ref.figure})" if ref and ref.figure else ""), ""]
+    lines = [f"## {name}" + (f" (the thesis: figure {ref.figure})" if ref and ref.figure else ""), ""]
     lines += [f"![learning curves]({name}-curves.png)", "", f"![speed of learning]({name}-speed.png)", ""]
     if "kruskal_speed" in stats:
         ours = stats["kruskal_speed"]["text"]
-        seed_text = ref.kruskal if ref and ref.kruskal else "not reported"
-        lines += [f"Speed of learning, Kruskal-Wallis across the conditions: **ours {ours}**; seed {seed_text}.", ""]
+        thesis_text = ref.kruskal if ref and ref.kruskal else "not reported"
+        lines += [f"Speed of learning, Kruskal-Wallis across the conditions: **ours {ours}**; the thesis {thesis_text}.", ""]
         lines += ["Post hoc, every pair (two-sided Mann-Whitney U on the speeds, Holm-adjusted): "
                   + "; ".join(q["text"] for q in stats["posthoc_speed"]) + ".", ""]
     lines += [
         "| condition | runs x episodes | final smoothed dx | speed of learning: median (mean ± s.e.) "
-        "| non-gait of trials, ours | non-gait of 10, seed |",
+        "| non-gait of trials, ours | non-gait of 10, the thesis |",
         "|---|---|---|---|---|---|",
     ]
     for label, e in stats["conditions"].items():
         ng = f"{_pm(e['non_gait_mean_se'])} of {e['trials']}" if "non_gait" in e else "not evaluated"
-        seed_ng = ref.non_gait.get(label, "—") if ref else "—"
+        thesis_ng = ref.non_gait.get(label, "—") if ref else "—"
         lines.append(
             f"| {label} | {e['runs']} x {e['episodes']} | {e['final_smoothed_dx_mean_se'][0]:.2f} ± "
             f"{e['final_smoothed_dx_mean_se'][1]:.2f} | {e['speed_median']:.0f} ({_pm(e['speed_mean_se'])}) "
-            f"| {ng} | {seed_ng} |"
+            f"| {ng} | {thesis_ng} |"
         )
     lines.append("")
     return lines
