@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 import coordinator
-import coordinator.cli.progress as progress_mod
+import coordinator.progress as progress_mod
 from coordinator.analysis.errors import AnalysisError
 from coordinator.analysis.evaluation import evaluate_dir
 from coordinator.cli.bench import SUBCOMMANDS
 from coordinator.cli.main import COMMANDS, main, resume_command
-from coordinator.cli.progress import JournalProgress, Progress
+from coordinator.progress import JournalProgress, Progress
 from coordinator.results import METRIC_COLUMNS, read_metrics
 from scenarios.experiment import shipped_experiments
 from scenarios.conditions import CONDITIONS

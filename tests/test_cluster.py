@@ -115,7 +115,7 @@ def test_a_worker_killed_mid_grid_loses_nothing(tmp_path, cluster, reference):
 
 @pytest.mark.parametrize("address, names", [("nope", "missing port"), ("tcp://127.0.0.1:1", "Timed out")])
 def test_a_scheduler_that_is_not_there_is_one_error(tmp_path, capsys, address, names, monkeypatch):
-    monkeypatch.setattr("coordinator.cli.cluster.CONNECT_TIMEOUT_S", 1.0)
+    monkeypatch.setattr("coordinator.runs.cluster.CONNECT_TIMEOUT_S", 1.0)
     assert main(["experiment", str(_spec(tmp_path, 200)), "--out", str(tmp_path / "o"), "--cluster", address]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and address in err[0] and names in err[0]

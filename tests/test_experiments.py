@@ -10,12 +10,12 @@ import pytest
 from PIL import Image
 from scipy import stats
 
-import coordinator.cli.experiment as experiment_cmd
+import coordinator.runs.grid as grid
 from coordinator import results
 from coordinator.cli.main import UserError, main
 from coordinator.engine.local import RunResult, run_local
 from coordinator.analysis.evaluation import evaluate_dir, open_run_dir, play_trial, scenario_from_settings
-from coordinator.cli.run import summarize
+from coordinator.runs.summary import summarize
 from coordinator.analysis.statistics import format_p, kruskal, learning_speed, mean_se, posthoc
 from scenarios.experiment import ExperimentError, load_experiment, shipped_experiments
 from scenarios.loader import ScenarioError, load, replace
@@ -136,8 +136,8 @@ def test_tiny_experiment_writes_its_report_and_resumes(tmp_path, monkeypatch, ca
     spec.write_text(TINY)
     out = tmp_path / "out"
     calls = []
-    real = experiment_cmd.run_local_runs
-    monkeypatch.setattr(experiment_cmd, "run_local_runs", lambda *a, **k: (calls.append(a[3]), real(*a, **k)))
+    real = grid.run_local_runs
+    monkeypatch.setattr(grid, "run_local_runs", lambda *a, **k: (calls.append(a[3]), real(*a, **k)))
     assert main(["experiment", str(spec), "--out", str(out), "--workers", "1"]) == 0
     assert calls == [[0, 1], [0, 1]]
     for label in ("dgaps", "central-hot"):

@@ -195,7 +195,7 @@ def test_bad_fault_flags_are_one_line_errors(tmp_path, capsys, flags, message):
 
 def test_the_fault_battery_is_a_valid_plan_for_any_size(small):
     from coordinator.faults.fault_plan import plan
-    from coordinator.cli.faults import battery_scenarios, table
+    from coordinator.faults.battery import battery_scenarios, table
 
     for n, episodes in ((6, 4), (15, 12)):
         base = small(episodes, max_rounds=ROUNDS, modules=n)

@@ -9,7 +9,7 @@ from coordinator import results
 from coordinator.analysis.agreed_value import agreement_summary, episode_agreement
 from coordinator.analysis.gait_shape import compare, frame_shape, shape_of_dir, summary
 from coordinator.cli.main import main
-from coordinator.cli.run import summarize
+from coordinator.runs.summary import summarize
 from coordinator.engine.local import RunResult, run_local
 from scenarios.loader import load, replace
 

@@ -6,7 +6,9 @@ policy: the modules' own rewards, their mean, the value neighbour averaging
 converges to, and the (1 + degree)-weighted mean that theory predicts) and
 ``agreement_of_dir`` (many episodes of every policy of a run directory),
 ``agreement_during_learning`` (the episodes of agree-end learning runs, as
-they learn) and ``agreement_summary`` (the distribution over episodes).
+they learn), ``agreement_summary`` (the distribution over episodes) and
+``agreed_study`` (the summaries of several sources, written to agreed.json:
+the whole of ``dgaps agreed``).
 
 An episode here is a test trial of T steps (``play_trial``, its own seeded
 streams, final beta, no learning) of a learned policy, so the configurations
@@ -17,6 +19,7 @@ and round limit, as agree-end and agree-rc run it. The thesis's example
 configuration gave R_agree = 0.63 against R_mean = 2.4.
 """
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -132,3 +135,21 @@ def agreement_summary(episodes: list[EpisodeAgreement]) -> dict:
         "max_spread": float(max(e.spread for e in episodes)),
         "rounds_median": float(np.median([e.rounds for e in episodes])),
     }
+
+
+def agreed_study(dirs: list[Path], episodes: int, out: Path, learn: str | None = None, seed: int = 0,
+                 runs: int = 0) -> dict:
+    """name -> agreement_summary of every run directory (episodes test episodes per policy) and, with learn (a
+    scenario's file or shipped name), of `runs` agree-end learning runs of `episodes` episodes; written to
+    out/agreed.json."""
+    from protocol import files
+    from scenarios.loader import load
+
+    found = {str(d): agreement_of_dir(d, episodes=episodes) for d in dirs}
+    if learn is not None:
+        found[f"learning {learn}"] = agreement_during_learning(
+            load(learn), seed=seed, runs=list(range(runs)), episodes=episodes)
+    summaries = {name: agreement_summary(found_episodes) for name, found_episodes in found.items()}
+    out.mkdir(parents=True, exist_ok=True)
+    files.atomic_write_bytes(out / "agreed.json", (json.dumps(summaries, indent=2) + "\n").encode())
+    return summaries

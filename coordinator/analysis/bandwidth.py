@@ -12,8 +12,10 @@ over sampled episodes, every experience payload priced in every scheme of
 (every process's ``protocol.wire_count`` file), ``sealed_sent_per_episode``
 (the run's bytes on the wire per episode), ``memory_counts`` (the same
 run replayed on ``coordinator.simulation.memory_stack.MemoryStack``, every link
-counted), ``wire_report`` and ``format_wire``. ``coordinator.cli.bandwidth`` is the
-command line; docs/how-to/bandwidth.md says what is counted where.
+counted), ``wire_report`` and ``format_wire``; ``bandwidth_study`` and
+``wire_study`` (each written to a JSON file: the whole of ``dgaps
+bandwidth`` and of ``dgaps bandwidth --run``). ``coordinator.cli.bandwidth``
+is the command line; docs/how-to/bandwidth.md says what is counted where.
 
 What is counted: every message the real exchange cores
 (``module_node.cores.make_core``) and the coordinator's clock put on a
@@ -30,6 +32,7 @@ around the rle payload the cores really sent.
 
 import dataclasses
 import itertools
+import json
 import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -51,7 +54,7 @@ from module_node.cores import make_core
 from module_node.exchange import Outbox
 from protocol.messages import COORDINATOR_ID
 from module_node.gaps import Schedule
-from protocol import experience
+from protocol import experience, files
 from protocol import messages as m
 from protocol import wire_count
 from protocol.constants import VIRTUAL_GOSSIP_INTERVAL
@@ -657,3 +660,36 @@ def format_wire(report: dict) -> str:
     lines.append("puts: what zenoh was given (a broadcast once); received: every delivery (a broadcast once per "
                  "module), the in-memory links' count; payload: the message, sealed: with its envelope")
     return "\n".join(lines)
+
+
+def _write_json(path: Path, value) -> str:
+    """value as indented JSON in path (its directory made), the text returned."""
+    text = json.dumps(value, indent=1)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    files.atomic_write_bytes(path, (text + "\n").encode())
+    return text
+
+
+def bandwidth_study(scenario: Scenario, *, condition: str, episodes: int, sample: int, seed: int,
+                    exchanges: Sequence[str], report_file: Path, plot_file: Path,
+                    train_progress: Callable | None = None, exchange_progress: Callable | None = None) -> dict:
+    """``measure`` and ``sweep`` as one report, written to report_file, the sweep plotted to plot_file."""
+    report = measure(scenario, condition=condition, episodes=episodes, sample=sample, seed=seed, exchanges=exchanges,
+                     train_progress=train_progress, exchange_progress=exchange_progress)
+    report["sweep"] = sweep(scenario, sample=sample, seed=seed)
+    _write_json(report_file, report)
+    plot_sweep(report["sweep"], plot_file)
+    return report
+
+
+def wire_study(run: Path, wire_file: Path, *, memory: bool = True, say: Callable[[str], None] = lambda text: None
+               ) -> list[dict]:
+    """Every run directory's wire report under run (DIR or DIR/run-<r>), written to wire_file as one list."""
+    dirs = wire_dirs(run)
+    reports = []
+    for d in dirs:
+        if len(dirs) > 1 or memory:
+            say(f"{d}: {'reading, and replaying the run in memory' if memory else 'reading'}...")
+        reports.append(wire_report(d, memory=memory))
+    _write_json(wire_file, reports)
+    return reports

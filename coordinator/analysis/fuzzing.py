@@ -8,7 +8,10 @@ constructions: oversized payloads, deep msgpack nesting, huge declared
 lengths), ``DECODERS``, ``Tally`` (outcomes by decoder and reason, crashes,
 the slowest input of each class), ``reason_of`` (a reject's reason) and
 ``fuzz_decoders`` (N inputs of the stream through every decoder: the tally,
-the rate, peak RSS).
+the rate, peak RSS), ``LiveRun`` and ``fuzz_live`` (a real zenoh run with a
+``coordinator.rigs.hostile_peer.HostilePeer`` beside it, checked against
+the clean run of the same seed) and ``fuzz`` (both, the verdict and
+fuzz.json: the whole of ``dgaps fuzz``).
 
 What counts as a crash: any exception other than ``ProtocolError`` out of a
 decoder, or an accepted input that breaks the decoder's promise (a message
@@ -17,9 +20,19 @@ finite and non-negative). A reject's reason is the envelope's ``reason``
 where it has one, else the error text's first two clauses with numbers and
 quoted text blanked out (``Act.action: N outside N..N``), so that reasons
 form a short list. ``dgaps fuzz`` drives it (``coordinator.cli.fuzz``).
+
+Of ``messages``, the share ``live`` is published into the live run (random
+and mutated bytes, mutated captured envelopes, messages sealed with a
+stranger's key or for another run, verbatim replays of captured genuine
+envelopes) and the rest goes through every decoder in this process. It
+passes when no decoder crashed, no process of the live run crashed (exit
+status, no traceback in a log) and the live run equals the clean run (dx
+of every episode, theta): nothing hostile was learned from. numpy, zenoh
+and the launcher of the live run are imported when it starts.
 """
 
 import bisect
+import json
 import re
 import resource
 import secrets
@@ -27,6 +40,7 @@ import time
 import typing
 from collections import Counter
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -329,3 +343,85 @@ def fuzz_decoders(count: int, seed: int, progress=None) -> dict:
     seconds = time.perf_counter() - t0
     return {**tally.to_dict(), "seconds": round(seconds, 2), "per_s": round(count / seconds, 1) if seconds else None,
             "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+
+
+@dataclass(frozen=True, slots=True)
+class LiveRun:
+    """The live run a hostile peer publishes into."""
+
+    scenario: str
+    """Its scenario (a file or a shipped name)."""
+    modules: int
+    episodes: int
+    steps: int
+    condition: str
+    rate: float
+    """Messages per second the hostile peer publishes at most."""
+    out: Path
+    """The run's directory."""
+
+
+def _logged_tracebacks(directory: Path) -> list[str]:
+    return sorted(p.name for p in (directory / "logs").glob("*.log") if "Traceback" in p.read_text(errors="replace"))
+
+
+def _against_clean(result, scenario, live: LiveRun, seed: int) -> dict:
+    """A finished live run beside the clean run of its seed: crashes, equality, rejects."""
+    from coordinator.engine.local import run_local
+    from coordinator.results import read_metrics, run_dir
+
+    clean = run_local(scenario, live.condition, seed=seed)
+    rd = run_dir(live.out, 0)
+    dx_equal = bool(np.array_equal(read_metrics(rd / "metrics.csv")["dx"], clean.dx))
+    theta_diff = float(np.abs(np.load(rd / "theta.npy") - clean.theta).max())
+    rejected = Counter()
+    for reasons in result.timing["rejected"].values():
+        rejected.update(reasons)
+    tracebacks = _logged_tracebacks(rd)
+    exits = result.faults.get("module_exits", {})
+    return {"crashes": len(tracebacks) + len(exits), "tracebacks": tracebacks, "exits": exits,
+            "equal_to_clean_run": dx_equal and theta_diff <= 1e-9, "dx_equal": dx_equal, "theta_max_diff": theta_diff,
+            "rejected": dict(rejected.most_common()), "rejected_by_process": result.timing["rejected"]}
+
+
+def fuzz_live(count: int, live: LiveRun, seed: int) -> dict:
+    """A real zenoh run with a HostilePeer publishing count messages into it, against the clean run."""
+    from coordinator.processes.launcher import LaunchError, LaunchOptions, launch_run
+    from coordinator.rigs.hostile_peer import HostilePeer
+    from protocol.transport_zenoh import free_loopback_endpoint
+    from scenarios.loader import load, replace, resized
+
+    scenario = resized(load(live.scenario), live.modules)
+    scenario = replace(scenario, "episode", episodes=live.episodes, steps=live.steps)
+    endpoint = free_loopback_endpoint()
+    peer = HostilePeer(endpoint, live.modules, count, live.rate, seed)
+    failure = None
+    t0 = time.perf_counter()
+    try:
+        result = launch_run(scenario, live.condition, seed=seed, run=0, out=Path(live.out),
+                            options=LaunchOptions(connect=(endpoint,), start_timeout=60.0))
+    except LaunchError as exc:
+        result, failure = None, str(exc).splitlines()[0]
+    finally:
+        peer.close()
+    seconds = time.perf_counter() - t0
+    report = {"published": sum(peer.sent.values()), "published_by_kind": dict(peer.sent), "captured": len(peer.captured),
+              "run_id_found": peer.run_id is not None and result is not None and peer.run_id == result.run_id,
+              "seconds": round(seconds, 2), "peer_error": peer.error, "failure": failure,
+              "children_peak_rss_mib": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, 1)}
+    if result is None:
+        return {**report, "crashes": 1, "equal_to_clean_run": False}
+    return {**report, **_against_clean(result, scenario, live, seed)}
+
+
+def fuzz(messages: int, live_share: float, seed: int, live: LiveRun, progress=None) -> dict:
+    """messages hostile inputs, the share live_share into the live run and the rest through every decoder;
+    the report (with "pass") is also written to live.out/fuzz.json."""
+    live_count = round(messages * live_share)
+    report = {"messages": messages, "seed": seed, "decoders": fuzz_decoders(messages - live_count, seed, progress)}
+    if live_count:
+        report["live"] = fuzz_live(live_count, live, seed)
+    report["pass"] = report["decoders"]["crashes"] == 0 and (
+        live_count == 0 or (report["live"]["crashes"] == 0 and report["live"]["equal_to_clean_run"]))
+    (Path(live.out) / "fuzz.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report

@@ -4,7 +4,10 @@ Core objects: ``frame_shape`` (one configuration's bounding-box aspect ratio
 and layer count), ``TrialShape`` / ``trial_shape`` (a test trial's shape over
 its second half), ``PolicyShape`` / ``policy_shape`` (a learned policy's
 trials), ``shape_of_dir`` (every policy of a run directory), ``compare``
-(the tests between conditions) and ``shape_figure`` (box plots, PNG).
+(the tests between conditions), ``shape_figure`` (box plots, PNG) and
+``shape_study`` (several run directories, one condition each, compared
+pairwise and written to shape.json and shape.png: the whole of ``dgaps
+shape``).
 
 The measures, on each frame (every step) of a test trial as ``dgaps
 evaluate`` plays it (same streams, so trial k here is trial k there):
@@ -21,6 +24,8 @@ ratio and on the layer count, and with the share of gait trials that are a
 thread (at most ``THREAD_LAYERS`` layers on average).
 """
 
+import itertools
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +34,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy import stats
 
+from coordinator.analysis.errors import AnalysisError
 from coordinator.analysis.evaluation import STUCK_BELOW, open_run_dir, play_trial
 from coordinator.analysis.statistics import format_p
 
@@ -152,3 +158,22 @@ def shape_figure(shapes: dict[str, dict], title: str, path: Path) -> None:
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=110)
     tmp.replace(path)
+
+
+def shape_study(dirs: list[Path], trials: int, out: Path) -> tuple[dict[str, dict], dict[str, dict]]:
+    """(condition label -> its summary, "a vs b" -> their tests) of run directories labelled by their folder
+    names, written to out/shape.json with the box plots in out/shape.png."""
+    from protocol import files
+
+    labels = [d.name for d in dirs]
+    if len(set(labels)) != len(labels):
+        raise AnalysisError(f"two DIRs share the folder name {labels!r}; each names a condition")
+    shapes = {label: summary(shape_of_dir(d, trials=trials)) for label, d in zip(labels, dirs)}
+    tests = {f"{a} vs {b}": compare(shapes[a], shapes[b]) for a, b in itertools.combinations(labels, 2)}
+    out.mkdir(parents=True, exist_ok=True)
+    files.atomic_write_bytes(out / "shape.json", (json.dumps(
+        {"dirs": {label: str(d) for label, d in zip(labels, dirs)}, "trials": trials,
+         "conditions": shapes, "tests": tests}, indent=2) + "\n").encode())
+    shape_figure(shapes, f"gait shape, {trials} test trials per policy (medians over gait trials per policy)",
+                 out / "shape.png")
+    return shapes, tests

@@ -5,7 +5,9 @@ from a run's dx, rounds and agreed rewards), ``lossy_point`` (a run with
 loss and duplication in the in-memory stack), ``lossless_point`` (the same
 seed without them, from the engine), ``loss_study`` (every condition x seed x
 rate, each point kept in its own file as it is done), ``within`` (the
-issue's bound), ``study_table`` and ``study_figure`` (the PNG).
+bound), ``study_table``, ``study_figure`` (the PNG) and ``write_study``
+(the study of ``dgaps faults --loss-study``: its points, loss-study.json and
+loss-study.png in one directory).
 
 Each point is written to ``DIR/points/`` when it is done, with a digest of
 the settings (scenario, time-outs), so an interrupted study, or several
@@ -47,6 +49,8 @@ from protocol import files
 
 WITHIN = 0.10
 """A lossy run's final smoothed dx is within this share of the loss-free run's (the bound the study checks per random seed)."""
+STUDY_FILE = "loss-study.json"
+STUDY_PLOT = "loss-study.png"
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,3 +246,17 @@ def study_figure(points: list[LossPoint], title: str, path: Path) -> None:
 
 def as_json(points: list[LossPoint]) -> list[dict]:
     return [asdict(p) for p in points]
+
+
+def write_study(scenario, conditions, seeds, rates, duplicate: float, timing, reply_timeout: float, out: Path,
+                progress=None, say=lambda text: None) -> tuple[list[LossPoint], Path, Path]:
+    """The study into out (points in out/points/), its rows as out/loss-study.json and its plot as
+    out/loss-study.png; returns (the points, the JSON's path, the plot's path)."""
+    points = loss_study(scenario, conditions, seeds, rates, duplicate, timing, reply_timeout, out / "points",
+                        progress, say)
+    rows = out / STUDY_FILE
+    files.atomic_write_bytes(rows, (json.dumps(as_json(points), indent=2) + "\n").encode())
+    png = out / STUDY_PLOT
+    study_figure(points, f"{scenario.scenario.name}: {scenario.robot.modules} modules, T = {scenario.episode.steps}, "
+                         f"{scenario.episode.episodes} episodes, duplication {duplicate:.0%} with every loss", png)
+    return points, rows, png

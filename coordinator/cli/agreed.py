@@ -6,17 +6,18 @@ end the modules average their rewards with their face neighbours to
 convergence (``coordinator.analysis.agreed_value``). Prints the quartiles of
 the agreed value over the mean and of their difference, how often the agreed
 value is below the mean, and how far it is from the (1 + degree)-weighted
-mean; writes agreed.json into --out. ``--learn SCENARIO`` adds the episodes of
-agree-end learning runs themselves (``--runs`` runs of ``--episodes``
-episodes), the configurations the thesis's figure 5-4a example comes from.
+mean; writes agreed.json into --out (the work:
+``coordinator.analysis.agreed_value.agreed_study``). ``--learn SCENARIO``
+adds the episodes of agree-end learning runs themselves (``--runs`` runs of
+``--episodes`` episodes), the configurations the thesis's figure 5-4a example
+comes from.
 """
 
 import argparse
-import json
 from pathlib import Path
 
+from coordinator.cli.flags import at_least
 from coordinator.errors import UserError
-from scenarios.loader import load
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,28 +35,18 @@ def _q(v: list[float] | None) -> str:
 
 
 def main(args) -> int:
-    from coordinator.analysis.agreed_value import agreement_during_learning, agreement_of_dir, agreement_summary
-    from protocol import files
+    from coordinator.analysis.agreed_value import agreed_study
 
-    for flag in ("episodes", "runs"):
-        if getattr(args, flag) < 1:
-            raise UserError(f"--{flag} must be at least 1, got {getattr(args, flag)}")
+    at_least(("--episodes", args.episodes, 1), ("--runs", args.runs, 1))
     if not args.dirs and not args.learn:
         raise UserError("give run directories, --learn SCENARIO, or both")
-    found = {str(d): agreement_of_dir(d, episodes=args.episodes) for d in args.dirs}
-    if args.learn:
-        found[f"learning {args.learn}"] = agreement_during_learning(
-            load(args.learn), seed=args.seed, runs=list(range(args.runs)), episodes=args.episodes)
-    out = {}
-    for name, episodes in found.items():
-        s = out[name] = agreement_summary(episodes)
+    found = agreed_study(args.dirs, args.episodes, args.out, learn=args.learn, seed=args.seed, runs=args.runs)
+    for name, s in found.items():
         weighted = ("" if s["max_error_of_weighted_mean"] is None else
                     f"; |agreed - (1 + degree)-weighted mean| <= {s['max_error_of_weighted_mean']:.1e}")
         print(f"{name}: {s['episodes']} episodes; mean reward {_q(s['mean_reward'])}, agreed {_q(s['agreed'])}, "
               f"agreed / mean {_q(s['ratio_agreed_to_mean'])} (median [quartiles]); agreed below the mean in "
               f"{s['share_agreed_below_mean']:.0%}, below half the mean in {s['share_ratio_below_half'] or 0:.1%}"
               f"{weighted}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    files.atomic_write_bytes(args.out / "agreed.json", (json.dumps(out, indent=2) + "\n").encode())
     print(f"written {args.out / 'agreed.json'}")
     return 0

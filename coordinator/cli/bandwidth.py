@@ -1,13 +1,14 @@
 """``dgaps bandwidth``: bytes per exchange message and per module per episode, every encoding.
 
 Core objects: ``add_arguments``, ``scenario_from_args`` and ``main``; the
-work is ``coordinator.analysis.bandwidth`` (``measure``, ``sweep``, ``format_table``,
-``plot_sweep``). It prints the table (or, with --json, the same numbers as
-JSON) and writes DIR/bandwidth.json and DIR/bandwidth-vs-T.png. With
-``--run RUNDIR`` it reads instead what a zenoh run's processes counted on the
-wire (``run-<r>/wire/``), replays the same run in memory, prints the two side
-by side (``format_wire``) and writes DIR/bandwidth-wire.json. The analysis
-(numba, matplotlib) is imported when the command runs.
+work is ``coordinator.analysis.bandwidth.bandwidth_study`` (``measure`` and
+``sweep``, written to DIR/bandwidth.json and plotted to
+DIR/bandwidth-vs-T.png). It prints the table (``format_table``; with --json,
+the same numbers as JSON). With ``--run RUNDIR`` it reads instead what a
+zenoh run's processes counted on the wire (``run-<r>/wire/``), replays the
+same run in memory, prints the two side by side (``format_wire``) and writes
+DIR/bandwidth-wire.json (``wire_study``). The analysis (numba, matplotlib)
+is imported when the command runs.
 """
 
 import argparse
@@ -58,28 +59,22 @@ def scenario_from_args(args) -> Scenario:
     return scenario
 
 
+def _note(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
 def wire_main(args) -> int:
     """--run: every run directory's wire report, printed and written to --out."""
     from coordinator.analysis import bandwidth as bw
-    from protocol import files
 
     if args.scenario is not None:
         raise UserError("--run takes the scenario from the run directory: give no SCENARIO")
     if not args.run.is_dir():
         raise UserError(f"--run {args.run}: no such directory")
-    dirs = bw.wire_dirs(args.run)
     writable_dir(args.out)
-    reports = []
-    for d in dirs:
-        if len(dirs) > 1 or not args.no_memory:
-            print(f"{d}: {'reading' if args.no_memory else 'reading, and replaying the run in memory'}...",
-                  file=sys.stderr, flush=True)
-        reports.append(bw.wire_report(d, memory=not args.no_memory))
-    text = json.dumps(reports, indent=1)
-    args.out.mkdir(parents=True, exist_ok=True)
-    files.atomic_write_bytes(args.out / WIRE_FILE, (text + "\n").encode())
+    reports = bw.wire_study(args.run, args.out / WIRE_FILE, memory=not args.no_memory, say=_note)
     if args.json:
-        print(text)
+        print(json.dumps(reports, indent=1))
     else:
         print("\n\n".join(bw.format_wire(r) for r in reports))
         print(f"written to {args.out / WIRE_FILE}")
@@ -88,8 +83,7 @@ def wire_main(args) -> int:
 
 def main(args) -> int:
     from coordinator.analysis import bandwidth as bw
-    from coordinator.cli.progress import Progress
-    from protocol import files
+    from coordinator.progress import Progress
 
     if args.run is not None:
         return wire_main(args)
@@ -106,19 +100,15 @@ def main(args) -> int:
     train = Progress(args.episodes, f"train {args.condition}")
     swap = Progress(2 * args.sample * len(exchanges), "exchanges", unit="exchange")
     try:
-        report = bw.measure(scenario, condition=args.condition, episodes=args.episodes, sample=args.sample,
-                            seed=args.seed, exchanges=exchanges, train_progress=train.episodes,
-                            exchange_progress=swap.update)
+        report = bw.bandwidth_study(scenario, condition=args.condition, episodes=args.episodes, sample=args.sample,
+                                    seed=args.seed, exchanges=exchanges, report_file=args.out / REPORT_FILE,
+                                    plot_file=args.out / PLOT_FILE, train_progress=train.episodes,
+                                    exchange_progress=swap.update)
     finally:
         train.close()
         swap.close()
-    report["sweep"] = bw.sweep(scenario, sample=args.sample, seed=args.seed)
-    text = json.dumps(report, indent=1)
-    args.out.mkdir(parents=True, exist_ok=True)
-    files.atomic_write_bytes(args.out / REPORT_FILE, (text + "\n").encode())
-    bw.plot_sweep(report["sweep"], args.out / PLOT_FILE)
     if args.json:
-        print(text)
+        print(json.dumps(report, indent=1))
     else:
         print(bw.format_table(report))
         print(f"written to {args.out / REPORT_FILE} and {args.out / PLOT_FILE}")

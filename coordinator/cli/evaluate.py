@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args) -> int:
     from coordinator import results
     from coordinator.analysis.evaluation import evaluate_dir, format_table, open_run_dir
-    from coordinator.cli.progress import Progress
+    from coordinator.progress import Progress
 
     policies = len(open_run_dir(args.dir).runs)
     bar = Progress(policies * max(args.trials, 0), "evaluate", unit="trial")

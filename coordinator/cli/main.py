@@ -34,7 +34,7 @@ COMMANDS = {
     "watch": ("coordinator.cli.watch", "a finished run in the Rerun viewer: its recording, or one made from its actions"),
     "bandwidth": ("coordinator.cli.bandwidth", "bytes per exchange message and per module-episode for every experience encoding"),
     "faults": ("coordinator.cli.faults", "a seeded battery of faults on short zenoh runs: time to see each, episodes lost, learning"),
-    "bench": ("coordinator.cli.bench", "benchmarks (engine, zenoh, cpu, hosts, codec): numbers printed, --record keeps them"),
+    "bench": ("coordinator.cli.bench", "benchmarks (engine, zenoh, cpu, hosts, codec, watch): numbers printed, --record keeps them"),
     "fuzz": ("coordinator.cli.fuzz", "hostile input at volume: every decoder, and a live run that must not learn from it"),
     "router": ("coordinator.cli.router", "a zenoh router for one host of a run over several hosts"),
     "host": ("coordinator.cli.host", "the host agent of one host of a run over several hosts: starts, watches, stops its modules"),

@@ -4,13 +4,12 @@ Core objects: ``add_arguments`` and ``main``. Each DIR is a run directory
 (one condition); its label is the folder's name. Prints per condition the
 policies with a gait, the median aspect ratio and layer count of their gait
 trials and the share of those trials that are a two-layer thread; then every
-pair of conditions' Mann-Whitney U tests (``coordinator.analysis.gait_shape``).
-Writes shape.json and shape.png into --out.
+pair of conditions' Mann-Whitney U tests. The work is
+``coordinator.analysis.gait_shape.shape_study``, which writes shape.json and
+shape.png into --out.
 """
 
 import argparse
-import itertools
-import json
 from pathlib import Path
 
 from coordinator.errors import UserError
@@ -28,28 +27,16 @@ def _fmt(v: float | None, spec: str = ".2f") -> str:
 
 
 def main(args) -> int:
-    from coordinator.analysis.gait_shape import compare, shape_figure, shape_of_dir, summary
-    from protocol import files
+    from coordinator.analysis.gait_shape import shape_study
 
     if args.trials < 1:
         raise UserError(f"--trials must be at least 1, got {args.trials}")
-    labels = [d.name for d in args.dirs]
-    if len(set(labels)) != len(labels):
-        raise UserError(f"two DIRs share the folder name {labels!r}; each names a condition")
-    shapes = {label: summary(shape_of_dir(d, trials=args.trials)) for label, d in zip(labels, args.dirs)}
+    shapes, tests = shape_study(args.dirs, args.trials, args.out)
     print(f"{'condition':>20} {'with a gait':>12} {'aspect':>7} {'layers':>7} {'thread share':>13}")
     for label, s in shapes.items():
         print(f"{label:>20} {s['policies_with_a_gait']:>5} of {s['policies']:<4} {_fmt(s['aspect_median']):>7} "
               f"{_fmt(s['layers_median']):>7} {_fmt(s['thread_share'], '.0%'):>13}")
-    tests = {}
-    for a, b in itertools.combinations(labels, 2):
-        tests[f"{a} vs {b}"] = t = compare(shapes[a], shapes[b])
-        print(f"{a} vs {b}: aspect {t['aspect']['text']}; layers {t['layers']['text']}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    files.atomic_write_bytes(args.out / "shape.json", (json.dumps(
-        {"dirs": {label: str(d) for label, d in zip(labels, args.dirs)}, "trials": args.trials,
-         "conditions": shapes, "tests": tests}, indent=2) + "\n").encode())
-    shape_figure(shapes, f"gait shape, {args.trials} test trials per policy (medians over gait trials per policy)",
-                 args.out / "shape.png")
+    for pair, t in tests.items():
+        print(f"{pair}: aspect {t['aspect']['text']}; layers {t['layers']['text']}")
     print(f"written {args.out / 'shape.json'} and {args.out / 'shape.png'}")
     return 0

@@ -3,8 +3,10 @@
 Core objects: ``STORM_KINDS`` (the mix), ``storm_events`` (K faults as
 ``[[faults.events]]`` tables, drawn from a ``numpy.random.Generator``),
 ``took_part`` (the episodes each module took part in, from the run's fault
-events) and ``check_run`` (what ``dgaps faults --storm`` asserts of a
-finished run).
+events), ``check_run`` (what ``dgaps faults --storm`` asserts of a
+finished run), ``run_storm`` (one stormy run per condition, a row each,
+beside the clean run's gain), ``run_soak`` (the same with every process
+sampled: ``coordinator.faults.soak``), ``storm_ok`` and ``storm_table``.
 
 The mix: a module SIGKILLed and restarted from its checkpoint 1 to 3
 episodes later, one SIGKILLed for good (at most a third of the robot), one
@@ -26,13 +28,18 @@ first fifth); and no process with the run directory on its command line is
 left.
 """
 
+import json
+import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 from coordinator import results
-from coordinator.processes.launcher import processes_mentioning
+from coordinator.processes.launcher import CoordinatorKilled, LaunchError, launch_run, processes_mentioning
 from module_node import checkpoint
+from scenarios.conditions import CONDITIONS
+from scenarios.loader import Scenario, replace
 
 STORM_KINDS = ("kill + restart", "kill", "hang", "partition")
 """The faults of a storm besides its one coordinator kill."""
@@ -106,3 +113,103 @@ def check_run(run_dir: Path, events: list[dict], modules: int, episodes: int, sh
     return {"episodes_once": sorted(done) == list(range(episodes)) and len(set(done)) == len(done),
             "learned_only_taking_part": not wrong, "learned_outside": {str(i): v[:10] for i, v in wrong.items()},
             "gain": float(dx[-fifth:].mean() - dx[:fifth].mean()), "left": processes_mentioning(str(run_dir))}
+
+
+def _kinds(events: list[dict]) -> dict[str, int]:
+    kinds = {}
+    for ev in events:
+        name = "kill + restart" if ev["kind"] == "kill" and ev["duration"] else ev["kind"]
+        kinds[name] = kinds.get(name, 0) + 1
+    return kinds
+
+
+def _stormy_run(stormy: Scenario, condition: str, seed: int, d: Path, options, follow, say) -> bool:
+    """One stormy run into d, resumed after its coordinator kill; whether it finished."""
+    try:
+        try:
+            launch_run(stormy, condition, seed=seed, run=0, out=d, options=options, progress=follow)
+        except CoordinatorKilled:
+            launch_run(stormy, condition, seed=seed, run=0, out=d, options=options, resume=True, progress=follow)
+    except LaunchError as exc:
+        say(f"storm, {condition}: failed: {str(exc).splitlines()[0]}")
+        return False
+    return True
+
+
+def _checked(base: Scenario, condition: str, seed: int, rd: Path) -> dict:
+    """A finished stormy run's checks, its events counted, and the clean run's gain beside its own."""
+    from coordinator.engine.local import run_local
+
+    n, episodes = base.robot.modules, base.episode.episodes
+    happened = json.loads((rd / "faults.json").read_text())["events"]
+    row = check_run(rd, happened, n, episodes, CONDITIONS[condition].shared)
+    seen = Counter(ev["event"] for ev in happened)
+    # did not rejoin: a restarted or continued module that never said Hello (lost for good, though the
+    # plan said not).
+    row.update(lost=seen["lost"], rejoined=seen["rejoined"], did_not_rejoin=seen["did not rejoin"])
+    clean = run_local(base, condition, seed=seed).dx
+    fifth = max(1, len(clean) // 5)
+    row["clean_gain"] = float(clean[-fifth:].mean() - clean[:fifth].mean())
+    return row
+
+
+def run_storm(base: Scenario, conditions, count: int, seed: int, out: Path, options: "LaunchOptions",
+              say=lambda text: None, progress=None) -> list[dict]:
+    """One run per condition with `count` faults of the storm mix (the same plan for each); a row each."""
+    from coordinator.progress import JournalProgress
+
+    events = storm_events(np.random.default_rng([seed, 7]), count, base.robot.modules, base.episode.episodes,
+                          base.episode.steps)
+    stormy = replace(base, "faults", events=events)
+    kinds = _kinds(events)
+    rows = []
+    for condition in conditions:
+        d = out / f"storm-{condition}"
+        say(f"storm of {len(events)} faults, {condition} ...")
+        follow = None if progress is None else JournalProgress(results.run_dir(d, 0), progress)
+        t0 = time.perf_counter()
+        finished = _stormy_run(stormy, condition, seed, d, options, follow, say)
+        row = {"condition": condition, "faults": len(events), "kinds": kinds, "finished": finished,
+               "wall_s": round(time.perf_counter() - t0, 1)}
+        if finished:
+            row.update(_checked(base, condition, seed, results.run_dir(d, 0)))
+        rows.append(row)
+    return rows
+
+
+def run_soak(base: Scenario, conditions, count: int, seed: int, out: Path, options: "LaunchOptions", period: float,
+             say=lambda text: None, progress=None) -> tuple[list[dict], list[dict], list[str]]:
+    """run_storm with every process of its runs sampled every period seconds into out/samples.jsonl: (the rows,
+    each with the slopes and the leaks, the slopes per process, the leaks)."""
+    from coordinator.faults.soak import Sampler, leaks, slopes
+
+    with Sampler(out, out / "samples.jsonl", period, say) as sampler:
+        rows = run_storm(base, conditions, count, seed, out, options, say, progress)
+    fits = slopes(sampler.samples)
+    leaked = leaks(fits)
+    for row in rows:
+        row.update(slopes=fits, leaks=leaked)
+    return rows, fits, leaked
+
+
+def storm_ok(row: dict) -> bool:
+    return (row["finished"] and row["episodes_once"] and row["learned_only_taking_part"] and row["gain"] > 0
+            and not row["left"])
+
+
+def storm_table(rows: list[dict]) -> str:
+    head = ("condition", "faults", "lost", "rejoined", "did not rejoin", "finished", "episodes once",
+            "learned only taking part", "gain", "clean gain", "left", "wall s")
+    body = []
+    for r in rows:
+        done = r["finished"]
+        yes = lambda v: "-" if not done else ("yes" if v else "NO")  # noqa: E731
+        body.append((r["condition"], str(r["faults"]), str(r.get("lost", "-")), str(r.get("rejoined", "-")),
+                     str(r.get("did_not_rejoin", "-")), "yes" if done else "NO", yes(r.get("episodes_once")),
+                     yes(r.get("learned_only_taking_part")),
+                     f"{r['gain']:+.3f}" if done else "-", f"{r['clean_gain']:+.3f}" if done else "-",
+                     str(len(r["left"])) if done else "-", f"{r['wall_s']:.1f}"))
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
+    lines = ["  ".join(str(x).ljust(w) for x, w in zip(line, widths)) for line in (head, *body)]
+    kinds = ", ".join(f"{k} {v}" for k, v in rows[0]["kinds"].items()) if rows else ""
+    return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:], f"(the storm: {kinds})"])

@@ -1,7 +1,7 @@
 """Learning runs on a Dask distributed cluster: every (cell, run) one task.
 
-Core objects: ``add_cluster_argument`` (the ``--cluster ADDRESS|local`` flag of
-``dgaps experiment`` and ``dgaps sweep``), ``RunTask`` (one learning run and
+Core objects (behind the ``--cluster ADDRESS|local`` flag of ``dgaps
+experiment`` and ``dgaps sweep``): ``RunTask`` (one learning run and
 the directory its files go to), ``learn`` (the task body, run on a worker),
 ``open_cluster`` (a client for a scheduler address, or a ``LocalCluster`` of
 worker processes for ``local``) and ``run_on_cluster`` (submit the tasks,
@@ -27,7 +27,6 @@ lost worker reports from 0 again; only episodes past those already shown
 count, so no run is counted twice.
 """
 
-import argparse
 import threading
 import time
 from dataclasses import dataclass
@@ -42,12 +41,6 @@ POLL_S = 0.5
 """How often the client looks for finished tasks and redraws progress."""
 CONNECT_TIMEOUT_S = 10.0
 """How long the client tries to reach a scheduler address before giving up."""
-
-
-def add_cluster_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cluster", metavar="ADDRESS|local",
-                   help="run every (condition, run) as a task on a Dask scheduler, e.g. tcp://10.0.0.1:8786; "
-                        "'local' starts a LocalCluster of --workers processes here (default: a process pool)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,7 +103,7 @@ def run_on_cluster(tasks: list[RunTask], address: str, workers: int | None = Non
     if not tasks:
         return
     from coordinator import results
-    from coordinator.cli.progress import Progress
+    from coordinator.progress import Progress
 
     client, cluster = open_cluster(address, workers)
     seen: dict[str, int] = {}  # episodes of each task shown so far
