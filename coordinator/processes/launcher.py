@@ -2,7 +2,9 @@
 
 Core objects: ``LaunchOptions``, ``launch_run`` (one learning run: start the
 processes, follow the coordinator's progress, carry out its fault requests,
-stop every child), ``LaunchResult``, ``LaunchError``, ``CoordinatorKilled``
+stop every child), ``Launch`` (that run as an object whose named steps
+``launch_run`` drives and a test can drive one by one), ``CoordinatorSaid``
+(what the coordinator's lines have said), ``LaunchResult``, ``LaunchError``, ``CoordinatorKilled``
 (a planned coordinator kill happened: resume the run), ``processes_mentioning``
 (what is left of a run, by its directory on command lines) and ``scenario_toml``
 (a Scenario as TOML text, written to ``run-<r>/scenario.toml`` for the
@@ -479,6 +481,263 @@ def _run_faults(run_dir: Path, restarts: list[dict], children: _Children, remote
     return faults
 
 
+@dataclass(slots=True)
+class CoordinatorSaid:
+    """What the coordinator has said on its stdout so far, one field per kind of line."""
+
+    listening: list[str] = field(default_factory=list)
+    """Endpoints it listens on (``listening E``): the embedded default's modules connect to the first."""
+    joined: bool = False
+    """Its zenoh session is open (``joined``)."""
+    ready: bool = False
+    """Every module said Hello (``ready``): from now on a module's exit is the coordinator's business."""
+    done: bool = False
+    """The run is over (``done``)."""
+    eof: bool = False
+    """Its stdout closed: it exited."""
+    expect: list[int] | None = None
+    """The modules to start (``expect I J ...``)."""
+    resume: int | None = None
+    """A resume's episode: the modules start from their checkpoints of it (``resume E``)."""
+    episodes: int = 0
+    """Episodes done (``progress K``; a resume starts from its episode)."""
+    killed: float | None = None
+    """When the launcher SIGKILLed the coordinator as the fault plan asked (time.time())."""
+
+
+class Launch:
+    """One learning run over zenoh while it runs: its processes and what its coordinator says.
+
+    ``launch_run`` drives the steps in order: ``start`` (the host agents, the
+    coordinator, the fork server), ``wait_joined`` (its session is open),
+    ``start_modules`` (the modules it expects), ``follow`` (its lines until it
+    is done), ``finish`` (every process exited; the result), ``stop`` (always,
+    last). ``handle`` takes one line of the coordinator's; ``check`` raises for
+    a failed child; ``carry_out`` does one fault request.
+    """
+
+    def __init__(self, scenario: Scenario, condition: str, *, seed: int, run: int, out: Path, options: LaunchOptions,
+                 progress: Callable[[int], None] | None, resume: bool):
+        self.scenario, self.condition, self.seed, self.run, self.out = scenario, condition, seed, run, out
+        self.options, self.progress, self.resume = options, progress, resume
+        self.hosts = options.hosts
+        if self.hosts is not None:
+            self.hosts.check(scenario.robot.modules)
+        self.run_id = options.run_id or new_run_id()
+        self.run_key = options.run_key or secrets.token_hex(32)
+        self.run_dir = results.run_dir(Path(out), run)
+        self.logs = self.run_dir / "logs"
+        self.network: list[str] = []
+        if options.zenoh_config is not None:
+            self.network += ["--zenoh-config", options.zenoh_config]
+        for e in options.connect if self.hosts is None else self.hosts.connect:
+            self.network += ["--connect", e]
+        self.children = _Children(options.stop_timeout, {RUN_KEY_ENV: self.run_key}, self.run_id)
+        self.lines: queue.SimpleQueue = queue.SimpleQueue()
+        self.said = CoordinatorSaid()
+        self.restarts: list[dict] = []
+        self.modules: dict[int, subprocess.Popen | ForkedProcess] = {}
+        self.module_cmd = list(options.module_command or (options.python, "-m", "module_node"))
+        # What every module process is told, here or by a host agent (which adds its own run id, id, directory,
+        # network).
+        agreement = [arg for key, value in scenario.to_dict()["agreement"].items()
+                     for arg in ("--agreement", f"{key}={_toml_value(value)}")]
+        self.module_flags = ["--seed", str(seed), "--run", str(run), "--condition", condition,
+                             "--start-timeout", repr(options.start_timeout),
+                             "--checkpoint-every", str(options.checkpoint_every),
+                             *agreement, *_impairment_flags(scenario)]
+        self.remote: RemoteHosts | None = None
+        self.coord: subprocess.Popen | None = None
+        self.forking = options.module_command is None
+        self.t0 = time.perf_counter()
+
+    def prepare(self) -> Path:
+        """The run directory made ready (a fresh run's old files removed) and the coordinator's scenario file."""
+        if not self.resume:
+            _fresh(self.run_dir)
+        self.logs.mkdir(parents=True, exist_ok=True)
+        scenario_file = self.run_dir / "scenario.toml"
+        files.atomic_write_bytes(scenario_file, scenario_toml(self.scenario).encode())
+        return scenario_file
+
+    def start(self, scenario_file: Path) -> None:
+        """The host agents ready (several hosts), then the coordinator and, beside it, the fork server."""
+        options = self.options
+        self.t0 = time.perf_counter()
+        if self.hosts is not None:
+            self.remote = RemoteHosts(self.hosts, self.run_id, bytes.fromhex(self.run_key), self.module_flags,
+                                      options.start_timeout)
+            try:
+                self.remote.wait_ready(options.start_timeout)
+            except HostsError as exc:
+                raise LaunchError(str(exc)) from None
+        argv = _coordinator_argv(options, scenario_file, self.run_id, self.condition, self.seed, self.run, self.out,
+                                 self.network, self.resume)
+        self.coord = self.children.start("coordinator", argv, self.logs / "coordinator.log", stdout=subprocess.PIPE,
+                                         stdin=subprocess.PIPE)
+        _reader(self.coord.stdout, self.lines)
+        if self.forking:
+            # Started beside the coordinator: it imports while the coordinator opens its session.
+            self.children.start_server([options.python, "-m", "coordinator.processes.fork_server", "--run-id",
+                                        self.run_id, "--run-dir", str(self.run_dir),
+                                        *(["--compiled"] if CONDITIONS[self.condition].counters_travel else [])],
+                                       self.logs / "fork-server.log")
+
+    def _remote(self, i: int) -> bool:
+        """Module i runs on a host of the hosts file (its agent starts and signals it)."""
+        return self.remote is not None and self.hosts.host_of(i) is not None
+
+    def start_module(self, i: int, from_checkpoint: str | None, name: str) -> None:
+        if self._remote(i):
+            done_at, why = self.remote.order("start", i, from_checkpoint or "")
+            if done_at is None:
+                raise LaunchError(f"{name} did not start on host {self.hosts.host_of(i)}: {why}", self.children.pids)
+            return
+        connect = ["--connect", self.said.listening[0]] if not self.network else self.network
+        flags = ["--run-id", self.run_id, "--module", str(i), "--run-dir", str(self.run_dir), *self.module_flags,
+                 *connect]
+        if from_checkpoint is not None:
+            flags += ["--from-checkpoint", from_checkpoint]
+        self.modules[i] = self.children.start_module(name, self.module_cmd, flags, self.logs / f"module-{i}.log",
+                                                     self.options.start_timeout)
+
+    def answer(self, index: int, done_at: float | None, why: str = "") -> None:
+        """The coordinator's fault request `index` done at done_at (None: not done, and why)."""
+        self.coord.stdin.write(ack_line(index, done_at, why).encode())
+        self.coord.stdin.flush()
+
+    def record_restart(self, i: int, index: int, **where) -> None:
+        ckpt = checkpoint.load(self.run_dir, i)
+        self.restarts.append({"module": i, "fault": index, **where,
+                              "episodes_done": None if ckpt is None else ckpt.episodes_done,
+                              "sha256": None if ckpt is None else ckpt.sha256})
+
+    def carry_out(self, request: str) -> None:
+        """One fault request of the coordinator's (``coordinator.faults.fault_control``), done and answered."""
+        index, action, i = parse_request(request)
+        if action == "kill-coordinator":
+            self.said.killed = time.time()
+            self.children.signal(self.coord, signal.SIGKILL)
+            return
+        if self._remote(i):
+            done_at, why = self.remote.order(action, i)
+            if done_at is not None and action == "restart":
+                self.record_restart(i, index, host=self.hosts.host_of(i))
+            self.answer(index, done_at, why)
+            return
+        proc = self.modules.get(i)
+        if action == "restart" or (action == "cont" and (proc is None or proc.pid not in self.children.stopped)):
+            self.record_restart(i, index)
+            self.start_module(i, "latest", f"module {i} (restarted)")
+        elif proc is None:
+            self.answer(index, None, f"no process of module {i}")
+            return
+        else:
+            self.children.signal(proc, {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[action])
+        self.answer(index, time.time())
+
+    def handle(self, line: str | None) -> None:
+        """One line of the coordinator's stdout (None: it closed)."""
+        said = self.said
+        if line is None:
+            said.eof = True
+            return
+        word, _, rest = line.partition(" ")
+        if word == "listening":
+            said.listening.append(rest)
+        elif word in ("joined", "ready", "done"):
+            setattr(said, word, True)
+        elif word == "expect":
+            said.expect = [int(x) for x in rest.split()]
+        elif word == "resume":
+            said.resume = said.episodes = int(rest)
+        elif word == "fault":
+            try:
+                self.carry_out(rest)
+            except (OSError, ValueError):
+                pass  # the coordinator's request times out and is recorded as not done
+        elif word == "progress":
+            k = int(rest)
+            if self.progress is not None and k > said.episodes:
+                self.progress(k - said.episodes)
+            said.episodes = k
+
+    def pump(self, timeout: float) -> None:
+        """Handle the coordinator's next line, if one comes within timeout."""
+        try:
+            line = self.lines.get(timeout=timeout)
+        except queue.Empty:
+            return
+        self.handle(line)
+
+    def check(self, phase: str) -> None:
+        """LaunchError naming the first child (or host) that failed, and when (phase)."""
+        if self.remote is not None:
+            self.remote.poll()
+            why = None if self.said.ready else self.remote.failure()
+            if why is not None:
+                raise LaunchError(f"{why} {phase}", self.children.pids)
+        failed = self.children.first_failure(modules_too=not self.said.ready)
+        if failed is not None:
+            name, rc, log_path = failed
+            raise LaunchError(f"{name} exited with status {rc} {phase}; {log_path}:\n{_tail(log_path)}",
+                              self.children.pids)
+
+    def wait_joined(self) -> None:
+        """Until the coordinator's session is open, the observer of a watched run subscribed and the fork server
+        ready (start_timeout in all)."""
+        deadline = time.monotonic() + self.options.start_timeout
+        log = self.logs / "coordinator.log"
+        while not self.said.joined:
+            self.check("while opening its zenoh session")
+            if self.said.eof or time.monotonic() > deadline:
+                raise LaunchError(f"the coordinator did not open its session; {log}:\n{_tail(log)}", self.children.pids)
+            self.pump(0.05)
+        if self.options.watch is not None:
+            network = self.network or ["--connect", self.said.listening[0]]
+            _start_observer(self.children, _observer_argv(self.options, self.scenario, self.run_id, self.run_dir,
+                                                          network), self.logs / "observer.log", deadline)
+        server = self.children.server
+        if server is not None and not server.wait_ready(max(0.0, deadline - time.monotonic())):
+            self.check("while the fork server imported")
+            log = self.logs / "fork-server.log"
+            raise LaunchError(f"the fork server did not get ready; {log}:\n{_tail(log)}", self.children.pids)
+
+    def start_modules(self) -> None:
+        """Every module the coordinator expects, from its checkpoint when the run resumes."""
+        start_from = None if self.said.resume is None else str(self.said.resume)
+        for i in self.said.expect:
+            self.start_module(i, start_from, f"module {i}")
+
+    def follow(self) -> None:
+        """The coordinator's lines until it is done; LaunchError (CoordinatorKilled) when it is gone first."""
+        said, log = self.said, self.logs / "coordinator.log"
+        while not said.done:
+            if said.killed is not None:
+                self.coord.wait(self.options.stop_timeout)
+                seen_ms = (time.time() - said.killed) * 1e3
+                raise CoordinatorKilled(f"the coordinator was killed as planned after {said.episodes} "
+                                        f"episode(s); continue the run with --resume", self.children.pids, seen_ms)
+            self.check("during the run" if said.ready else "before every module said Hello")
+            if said.eof and not said.done:
+                rc = self.coord.wait(self.options.stop_timeout)
+                raise LaunchError(f"coordinator exited with status {rc}; {log}:\n{_tail(log)}", self.children.pids)
+            self.pump(0.1)
+
+    def finish(self) -> LaunchResult:
+        """Every process exited with status 0 (else LaunchError); the run's result."""
+        _wait_exited(self.children, self.options.stop_timeout + self.options.reply_timeout)
+        timing = json.loads((self.run_dir / TIMING_FILE).read_text())
+        return LaunchResult(run_id=self.run_id, wall_s=time.perf_counter() - self.t0, pids=self.children.pids,
+                            timing=timing, faults=_run_faults(self.run_dir, self.restarts, self.children, self.remote))
+
+    def stop(self) -> None:
+        """Every child stopped, the host agents' session closed: whatever happened before."""
+        if self.remote is not None:
+            self.remote.close()
+        self.children.stop_all()
+
+
 def launch_run(
     scenario: Scenario,
     condition: str,
@@ -495,185 +754,19 @@ def launch_run(
     resume: continue the run already in out/run-<run>/ from its checkpoints (its coordinator died)."""
     warm_caches()
     _warm_physics()
-    hosts = options.hosts
-    if hosts is not None:
-        hosts.check(scenario.robot.modules)
-    run_id = options.run_id or new_run_id()
-    run_key = options.run_key or secrets.token_hex(32)
-    run_dir = results.run_dir(Path(out), run)
-    logs = run_dir / "logs"
-    if not resume:
-        _fresh(run_dir)
-    logs.mkdir(parents=True, exist_ok=True)
-    scenario_file = run_dir / "scenario.toml"
-    files.atomic_write_bytes(scenario_file, scenario_toml(scenario).encode())
-    network: list[str] = []
-    if options.zenoh_config is not None:
-        network += ["--zenoh-config", options.zenoh_config]
-    for e in options.connect if hosts is None else hosts.connect:
-        network += ["--connect", e]
-    embedded = not network
-    children = _Children(options.stop_timeout, {RUN_KEY_ENV: run_key}, run_id)
-    lines: queue.SimpleQueue = queue.SimpleQueue()
-    restarts: list[dict] = []
-    agreement = [arg for key, value in scenario.to_dict()["agreement"].items()
-                 for arg in ("--agreement", f"{key}={_toml_value(value)}")]
-    # What every module process is told, here or by a host agent (which adds its own run id, id, directory, network).
-    module_flags = ["--seed", str(seed), "--run", str(run), "--condition", condition,
-                    "--start-timeout", repr(options.start_timeout), "--checkpoint-every", str(options.checkpoint_every),
-                    *agreement, *_impairment_flags(scenario)]
-    remote: RemoteHosts | None = None
-    forking = options.module_command is None
+    launch = Launch(scenario, condition, seed=seed, run=run, out=out, options=options, progress=progress,
+                    resume=resume)
+    scenario_file = launch.prepare()
     # The fork server's modules become this process's children (see coordinator.processes.fork_server).
-    with subreaper() if forking else nullcontext():
-        t0 = time.perf_counter()
+    with subreaper() if launch.forking else nullcontext():
         try:
-            if hosts is not None:
-                remote = RemoteHosts(hosts, run_id, bytes.fromhex(run_key), module_flags, options.start_timeout)
-                try:
-                    remote.wait_ready(options.start_timeout)
-                except HostsError as exc:
-                    raise LaunchError(str(exc)) from None
-            coord_argv = _coordinator_argv(options, scenario_file, run_id, condition, seed, run, out, network, resume)
-            coord = children.start("coordinator", coord_argv, logs / "coordinator.log", stdout=subprocess.PIPE,
-                                   stdin=subprocess.PIPE)
-            _reader(coord.stdout, lines)
-            if forking:
-                # Started beside the coordinator: it imports while the coordinator opens its session.
-                children.start_server([options.python, "-m", "coordinator.processes.fork_server", "--run-id", run_id,
-                                       "--run-dir", str(run_dir),
-                                       *(["--compiled"] if CONDITIONS[condition].counters_travel else [])],
-                                      logs / "fork-server.log")
-
-            state = {"listening": [], "joined": False, "ready": False, "done": False, "episodes": 0, "eof": False,
-                     "expect": None, "resume": None, "killed": None}
-            modules: dict[int, subprocess.Popen | ForkedProcess] = {}
-            module_cmd = list(options.module_command or (options.python, "-m", "module_node"))
-
-            def start_module(i: int, from_checkpoint: str | None, name: str) -> None:
-                if remote is not None and hosts.host_of(i) is not None:
-                    done_at, why = remote.order("start", i, from_checkpoint or "")
-                    if done_at is None:
-                        raise LaunchError(f"{name} did not start on host {hosts.host_of(i)}: {why}", children.pids)
-                    return
-                connect = ["--connect", state["listening"][0]] if embedded else network
-                flags = ["--run-id", run_id, "--module", str(i), "--run-dir", str(run_dir), *module_flags, *connect]
-                if from_checkpoint is not None:
-                    flags += ["--from-checkpoint", from_checkpoint]
-                modules[i] = children.start_module(name, module_cmd, flags, logs / f"module-{i}.log",
-                                                   options.start_timeout)
-
-            def answer(index: int, done_at: float | None, why: str = "") -> None:
-                coord.stdin.write(ack_line(index, done_at, why).encode())
-                coord.stdin.flush()
-
-            def record_restart(i: int, index: int, **where) -> None:
-                ckpt = checkpoint.load(run_dir, i)
-                restarts.append({"module": i, "fault": index, **where,
-                                 "episodes_done": None if ckpt is None else ckpt.episodes_done,
-                                 "sha256": None if ckpt is None else ckpt.sha256})
-
-            def carry_out(rest: str) -> None:
-                index, action, i = parse_request(rest)
-                if action == "kill-coordinator":
-                    state["killed"] = time.time()
-                    children.signal(coord, signal.SIGKILL)
-                    return
-                if remote is not None and hosts.host_of(i) is not None:
-                    done_at, why = remote.order(action, i)
-                    if done_at is not None and action == "restart":
-                        record_restart(i, index, host=hosts.host_of(i))
-                    answer(index, done_at, why)
-                    return
-                proc = modules.get(i)
-                if action == "restart" or (action == "cont" and (proc is None or proc.pid not in children.stopped)):
-                    record_restart(i, index)
-                    start_module(i, "latest", f"module {i} (restarted)")
-                elif proc is None:
-                    answer(index, None, f"no process of module {i}")
-                    return
-                else:
-                    children.signal(proc, {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[action])
-                answer(index, time.time())
-
-            def pump(timeout: float) -> None:
-                try:
-                    line = lines.get(timeout=timeout)
-                except queue.Empty:
-                    return
-                if line is None:
-                    state["eof"] = True
-                    return
-                word, _, rest = line.partition(" ")
-                if word == "listening":
-                    state["listening"].append(rest)
-                elif word in ("joined", "ready", "done"):
-                    state[word] = True
-                elif word == "expect":
-                    state["expect"] = [int(x) for x in rest.split()]
-                elif word == "resume":
-                    state["resume"] = state["episodes"] = int(rest)
-                elif word == "fault":
-                    try:
-                        carry_out(rest)
-                    except (OSError, ValueError):
-                        pass  # the coordinator's request times out and is recorded as not done
-                elif word == "progress":
-                    k = int(rest)
-                    if progress is not None and k > state["episodes"]:
-                        progress(k - state["episodes"])
-                    state["episodes"] = k
-
-            def check(phase: str) -> None:
-                if remote is not None:
-                    remote.poll()
-                    why = None if state["ready"] else remote.failure()
-                    if why is not None:
-                        raise LaunchError(f"{why} {phase}", children.pids)
-                failed = children.first_failure(modules_too=not state["ready"])
-                if failed is not None:
-                    name, rc, log_path = failed
-                    raise LaunchError(f"{name} exited with status {rc} {phase}; {log_path}:\n{_tail(log_path)}",
-                                      children.pids)
-
-            deadline = time.monotonic() + options.start_timeout
-            while not state["joined"]:
-                check("while opening its zenoh session")
-                if state["eof"] or time.monotonic() > deadline:
-                    raise LaunchError(f"the coordinator did not open its session; {logs / 'coordinator.log'}:\n"
-                                      f"{_tail(logs / 'coordinator.log')}", children.pids)
-                pump(0.05)
-            if options.watch is not None:
-                _start_observer(children, _observer_argv(options, scenario, run_id, run_dir, network or
-                                                         ["--connect", state["listening"][0]]),
-                                logs / "observer.log", deadline)
-            if children.server is not None and not children.server.wait_ready(max(0.0, deadline - time.monotonic())):
-                check("while the fork server imported")
-                raise LaunchError(f"the fork server did not get ready; {logs / 'fork-server.log'}:\n"
-                                  f"{_tail(logs / 'fork-server.log')}", children.pids)
-            start_from = None if state["resume"] is None else str(state["resume"])
-            for i in state["expect"]:
-                start_module(i, start_from, f"module {i}")
-            while not state["done"]:
-                if state["killed"] is not None:
-                    coord.wait(options.stop_timeout)
-                    seen_ms = (time.time() - state["killed"]) * 1e3
-                    raise CoordinatorKilled(f"the coordinator was killed as planned after {state['episodes']} "
-                                            f"episode(s); continue the run with --resume", children.pids, seen_ms)
-                check("during the run" if state["ready"] else "before every module said Hello")
-                if state["eof"] and not state["done"]:
-                    rc = coord.wait(options.stop_timeout)
-                    raise LaunchError(f"coordinator exited with status {rc}; {logs / 'coordinator.log'}:\n"
-                                      f"{_tail(logs / 'coordinator.log')}", children.pids)
-                pump(0.1)
-            _wait_exited(children, options.stop_timeout + options.reply_timeout)
-            timing = json.loads((run_dir / TIMING_FILE).read_text())
-            return LaunchResult(run_id=run_id, wall_s=time.perf_counter() - t0, pids=children.pids, timing=timing,
-                                faults=_run_faults(run_dir, restarts, children, remote))
+            launch.start(scenario_file)
+            launch.wait_joined()
+            launch.start_modules()
+            launch.follow()
+            return launch.finish()
         finally:
-            if remote is not None:
-                remote.close()
-            children.stop_all()
+            launch.stop()
 
 
 def _warm_physics() -> None:

@@ -5,7 +5,7 @@ connect to; learn the run id from the first key heard; capture a first
 batch of genuine envelopes (``FIRST_CAPTURE``); publish ``count`` messages,
 at most ``rate`` a second, cycling through ``LIVE_KINDS``, capturing on),
 ``LIVE_KINDS`` and ``CAPTURED``. Used by ``dgaps fuzz``
-(``coordinator.cli.fuzz``).
+(``coordinator.analysis.fuzzing.fuzz_live``).
 
 What it publishes, in turn: an input of ``coordinator.analysis.fuzzing``'s
 stream (random or mutated bytes, sealed with a key that is not the run's),
