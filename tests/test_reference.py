@@ -17,7 +17,7 @@ from coordinator.reference import PAGES, cli, layout, performance, run_directory
 
 ROOT = Path(__file__).resolve().parents[1]
 # The only product files allowed to import the rigs: the benchmark and fuzz commands' own rooms.
-RIG_USERS = ("coordinator/rigs/", "coordinator/bench/", "coordinator/cli/fuzz.py", "coordinator/analysis/fuzzing.py")
+RIG_USERS = ("coordinator/rigs/", "coordinator/bench/", "coordinator/analysis/fuzzing.py")
 
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.PAGE))
