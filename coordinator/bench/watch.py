@@ -6,17 +6,36 @@ file), alternating, ``pairs`` times each, in one sequence, and says a row
 per run as it finishes: its wall time (the launcher's, first process start
 to last exit) and the coordinator's median episode; then the median watched
 and unwatched times and their ratio, the recording's bytes per 1000
-episodes, and the CPU the observer spent logging an episode (what the
-coordinator would add to every episode if it logged itself).
+episodes, the CPU the observer spent logging an episode (what the
+coordinator would add to every episode if it logged itself) and, beside it,
+the coordinator's own part: encoding an episode of 60 exchange rounds.
 """
 
 import re
 import statistics
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from coordinator.errors import UserError
+from protocol import telemetry
+
+
+def _encode_us(modules: int, steps: int, repeat: int = 1000) -> float:
+    """CPU microseconds telemetry.encode takes for an episode of this size with 60 exchange rounds."""
+    rounds = 60
+    view = telemetry.EpisodeView(
+        episode=1, alpha=0.01, beta=1.0, dx=0.5, moves=steps * modules, rounds=rounds,
+        positions=np.zeros((steps + 1, modules, 2), dtype=np.int64), at=np.ones(steps + 1),
+        states=np.zeros((steps + 1, modules), dtype=np.uint8), faces=np.full((modules, 4), -1),
+        values=np.ones((rounds, modules)), converged=np.zeros((rounds, modules), dtype=bool))
+    t0 = time.process_time()
+    for _ in range(repeat):
+        telemetry.encode(view)
+    return 1e6 * (time.process_time() - t0) / repeat
 
 
 def bench_watch(scenario: str, *, modules: int, episodes: int, condition: str, pairs: int,
@@ -56,7 +75,10 @@ def bench_watch(scenario: str, *, modules: int, episodes: int, condition: str, p
                "pairs": pairs, "wall_s_off": walls[False], "wall_s_on": walls[True], "ratio": on / off,
                "recording_bytes": sizes, "recording_mb_per_1000_episodes": per_1000 / 1e6,
                "observer_logging_cpu_ms_per_episode": statistics.median(logging_ms)}
+    figures["coordinator_encode_us_per_episode"] = _encode_us(modules, sc.episode.steps)
     say(f"median wall: watched {on:.2f} s, unwatched {off:.2f} s, ratio {on / off:.3f}")
+    say(f"the coordinator's part: {figures['coordinator_encode_us_per_episode']:.0f} us CPU to encode an episode "
+        f"(and one put), beside the observer's logging below")
     say(f"recording: {per_1000 / 1e6:.1f} MB per 1000 episodes; the observer's logging: "
         f"{figures['observer_logging_cpu_ms_per_episode']:.2f} ms CPU an episode")
     return figures
