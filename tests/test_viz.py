@@ -252,6 +252,14 @@ def test_a_zenoh_run_with_a_kill_recorded_live_is_what_its_files_say(tmp_path, r
     dx = results.read_metrics(run_dir / "metrics.csv")["dx"]
     assert [back.metrics["dx"][e] for e in range(len(dx))] == list(dx)
     assert back.metrics["bytes_per_module"][0] > 0  # the observer counted the exchange's bytes
+    # dgaps watch makes the same robot, states and dx from the run's files alone.
+    assert dgaps(["watch", str(out), "--save", str(tmp_path / "replayed.rrd")]) == 0
+    again = read(tmp_path / "replayed.rrd")
+    assert sorted(again.frames) == sorted(back.frames)
+    for g, (episode, centers, states) in back.frames.items():
+        assert again.frames[g][0] == episode and np.array_equal(again.frames[g][1], centers)
+        assert np.array_equal(again.frames[g][2], states), g
+    assert again.metrics["dx"] == back.metrics["dx"]
     carried = [int(label.removesuffix(" B")) for label in back.links[0]]
     assert len(carried) >= 5 and min(carried) > 0  # 6 modules face-connected: at least 5 links, each one used
     assert sum(carried) == back.metrics["bytes_per_module"][0] * 6
