@@ -111,7 +111,8 @@ def _strip_colour(share: float) -> tuple[int, int, int]:
 class Recording:
     """One recording of one run (`name`: its recording id) of `modules` modules on `ground`."""
 
-    def __init__(self, target: Target, name: str, modules: int, ground: bool = True):
+    def __init__(self, target: Target, name: str, modules: int, ground: bool = True,
+                 policies: tuple[str, ...] = ()):
         rr = require_sdk()
         self.rr = rr
         self.modules = modules
@@ -128,13 +129,16 @@ class Recording:
         if target.save is not None:
             Path(target.save).parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(str(target.save)))
-        self.rec.set_sinks(*sinks, default_blueprint=self._blueprint())
+        self.rec.set_sinks(*sinks, default_blueprint=self._blueprint(policies))
         self._dx: list[float] = []
         self._pending: list[dict] = []  # the last frames' logs of episodes not yet sent (``_ends``)
         self._static(ground)
 
-    def _blueprint(self):
+    def _blueprint(self, policies: tuple[str, ...]):
         rrb = self.rr.blueprint
+        if policies:
+            return rrb.Blueprint(rrb.Horizontal(
+                *[rrb.Spatial2DView(origin=f"policies/{p}", name=p) for p in policies]))
         return rrb.Blueprint(rrb.Horizontal(
             rrb.Spatial2DView(origin="robot", name="robot"),
             rrb.Vertical(rrb.TimeSeriesView(origin="metrics", name="metrics"),
@@ -176,6 +180,17 @@ class Recording:
         if len(self._pending) >= METRICS_BATCH:
             self._flush()
         self._events(view, last)
+
+    def trial(self, policy: str, times: np.ndarray, frames: np.ndarray) -> None:
+        """A test trial of one policy (frames x N x 2 cells at the given steps) under policies/<policy>."""
+        rr, rec = self.rr, self.rec
+        entity = f"policies/{policy}"
+        rec.log(f"{entity}/modules", rr.Boxes2D.from_fields(half_sizes=[(HALF, HALF)],
+                                                            labels=[str(i) for i in range(self.modules)]), static=True)
+        index = [rr.TimeColumn("step", sequence=times)]
+        rec.send_columns(f"{entity}/modules", indexes=index, columns=rr.Boxes2D.columns(
+            centers=frames.reshape(-1, 2).astype(np.float32)).partition([frames.shape[1]] * len(frames)))
+        rec.send_columns(f"{entity}/com", indexes=index, columns=rr.Points2D.columns(positions=frames.mean(axis=1)))
 
     def _at_last_frame(self, view: EpisodeView, step: int, live: bool) -> int:
         """Set the stream's time to the episode's last frame; the step."""

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from coordinator import results
-from coordinator.viz.recording import HALF, Recording, Target, require_sdk
+from coordinator.viz.recording import Recording, Target, require_sdk
 from coordinator.viz.replay import views_of_result, views_of_run
 from scenarios.loader import Scenario
 
@@ -62,22 +62,13 @@ def record_trials(path: Path, runs: list[int], target: Target, *, steps: int | N
     """A test trial of each run's learned policy, side by side on one step timeline."""
     from coordinator.analysis.evaluation import open_run_dir, play_trial
 
-    rr = require_sdk()
     rd = open_run_dir(path)
-    rec = Recording(target, f"{Path(path).name}-trials", rd.scenario.robot.modules, ground=rd.scenario.robot.ground)
-    rrb = rr.blueprint
-    rec.rec.send_blueprint(rrb.Blueprint(rrb.Horizontal(
-        *[rrb.Spatial2DView(origin=f"policies/run-{r}", name=f"run {r}") for r in runs])))
-    labels = [str(i) for i in range(rd.scenario.robot.modules)]
-    for r in runs:
-        times, frames = play_trial(rd.scenario, rd.theta(r), seed=rd.seed if seed is None else seed, run=r,
-                                   trial=trial, steps=steps, every=1)
-        entity = f"policies/run-{r}"
-        rec.rec.log(f"{entity}/modules", rr.Boxes2D.from_fields(half_sizes=[(HALF, HALF)], labels=labels),
-                    static=True)
-        rec.rec.send_columns(f"{entity}/modules", indexes=[rr.TimeColumn("step", sequence=times)],
-                             columns=rr.Boxes2D.columns(centers=frames.reshape(-1, 2).astype("float32"))
-                             .partition([frames.shape[1]] * len(frames)))
-        rec.rec.send_columns(f"{entity}/com", indexes=[rr.TimeColumn("step", sequence=times)],
-                             columns=rr.Points2D.columns(positions=frames.mean(axis=1)))
-    rec.close()
+    rec = Recording(target, f"{Path(path).name}-trials", rd.scenario.robot.modules, ground=rd.scenario.robot.ground,
+                    policies=tuple(f"run-{r}" for r in runs))
+    try:
+        for r in runs:
+            times, frames = play_trial(rd.scenario, rd.theta(r), seed=rd.seed if seed is None else seed, run=r,
+                                       trial=trial, steps=steps, every=1)
+            rec.trial(f"run-{r}", times, frames)
+    finally:
+        rec.close()
