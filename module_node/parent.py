@@ -1,7 +1,8 @@
 """Whether the launcher that started this process is still there.
 
 Core objects: ``LAUNCHER_PID_ENV`` (the launcher puts its pid there for its
-children), ``LauncherWatch`` (``gone()``) and ``CHECK_EVERY``.
+children), ``LauncherWatch`` (``gone()``), ``CHECK_EVERY`` and
+``exit_on_sigterm`` (the launcher's terminate unwinds a child like an exit).
 
 A child whose launcher died (SIGKILL, a crash) is re-parented, so its
 parent pid changes. Reading the parent pid only once the child is running
@@ -12,6 +13,7 @@ it (a process started by hand) the parent at start counts.
 """
 
 import os
+import signal
 
 LAUNCHER_PID_ENV = "DGAPS_LAUNCHER_PID"
 CHECK_EVERY = 1.0
@@ -27,3 +29,12 @@ class LauncherWatch:
 
     def gone(self) -> bool:
         return os.getppid() != self.pid
+
+
+def _exit(signum, frame):
+    raise SystemExit(128 + signum)
+
+
+def exit_on_sigterm() -> None:
+    """SIGTERM raises SystemExit(128 + 15) in the main thread, so that every finally block runs (sessions close)."""
+    signal.signal(signal.SIGTERM, _exit)

@@ -40,7 +40,6 @@ done), ``lost I HOW``, ``fault ...`` requests, ``done``.
 import argparse
 import json
 import logging
-import signal
 import sys
 import time
 from pathlib import Path
@@ -58,7 +57,7 @@ from coordinator.faults.fault_control import FaultControl
 from coordinator.core.journal import EventLog, Journal, save_state
 from coordinator.core.resume_point import resume_point
 from module_node import checkpoint
-from module_node.parent import CHECK_EVERY, LauncherWatch
+from module_node.parent import CHECK_EVERY, LauncherWatch, exit_on_sigterm
 from coordinator.viz.tap import Tap
 from protocol import experience, files, telemetry
 from protocol import messages as m
@@ -255,17 +254,13 @@ def _open(args, keys: Keys, seal: Seal) -> tuple[ZenohTransport, list[str]]:
     raise AssertionError("unreachable")
 
 
-def _terminate(signum, frame):
-    raise SystemExit(128 + signum)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m coordinator.core.zenoh_coordinator",
                                 description="The coordinator process of a dgaps run over zenoh.")
     add_arguments(p)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s coordinator: %(message)s")
-    signal.signal(signal.SIGTERM, _terminate)
+    exit_on_sigterm()
     try:
         check_run_id(args.run_id)
         scenario = load(args.scenario)

@@ -23,14 +23,13 @@ before messages still queued), or when its launcher goes.
 import argparse
 import logging
 import re
-import signal
 import sys
 import time
 from collections import defaultdict
 from pathlib import Path
 
 from coordinator.viz.recording import MissingSdk, Recording, Target, ViewerUnreachable
-from module_node.parent import CHECK_EVERY, LauncherWatch
+from module_node.parent import CHECK_EVERY, LauncherWatch, exit_on_sigterm
 from protocol import messages as m
 from protocol import telemetry
 from protocol.envelope import Seal, run_key
@@ -131,17 +130,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--save", type=Path, metavar="FILE.rrd", help="write the recording to this file")
 
 
-def _terminate(signum, frame):
-    raise SystemExit(128 + signum)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m coordinator.viz.observer",
                                 description="Log a watched dgaps run over zenoh to the Rerun viewer or a file.")
     add_arguments(p)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s observer: %(message)s")
-    signal.signal(signal.SIGTERM, _terminate)
+    exit_on_sigterm()
     try:
         keys = Keys(check_run_id(args.run_id))
         target = Target(viewer=args.viewer, save=args.save)
