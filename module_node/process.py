@@ -1,17 +1,16 @@
 """The module process: one robot module as one OS process on zenoh.
 
-Core objects: ``ModuleConfig`` (everything a module process is told on its
-command line), ``add_arguments`` / ``config_from_args``, ``run_module`` (the
-process's life: join, say Hello, serve, save theta, say Bye) and ``main``
-(``python -m module_node ...``).
+Core objects: ``run_module`` (the process's life: join, say Hello, serve,
+save theta, say Bye) and ``main`` (``python -m module_node ...``); what the
+process is told is ``module_node.config``'s ``ModuleConfig``.
 
 The process owns one zenoh session (``protocol.transport_zenoh``): it
 subscribes to its own keys and the broadcast (``Keys.module_subscription``),
 declares its liveliness token and watches the coordinator's; every message
 travels sealed (``protocol.envelope``, the run key from ``DGAPS_RUN_KEY``),
 and its exchange messages to neighbours go through the injected impairment
-of the run, if any (``--loss``, ``--duplicate``, ``--delay-ms``,
-``--reorder``; stream ``impairment_stream(seed, run, i)``). Decisions and
+of the run, if any (the settings' ``impairment``; stream
+``impairment_stream(seed, run, i)``). Decisions and
 exchanges are ``module_node.node.ModuleNode``'s; this file only moves bytes,
 counts and logs rejected messages (by reason) and writes checkpoints
 (``module_node.checkpoint``): when the episodes done reach a multiple of
@@ -38,12 +37,11 @@ import signal
 import sys
 import time
 from collections import Counter
-from dataclasses import dataclass, field
-from pathlib import Path
 
 from protocol.streams import gossip_stream, impairment_stream, module_stream
 from module_node import checkpoint
 from module_node.checkpoint import Checkpoint
+from module_node.config import LATEST, ModuleConfig, add_arguments, config_from_args
 from module_node.agreement_math import partner_face
 from module_node.cores import make_core
 from module_node.learner import Learner, warm_kernels
@@ -53,127 +51,19 @@ from module_node.rejoin import ASK, GIVE_UP, HELLO, SETTLE, Rejoin
 from protocol.messages import COORDINATOR_ID
 from protocol import experience, jit
 from protocol import messages as m
+from protocol.constants import LOGGED_REJECTS
 from protocol.envelope import Seal, run_key
 from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
-from protocol.keys import Keys, check_run_id
-from protocol.transport_zenoh import LOOPBACK_ANY_PORT, Delivery, Presence, Wakeup, ZenohOptions, ZenohTransport
+from protocol.keys import Keys
+from protocol.transport_zenoh import Delivery, Presence, Wakeup, ZenohTransport
 from protocol.wire_count import wire_file
 from scenarios.conditions import CONDITIONS
-from scenarios.loader import Agreement, Faults, ScenarioError, load_text, with_overrides
 
 log = logging.getLogger("dgaps.module")
 
-LATEST = -1
-"""``ModuleConfig.from_checkpoint``: the latest checkpoint there is."""
-LOGGED_REJECTS = 20
-"""Rejected messages logged one by one; after that only counted."""
 ASK_TIMEOUT = 0.5
 """Seconds one question whether the coordinator's token is back may take (``module_node.rejoin``)."""
-
-
-@dataclass(frozen=True, slots=True)
-class ModuleConfig:
-    """What one module process is told at start."""
-
-    run_id: str
-    """The run's random id (every key contains it)."""
-    module: int
-    """This module's id."""
-    seed: int
-    """Root seed of the run's streams."""
-    run: int
-    """Run index r (selects the module's stream (r, 1, i))."""
-    condition: str
-    """Learning condition (scenarios/conditions.py)."""
-    run_dir: Path
-    """The run's directory; theta goes to RUN_DIR/modules/."""
-    zenoh: ZenohOptions
-    """How to join the zenoh network."""
-    agreement: Agreement = Agreement()
-    """The exchange settings (the scenario's [agreement] section)."""
-    gossip_interval: float = 0.001
-    """gossip: seconds one unit of activation delay lasts."""
-    checkpoint_every: int = 0
-    """Save theta every K episodes (0: only at the end)."""
-    from_checkpoint: int | None = None
-    """Start from the checkpoint covering this many episodes; LATEST: the latest one; None: from scratch."""
-    impairment: Faults = field(default_factory=Faults)
-    """Injected loss, duplication, delay, reordering of its exchange messages (events are not used here)."""
-    hello_interval: float = 0.2
-    """Seconds between Hellos until the coordinator answers."""
-    start_timeout: float = 120.0
-    """Give up when the coordinator has not answered a Hello this many seconds after the process started."""
-    idle_timeout: float = 300.0
-    """Give up when nothing arrives for this many seconds (a hung coordinator)."""
-    return_timeout: float = 10.0
-    """Give up when the coordinator's liveliness token, once gone, has not come back within this many seconds."""
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--run-id", required=True, help="the run's id (from the launcher)")
-    p.add_argument("--module", type=int, required=True, metavar="I", help="this module's id")
-    p.add_argument("--seed", type=int, required=True, metavar="S", help="root seed of the run's streams")
-    p.add_argument("--run", type=int, default=0, metavar="R", help="run index (default: 0)")
-    p.add_argument("--condition", required=True, choices=CONDITIONS, help="learning condition")
-    p.add_argument("--run-dir", type=Path, required=True, metavar="DIR", help="the run's directory (theta is saved under it)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447; repeatable")
-    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help=f"zenoh endpoint to listen on; repeatable (default without --zenoh-config: {LOOPBACK_ANY_PORT})")
-    p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file to start from")
-    p.add_argument("--agreement", action="append", default=[], metavar="KEY=VALUE",
-                   help="one [agreement] setting, TOML syntax, e.g. tolerance=1e-6; repeatable (default: the defaults)")
-    p.add_argument("--gossip-interval", type=float, default=0.001, metavar="SECONDS",
-                   help="gossip: seconds per unit of activation delay (default: 0.001)")
-    p.add_argument("--checkpoint-every", type=int, default=0, metavar="K", help="save theta every K episodes (default: only at the end)")
-    p.add_argument("--from-checkpoint", metavar="EPISODES|latest",
-                   help="start from the checkpoint that covers EPISODES episodes, or the latest one (default: from scratch)")
-    p.add_argument("--loss", type=float, default=0.0, metavar="P", help="drop each exchange message with probability P")
-    p.add_argument("--duplicate", type=float, default=0.0, metavar="P", help="send each exchange message twice with probability P")
-    p.add_argument("--delay-ms", type=float, default=0.0, metavar="MS", help="hold each exchange message back 0..MS ms")
-    p.add_argument("--reorder", type=float, default=0.0, metavar="P",
-                   help="hold an exchange message back until after the next one with probability P")
-    p.add_argument("--start-timeout", type=float, default=120.0, metavar="SECONDS", help="wait this long for the coordinator (default: 120)")
-    p.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
-                   help="give up after this long without a message (default: 300)")
-
-
-def config_from_args(args) -> ModuleConfig:
-    check_run_id(args.run_id)
-    for name in ("module", "seed", "run", "checkpoint_every"):
-        if getattr(args, name) < 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be non-negative, got {getattr(args, name)}")
-    for name in ("start_timeout", "idle_timeout"):
-        if not getattr(args, name) > 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    if not args.gossip_interval > 0:
-        raise ValueError(f"--gossip-interval must be positive, got {args.gossip_interval}")
-    try:
-        agreement = with_overrides(load_text(""), [f"agreement.{a}" for a in args.agreement]).agreement
-    except ScenarioError as exc:
-        raise ValueError(f"--agreement: {exc}") from None
-    try:
-        impairment = with_overrides(load_text(""), [f"faults.{name}={getattr(args, name)}" for name in
-                                                    ("loss", "duplicate", "delay_ms", "reorder")]).faults
-    except ScenarioError as exc:
-        raise ValueError(str(exc).split(": ", 1)[-1]) from None
-    start = args.from_checkpoint
-    if start is not None:
-        if start == "latest":
-            start = LATEST
-        elif start.isdigit():
-            start = int(start)
-        else:
-            raise ValueError(f"--from-checkpoint must be a number of episodes or 'latest', got {start!r}")
-    listen = args.listen if args.listen is not None else ([] if args.zenoh_config else [LOOPBACK_ANY_PORT])
-    return ModuleConfig(
-        run_id=args.run_id, module=args.module, seed=args.seed, run=args.run, condition=args.condition,
-        run_dir=args.run_dir, checkpoint_every=args.checkpoint_every, agreement=agreement,
-        gossip_interval=args.gossip_interval, from_checkpoint=start, impairment=impairment,
-        zenoh=ZenohOptions(config_file=args.zenoh_config, connect=tuple(args.connect), listen=tuple(listen)),
-        start_timeout=args.start_timeout, idle_timeout=args.idle_timeout,
-    )
 
 
 class ModuleFailed(Exception):
@@ -219,31 +109,31 @@ def run_module(cfg: ModuleConfig) -> int:
     key, authenticated = run_key(cfg.run_id)
     if not authenticated:
         log.warning("DGAPS_RUN_KEY is not set: messages are checked for the run id but not authenticated")
-    if CONDITIONS[cfg.condition].counters_travel or not jit.deferred():
+    if CONDITIONS[cfg.settings.condition].counters_travel or not jit.deferred():
         warm_caches()  # counters travel: the codec now (numba, from its cache), not at the first payload
     try:
         start = _starting_point(cfg)
     except ModuleFailed as exc:
         log.error("%s", exc)
         return 1
-    gossip_rng = gossip_stream(cfg.seed, cfg.run, cfg.module)
-    impair_rng = impairment_stream(cfg.seed, cfg.run, cfg.module)
+    gossip_rng = gossip_stream(cfg.settings.seed, cfg.settings.run, cfg.module)
+    impair_rng = impairment_stream(cfg.settings.seed, cfg.settings.run, cfg.module)
     if start is not None:
         if "gossip" in start.streams:
             gossip_rng.bit_generator.state = start.streams["gossip"]
         if "impairment" in start.streams:
             impair_rng.bit_generator.state = start.streams["impairment"]
         log.info("starting from the checkpoint of %d episodes (theta sha256 %s)", start.episodes_done, start.sha256)
-    f = cfg.impairment
+    f = cfg.settings.impairment
     impairment = Impairment(impair_rng, f.loss, f.duplicate, f.delay_ms, f.reorder)
     counted = start.counters if start is not None else {}
     if impairment.active and "impairment" in counted:
         impairment.dropped, impairment.duplicated, impairment.reordered = (
             counted["impairment"][k] for k in ("dropped", "duplicated", "reordered"))
-    core = make_core(cfg.condition, cfg.module, cfg.agreement, gossip_rng=gossip_rng,
-                     gossip_interval=cfg.gossip_interval)
-    learner = Learner(module_stream(cfg.seed, cfg.run, cfg.module), None if start is None else start.theta)
-    node = ModuleNode(cfg.module, cfg.condition, learner, core,
+    core = make_core(cfg.settings.condition, cfg.module, cfg.settings.agreement, gossip_rng=gossip_rng,
+                     gossip_interval=cfg.settings.gossip_interval)
+    learner = Learner(module_stream(cfg.settings.seed, cfg.settings.run, cfg.module), None if start is None else start.theta)
+    node = ModuleNode(cfg.module, cfg.settings.condition, learner, core,
                       episodes_done=0 if start is None else start.episodes_done)
     node.learned = [list(r) for r in counted.get("learned", [])]  # what its checkpoint's theta has learned from
     # Where it started: the theta the learner holds, hashed as a checkpoint file would be (equal to the file's iff equal).
@@ -294,18 +184,18 @@ def run_module(cfg: ModuleConfig) -> int:
         """ModuleFailed if the launcher is gone, or the coordinator never answered within the start timeout."""
         if launcher.gone():
             raise ModuleFailed("the launcher went away")
-        if not node.registered and now - started > cfg.start_timeout:
-            raise ModuleFailed(f"no answer from the coordinator in {cfg.start_timeout:g} s")
+        if not node.registered and now - started > cfg.settings.start_timeout:
+            raise ModuleFailed(f"no answer from the coordinator in {cfg.settings.start_timeout:g} s")
 
     # A hung module that is continued asks to rejoin; ZenohTransport.post is safe in a handler.
     signal.signal(signal.SIGCONT, lambda signum, frame: transport.post("continued"))
     try:
-        while not transport.wait_matching(keys.coordinator_inbox, min(CHECK_EVERY, cfg.start_timeout)):
+        while not transport.wait_matching(keys.coordinator_inbox, min(CHECK_EVERY, cfg.settings.start_timeout)):
             check_alive(time.monotonic())
         send([node.hello(os.getpid())])
-        next_hello = time.monotonic() + cfg.hello_interval
+        next_hello = time.monotonic() + cfg.settings.hello_interval
         last_heard = time.monotonic()
-        rejoin = Rejoin(max(transport.lease / 2, CHECK_EVERY + 0.5), cfg.return_timeout)
+        rejoin = Rejoin(max(transport.lease / 2, CHECK_EVERY + 0.5), cfg.settings.return_timeout)
         after = time.monotonic()  # when the last recv returned: a long gap means the process did not run
 
         def token_back(how: str) -> None:
@@ -324,7 +214,7 @@ def run_module(cfg: ModuleConfig) -> int:
                 send(node.poll(now))  # gossip's own activations
             due = rejoin.due(now)
             if due == GIVE_UP:
-                raise ModuleFailed(f"the coordinator went away (its token did not come back in {cfg.return_timeout:g} s)")
+                raise ModuleFailed(f"the coordinator went away (its token did not come back in {cfg.settings.return_timeout:g} s)")
             if due == ASK:
                 if transport.alive(keys.coordinator_token, ASK_TIMEOUT):
                     token_back("found by asking")
@@ -340,12 +230,12 @@ def run_module(cfg: ModuleConfig) -> int:
             if not node.registered:
                 if now >= next_hello:
                     send([node.hello(os.getpid())])
-                    next_hello = now + cfg.hello_interval
+                    next_hello = now + cfg.settings.hello_interval
                 wait = max(0.0, next_hello - now)
             else:
-                if now - last_heard > cfg.idle_timeout:
-                    raise ModuleFailed(f"nothing from the coordinator for {cfg.idle_timeout:g} s")
-                wait = cfg.idle_timeout - (now - last_heard)
+                if now - last_heard > cfg.settings.idle_timeout:
+                    raise ModuleFailed(f"nothing from the coordinator for {cfg.settings.idle_timeout:g} s")
+                wait = cfg.settings.idle_timeout - (now - last_heard)
                 if node.wakeup is not None:
                     wait = min(wait, max(0.0, node.wakeup - now))
             event = transport.recv(min(wait, rejoin.wait(now), CHECK_EVERY))
@@ -370,7 +260,7 @@ def run_module(cfg: ModuleConfig) -> int:
                     # token comes back; a coordinator that is really gone does not (then: return_timeout).
                     # (A reopened session's old watch says it once more: not a new wait.)
                     if rejoin.token_gone(time.monotonic()):
-                        log.warning("the coordinator's token went away: waiting up to %g s for it", cfg.return_timeout)
+                        log.warning("the coordinator's token went away: waiting up to %g s for it", cfg.settings.return_timeout)
                 elif rejoin.gone_at is not None:
                     token_back("seen")
                 continue
@@ -390,8 +280,8 @@ def run_module(cfg: ModuleConfig) -> int:
                 node.wants_hello = False
                 if rejoin.quiet:
                     outgoing = [*outgoing, node.hello(os.getpid())]
-            if (cfg.checkpoint_every and node.episodes_done > saved_at
-                    and node.episodes_done % cfg.checkpoint_every == 0):
+            if (cfg.settings.checkpoint_every and node.episodes_done > saved_at
+                    and node.episodes_done % cfg.settings.checkpoint_every == 0):
                 # Saved before UpdateDone goes out: an episode the coordinator counts complete is on disk.
                 save()
                 saved_at = node.episodes_done

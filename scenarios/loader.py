@@ -2,7 +2,8 @@
 
 Core objects: the section dataclasses (``ScenarioInfo``, ``Robot``,
 ``Episode``, ``Learning``, ``Agreement``), ``Scenario`` (one of each),
-``load`` / ``load_text`` (parse and validate), ``with_overrides`` (the CLI's
+``load`` / ``load_text`` (parse and validate), ``load_data`` (validate data
+already parsed, e.g. from JSON), ``with_overrides`` (the CLI's
 ``--set section.key=value``), ``replace`` / ``resized``, ``shown_source`` (a
 file as a shared report names it) and ``ScenarioError``, whose one-line message
 names the file and the key at fault.
@@ -280,6 +281,13 @@ def load_text(text: str, where: str = "<string>", required: tuple[str, ...] = ()
         raise ScenarioError(f"{where}: no [{missing[0]}] section (a scenario file needs "
                             f"{' and '.join(f'[{s}]' for s in required)}; see scenarios/locomotion-15.toml)")
     return scenario
+
+
+def load_data(data: dict, where: str = "<data>") -> Scenario:
+    """Validate data already parsed into TOML's shape (section -> key -> value); defaults fill what is missing."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where}: a table of sections expected, got {type(data).__name__}")
+    return _build(where, data)
 
 
 def load(path: str | Path) -> Scenario:

@@ -7,6 +7,7 @@ the server's death leaves its modules running and the next start goes
 through subprocess. Every process started is stopped.
 """
 
+import json
 import os
 import signal
 import subprocess
@@ -49,19 +50,20 @@ def _running(tmp_path: Path, run_id: str):
     assert processes_mentioning(run_id) == []
 
 
-def _flags(run_id: str, tmp_path: Path, i: int) -> list[str]:
+def _flags(run_id: str, tmp_path: Path, i: int, seed: int = 1) -> list[str]:
     """A module that waits for a coordinator that never comes (for a minute)."""
-    return ["--run-id", run_id, "--module", str(i), "--seed", "1", "--condition", "dgaps", "--run-dir", str(tmp_path),
-            "--listen", "tcp/127.0.0.1:0", "--start-timeout", "60"]
+    settings = json.dumps({"seed": seed, "condition": "dgaps", "start_timeout": 60})
+    return ["--run-id", run_id, "--module", str(i), "--settings", settings, "--run-dir", str(tmp_path),
+            "--listen", "tcp/127.0.0.1:0"]
 
 
 def test_a_forked_module_is_this_process_child_with_its_own_session_log_status_and_command_line(tmp_path, run_id):
     with _running(tmp_path, run_id) as (run_id, children):
         bad_log = tmp_path / "module-0.log"
-        bad = children.start_module("module 0", COMMAND, [*_flags(run_id, tmp_path, 0), "--seed", "-3"], bad_log, 60)
+        bad = children.start_module("module 0", COMMAND, _flags(run_id, tmp_path, 0, seed=-3), bad_log, 60)
         assert isinstance(bad, ForkedProcess)
         assert bad.wait(60) == 2  # argparse's status, as python -m module_node would exit
-        assert "--seed must be non-negative" in bad_log.read_text()
+        assert "--settings: seed must be non-negative" in bad_log.read_text()
         waiting = children.start_module("module 1", COMMAND, _flags(run_id, tmp_path, 1), tmp_path / "module-1.log",
                                         60)
         assert isinstance(waiting, ForkedProcess)

@@ -37,6 +37,7 @@ from coordinator.hosts.host_agent import HostAgentCore, Signal, Start, StopAll, 
 from coordinator.hosts.hosts_file import load_hosts, parse_ids
 from coordinator.rigs.hosts_testbed import DGAPS, HostsTestbed
 from coordinator.rigs.netns import Lines, unavailable
+from module_node.config import ModuleSettings
 from protocol import messages as m
 from protocol.errors import ProtocolError
 from protocol.key_file import read_key, write_new_key
@@ -104,7 +105,7 @@ def test_the_host_agent_core_does_only_its_own_modules_orders():
                                                        from_checkpoint=start)
     assert core.handle(order(0, "start", 0)) == [m.HostAck(host="b", index=0, done=False, done_at=0.0,
                                                            reason="no HostRun yet")]
-    flags = ["--seed", "3", "--run", "2", "--condition", "central"]
+    flags = ["--settings", ModuleSettings(seed=3, run=2, condition="central").to_json()]
     assert core.handle(m.HostRun(host="b", flags=flags)) == [] and core.run == 2
     (start,) = core.handle(order(1, "start", 0, "latest"))
     assert start == Start(1, 0, "latest")
@@ -124,7 +125,7 @@ def test_the_host_agent_core_does_only_its_own_modules_orders():
     refused = HostAgentCore("b", (0,)).handle(m.HostRun(host="b", flags=[*flags, "--run-dir", "/etc"]))
     assert isinstance(refused[0], StopAll) and "--run-dir is the host agent's to set" in refused[0].reason
     with pytest.raises(ValueError, match="condition"):
-        check_module_flags(["--seed", "1", "--condition", "nonsense"])
+        check_module_flags(["--settings", json.dumps({"seed": 1, "condition": "nonsense"})])
 
 
 @pytest.mark.slow

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coordinator import results
-from module_node import process as module_process
+from module_node import config as module_config
 from module_node.parent import LAUNCHER_PID_ENV
 from protocol import messages as m
 from protocol.constants import HELLO_INTERVAL, HOST_START_TIMEOUT, STOP_TIMEOUT
@@ -112,9 +112,9 @@ def check_module_flags(flags: list[str]) -> int:
             raise ValueError(message)
 
     p = Parser(prog="module_node", add_help=False)
-    module_process.add_arguments(p)
-    return module_process.config_from_args(p.parse_args([*flags, "--run-id", "x", "--module", "0",
-                                                         "--run-dir", "."])).run
+    module_config.add_arguments(p)
+    return module_config.config_from_args(p.parse_args([*flags, "--run-id", "x", "--module", "0",
+                                                        "--run-dir", "."])).settings.run
 
 
 class HostAgentCore:

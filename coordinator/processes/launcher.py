@@ -77,6 +77,7 @@ from coordinator.viz.recording import Target
 from module_node import checkpoint
 from coordinator.physics.lattice import Lattice
 from module_node.parent import LAUNCHER_PID_ENV
+from module_node.config import ModuleSettings
 from module_node.process import warm_caches
 from protocol.constants import FLOOD_PERIOD, REPLY_TIMEOUT, ROUND_TIMEOUT, START_TIMEOUT, STOP_TIMEOUT
 from protocol.envelope import RUN_KEY_ENV
@@ -409,16 +410,6 @@ def _fresh(run_dir: Path) -> None:
         shutil.rmtree(run_dir / sub, ignore_errors=True)
 
 
-def _impairment_flags(scenario: Scenario) -> list[str]:
-    f = scenario.faults
-    out = []
-    for flag, value in (("--loss", f.loss), ("--duplicate", f.duplicate), ("--delay-ms", f.delay_ms),
-                        ("--reorder", f.reorder)):
-        if value:
-            out += [flag, repr(value)]
-    return out
-
-
 def _coordinator_argv(options: LaunchOptions, scenario_file: Path, run_id: str, condition: str, seed: int, run: int,
                       out: Path, network: list[str], resume: bool) -> list[str]:
     """The coordinator process's command line (coordinator.core.zenoh_coordinator)."""
@@ -540,12 +531,9 @@ class Launch:
         self.module_cmd = list(options.module_command or (options.python, "-m", "module_node"))
         # What every module process is told, here or by a host agent (which adds its own run id, id, directory,
         # network).
-        agreement = [arg for key, value in scenario.to_dict()["agreement"].items()
-                     for arg in ("--agreement", f"{key}={_toml_value(value)}")]
-        self.module_flags = ["--seed", str(seed), "--run", str(run), "--condition", condition,
-                             "--start-timeout", repr(options.start_timeout),
-                             "--checkpoint-every", str(options.checkpoint_every),
-                             *agreement, *_impairment_flags(scenario)]
+        settings = ModuleSettings.of_run(scenario, condition, seed=seed, run=run, start_timeout=options.start_timeout,
+                                         checkpoint_every=options.checkpoint_every)
+        self.module_flags = ["--settings", settings.to_json()]
         self.remote: RemoteHosts | None = None
         self.coord: subprocess.Popen | None = None
         self.forking = options.module_command is None
