@@ -53,7 +53,6 @@ from protocol.experience_kernels import CELLS as _CELLS, N_ACTIONS, N_OBSERVATIO
 
 VERSION = 1
 SCHEMES = ("dense", "sparse", "history", "sorted", "rle")
-COUNT_LIMIT = 2.0**53  # counts stay below it: beyond, float64 loses integers
 
 _SCHEME_ID = {name: i + 1 for i, name in enumerate(SCHEMES)}  # the kernels' scheme ids
 _TAG = {name: (VERSION << 4) | sid for name, sid in _SCHEME_ID.items()}

@@ -33,7 +33,7 @@ CELLS = N_OBSERVATIONS * N_ACTIONS
 FLOAT_MODE = 0xFF
 MAX_SHIFT = 63
 INT_LIMIT = 1 << 53
-COUNT_LIMIT = 2.0**53
+COUNT_LIMIT = 2.0**53  # counts stay below it: beyond, float64 loses integers
 
 # Scheme ids: the low nibble of the tag byte.
 DENSE, SPARSE, HISTORY, SORTED, RLE = 1, 2, 3, 4, 5
