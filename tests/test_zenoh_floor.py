@@ -55,7 +55,9 @@ def _imported(path) -> list[str]:
 def test_only_the_transport_the_router_and_the_floor_import_zenoh_and_the_floor_imports_no_dgaps_code():
     importing = {str(path.relative_to(ROOT)) for d in PACKAGES for path in (ROOT / d).rglob("*.py")
                  if any(n.split(".")[0] == "zenoh" for n in _imported(path))}
-    assert importing == {"protocol/transport_zenoh.py", "protocol/router.py", "coordinator/rigs/zenoh_floor.py"}
+    # tests/conftest.py wraps zenoh.open so that a fast-tier test opening a session fails; it opens none itself.
+    assert importing == {"protocol/transport_zenoh.py", "protocol/router.py", "coordinator/rigs/zenoh_floor.py",
+                         "tests/conftest.py"}
     tops = {n.split(".")[0] for n in _imported(FLOOR)}
     assert tops <= set(sys.stdlib_module_names) | {"zenoh"}
 
