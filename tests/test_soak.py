@@ -44,13 +44,14 @@ def test_a_short_soak_samples_every_process_of_the_run(tmp_path, capsys):
     out = tmp_path / "soak"
     rc = main(["faults", "locomotion-15", "--modules", "6", "--episodes", "120", "--set", "episode.steps=15",
                "--set", "learning.alpha_start=0.5", "--set", "learning.alpha_end=0.5", "--storm", "8",
-               "--condition", "agree-end", "--out", str(out), "--sample-every", "2", "--json"])
+               "--condition", "agree-end", "--out", str(out), "--sample-every", "0.25", "--json"])
     [row] = json.loads(capsys.readouterr().out)
     assert row["finished"] and row["episodes_once"] and row["learned_only_taking_part"], row
     roles = {s.role.split()[0] for s in read_samples(out / "samples.jsonl")}
     assert roles == {"coordinator", "fork", "module"}
     assert all(r["fds"][0] > 0 and r["threads"][0] > 0 and r["uss_mb"][0] > 0 for r in row["slopes"])
-    assert max(r["samples"] for r in row["slopes"] if r["role"].startswith("module")) >= 10
+    # The run's length follows the machine's speed; a quarter-second cadence samples a module several times either way.
+    assert max(r["samples"] for r in row["slopes"] if r["role"].startswith("module")) >= 4
     assert not any(r["judged"] for r in row["slopes"])  # a minute or two: too short to judge a slope per hour
     assert rc == 0 and row["leaks"] == []
     assert processes_mentioning(str(out)) == []
