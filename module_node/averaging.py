@@ -64,7 +64,7 @@ class AveragingCore(ExchangeCore):
         super().__init__(module, agreement)
         self.counters = counters
         self.pairwise = agreement.update == "pairwise"
-        self.tolerance = agreement.tolerance
+        self.tolerance = agreement.stop_tolerance
         self.accepts = (m.ExperienceShare,) if counters else (m.RewardShare,)
         self._need = PAIRWISE_STREAK if self.pairwise else 1
         self._reset(0.0, np.zeros(TABLE_SHAPE))
@@ -112,11 +112,11 @@ class AveragingCore(ExchangeCore):
 
     def _continues(self, r: int) -> bool:
         """Round r, just finished by this module, was not the exchange's last (this module knows by itself)."""
-        return self._streak < self._need and r + 1 < self.agreement.max_rounds
+        return self._streak < self._need and r + 1 < self.agreement.round_limit
 
     def _may_open(self, r: int) -> bool:
         """Round r exists for this module (a round the clock can tick)."""
-        return r < self.agreement.max_rounds
+        return r < self.agreement.round_limit
 
     def _advance(self) -> Outbox:
         """Open the rounds known to be due, one after the other, while each finishes at once."""
@@ -201,7 +201,7 @@ class AveragingCore(ExchangeCore):
         A round not reported was not converged (the clock infers it from the
         module's next report), so the coordinator reads a few reports a
         round, not one per module."""
-        return converged or (r + 1) % REPORT_EVERY == 0 or r + 1 >= self.agreement.max_rounds
+        return converged or (r + 1) % REPORT_EVERY == 0 or r + 1 >= self.agreement.round_limit
 
     def _close(self) -> Outbox:
         """Finish an open round with the shares that arrived (a partner's was lost); its late report."""

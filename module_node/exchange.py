@@ -71,6 +71,7 @@ done); agree-step has no end tick (``start`` ends it). Counters travel as
 ``protocol.experience`` rle payloads, exact for fractional counts.
 """
 
+# numba: compiled kernels read this file's constants.
 from collections import Counter
 from collections.abc import Sequence
 
@@ -84,6 +85,9 @@ from scenarios.loader import Agreement
 
 END_ROUND = 2**63 - 1
 """``RoundTick.round`` of the tick that ends an exchange (no round has this number)."""
+PARAMETER_ROUND = 1 << 20
+"""The number of the first round of parameter averaging (params, params-agree): above every round limit,
+so that a tick or a report names its stage (reward rounds are numbered from 0)."""
 EARLY_LIMIT = 256
 """Messages of a later episode a core keeps until its start; more are rejected."""
 EXPERIENCE_SCHEME = "rle"

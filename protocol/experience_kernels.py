@@ -266,6 +266,54 @@ def encode_counts(flat, scheme):
 
 
 @njit
+def varint_length(n):
+    """Bytes of the LEB128 varint of n >= 0."""
+    size = 1
+    while n >= 0x80:
+        n >>= 7
+        size += 1
+    return size
+
+
+@njit
+def counts_length(cells, values, scheme):
+    """(length, mode) of the sparse or rle payload ``encode_counts`` makes of a table, without writing it.
+
+    ``cells`` are the table's nonzero cells (flat o * 9 + a, ascending) and
+    ``values`` their counts, finite and in range (a table ``encode_counts``
+    accepts): the same mode choice, the same layout, counted.
+    """
+    mode = _cheaper_mode(values, _count_mode(values), scheme)
+    scale = math.ldexp(1.0, mode) if mode != FLOAT_MODE else 1.0
+    n = values.shape[0]
+    if scheme == SPARSE:
+        size = 2 + varint_length(n)
+        for k in range(n):
+            size += 2 + (8 if mode == FLOAT_MODE else varint_length(np.int64(values[k] * scale)))
+        return size, mode
+    rows = 0
+    bits = 0
+    k = 0
+    while k < n:
+        o = cells[k] // N_ACTIONS
+        stop = k + 1
+        while stop < n and cells[stop] // N_ACTIONS == o:
+            stop += 1
+        rows += 1
+        bits += 8 + 2 * _bit_length(stop - k) - 1
+        for j in range(k, stop):
+            bits += 4 + (64 if mode == FLOAT_MODE else 2 * _bit_length(np.int64(values[j] * scale)) - 1)
+        k = stop
+    return 2 + varint_length(rows) + (bits + 7) // 8, mode
+
+
+@njit
+def history_length(steps):
+    """Bytes of a history payload of ``steps`` decisions (``encode_history``'s layout)."""
+    return 1 + steps + (steps + 1) // 2 + int(varint_length(steps))
+
+
+@njit
 def encode_history(h, scheme):
     """(buffer, length) of a history or sorted payload of ``h`` (T x 2 int64, checked)."""
     t = h.shape[0]

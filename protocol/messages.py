@@ -2,7 +2,7 @@
 
 Core objects: one frozen dataclass per message kind (``Hello``,
 ``EpisodeStart``, ``Observe``, ``ObserveAll``, ``Act``, ``Neighbours``,
-``EpisodeEnd``, ``RoundTick``, ``RewardShare``, ``ExperienceShare``,
+``EpisodeEnd``, ``RoundTick``, ``RewardShare``, ``ExperienceShare``, ``ParameterShare``,
 ``Flood``, ``Gossip``, ``SharedUpdate``, ``RoundDone``, ``UpdateDone``,
 ``Bye``, ``Shutdown``, ``Placement``,
 and the host agents' ``HostHello``, ``HostRun``, ``HostOrder``, ``HostAck``,
@@ -51,7 +51,7 @@ from typing import Annotated, ClassVar, get_type_hints
 import msgpack
 import numpy as np
 
-from protocol import experience
+from protocol import experience, parameters
 from protocol.constants import HOST_ACTIONS
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
 
@@ -224,6 +224,22 @@ class _Experience:
         return v
 
 
+@dataclass(frozen=True, slots=True)
+class _Parameters:
+    def fast(self):
+        return None  # a parameter payload is checked by decoding it, every time
+
+    def check(self, v):
+        if not isinstance(v, (bytes, bytearray, memoryview)):
+            raise _Invalid(f"expected bytes, got {type(v).__name__}")
+        v = bytes(v)
+        try:
+            parameters.decode(v)
+        except ProtocolError as exc:
+            raise _Invalid(str(exc)) from None
+        return v
+
+
 # Payload -> its read-only count table, for the payloads checked last (oldest first).
 _decoded: dict[bytes, np.ndarray] = {}
 
@@ -281,6 +297,7 @@ NonNegReal = Annotated[float, _Float(0.0)]
 Flag = Annotated[bool, _Bool()]
 Text = Annotated[str, _Text()]
 ExperienceBytes = Annotated[bytes, _Experience()]
+ParameterBytes = Annotated[bytes, _Parameters()]
 ObservationList = Annotated[list[int], _IntList(_Int(-1, 255), min_len=1)]
 IdList = Annotated[list[int], _IntList(_Int(0, MAX_MODULES - 1), unique=True)]
 Faces = Annotated[list[int], _IntList(_Int(NO_FACE, MAX_MODULES - 1), min_len=4, max_len=4, unique=True)]
@@ -430,6 +447,18 @@ class ExperienceShare:
     sender: SenderId
     reward: Real
     experience: ExperienceBytes
+
+
+@_message
+@dataclass(frozen=True, slots=True)
+class ParameterShare:
+    """Module -> neighbour: its theta, for parameter averaging (params, params-agree; ``protocol.parameters``)."""
+
+    kind: ClassVar[str] = "parameter_share"
+    episode: NonNegInt
+    round: NonNegInt
+    sender: SenderId
+    parameters: ParameterBytes
 
 
 @_message
@@ -617,7 +646,7 @@ _WITH_EXPERIENCE = (ExperienceShare, Flood, Gossip, SharedUpdate)
 
 Message = (
     Hello | EpisodeStart | Observe | ObserveAll | Act | Neighbours | EpisodeEnd | RoundTick
-    | RewardShare | ExperienceShare | Flood | Gossip | SharedUpdate | RoundDone | UpdateDone | Bye | Shutdown
+    | RewardShare | ExperienceShare | ParameterShare | Flood | Gossip | SharedUpdate | RoundDone | UpdateDone | Bye | Shutdown
     | Placement | HostHello | HostRun | HostOrder | HostAck | ModuleExit
 )
 

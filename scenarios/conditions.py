@@ -33,6 +33,8 @@ class ConditionName(StrEnum):
     AGREE_RC = "agree-rc"
     FLOOD_ID = "flood-id"
     GOSSIP = "gossip"
+    PARAMS = "params"
+    PARAMS_AGREE = "params-agree"
     CENTRAL = "central"
 
 
@@ -48,6 +50,8 @@ WHEN = ("never", "episode end", "every step")
 """When the exchange runs."""
 CLOCKS = ("none", "converge", "fixed", "flood", "gossip")
 """The mode of the coordinator's exchange clock (coordinator.core.exchange_clock)."""
+PARAMETERS = ("own", "averaged")
+"""What becomes of theta after the update: kept, or averaged with the face neighbours for k rounds."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +76,8 @@ class Condition:
     """alpha is multiplied by the scenario's alpha_scale (the counters are averaged)."""
     shared: bool
     """Every module holds one shared theta (the result is one 256 x 9 table)."""
+    parameters: str
+    """After the update, one of PARAMETERS: theta kept, or averaged ``agreement.parameter_rounds`` rounds."""
     summary: str
     """One line for people: what the condition does."""
 
@@ -90,6 +96,11 @@ class Condition:
         """Counters go on the wire (a module process needs the compiled experience codec)."""
         return self.counters != "own"
 
+    @property
+    def averages_parameters(self) -> bool:
+        """Every update is followed by rounds of theta averaging with the face neighbours (``module_node.parameters``)."""
+        return self.parameters == "averaged"
+
 
 def _rows(*rows: tuple) -> MappingProxyType:
     table = {}
@@ -97,29 +108,34 @@ def _rows(*rows: tuple) -> MappingProxyType:
     for code, row in enumerate(rows):
         c = Condition(str(row[0]), code, *row[1:])  # plain strings: argparse and messages show them as such
         for value, allowed in ((c.reward, REWARDS), (c.counters, COUNTERS), (c.exchange, EXCHANGES),
-                               (c.when, WHEN), (c.clock, CLOCKS)):
+                               (c.when, WHEN), (c.clock, CLOCKS), (c.parameters, PARAMETERS)):
             assert value in allowed, (c.name, value)
         assert (c.clock == "none") != c.module_exchange, c.name
+        assert not (c.averages_parameters and (c.shared or c.counters != "own")), c.name
         table[c.name] = c
     return MappingProxyType(table)
 
 
 CONDITIONS = _rows(
-    # name, reward, counters, exchange, when, clock, scaled, shared, summary
-    (ConditionName.DGAPS, "own", "own", "none", "never", "none", False, False,
+    # name, reward, counters, exchange, when, clock, scaled, shared, parameters, summary
+    (ConditionName.DGAPS, "own", "own", "none", "never", "none", False, False, "own",
      "each module learns from its own displacement and its own counters; nothing is exchanged"),
-    (ConditionName.DGAPS_MEAN, "mean", "own", "none", "never", "none", False, False,
+    (ConditionName.DGAPS_MEAN, "mean", "own", "none", "never", "none", False, False, "own",
      "each module learns from the robot's true mean displacement (an oracle) and its own counters"),
-    (ConditionName.AGREE_STEP, "exchange", "own", "step-averaging", "every step", "fixed", False, False,
+    (ConditionName.AGREE_STEP, "exchange", "own", "step-averaging", "every step", "fixed", False, False, "own",
      "neighbours average a running displacement estimate k rounds after every time step"),
-    (ConditionName.AGREE_END, "exchange", "own", "averaging", "episode end", "converge", False, False,
+    (ConditionName.AGREE_END, "exchange", "own", "averaging", "episode end", "converge", False, False, "own",
      "neighbours average their rewards to convergence at the episode's end; own counters"),
-    (ConditionName.AGREE_RC, "exchange", "exchange", "averaging", "episode end", "converge", True, False,
+    (ConditionName.AGREE_RC, "exchange", "exchange", "averaging", "episode end", "converge", True, False, "own",
      "neighbours average rewards and counters together at the episode's end (alpha scaled)"),
-    (ConditionName.FLOOD_ID, "exchange", "exchange", "flooding", "episode end", "flood", False, False,
+    (ConditionName.FLOOD_ID, "exchange", "exchange", "flooding", "episode end", "flood", False, False, "own",
      "every module floods its reward and counters by id; each sums what it collects (equals central without loss)"),
-    (ConditionName.GOSSIP, "exchange", "exchange", "gossip", "episode end", "gossip", True, False,
+    (ConditionName.GOSSIP, "exchange", "exchange", "gossip", "episode end", "gossip", True, False, "own",
      "asynchronous push-sum gossip of rewards and counters with random neighbours (alpha scaled)"),
-    (ConditionName.CENTRAL, "mean", "summed", "central", "episode end", "none", False, True,
+    (ConditionName.PARAMS, "own", "own", "none", "episode end", "none", False, False, "averaged",
+     "each module learns from its own reward and counters, then averages its theta with its neighbours k rounds"),
+    (ConditionName.PARAMS_AGREE, "exchange", "own", "averaging", "episode end", "converge", False, False, "averaged",
+     "neighbours agree on the reward as agree-end; each learns, then averages its theta with its neighbours k rounds"),
+    (ConditionName.CENTRAL, "mean", "summed", "central", "episode end", "none", False, True, "own",
      "one shared policy learns from the mean displacement and every module's counters, summed by the coordinator"),
 )

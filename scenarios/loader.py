@@ -103,6 +103,20 @@ class Agreement:
     """flood-id ends after this many rounds in which no module saw a new id."""
     gossip_rounds: int = 200
     """Gossip sends per module at an episode's end (asynchronous push-sum)."""
+    budget: int = 0
+    """Averaging at an episode's end: exactly this many rounds, no convergence test (0: to tolerance)."""
+    parameter_rounds: int = 1
+    """params, params-agree: rounds of theta averaging with the face neighbours after every update (k)."""
+
+    @property
+    def round_limit(self) -> int:
+        """The rounds an averaging exchange may run: the budget when there is one, else max_rounds."""
+        return self.budget or self.max_rounds
+
+    @property
+    def stop_tolerance(self) -> float:
+        """The convergence test's tolerance: 0 under a budget (|change| < 0 never holds: every round runs)."""
+        return 0.0 if self.budget else self.tolerance
 
 
 FAULT_KINDS = ("kill", "hang", "partition", "kill-coordinator")
@@ -180,6 +194,8 @@ RANGES = {
     ("agreement", "step_exchanges"): (0, 1000),
     ("agreement", "flood_timeout"): (1, 10000),
     ("agreement", "gossip_rounds"): (1, 1_000_000),
+    ("agreement", "budget"): (0, 1_000_000),
+    ("agreement", "parameter_rounds"): (0, 10000),
     ("faults", "loss"): (0.0, 1.0),
     ("faults", "duplicate"): (0.0, 1.0),
     ("faults", "delay_ms"): (0.0, 10000.0),

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from protocol import experience as E
 from protocol import messages as M
+from protocol import parameters as P
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
 from protocol.mutation import mutate
 from tests.mutations import MUTATIONS
@@ -44,6 +45,15 @@ def experiences(draw):
     return E.encode(E.counts_from_history(h) / draw(st.sampled_from([1, 2, 3, 7.5])), scheme)
 
 
+@st.composite
+def parameter_tables(draw):
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    theta = np.zeros((256, 9))
+    rows = rng.choice(256, draw(st.integers(0, 40)), replace=False)
+    theta[rows] = rng.normal(size=(len(rows), 9))
+    return P.encode(theta)
+
+
 STRATEGIES = {
     M.Hello: st.builds(M.Hello, module=module, pid=st.integers(1, 2**31), episodes_done=nonneg),
     M.EpisodeStart: st.builds(M.EpisodeStart, episode=nonneg, alpha=nonneg_real, beta=nonneg_real, steps=st.integers(1, 10**4)),
@@ -55,6 +65,8 @@ STRATEGIES = {
     M.RoundTick: st.builds(M.RoundTick, episode=nonneg, round=small),
     M.RewardShare: st.builds(M.RewardShare, episode=nonneg, round=small, sender=sender, value=real),
     M.ExperienceShare: st.builds(M.ExperienceShare, episode=nonneg, round=small, sender=sender, reward=real, experience=experiences()),
+    M.ParameterShare: st.builds(M.ParameterShare, episode=nonneg, round=st.integers(0, 2**63 - 1), sender=sender,
+                                parameters=parameter_tables()),
     M.Flood: st.builds(M.Flood, episode=nonneg, sender=sender, origin=module, reward=real, experience=experiences()),
     M.Gossip: st.builds(M.Gossip, episode=nonneg, seq=small, sender=sender, s_reward=real, weight=nonneg_real, experience=experiences()),
     M.SharedUpdate: st.builds(M.SharedUpdate, episode=nonneg, alpha=nonneg_real, beta=nonneg_real, reward=real,
@@ -81,7 +93,7 @@ messages = st.one_of(*STRATEGIES.values())
 
 def test_every_kind_has_a_strategy():
     assert set(STRATEGIES) == set(M.KINDS.values())
-    assert len(M.KINDS) == 23
+    assert len(M.KINDS) == 24
 
 
 def wire(msg) -> dict:

@@ -282,9 +282,10 @@ class ExchangeClock:
 
 
 def clock_for(condition: str, agreement: Agreement, timing: ClockTiming = ClockTiming()) -> ExchangeClock | None:
-    """The clock of ``condition``'s exchanges (None: it has none). agree-step's runs k rounds per start."""
+    """The clock of ``condition``'s exchanges (None: it has none). agree-step's runs k rounds per start;
+    averaging's runs to the round limit (a budget, when there is one)."""
     mode = CONDITIONS[condition].clock
     if mode == "none":
         return None
-    max_rounds = agreement.step_exchanges if mode == "fixed" else agreement.max_rounds
+    max_rounds = {"fixed": agreement.step_exchanges, "converge": agreement.round_limit}.get(mode, agreement.max_rounds)
     return ExchangeClock(mode, max_rounds=max_rounds, flood_timeout=agreement.flood_timeout, timing=timing)

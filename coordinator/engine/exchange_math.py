@@ -35,26 +35,37 @@ from coordinator.physics import rules
 from module_node.agreement_math import PAIRWISE_STREAK, partner_face
 from scenarios.conditions import CONDITIONS, ConditionName as C
 
-DGAPS, DGAPS_MEAN, AGREE_STEP, AGREE_END, AGREE_RC, FLOOD_ID, GOSSIP, CENTRAL = (
+DGAPS, DGAPS_MEAN, AGREE_STEP, AGREE_END, AGREE_RC, FLOOD_ID, GOSSIP, PARAMS, PARAMS_AGREE, CENTRAL = (
     CONDITIONS[name].code for name in
-    (C.DGAPS, C.DGAPS_MEAN, C.AGREE_STEP, C.AGREE_END, C.AGREE_RC, C.FLOOD_ID, C.GOSSIP, C.CENTRAL))
+    (C.DGAPS, C.DGAPS_MEAN, C.AGREE_STEP, C.AGREE_END, C.AGREE_RC, C.FLOOD_ID, C.GOSSIP, C.PARAMS, C.PARAMS_AGREE,
+     C.CENTRAL))
 
 # Indices into the parameter vector.
-P_PAIRWISE, P_TOLERANCE, P_MAX_ROUNDS, P_STEP_EXCHANGES, P_FLOOD_TIMEOUT, P_GOSSIP_ROUNDS = range(6)
+(P_PAIRWISE, P_TOLERANCE, P_MAX_ROUNDS, P_STEP_EXCHANGES, P_FLOOD_TIMEOUT, P_GOSSIP_ROUNDS, P_ROUND_LIMIT,
+ P_PARAMETER_ROUNDS) = range(8)
 
 _FACES = (rules.N, rules.E, rules.S, rules.W)
 PAD = -0.0
 """The value in the pad slot of mix_round's vectors: x + PAD == x for every double x."""
 
 
-def pack_params(*, pairwise, tolerance, max_rounds, step_exchanges, flood_timeout, gossip_rounds) -> np.ndarray:
-    p = np.zeros(6)
-    p[P_PAIRWISE] = float(pairwise)
-    p[P_TOLERANCE] = tolerance
-    p[P_MAX_ROUNDS] = max_rounds
-    p[P_STEP_EXCHANGES] = step_exchanges
-    p[P_FLOOD_TIMEOUT] = flood_timeout
-    p[P_GOSSIP_ROUNDS] = gossip_rounds
+def pack_params(agreement) -> np.ndarray:
+    """The ``[agreement]`` section (``scenarios.loader.Agreement``) as the kernels' float vector.
+
+    Averaging reads the round limit and the stop tolerance (a budget, when
+    there is one: that many rounds, no convergence test); flooding reads
+    max_rounds.
+    """
+    a = agreement
+    p = np.zeros(8)
+    p[P_PAIRWISE] = float(a.update == "pairwise")
+    p[P_TOLERANCE] = a.stop_tolerance
+    p[P_MAX_ROUNDS] = a.max_rounds
+    p[P_STEP_EXCHANGES] = a.step_exchanges
+    p[P_FLOOD_TIMEOUT] = a.flood_timeout
+    p[P_GOSSIP_ROUNDS] = a.gossip_rounds
+    p[P_ROUND_LIMIT] = a.round_limit
+    p[P_PARAMETER_ROUNDS] = a.parameter_rounds
     return p
 
 
@@ -264,6 +275,26 @@ def flood(grid, pos, live, timeout, max_rounds, rewards, agreed, mix):
     n = rewards.shape[0]
     faces = np.empty((n, 4), dtype=np.int64)
     live_faces(grid, pos, live, faces)
+    dist, diameter = distances(faces, live)
+    # The last new id arrives in round diameter - 1; then timeout quiet rounds.
+    rounds = min(diameter + timeout, max_rounds)
+    for i in range(n):
+        total = 0.0
+        count = 0
+        for j in range(n):
+            got = live[i] and 0 <= dist[i, j] <= rounds
+            mix[i, j] = 1.0 if got else 0.0
+            if got:
+                total += rewards[j]
+                count += 1
+        agreed[i] = total / count if count else 0.0
+    return rounds
+
+
+@njit
+def distances(faces, live):
+    """(dist, diameter): hops between live modules over their faces (-1: not connected), and the largest."""
+    n = faces.shape[0]
     dist = np.full((n, n), -1, dtype=np.int64)
     queue = np.empty(n, dtype=np.int64)
     diameter = 0
@@ -283,19 +314,7 @@ def flood(grid, pos, live, timeout, max_rounds, rewards, agreed, mix):
                     diameter = max(diameter, dist[s, j])
                     queue[tail] = j
                     tail += 1
-    # The last new id arrives in round diameter - 1; then timeout quiet rounds.
-    rounds = min(diameter + timeout, max_rounds)
-    for i in range(n):
-        total = 0.0
-        count = 0
-        for j in range(n):
-            got = live[i] and 0 <= dist[i, j] <= rounds
-            mix[i, j] = 1.0 if got else 0.0
-            if got:
-                total += rewards[j]
-                count += 1
-        agreed[i] = total / count if count else 0.0
-    return rounds
+    return dist, diameter
 
 
 # ---------------------------------------------------------------------------
@@ -393,6 +412,63 @@ def gossip(grid, pos, live, rewards, u, agreed, mix):
 
 
 # ---------------------------------------------------------------------------
+# Parameter averaging (params, params-agree)
+
+
+@njit
+def average_parameters(grid, pos, live, theta, rounds, touched, dirty, sent_rows, sent_dirty, spare):
+    """``rounds`` rounds of neighbour averaging of every live module's theta (N x 256 x 9), in place.
+
+    theta_i <- (theta_i + sum_j theta_j) / (1 + |N(i)|), summed own table
+    first, then the face neighbours in N, E, S, W order (the cores' order).
+    Only the rows in ``touched`` are computed: every other row is zero in
+    every table and stays zero. For the byte counts, ``sent_rows[r, i]`` is
+    the rows module i sends in round r (those holding a nonzero bit),
+    ``sent_dirty[r, i]`` how many of them changed since its previous share
+    (``dirty``, N x 256, carried from episode to episode: rows changed by an
+    update or a round). spare: scratch of theta's shape. Returns the modules' degrees.
+    """
+    n = pos.shape[0]
+    faces = np.empty((n, 4), dtype=np.int64)
+    live_faces(grid, pos, live, faces)
+    nbr, deg, _ = neighbourhood(faces, live, pos, np.zeros(2, dtype=np.int64))
+    rows = np.flatnonzero(touched)
+    bits = theta.view(np.int64)
+    for r in range(rounds):
+        for i in range(n):
+            sent_rows[r, i] = 0
+            sent_dirty[r, i] = 0
+            if not live[i] or deg[i] == 0:
+                continue
+            for o in rows:
+                held = False
+                for a in range(rules.N_ACTIONS):
+                    held |= bits[i, o, a] != 0
+                if held:
+                    sent_rows[r, i] += 1
+                    sent_dirty[r, i] += dirty[i, o]
+                dirty[i, o] = False
+        for i in range(n):
+            if not live[i] or deg[i] == 0:
+                continue
+            for o in rows:
+                for a in range(rules.N_ACTIONS):
+                    t = theta[i, o, a]
+                    for f in range(deg[i]):
+                        t += theta[nbr[i, f], o, a]
+                    spare[i, o, a] = t / (1.0 + deg[i])
+        for i in range(n):
+            if not live[i] or deg[i] == 0:
+                continue
+            for o in rows:
+                for a in range(rules.N_ACTIONS):
+                    if spare[i, o, a] != theta[i, o, a]:
+                        dirty[i, o] = True
+                    theta[i, o, a] = spare[i, o, a]
+    return deg
+
+
+# ---------------------------------------------------------------------------
 # Dispatch
 
 
@@ -403,7 +479,7 @@ def end_of_episode(cond, grid, pos, origin, rewards, dx, step_x, live, params, u
     step_x (N x 1) is agree-step's per-step estimate (from the play kernel),
     u_gossip the gossip uniforms of this episode (N x 2 x G; unused otherwise).
     """
-    if cond == DGAPS:
+    if cond == DGAPS or cond == PARAMS:
         agreed[:] = rewards
         return True, 0
     if cond == DGAPS_MEAN or cond == CENTRAL:
@@ -414,10 +490,11 @@ def end_of_episode(cond, grid, pos, origin, rewards, dx, step_x, live, params, u
         return True, 0
     pairwise = params[P_PAIRWISE] != 0.0
     max_rounds = int(params[P_MAX_ROUNDS])
-    if cond == AGREE_END or cond == AGREE_RC:
+    if cond == AGREE_END or cond == AGREE_RC or cond == PARAMS_AGREE:
         agreed[:] = rewards
         with_m = cond == AGREE_RC
-        rounds = average(grid, pos, origin, live, pairwise, params[P_TOLERANCE], max_rounds, agreed, with_m, mix)
+        rounds = average(grid, pos, origin, live, pairwise, params[P_TOLERANCE], int(params[P_ROUND_LIMIT]), agreed,
+                         with_m, mix)
         return not with_m, rounds
     if cond == FLOOD_ID:
         rounds = flood(grid, pos, live, int(params[P_FLOOD_TIMEOUT]), max_rounds, rewards, agreed, mix)

@@ -21,6 +21,7 @@ import numpy as np
 from protocol.jit import njit
 
 from coordinator.engine import exchange_math as xm
+from coordinator.engine import wire_bytes as wb
 from coordinator.physics import rules
 from coordinator.physics.lattice import initial_cells
 from protocol.streams import coordinator_stream, gossip_stream, module_streams
@@ -46,9 +47,14 @@ class RunResult:
     moves: np.ndarray
     """Successful module moves per episode."""
     rounds: np.ndarray
-    """Exchange rounds used per episode: at its end, or T * k per-step rounds for agree-step (0: none)."""
+    """Exchange rounds used per episode: at its end (with the k parameter rounds), or T * k per-step rounds for
+    agree-step (0: none)."""
     theta: np.ndarray
     """256 x 9 for central, N x 256 x 9 otherwise."""
+    wire: np.ndarray | None = None
+    """Bytes the exchange put on the wire per episode, every sender (``coordinator.engine.wire_bytes``)."""
+    delta: np.ndarray | None = None
+    """wire, with every parameter share carrying only the rows changed since its sender's previous share."""
     actions: np.ndarray | None = None
     """episodes x T x N chosen actions, when recorded."""
     agreed: np.ndarray | None = None
@@ -95,7 +101,8 @@ def play_episode(grid, pos, theta, shared, beta, synchronous, u_dec, u_perm, his
     owner = np.zeros(n, dtype=np.int64) if shared else np.arange(n)
     probs, stamp = policy_cache(theta.shape[0])
     return play_steps(grid, pos, theta, owner, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live,
-                      0, False, np.zeros(2, dtype=np.int64), np.zeros((n, 1)), probs, stamp, 1, play_scratch(n))
+                      0, False, np.zeros(2, dtype=np.int64), np.zeros((n, 1)), probs, stamp, 1, play_scratch(n),
+                      np.zeros(wb.PARAMETER_SHARE + 1, dtype=np.int64), 0, np.zeros(1, dtype=np.int64))
 
 
 @njit
@@ -140,9 +147,10 @@ def cached_policy(theta, k, o, beta, probs, stamp, now):
 
 @njit(leaf=True)
 def play_steps(grid, pos, theta, owner, beta, synchronous, u_dec, u_perm, hist_o, hist_a, live,
-               step_k, pairwise, origin, step_x, probs, stamp, now, scratch):
+               step_k, pairwise, origin, step_x, probs, stamp, now, scratch, base, e, wire):
     """play_episode, plus agree-step when step_k > 0: step_x (N x 1) starts at 0,
-    gains each module's x-displacement of a step, then step_k exchanges.
+    gains each module's x-displacement of a step, then step_k exchanges, whose
+    bytes (``wire_bytes.step_bytes``, episode e, the kinds' ``base`` sizes) add to wire[0].
 
     Module i decides with theta[owner[i]] (a table bitwise equal to its own);
     probs/stamp/now are the episode's policy cache (``cached_policy``): theta
@@ -192,6 +200,7 @@ def play_steps(grid, pos, theta, owner, beta, synchronous, u_dec, u_perm, hist_o
                 x[i] = step_x[i, 0]
             x[n] = xm.PAD
             xm.step_exchange(grid, pos, origin, live, pairwise, t * step_k, step_k, x, faces, new_x, nbr, deg, partner)
+            wire[0] += wb.step_bytes(base, e, t * step_k, step_k, nbr, deg, partner, live, pairwise)
             for i in range(n):
                 step_x[i, 0] = x[i]
     return moves
@@ -253,25 +262,73 @@ def _same_inputs(mix, i, step, last_step):
 
 
 @njit
+def _learn_modules(theta, hist_o, hist_a, live, alpha, agreed, mix, own_counters, beta, work, probs, stamp, now,
+                   owner, same, touched, dirty):
+    """Every live module's update of one episode (not central's); the rows updated join touched and dirty.
+
+    work is (counts, rows, seen, scratch, eye) as ``learn`` and the own-counter
+    weights need them. A module whose table is bitwise its predecessor's and
+    that learns from exactly what its predecessor learned from copies the
+    predecessor's updated rows.
+    """
+    counts, rows, seen, scratch, eye = work
+    n = theta.shape[0]
+    nrows = 0
+    last = np.nan  # the step of module i - 1 when it learned this episode
+    for i in range(n):
+        if not live[i]:
+            same[i] = False
+            last = np.nan
+            continue
+        step = alpha * agreed[i]
+        k = owner[i]
+        if i > 0 and same[i] and not own_counters and _same_inputs(mix, i, step, last):
+            for r in range(nrows):
+                theta[i, rows[r]] = theta[i - 1, rows[r]]
+        else:
+            same[i] = False
+            if own_counters:
+                eye[i] = 1.0
+                nrows = learn(theta[i], hist_o, hist_a, eye, live, step, beta, counts, rows, seen, scratch,
+                              probs[k], stamp[k], now)
+                eye[i] = 0.0
+            else:
+                nrows = learn(theta[i], hist_o, hist_a, mix[i], live, step, beta, counts, rows, seen, scratch,
+                              probs[k], stamp[k], now)
+        if step != 0.0:
+            for r in range(nrows):
+                touched[rows[r]] = True
+                dirty[i, rows[r]] = True
+        last = step
+
+
+@njit
 def run_chunk(
     cond, theta, init_grid, init_pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas, betas,
-    scale, params, dx_out, moves_out, rounds_out, actions_out, agreed_out, record, same,
+    scale, params, base, first, dx_out, moves_out, rounds_out, wire_out, delta_out, actions_out, agreed_out, record,
+    carry,
 ):
-    """Play and learn len(alphas) episodes; theta is updated in place.
+    """Play and learn len(alphas) episodes, the first being episode ``first``; theta is updated in place.
 
     u_dec is N x episodes x T, u_perm episodes x T x N, u_gossip N x episodes
     x 2 x G (gossip only; G = 0 otherwise), each with room for at least
     len(alphas) episodes; scale multiplies alpha (the scenario's alpha_scale
-    where the condition is scaled, else 1). same
-    (N, carried from chunk to chunk) marks tables bitwise equal to the previous
-    module's: such modules share their policy cache, and when one learns from
-    exactly what its predecessor learned from it copies the updated rows
-    (flood-id: every module learns the same from the same tables).
+    where the condition is scaled, else 1). wire_out gets each episode's
+    exchange bytes (``wire_bytes``, base its ``message_bases``), delta_out the same with parameter shares
+    carrying only the rows changed since the sender's previous share.
+    carry = (same, touched, dirty), carried from chunk to chunk: same (N)
+    marks tables bitwise equal to the previous module's (such modules share
+    their policy cache, and copy updated rows when they learn the same;
+    flood-id: every module learns the same from the same tables), touched
+    (256) the rows any update reached, dirty (N x 256) the rows of each
+    module changed since its last parameter share.
     """
+    same, touched, dirty = carry
     n = init_pos.shape[0]
     steps = u_dec.shape[2]
     shared = cond == xm.CENTRAL
     step_k = int(params[xm.P_STEP_EXCHANGES]) if cond == xm.AGREE_STEP else 0
+    theta_k = int(params[xm.P_PARAMETER_ROUNDS]) if cond == xm.PARAMS or cond == xm.PARAMS_AGREE else 0
     pairwise = params[xm.P_PAIRWISE] != 0.0
     step_x = np.zeros((n, 1))
     live = np.ones(n, dtype=np.bool_)
@@ -280,15 +337,16 @@ def run_chunk(
     rewards = np.empty(n)
     agreed = np.empty(n)
     mix = np.empty((n, n))
-    counts = np.zeros((rules.N_OBSERVATIONS, rules.N_ACTIONS))
-    rows = np.empty(rules.N_OBSERVATIONS, dtype=np.int64)
-    seen = np.zeros(rules.N_OBSERVATIONS, dtype=np.bool_)
-    scratch = np.empty(rules.N_ACTIONS)
+    work = (np.zeros((rules.N_OBSERVATIONS, rules.N_ACTIONS)), np.empty(rules.N_OBSERVATIONS, dtype=np.int64),
+            np.zeros(rules.N_OBSERVATIONS, dtype=np.bool_), np.empty(rules.N_ACTIONS), np.zeros(n))
     owner = np.zeros(n, dtype=np.int64)
     ones = np.ones(n)
-    eye = np.zeros(n)
+    wire = np.zeros(1, dtype=np.int64)
+    sent_rows = np.zeros((theta_k, n), dtype=np.int64)
+    sent_dirty = np.zeros((theta_k, n), dtype=np.int64)
+    spare = np.zeros(theta.shape) if theta_k else np.zeros((1, 1, 1))
     probs, stamp = policy_cache(theta.shape[0])
-    work = play_scratch(n)
+    scratch = play_scratch(n)
     for e in range(alphas.shape[0]):
         now = e + 1
         if not shared:
@@ -296,8 +354,9 @@ def run_chunk(
         grid = init_grid.copy()
         pos = init_pos.copy()
         beta = betas[e]
+        wire[0] = 0
         moves = play_steps(grid, pos, theta, owner, beta, synchronous, u_dec[:, e], u_perm[e], hist_o, hist_a, live,
-                           step_k, pairwise, origin, step_x, probs, stamp, now, work)
+                           step_k, pairwise, origin, step_x, probs, stamp, now, scratch, base, first + e, wire)
         for i in range(n):
             rewards[i] = float(pos[i, 0] - init_pos[i, 0])
         dx = rewards.mean()
@@ -306,7 +365,11 @@ def run_chunk(
         # Each condition gives per-module rewards and counter weights.
         own_counters, rounds = xm.end_of_episode(
             cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip[:, e], agreed, mix)
-        rounds_out[e] = rounds + steps * step_k
+        rounds_out[e] = rounds + steps * step_k + theta_k
+        wire[0] += wb.episode_bytes(cond, base, first + e, grid, pos, origin, live, rewards, params, rounds,
+                                    hist_o, hist_a, u_gossip[:, e])
+        wire_out[e] = wire[0]
+        delta_out[e] = wire[0]
         if record:
             for i in range(n):
                 agreed_out[e, i] = agreed[i]
@@ -314,32 +377,16 @@ def run_chunk(
                     actions_out[e, t, i] = hist_a[i, t]
         alpha = alphas[e] * scale
         if shared:
-            learn(theta[0], hist_o, hist_a, ones, live, alpha * dx, beta, counts, rows, seen, scratch,
+            learn(theta[0], hist_o, hist_a, ones, live, alpha * dx, beta, work[0], work[1], work[2], work[3],
                   probs[0], stamp[0], now)
             continue
-        nrows = 0
-        last = np.nan  # the step of module i - 1 when it learned this episode
-        for i in range(n):
-            if not live[i]:
-                same[i] = False
-                last = np.nan
-                continue
-            step = alpha * agreed[i]
-            k = owner[i]
-            if i > 0 and same[i] and not own_counters and _same_inputs(mix, i, step, last):
-                for r in range(nrows):
-                    theta[i, rows[r]] = theta[i - 1, rows[r]]
-            else:
-                same[i] = False
-                if own_counters:
-                    eye[i] = 1.0
-                    nrows = learn(theta[i], hist_o, hist_a, eye, live, step, beta, counts, rows, seen, scratch,
-                                  probs[k], stamp[k], now)
-                    eye[i] = 0.0
-                else:
-                    nrows = learn(theta[i], hist_o, hist_a, mix[i], live, step, beta, counts, rows, seen, scratch,
-                                  probs[k], stamp[k], now)
-            last = step
+        _learn_modules(theta, hist_o, hist_a, live, alpha, agreed, mix, own_counters, beta, work, probs, stamp, now,
+                       owner, same, touched, dirty)
+        if theta_k:
+            deg = xm.average_parameters(grid, pos, live, theta, theta_k, touched, dirty, sent_rows, sent_dirty, spare)
+            wire_out[e] += wb.parameter_bytes(base, first + e, sent_rows, deg, live)
+            delta_out[e] += wb.parameter_bytes(base, first + e, sent_dirty, deg, live)
+            same[:] = False
 
 
 # ---------------------------------------------------------------------------
@@ -348,15 +395,7 @@ def run_chunk(
 
 def condition_params(scenario: Scenario) -> np.ndarray:
     """The agreement section as the kernel's float parameter vector (see exchange_math)."""
-    a = scenario.agreement
-    return xm.pack_params(
-        pairwise=a.update == "pairwise",
-        tolerance=a.tolerance,
-        max_rounds=a.max_rounds,
-        step_exchanges=a.step_exchanges,
-        flood_timeout=a.flood_timeout,
-        gossip_rounds=a.gossip_rounds,
-    )
+    return xm.pack_params(scenario.agreement)
 
 
 def run_local(
@@ -395,7 +434,12 @@ def run_local(
     agreed = np.zeros((total, n)) if record_actions else np.zeros((1, 1))
     alphas = alpha_s.values(0, total)
     betas = beta_s.values(0, total)
-    same = np.ones(n, dtype=np.bool_)  # every table starts at zero
+    # Carried from chunk to chunk: every table starts at zero, no row touched, none changed since a share.
+    carry = (np.ones(n, dtype=np.bool_), np.zeros(TABLE_SHAPE[0], dtype=np.bool_),
+             np.zeros((n, TABLE_SHAPE[0]), dtype=np.bool_))
+    base = wb.message_bases()
+    wire = np.zeros(total, dtype=np.int64)
+    delta = np.zeros(total, dtype=np.int64)
     # Module-major buffers, reused chunk after chunk, filled by each stream in its draw order.
     chunk = min(CHUNK, total)
     u_dec = np.empty((n, chunk, steps))
@@ -414,15 +458,15 @@ def run_local(
         sl = slice(first, first + k)
         run_chunk(
             rule.code, theta, grid, pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas[sl], betas[sl],
-            lr.alpha_scale if rule.scaled else 1.0, params, dx[sl], moves[sl], rounds[sl],
-            actions[sl] if record_actions else actions, agreed[sl] if record_actions else agreed, record_actions,
-            same,
+            lr.alpha_scale if rule.scaled else 1.0, params, base, first, dx[sl], moves[sl], rounds[sl], wire[sl],
+            delta[sl], actions[sl] if record_actions else actions, agreed[sl] if record_actions else agreed,
+            record_actions, carry,
         )
         if progress is not None:
             progress(dx[sl])
     return RunResult(
         dx=dx, alpha=alphas, beta=betas, moves=moves, rounds=rounds,
-        theta=theta[0] if rule.shared else theta,
+        theta=theta[0] if rule.shared else theta, wire=wire, delta=delta,
         actions=actions if record_actions else None,
         agreed=agreed if record_actions else None,
     )
