@@ -12,6 +12,10 @@ Layout of DIR:
   directory made with other settings;
 - ``run-<r>/metrics.csv``: that run's rows; ``run-<r>/theta.npy``: its final
   parameters (256 x 9 for central, N x 256 x 9 otherwise);
+- engine runs only, ``run-<r>/wire-bytes.npy`` (``WIRE_FILE``): episodes x 2
+  int64, the bytes the exchange put on the wire in each episode as the
+  engine counts them (``coordinator.engine.wire_bytes``), and the same with
+  parameter shares carrying only their changed rows;
 - zenoh runs only, ``run-<r>/wire/coordinator.json`` and
   ``run-<r>/wire/module-<i>.json`` (``protocol.wire_count``): what each
   process put on and took off the wire, rows of (direction, episode, kind,
@@ -44,6 +48,8 @@ from protocol.files import atomic_write_bytes, save_array
 METRIC_COLUMNS = ("run", "episode", "alpha", "beta", "dx", "moves", "rounds")
 WINDOW = 100
 PLAN_FILE = "run.json"
+WIRE_FILE = "wire-bytes.npy"
+"""A run's exchange bytes per episode (engine runs; a zenoh run counts its own, ``wire/``)."""
 CURVE_FILE = "learning-curve.png"
 """The run directory's plot: smoothed dx per episode, mean and s.e. over runs."""
 EVALUATION_FILE = "evaluation.json"
@@ -77,6 +83,8 @@ def write_run(out: Path, run: int, result) -> None:
     d = run_dir(out, run)
     d.mkdir(parents=True, exist_ok=True)
     save_array(d / "theta.npy", result.theta)
+    if result.wire is not None:
+        save_array(d / WIRE_FILE, np.stack([result.wire, result.delta], axis=1))
     atomic_write_bytes(d / "metrics.csv", _csv_text(metric_rows(run, result), header=True).encode())
 
 

@@ -1,7 +1,8 @@
-"""The agreement rules both sides compute: the pairwise matching and its convergence streak.
+"""The agreement rules both sides compute: the pairwise matching, its convergence streak, the reports.
 
-Core objects: ``partner_face`` (the pairwise matching rule, compiled) and
-``PAIRWISE_STREAK``. The exchange cores (``module_node.averaging``) and the
+Core objects: ``partner_face`` (the pairwise matching rule, compiled),
+``PAIRWISE_STREAK`` and ``REPORT_EVERY`` (which rounds a module reports:
+the engine counts their bytes). The exchange cores (``module_node.averaging``) and the
 fast engine (``coordinator.engine.exchange_math``) both import them from
 here, so the rule has one copy; docs/explanation/agreement.md gives the semantics.
 """
@@ -10,6 +11,9 @@ from protocol.jit import njit
 
 PAIRWISE_STREAK = 4
 """Pairwise averaging: passing rounds in a row before a module reports converged (a full cycle of matchings)."""
+REPORT_EVERY = 8
+"""A round a module did not converge in is reported only if its number + 1 is a multiple of this
+(the clock's progress and the coordinator's silence watch; docs/explanation/agreement.md)."""
 
 
 @njit(plain=True)

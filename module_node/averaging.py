@@ -1,8 +1,9 @@
 """Synchronous averaging rounds, one module's side (agree-end, agree-rc; docs/explanation/model.md, "The conditions").
 
-Core objects: ``AveragingCore`` (the state machine) and ``REPORT_EVERY``;
-the pairwise matching (``partner_face``, ``PAIRWISE_STREAK``) is
-``module_node.agreement_math``'s, shared with the fast engine. Interface:
+Core objects: ``AveragingCore`` (the state machine); the pairwise matching
+(``partner_face``, ``PAIRWISE_STREAK``) and the reporting rule's
+``REPORT_EVERY`` are ``module_node.agreement_math``'s, shared with the fast
+engine. Interface:
 ``module_node.exchange``; semantics: docs/explanation/agreement.md.
 
 Round r: the module sends its value x (agree-rc: with its counters C) to
@@ -43,7 +44,7 @@ saying so (``coordinator.core.exchange_clock``).
 
 import numpy as np
 
-from module_node.agreement_math import PAIRWISE_STREAK, partner_face
+from module_node.agreement_math import PAIRWISE_STREAK, REPORT_EVERY, partner_face
 from module_node.exchange import EARLY_LIMIT, END_ROUND, ExchangeCore, Outbox, encode_counts
 from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
@@ -51,10 +52,6 @@ from protocol.experience import TABLE_SHAPE
 from protocol.errors import ProtocolError
 from scenarios.conditions import Condition
 from scenarios.loader import Agreement
-
-REPORT_EVERY = 8
-"""A round a module did not converge in is reported only if its number + 1 is a multiple of this
-(the clock's progress and the coordinator's silence watch; docs/explanation/agreement.md)."""
 
 
 class AveragingCore(ExchangeCore):

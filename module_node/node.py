@@ -26,7 +26,12 @@ own displacement R_i and the oracle mean dx, and then, by condition:
   updates with the core's (reward, counters). agree-step's core also gets a
   ``Placement`` after every time step (the step's displacement and faces).
 
-and then reports ``UpdateDone``. ``Shutdown`` ends the node (``stopped``).
+Where the condition averages parameters (params, params-agree), the update
+is followed by the parameter core (``module_node.parameter_averaging``):
+it starts with the updated theta and the episode-end faces, takes the
+neighbours' ``ParameterShare``s and the ticks of the parameter rounds
+(``PARAMETER_ROUND`` on), and its averaged theta becomes the learner's. The
+node then reports ``UpdateDone``. ``Shutdown`` ends the node (``stopped``).
 
 Faults (docs/explanation/faults.md): a ``Neighbours`` of the running episode is a loss
 notice (a face neighbour died or hung): the core exchanges only with the
@@ -44,7 +49,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from module_node.exchange import ExchangeCore
+from module_node.exchange import END_ROUND, PARAMETER_ROUND, ExchangeCore
+from module_node.parameter_averaging import ParameterCore
 from module_node.learner import Learner
 from protocol import experience
 from protocol import messages as m
@@ -81,7 +87,7 @@ class ModuleNode:
     """Module `module`'s protocol state under `condition`, learning with `learner` (and `core`)."""
 
     def __init__(self, module: int, condition: str, learner: Learner, core: ExchangeCore | None = None,
-                 *, episodes_done: int = 0):
+                 *, parameter_core: ParameterCore | None = None, episodes_done: int = 0):
         if condition not in CONDITIONS:
             raise ValueError(f"condition {condition!r} is not one of {', '.join(CONDITIONS)}")
         self.rule = CONDITIONS[condition]
@@ -89,10 +95,13 @@ class ModuleNode:
         needs_core = self.rule.module_exchange
         if needs_core != (core is not None):
             raise ValueError(f"condition {condition} {'needs' if needs_core else 'has no'} exchange core")
+        if parameter_core is not None and not self.rule.averages_parameters:
+            raise ValueError(f"condition {condition} averages no parameters")
         self.module = module
         self.condition = condition
         self.learner = learner
         self.core = core
+        self.parameter_core = parameter_core
         self.neighbours: tuple[int, ...] = ()
         self.registered = False
         self.stopped: str | None = None
@@ -105,6 +114,7 @@ class ModuleNode:
         self._hello_episode = -1
         self._ended = False
         self._placement: Placement | None = None
+        self._updated = episodes_done - 1  # the last episode whose own update the learner has had
 
     def hello(self, pid: int) -> Outgoing:
         """The Hello to send (again, until the coordinator's Neighbours arrives)."""
@@ -118,7 +128,7 @@ class ModuleNode:
     def poll(self, now: float) -> list[Outgoing]:
         if self.core is None:
             return []
-        return self._after_core(self.core.poll(now))
+        return self._after_core(self.core.poll(now), now)
 
     def handle(self, msg: m.Message, now: float) -> list[Outgoing]:
         """React to one message; ProtocolError for a message that does not fit the state."""
@@ -126,14 +136,17 @@ class ModuleNode:
             return self._observe(msg)
         if isinstance(msg, Placement):
             return self.place(msg, now)
+        if self._for_parameters(msg):
+            return self._after_parameters(
+                self.parameter_core.tick(msg, now) if isinstance(msg, m.RoundTick) else self.parameter_core.handle(msg, now))
         if isinstance(msg, _EXCHANGE_KINDS) and msg.sender != COORDINATOR_ID:
             if self.core is None:
                 raise _refuse("unexpected", f"{msg.kind} from module {msg.sender}: {self.condition} exchanges nothing")
-            return self._after_core(self.core.handle(msg, now))
+            return self._after_core(self.core.handle(msg, now), now)
         if isinstance(msg, m.RoundTick):
             if self.core is None:
                 raise _refuse("unexpected", f"RoundTick: {self.condition} has no exchange rounds")
-            return self._after_core(self.core.tick(msg, now))
+            return self._after_core(self.core.tick(msg, now), now)
         if isinstance(msg, m.EpisodeStart):
             if msg.episode <= self._episode:
                 raise _refuse("stale", f"EpisodeStart {msg.episode} after episode {self._episode}")
@@ -154,10 +167,17 @@ class ModuleNode:
             return self._catch_up(msg)
         if isinstance(msg, m.Neighbours):
             self._check_mine(msg.module, msg)
-            if msg.episode == self._episode and self.core is not None and self.core.episode == msg.episode:
+            exchanging = (self.core is not None and self.core.episode == msg.episode) or (
+                self.parameter_core is not None and self._ended)
+            if msg.episode == self._episode and exchanging:
                 # A loss notice during this episode's exchange.
                 self.neighbours = tuple(j for j in self.neighbours if j in msg.neighbours)
-                return self._after_core(self.core.restrict(msg.neighbours, msg.round, now))
+                out = [] if self.core is None else self._after_core(self.core.restrict(msg.neighbours, msg.round, now),
+                                                                    now)
+                if self.parameter_core is not None:
+                    out += self._after_parameters(self.parameter_core.restrict(
+                        msg.neighbours, max(0, msg.round - PARAMETER_ROUND), now))
+                return out
             if msg.episode <= self._episode:
                 raise _refuse("stale", f"Neighbours for episode {msg.episode} during episode {self._episode}")
             self.neighbours = tuple(msg.neighbours)
@@ -172,7 +192,7 @@ class ModuleNode:
         """Where this module stands: after a step (agree-step) or at the episode's end."""
         self._check_mine(msg.module, msg)
         self._check_episode(msg.episode, msg)
-        if self.core is None:
+        if self.core is None and self.parameter_core is None:
             raise _refuse("unexpected", f"Placement: {self.condition} exchanges nothing")
         self._placement = msg
         self.neighbours = tuple(j for j in msg.faces if j != NO_FACE)
@@ -180,7 +200,7 @@ class ModuleNode:
             if not self.rule.per_step:
                 raise _refuse("unexpected", f"Placement after step {msg.step}: only agree-step agrees per step")
             faces, parity = self._faces()
-            return self._after_core(self.core.step(msg.episode, msg.step, msg.displacement, faces, parity, now))
+            return self._after_core(self.core.step(msg.episode, msg.step, msg.displacement, faces, parity, now), now)
         return []
 
     # -- steps -----------------------------------------------------------------
@@ -212,26 +232,54 @@ class ModuleNode:
                 episode=msg.episode, round=0, sender=self.module, reward=msg.reward,
                 experience=experience.encode(self.learner.history(), UPLOAD_SCHEME))
             return [Outgoing(COORDINATOR_ID, share)]
-        if self.core is None:
-            self.learner.update(msg.reward if self.rule.reward == "own" else msg.mean_reward)
-            return self._done(msg.episode)
-        if self._placement is None or self._placement.episode != msg.episode:
+        if (self.core is not None or self.parameter_core is not None) and (
+                self._placement is None or self._placement.episode != msg.episode):
             raise _refuse("unexpected", f"EpisodeEnd of episode {msg.episode} before its Placement")
+        if self.core is None:
+            return self._learn(msg.reward if self.rule.reward == "own" else msg.mean_reward, None, now)
         faces, parity = self._faces()
         out = self.core.start(msg.episode, msg.reward, self.learner.counts(), faces, parity, now)
-        return self._after_core(out)
+        return self._after_core(out, now)
 
     def _faces(self):
         p = self._placement
         return tuple(None if j == NO_FACE else j for j in p.faces), p.parity
 
-    def _after_core(self, outbox) -> list[Outgoing]:
+    def _after_core(self, outbox, now: float) -> list[Outgoing]:
         out = [Outgoing(to, msg) for to, msg in outbox]
-        if self.core.done and self._ended and self.core.episode == self._episode and self.episodes_done <= self._episode:
-            reward, counts = self.core.result()
-            self.learner.update(reward, counts)
+        if self.core.done and self._ended and self.core.episode == self._episode and self._updated < self._episode \
+                and self.episodes_done <= self._episode:
+            out += self._learn(*self.core.result(), now)
+        return out
+
+    def _learn(self, reward: float, counts, now: float) -> list[Outgoing]:
+        """The episode's own update; then the parameter rounds, or UpdateDone."""
+        self._updated = self._episode
+        self.learner.update(reward, counts)
+        if self.parameter_core is None:
+            return self._done(self._episode)
+        faces, parity = self._faces()
+        faces = tuple(j if j in self.neighbours else None for j in faces)  # less any lost since the Placement
+        return self._after_parameters(
+            self.parameter_core.start(self._episode, reward, self.learner.theta, faces, parity, now))
+
+    def _after_parameters(self, outbox) -> list[Outgoing]:
+        out = [Outgoing(to, msg) for to, msg in outbox]
+        core = self.parameter_core
+        if core.done and core.episode == self._episode and self._updated == self._episode \
+                and self.episodes_done <= self._episode:
+            self.learner.theta = core.result()[1]
             out += self._done(self._episode)
         return out
+
+    def _for_parameters(self, msg: m.Message) -> bool:
+        """The message belongs to the parameter rounds (a share, or a tick of a parameter round)."""
+        if isinstance(msg, m.ParameterShare):
+            if self.parameter_core is None:
+                raise _refuse("unexpected", f"{msg.kind} from module {msg.sender}: {self.condition} averages no theta")
+            return True
+        return (isinstance(msg, m.RoundTick) and self.parameter_core is not None
+                and PARAMETER_ROUND <= msg.round < END_ROUND)
 
     def _central_update(self, msg: m.ExperienceShare) -> list[Outgoing]:
         self._check_episode(msg.episode, msg)

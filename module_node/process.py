@@ -51,6 +51,7 @@ from module_node.agreement_math import partner_face
 from module_node.checkpoint import Checkpoint
 from module_node.config import LATEST, ModuleConfig, add_arguments, config_from_args
 from module_node.cores import make_core
+from module_node.parameter_averaging import make_parameter_core
 from module_node.learner import Learner, warm_kernels
 from module_node.node import ModuleNode, Outgoing
 from module_node.parent import CHECK_EVERY, LauncherWatch
@@ -147,7 +148,9 @@ def load_module(cfg: ModuleConfig) -> Module:
             counted["impairment"][k] for k in ("dropped", "duplicated", "reordered"))
     core = make_core(s.condition, cfg.module, s.agreement, gossip_rng=gossip_rng, gossip_interval=s.gossip_interval)
     learner = Learner(module_stream(s.seed, s.run, cfg.module), None if start is None else start.theta)
-    node = ModuleNode(cfg.module, s.condition, learner, core, episodes_done=0 if start is None else start.episodes_done)
+    node = ModuleNode(cfg.module, s.condition, learner, core,
+                      parameter_core=make_parameter_core(s.condition, cfg.module, s.agreement),
+                      episodes_done=0 if start is None else start.episodes_done)
     node.learned = [list(r) for r in counted.get("learned", [])]  # what its checkpoint's theta has learned from
     # Where it started: the theta the learner holds, hashed as a checkpoint file would be (equal to the file's iff equal).
     origin = {} if start is None else {"episodes_done": start.episodes_done, "sha256": checkpoint.sha256_of(learner.theta)}

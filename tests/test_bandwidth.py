@@ -137,8 +137,9 @@ def test_json_flag_prints_the_report(tmp_path, capsys):
 
 
 def test_every_end_of_episode_exchange_of_the_table_is_measured():
+    # The parameter conditions' reward stage is agree-end's exchange; their theta is the engine's count.
     assert set(bw.MEASURED_EXCHANGES) == {
-        c.name for c in CONDITIONS.values() if c.module_exchange and c.when == "episode end"}
+        c.name for c in CONDITIONS.values() if c.module_exchange and c.when == "episode end" and not c.averages_parameters}
 
 
 def test_wire_size_is_the_encoded_length():

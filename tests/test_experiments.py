@@ -12,6 +12,7 @@ from scipy import stats
 
 import coordinator.runs.grid as grid
 from coordinator import results
+from coordinator.analysis import frontier
 from coordinator.cli.main import UserError, main
 from coordinator.engine.local import RunResult, run_local
 from coordinator.analysis.evaluation import evaluate_dir, open_run_dir, play_trial, scenario_from_settings
@@ -158,6 +159,12 @@ def test_tiny_experiment_writes_its_report_and_resumes(tmp_path, monkeypatch, ca
     assert "| dgaps | 2 x 60 |" in report and "10 ± 0.0" in report
     assert "From `tiny.toml`:" in report and json.loads((out / "experiment.json").read_text())["source"] == "tiny.toml"
     assert len(st["conditions"]["dgaps"]["non_gait"]) == 2
+    # The engine counted every run's bytes: what a byte buys, beside the curves.
+    assert (out / "locomotion-15-frontier.png").is_file() and "bytes per module per episode" in report
+    central = st["conditions"]["central-hot"]
+    wire = np.load(out / "locomotion-15" / "central-hot" / "run-1" / results.WIRE_FILE)
+    assert wire.shape == (60, 2) and central["bytes_per_module_episode"][1] == wire[:, 0].mean() / 15
+    assert st["conditions"]["dgaps"]["bytes_mean_se"][0] == 0 and central["pareto"]
 
     # The same --out again: refused, nothing touched, unless --resume or --force.
     before = _mtimes(out)
@@ -324,3 +331,8 @@ def test_learning_speed_is_the_first_episode_past_90_percent_of_the_runs_max():
     assert learning_speed(dx) == expected
     assert 700 < expected < 900
     assert learning_speed(np.full(50, -1.0)) == 0
+
+
+def test_the_pareto_front_keeps_what_nothing_beats():
+    # (bytes, dx): the second costs more than the first and learns less; equal points both stay.
+    assert frontier.pareto([1, 2, 3, 3], [5, 4, 6, 6]) == [True, False, True, True]

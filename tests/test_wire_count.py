@@ -24,6 +24,7 @@ from tbparse import SummaryReader
 from coordinator.analysis import bandwidth as bw
 from coordinator.analysis import tensorboard
 from coordinator.cli.main import main
+from coordinator.engine.local import run_local
 from coordinator.processes.launcher import LaunchOptions, launch_run
 from protocol import messages as m
 from protocol import wire_count
@@ -110,6 +111,28 @@ def test_wire_counts_are_the_run_in_memory(report):
         assert mem["kinds"][kind] == {"messages": z["received"]["messages"],
                                       "payload_bytes": z["received"]["payload_bytes"]}, kind
     assert set(mem["kinds"]) == set(report["kinds"])
+
+
+@pytest.mark.slow
+def test_the_engines_bytes_are_the_zenoh_runs_deliveries(zenoh_run):
+    out, _ = zenoh_run
+    s = load(out / "run-0" / "scenario.toml")
+    want = run_local(s, "agree-rc", seed=3, run=0).wire
+    np.testing.assert_array_equal(bw.exchange_delivered_per_episode(out / "run-0", EPISODES), want)
+
+
+@pytest.mark.slow
+def test_parameter_averaging_on_zenoh_puts_the_engines_bytes_on_the_wire(tmp_path):
+    s = replace(load("locomotion-15"), "robot", modules=N, width=2)
+    s = replace(s, "episode", episodes=EPISODES, steps=10, schedule="sequential")
+    s = with_overrides(s, ["agreement.max_rounds=6", "agreement.parameter_rounds=2", "learning.alpha_start=0.5"])
+    launch_run(s, "params-agree", seed=3, run=0, out=tmp_path,
+               options=LaunchOptions(start_timeout=60.0, reply_timeout=30.0))
+    want = run_local(s, "params-agree", seed=3, run=0)
+    got = bw.exchange_delivered_per_episode(tmp_path / "run-0", EPISODES)
+    np.testing.assert_array_equal(got, want.wire)
+    theta = np.load(tmp_path / "run-0" / "theta.npy")
+    assert np.abs(theta).max() > 0.01 and np.abs(theta - want.theta).max() < 1e-9
 
 
 @pytest.mark.slow

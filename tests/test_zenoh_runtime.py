@@ -45,7 +45,7 @@ def assert_zenoh_run_is_local(out: Path, scenario, condition: str, seed: int) ->
     assert_same_run(run_of_dir(out / "run-0"), local, theta_tol=1e-9, ignore=("rounds",))
 
 
-CONDITIONS = ["dgaps", "central", "dgaps-mean", "agree-end", "agree-rc", "flood-id", "agree-step"]
+CONDITIONS = ["dgaps", "central", "dgaps-mean", "agree-end", "agree-rc", "flood-id", "agree-step", "params", "params-agree"]
 
 
 @pytest.mark.parametrize("schedule", ["sequential", "synchronous"])

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from coordinator import results
+from coordinator.engine import wire_bytes
 from coordinator.engine.local import grid_origin, initial_state, play_episode, run_local
 from coordinator.analysis.errors import AnalysisError
 from coordinator.analysis.evaluation import policy_tables
@@ -64,7 +65,8 @@ from scenarios.loader import Scenario, ScenarioError, load, replace, shown_sourc
 TIME_ORDER_SCHEMES = ("history", "sorted")
 """Schemes that need a module's own (o, a) history: undefined for averaged counters."""
 MEASURED_EXCHANGES = (C.AGREE_RC, C.AGREE_END, C.FLOOD_ID, C.GOSSIP)
-"""The conditions whose modules exchange at an episode's end (the table's), in the report's order."""
+"""The conditions whose modules exchange at an episode's end (the table's), in the report's order; the parameter
+conditions' reward stage is agree-end's, and their parameter shares are counted by the engine (``wire_bytes``)."""
 SWEEP_STEPS = (10, 25, 50, 100, 200)
 """Episode lengths T of the bytes-against-T sweep."""
 
@@ -577,6 +579,20 @@ def sealed_sent_per_episode(run_dir: Path, episodes: Sequence[int]) -> np.ndarra
     return np.array([sums[int(e)] for e in episodes], dtype=np.int64)
 
 
+def exchange_delivered_per_episode(run_dir: Path, episodes: int) -> np.ndarray:
+    """Payload bytes of the exchange's messages every process of a zenoh run took off the wire, per episode.
+
+    The kinds are ``coordinator.engine.wire_bytes.EXCHANGE_KINDS`` and a
+    message counts once per delivery: what the engine's ``RunResult.wire``
+    counts for the same run.
+    """
+    sums: Counter[int] = Counter()
+    for r in itertools.chain.from_iterable(read_wire(run_dir)["processes"].values()):
+        if r["direction"] == "received" and r["kind"] in wire_bytes.EXCHANGE_KINDS:
+            sums[r["episode"]] += r["payload_bytes"]
+    return np.array([sums[e] for e in range(episodes)], dtype=np.int64)
+
+
 def wire_report(run_dir: Path, *, memory: bool = True) -> dict:
     """One zenoh run's wire counts by kind and per module-episode, beside the same run in memory.
 
@@ -584,7 +600,10 @@ def wire_report(run_dir: Path, *, memory: bool = True) -> dict:
     per receiver), comparable with the in-memory links; ``sent`` sums the
     puts (a broadcast once). memory: replay the run in memory (loss and
     duplication as the modules drew them; not for scheduled faults, delay
-    or reordering, which the in-memory stack cannot play).
+    or reordering, which the in-memory stack cannot play). ``engine``: the
+    exchange's bytes per module per episode as delivered, beside the fast
+    engine's count of the same run (``coordinator.engine.wire_bytes``; not
+    for a run with faults or loss, which the engine does not play).
     """
     got = read_wire(run_dir)
     header = got["header"]
@@ -611,7 +630,14 @@ def wire_report(run_dir: Path, *, memory: bool = True) -> dict:
                                     "sealed": stats([b / episodes for b in module_sealed])},
         "memory": None,
         "memory_skipped": None,
+        "engine": None,
     }
+    f = scenario.faults
+    if not (f.events or f.loss or f.duplicate or f.delay_ms or f.reorder):
+        delivered = exchange_delivered_per_episode(run_dir, episodes)
+        counted = run_local(scenario, header["condition"], seed=header["seed"], run=header["run"]).wire
+        report["engine"] = {"delivered": float(delivered.mean() / n), "counted": float(counted.mean() / n),
+                            "episodes_equal": int((delivered == counted).sum())}
     if not memory:
         report["memory_skipped"] = "not asked for"
     elif scenario.faults.events or scenario.faults.delay_ms or scenario.faults.reorder:
@@ -657,6 +683,11 @@ def format_wire(report: dict) -> str:
                                           f"(max {mem['module_sent_per_episode']['max']:.0f})"))
     if mem is None:
         lines.append(f"in memory: {report['memory_skipped']}")
+    eng = report.get("engine")
+    if eng is not None:
+        lines.append(f"the exchange per module per episode: delivered {eng['delivered']:.0f} B, the engine's count "
+                     f"{eng['counted']:.0f} B (ratio {eng['delivered'] / eng['counted'] if eng['counted'] else 1:.4f}; "
+                     f"equal in {eng['episodes_equal']} of {report['episodes']} episodes)")
     lines.append("puts: what zenoh was given (a broadcast once); received: every delivery (a broadcast once per "
                  "module), the in-memory links' count; payload: the message, sealed: with its envelope")
     return "\n".join(lines)

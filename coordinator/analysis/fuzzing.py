@@ -45,7 +45,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from protocol import experience
+from protocol import experience, parameters
 from protocol import messages as m
 from protocol.envelope import MAGIC, Seal
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
@@ -81,6 +81,13 @@ def _payload(rng: np.random.Generator) -> bytes:
     return experience.encode(history, scheme)
 
 
+def _parameters(rng: np.random.Generator) -> bytes:
+    theta = np.zeros(experience.TABLE_SHAPE)
+    rows = rng.choice(experience.N_OBSERVATIONS, int(rng.integers(0, 12)), replace=False)
+    theta[rows] = rng.normal(size=(len(rows), experience.N_ACTIONS))
+    return parameters.encode(theta)
+
+
 def _value(rng: np.random.Generator, kind, check) -> object:
     """A value of python type kind that passes check (small numbers: ids, actions, observations and counts fit)."""
     if kind is bool:
@@ -107,7 +114,8 @@ def _message(rng: np.random.Generator, cls) -> bytes:
     """A valid encoding of a random cls (drawn again where a check across fields refuses it)."""
     kinds, checks = typing.get_type_hints(cls), typing.get_type_hints(cls, include_extras=True)
     for _ in range(100):
-        values = {f.name: _value(rng, kinds[f.name], checks[f.name].__metadata__[0]) for f in fields(cls)}
+        values = {f.name: _parameters(rng) if checks[f.name] == m.ParameterBytes
+                  else _value(rng, kinds[f.name], checks[f.name].__metadata__[0]) for f in fields(cls)}
         try:
             return m.encode(cls(**values))
         except MisuseError:

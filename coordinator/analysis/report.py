@@ -10,6 +10,9 @@ Layout written into DIR (the experiment's output folder):
 - ``<scenario>-curves.png``: smoothed dx (100-episode window), mean with a
   standard-error band over runs, one line per condition;
 - ``<scenario>-speed.png``: box plot of the speed of learning per condition;
+- ``<scenario>-frontier.png``: final dx, speed and non-gait count against the
+  bytes each condition put on the wire per module per episode, when the runs
+  counted them (``coordinator.analysis.frontier``);
 - ``statistics.json``: every number of the report;
 - ``report.md``: the above tied together, with the thesis's numbers beside ours.
 """
@@ -23,6 +26,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from coordinator import results
+from coordinator.analysis import frontier
 from protocol import files
 from coordinator.analysis.statistics import curve_band, kruskal, learning_speed, mean_se, posthoc
 from scenarios.experiment import EXPERIMENT_DIR, Experiment
@@ -42,14 +46,16 @@ class ConditionData:
     """runs x episodes centre-of-mass displacement."""
     evaluation: dict | None
     """Its evaluation.json, when evaluated."""
+    wire: np.ndarray | None = None
+    """runs x 2: bytes per module per episode, and with parameter deltas (``frontier.run_bytes``), when counted."""
 
 
-def load_condition(path: Path, label: str, runs: list[int]) -> ConditionData:
+def load_condition(path: Path, label: str, runs: list[int], modules: int = 1) -> ConditionData:
     dx = np.stack([results.read_metrics(results.run_dir(path, r) / "metrics.csv")["dx"].astype(np.float64)
                    for r in runs])
     ev_path = path / results.EVALUATION_FILE
     evaluation = json.loads(ev_path.read_text()) if ev_path.is_file() else None
-    return ConditionData(label, dx, evaluation)
+    return ConditionData(label, dx, evaluation, frontier.run_bytes(path, runs, modules))
 
 
 def _save(fig: Figure, path: Path) -> None:
@@ -109,8 +115,18 @@ def scenario_statistics(conditions: list[ConditionData]) -> dict:
         if c.evaluation is not None:
             stuck = [p["stuck"] for p in c.evaluation["policies"]]
             entry.update(trials=c.evaluation["trials"], non_gait=stuck, non_gait_mean_se=mean_se(stuck))
+        if c.wire is not None:
+            entry.update(bytes_per_module_episode=c.wire[:, 0].tolist(),
+                         bytes_mean_se=mean_se(c.wire[:, 0].tolist()),
+                         delta_bytes_mean_se=mean_se(c.wire[:, 1].tolist()))
         per[c.label] = entry
     out = {"conditions": per}
+    counted = [e for e in per.values() if "bytes_mean_se" in e]
+    if len(counted) == len(per) and any(e["bytes_mean_se"][0] > 0 for e in counted):
+        front = frontier.pareto([e["bytes_mean_se"][0] for e in counted],
+                                [e["final_smoothed_dx_mean_se"][0] for e in counted])
+        for e, on in zip(counted, front):
+            e["pareto"] = on
     if len(conditions) >= 2:
         speeds = {label: e["speed"] for label, e in per.items()}
         k = kruskal(speeds)
@@ -124,31 +140,48 @@ def _pm(pair) -> str:
     return f"{pair[0]:.1f} ± {pair[1]:.1f}"
 
 
+def _bytes(e: dict) -> str:
+    """Bytes per module per episode; where parameter deltas would send fewer, those beside."""
+    full, delta = e["bytes_mean_se"][0], e["delta_bytes_mean_se"][0]
+    return f"{full:,.0f}" + (f" (as deltas {delta:,.0f})" if delta < full else "")
+
+
 def _scenario_section(exp: Experiment, name: str, stats: dict) -> list[str]:
     ref = exp.references.get(name)
     lines = [f"## {name}" + (f" (the thesis: figure {ref.figure})" if ref and ref.figure else ""), ""]
     lines += [f"![learning curves]({name}-curves.png)", "", f"![speed of learning]({name}-speed.png)", ""]
+    bytes_counted = all("pareto" in e for e in stats["conditions"].values())
+    if bytes_counted:
+        lines += [f"![bytes against learning]({name}-frontier.png)", ""]
     if "kruskal_speed" in stats:
         ours = stats["kruskal_speed"]["text"]
         thesis_text = ref.kruskal if ref and ref.kruskal else "not reported"
         lines += [f"Speed of learning, Kruskal-Wallis across the conditions: **ours {ours}**; the thesis {thesis_text}.", ""]
         lines += ["Post hoc, every pair (two-sided Mann-Whitney U on the speeds, Holm-adjusted): "
                   + "; ".join(q["text"] for q in stats["posthoc_speed"]) + ".", ""]
+    extra = " | bytes per module per episode | on the front |" if bytes_counted else " |"
     lines += [
         "| condition | runs x episodes | final smoothed dx | speed of learning: median (mean ± s.e.) "
-        "| non-gait of trials, ours | non-gait of 10, the thesis |",
-        "|---|---|---|---|---|---|",
+        "| non-gait of trials, ours | non-gait of 10, the thesis" + extra,
+        "|---|---|---|---|---|---|" + ("---|---|" if bytes_counted else ""),
     ]
     for label, e in stats["conditions"].items():
         ng = f"{_pm(e['non_gait_mean_se'])} of {e['trials']}" if "non_gait" in e else "not evaluated"
         thesis_ng = ref.non_gait.get(label, "—") if ref else "—"
+        more = (f" | {_bytes(e)} | {'yes' if e['pareto'] else ''} |" if bytes_counted else " |")
         lines.append(
             f"| {label} | {e['runs']} x {e['episodes']} | {e['final_smoothed_dx_mean_se'][0]:.2f} ± "
             f"{e['final_smoothed_dx_mean_se'][1]:.2f} | {e['speed_median']:.0f} ({_pm(e['speed_mean_se'])}) "
-            f"| {ng} | {thesis_ng} |"
+            f"| {ng} | {thesis_ng}" + more
         )
     lines.append("")
     return lines
+
+
+def _frontier_rows(stats: dict) -> list[dict]:
+    return [{"label": label, "bytes": e["bytes_mean_se"][0], "dx": e["final_smoothed_dx_mean_se"],
+             "speed": e["speed_median"], "non_gait": e.get("non_gait_mean_se"), "front": e["pareto"]}
+            for label, e in stats["conditions"].items()]
 
 
 def write_report(out: Path, exp: Experiment, dirs: dict[tuple[str, str], Path], runs: list[int],
@@ -160,13 +193,16 @@ def write_report(out: Path, exp: Experiment, dirs: dict[tuple[str, str], Path], 
     body = []
     for scenario in exp.scenarios:
         name = scenario.scenario.name
-        conds = [load_condition(dirs[name, c.label], c.label, runs) for c in exp.conditions]
+        conds = [load_condition(dirs[name, c.label], c.label, runs, scenario.robot.modules) for c in exp.conditions]
         episodes = conds[0].dx.shape[1]
         title = f"{exp.name}: {name}, {len(runs)} run(s) x {episodes} episodes, mean ± s.e."
         curve_figure(conds, title, out / f"{name}-curves.png")
         stats = scenario_statistics(conds)
         speed_figure({label: e["speed"] for label, e in stats["conditions"].items()},
                      f"{exp.name}: {name}, speed of learning", out / f"{name}-speed.png")
+        if all("pareto" in e for e in stats["conditions"].values()):
+            frontier.frontier_figure(_frontier_rows(stats), f"{exp.name}: {name}, {len(runs)} run(s) x {episodes} "
+                                     "episodes, what a byte buys", out / f"{name}-frontier.png", _save)
         all_stats[name] = stats
         body += _scenario_section(exp, name, stats)
     files.atomic_write_bytes(out / "statistics.json", (json.dumps(all_stats, indent=2) + "\n").encode())

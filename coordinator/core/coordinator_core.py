@@ -73,7 +73,7 @@ from coordinator.engine.local import RunResult
 from coordinator.physics.lattice import initial_cells
 from coordinator.core.effects import (
     Broadcast, Effect, Event, Log, Record, Row, RunAborted, SaveState, Say, Send, Timer, Wait)
-from coordinator.core.exchange_clock import ClockTiming, clock_for
+from coordinator.core.exchange_clock import ClockTiming, ExchangeClock, clock_for, parameter_clock_for
 from coordinator.faults.fault_plan import FaultScript
 from coordinator.core.phases import episode, finish, hellos
 from coordinator.core.tally import Tally
@@ -179,6 +179,9 @@ class CoordinatorCore:
         self.scale = lr.alpha_scale if self.rule.scaled else 1.0
         self.rng = coordinator_stream(cfg.seed, cfg.run)
         self.clock = clock_for(cfg.condition, sc.agreement, cfg.clock)
+        self.parameter_clock = parameter_clock_for(cfg.condition, sc.agreement, cfg.clock)
+        self.running_clock: ExchangeClock | None = None
+        """The clock whose exchange runs now (a loss notice is about its rounds)."""
         self.per_step = self.rule.when == "every step"
         self.k = sc.agreement.step_exchanges
         self.tally = Tally(self.episodes, self.steps, self.n, cfg.record_actions)
@@ -369,7 +372,7 @@ class CoordinatorCore:
 
     def _notify(self, lost: int) -> None:
         """Tell the lost module's neighbours: without it from the round after the open one."""
-        clock = self.clock
+        clock = self.running_clock
         running = clock is not None and not clock.done
         after = (clock.open_round if running else self.exchange_round) + 1
         for j, faces in list(self.faces.items()):

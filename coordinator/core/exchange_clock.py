@@ -281,6 +281,14 @@ class ExchangeClock:
         return []
 
 
+def parameter_clock_for(condition: str, agreement: Agreement, timing: ClockTiming = ClockTiming()) -> ExchangeClock | None:
+    """The clock of ``condition``'s parameter rounds (None: it keeps its theta, or k = 0): fixed, k rounds,
+    numbered from ``PARAMETER_ROUND``."""
+    if not CONDITIONS[condition].averages_parameters or agreement.parameter_rounds == 0:
+        return None
+    return ExchangeClock("fixed", max_rounds=agreement.parameter_rounds, timing=timing)
+
+
 def clock_for(condition: str, agreement: Agreement, timing: ClockTiming = ClockTiming()) -> ExchangeClock | None:
     """The clock of ``condition``'s exchanges (None: it has none). agree-step's runs k rounds per start;
     averaging's runs to the round limit (a budget, when there is one)."""

@@ -19,6 +19,7 @@ import numpy as np
 from coordinator.physics.lattice import Lattice
 from coordinator.core.effects import (
     AskLauncher, Frame, LauncherAnswer, Malformed, ModuleGone, Received, RunAborted, Timer, Wait)
+from module_node.exchange import PARAMETER_ROUND
 from protocol import experience
 from protocol import messages as m
 from protocol.errors import MisuseError
@@ -89,11 +90,12 @@ def poll(core, deadline: float | None) -> Wait:
     core.last_heard[i] = core.now
     return msg
 
-def collect(core, what: str, cls, episode: int, expected, step: int | None = None) -> Wait:
+def collect(core, what: str, cls, episode: int, expected, step: int | None = None, got=None) -> Wait:
     """One message of type cls for this episode (and step) from every live module in expected.
 
-    A module that does not answer within reply_timeout is lost (and left out of the result)."""
-    got: dict[int, m.Message] = {}
+    ``got``: the ones that came already (kept by an exchange). A module that
+    does not answer within reply_timeout is lost (and left out of the result)."""
+    got: dict[int, m.Message] = {} if got is None else got
     deadline = core.now + core.cfg.reply_timeout
     want = set(expected) & core.members.live
     while True:
@@ -208,7 +210,7 @@ def episode(core, e: int) -> Wait:
     rewards = (lattice.positions[:, 0] - x0).astype(np.float64)
     dx = rewards.mean()  # of every module: a lost one is part of the robot's mass
     core.tally.dx[e], core.tally.moves[e] = dx, moves
-    if core.clock is not None:
+    if core.clock is not None or core.parameter_clock is not None:
         _place(core, lattice, e, core.steps, np.zeros(core.n, dtype=np.int64), first_round=0)
     for i in sorted(core.members.live):
         core.send(i, m.EpisodeEnd(episode=e, module=i, reward=float(rewards[i]), mean_reward=float(dx)))
@@ -217,9 +219,12 @@ def episode(core, e: int) -> Wait:
         yield from _central(core, e, float(dx))
     elif core.clock is not None and not core.per_step:
         rounds = yield from _exchange(core, e)
+    updated: dict[int, m.UpdateDone] = {}  # a module is done when its last parameter round is
+    if core.parameter_clock is not None:
+        rounds += yield from _exchange(core, e, PARAMETER_ROUND, core.parameter_clock, updated)
     core.exchange_round = None
     core.tally.rounds[e] = rounds
-    yield from collect(core, "UpdateDone", m.UpdateDone, e, core.members.live)
+    yield from collect(core, "UpdateDone", m.UpdateDone, e, core.members.live, got=updated)
     core.tally.episode_seconds.append(core.now - t0)
 
 
@@ -280,9 +285,14 @@ def _place(core, lattice: Lattice, e: int, step: int, displacement, first_round:
     core.exchange_round = first_round
 
 
-def _exchange(core, e: int, first_round: int = 0) -> Wait:
-    """Run the exchange clock among the live modules to its end; the rounds it used."""
-    clock = core.clock
+def _exchange(core, e: int, first_round: int = 0, clock=None, updated=None) -> Wait:
+    """Run the exchange clock (None: the condition's) among the live modules to its end; the rounds it used.
+
+    ``updated`` keeps the UpdateDones that come while it runs (the parameter
+    rounds: a module done with its last round learns and says so at once)."""
+    clock = core.clock if clock is None else clock
+    core.running_clock = clock
+    core.exchange_round = first_round
     timeout = core.cfg.reply_timeout
     core.last_heard[list(core.members.live)] = core.now
     core.ticks(clock.start(e, core.members.live, core.now, first_round))
@@ -302,8 +312,11 @@ def _exchange(core, e: int, first_round: int = 0) -> Wait:
             continue
         if isinstance(msg, m.RoundDone) and msg.episode == e:
             core.ticks(clock.handle(msg, core.now))
+        elif updated is not None and isinstance(msg, m.UpdateDone) and msg.episode == e and msg.module not in updated:
+            updated[msg.module] = msg
         else:
             core.reject("unexpected", f"{msg.kind} during the exchange")
+    core.running_clock = None
     core.exchange_round = None
     if clock.timeouts:
         core.tally.round_timeouts[e] = core.tally.round_timeouts.get(e, 0) + clock.timeouts

@@ -1,4 +1,4 @@
-"""The bytes an episode's exchange puts on the wire, as the fast engine counts them (docs/bandwidth.md).
+"""The bytes an episode's exchange puts on the wire, as the fast engine counts them (docs/how-to/bandwidth.md).
 
 Core objects: ``message_bases`` (every exchange kind's message size with
 its varying fields at their smallest, from ``protocol.messages.encode``
@@ -38,7 +38,7 @@ import numpy as np
 from protocol.jit import njit
 
 from coordinator.engine import exchange_math as xm
-from module_node.averaging import REPORT_EVERY
+from module_node.agreement_math import REPORT_EVERY
 from module_node.exchange import END_ROUND, PARAMETER_ROUND
 from protocol import experience
 from protocol import messages as m

@@ -18,6 +18,7 @@ PAGE = Path("docs/reference/run-directory.md")
 ALWAYS = "always"
 BOTH = ("local", "zenoh")
 ZENOH = ("zenoh",)
+LOCAL = ("local",)
 ENTRIES = (
     ("run.json", BOTH, ALWAYS, "what the directory is being filled with: condition, seed, engine and every "
      "scenario setting, written before the first run; `--resume` refuses other settings"),
@@ -30,6 +31,9 @@ ENTRIES = (
     ("render-run-<r>.gif", BOTH, "after `dgaps render DIR`", "the same gait, animated"),
     ("run-<r>/metrics.csv", BOTH, ALWAYS, "run r's rows; its presence marks run r complete"),
     ("run-<r>/theta.npy", BOTH, ALWAYS, "run r's final parameters: N x 256 x 9, or 256 x 9 for central"),
+    ("run-<r>/wire-bytes.npy", LOCAL, ALWAYS, "episodes x 2: the bytes run r's exchange put on the wire in each "
+     "episode, as the engine counts them (every message once per link it crosses), and the same with "
+     "parameter shares carrying only their changed rows"),
     ("run-<r>/scenario.toml", ZENOH, ALWAYS, "the scenario with every override, as the coordinator read it"),
     ("run-<r>/episodes.csv", ZENOH, ALWAYS, "the journal: a metrics row per completed episode, appended and "
      "synced before the next episode starts"),

@@ -49,6 +49,7 @@ from coordinator.core.effects import (
     AskLauncher, Broadcast, Log, ModuleGone, Received, Record, Row, SaveState, Say, Send, Timer)
 from coordinator.simulation.memory_bus import FOREVER, ready_links
 from module_node.cores import make_core
+from module_node.parameter_averaging import make_parameter_core
 from module_node.learner import Learner
 from module_node.node import ModuleNode, Outgoing
 from protocol import messages as m
@@ -140,7 +141,9 @@ class MemoryStack:
                 rng.bit_generator.state = start.impairment
             self.impairment[i] = Impairment(rng, f.loss, f.duplicate)
             self.impairment_rng[i] = rng
-        return ModuleNode(i, c.condition, learner, core, episodes_done=0 if start is None else start.episodes_done)
+        return ModuleNode(i, c.condition, learner, core,
+                          parameter_core=make_parameter_core(c.condition, i, c.scenario.agreement),
+                          episodes_done=0 if start is None else start.episodes_done)
 
     @classmethod
     def resume(cls, cfg: CoordinatorConfig, before: "MemoryStack", **kw) -> "MemoryStack":
