@@ -249,9 +249,7 @@ def encode_counts(flat, scheme):
     k = 0
     while k < nonzero:
         o = idx[k] // N_ACTIONS
-        stop = k + 1
-        while stop < nonzero and idx[stop] // N_ACTIONS == o:
-            stop += 1
+        stop = _row_end(idx, k, nonzero)
         p, acc, nacc = _put_bits(buf, p, acc, nacc, o, 8)
         p, acc, nacc = _put_gamma(buf, p, acc, nacc, stop - k)
         for j in range(k, stop):
@@ -263,6 +261,16 @@ def encode_counts(flat, scheme):
                 p, acc, nacc = _put_gamma(buf, p, acc, nacc, np.int64(values[j] * scale))
         k = stop
     return buf, _flush(buf, p, acc, nacc), 0
+
+
+@njit
+def _row_end(cells, k, n):
+    """The end of the run of cells[k:n] (ascending flat cells) in cells[k]'s observation row."""
+    o = cells[k] // N_ACTIONS
+    stop = k + 1
+    while stop < n and cells[stop] // N_ACTIONS == o:
+        stop += 1
+    return stop
 
 
 @njit
@@ -295,10 +303,7 @@ def counts_length(cells, values, scheme):
     bits = 0
     k = 0
     while k < n:
-        o = cells[k] // N_ACTIONS
-        stop = k + 1
-        while stop < n and cells[stop] // N_ACTIONS == o:
-            stop += 1
+        stop = _row_end(cells, k, n)
         rows += 1
         bits += 8 + 2 * _bit_length(stop - k) - 1
         for j in range(k, stop):

@@ -359,6 +359,22 @@ def time_order(times, order):
 
 
 @njit
+def activation_order(u):
+    """Every gossip activation of an episode (u: N x 2 x G draws) in time order, as index i * G + k
+    (module i's k-th): module i activates at the running sums of its delays u[i, 0]; ties, lower id first."""
+    n, _, g = u.shape
+    times = np.empty(n * g)
+    for i in range(n):
+        c = 0.0
+        for k in range(g):
+            c += u[i, 0, k]
+            times[i * g + k] = c
+    order = np.empty(n * g, dtype=np.int64)
+    time_order(times, order)
+    return order
+
+
+@njit
 def gossip(grid, pos, live, rewards, u, agreed, mix):
     """Push-sum with u (N x 2 x G: delays, partner choices) for this episode. Returns G.
 
@@ -372,28 +388,16 @@ def gossip(grid, pos, live, rewards, u, agreed, mix):
     faces = np.empty((n, 4), dtype=np.int64)
     live_faces(grid, pos, live, faces)
     nbr, deg, _ = neighbourhood(faces, live, pos, np.zeros(2, dtype=np.int64))
-    times = np.empty(n * g)
-    module = np.empty(n * g, dtype=np.int64)  # activation idx = i * g + k is module i's k-th
-    choice = np.empty(n * g)
-    for i in range(n):
-        c = 0.0
-        for k in range(g):
-            c += u[i, 0, k]
-            times[i * g + k] = c
-            module[i * g + k] = i
-            choice[i * g + k] = u[i, 1, k]
-    order = np.empty(n * g, dtype=np.int64)
-    time_order(times, order)
     s = rewards.copy()
     w = np.ones(n)
     m = np.zeros((n, n))
     for i in range(n):
         m[i, i] = 1.0
-    for idx in order:
-        i = module[idx]
+    for idx in activation_order(u):
+        i = idx // g
         if not live[i] or deg[i] == 0:
             continue
-        j = nbr[i, int(choice[idx] * deg[i])]
+        j = nbr[i, int(u[i, 1, idx % g] * deg[i])]
         half = s[i] * 0.5
         s[i] = half
         s[j] += half

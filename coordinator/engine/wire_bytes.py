@@ -355,14 +355,7 @@ def gossip_bytes(base, e, nbr, deg, live, u, hist_o, hist_a):
     tables = own_tables(hist_o, hist_a, live, where, size)
     idx = np.empty(size, dtype=np.int64)
     vals = np.empty(size)
-    times = np.empty(n * g)
-    for i in range(n):
-        c = 0.0
-        for k in range(g):
-            c += u[i, 0, k]
-            times[i * g + k] = c
-    order = np.empty(n * g, dtype=np.int64)
-    xm.time_order(times, order)
+    order = xm.activation_order(u)
     reach = np.eye(n, dtype=np.bool_)
     whole = _component_sizes(nbr, deg, live)
     frozen = np.zeros(n, dtype=np.bool_)
