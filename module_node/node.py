@@ -47,8 +47,6 @@ node made from a checkpoint starts at ``episodes_done``. Every ``ProtocolError``
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from module_node.exchange import END_ROUND, PARAMETER_ROUND, ExchangeCore
 from module_node.parameter_averaging import ParameterCore
 from module_node.learner import Learner

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from coordinator.cli.flags import at_least, writable_dir
 from coordinator.errors import UserError
-from scenarios.conditions import CONDITIONS
+from scenarios.conditions import CONDITIONS, ConditionName as C
 
 DEFAULT_SCENARIO = "locomotion-15"
 
@@ -138,7 +138,7 @@ def _watch_flags(p: argparse.ArgumentParser) -> None:
     _scenario(p)
     p.add_argument("--modules", type=int, default=15, metavar="N", help="robot size (default: 15)")
     p.add_argument("--episodes", type=int, default=100, metavar="E", help="episodes of each run (default: 100)")
-    p.add_argument("--condition", default="central", choices=CONDITIONS, help="learning condition (default: central)")
+    p.add_argument("--condition", default=C.CENTRAL, choices=CONDITIONS, help="learning condition (default: %(default)s)")
     p.add_argument("--pairs", type=int, default=2, metavar="K", help="unwatched and watched runs, K of each (default: 2)")
 
 
