@@ -1,14 +1,16 @@
 """The coordinator of a distributed run, sans-IO: physics, clock, rewards, losses; no learning.
 
 Core objects: ``CoordinatorConfig`` (what one run's coordinator is told),
-``CoordinatorCore`` (``start(now)`` then ``handle(event, now)``, each
+``CoordinatorCore`` (``start(now, wall)`` then ``handle(event, now)``, each
 returning a list of effects; ``deadline``, ``done``; ``resume``, ``state``
 and ``result`` for checkpoints and the run's files), ``Membership`` (who
 takes part), the phases of a run (``hellos``, ``episode``, ``finish``) are in
 ``coordinator.core.phases``. Events and effects are the
 values of ``coordinator.core.effects``; the core never reads a clock, a
 socket, a file, the environment or stdout: ``now`` comes with every event,
-and sending, printing, logging and writing are effects its driver carries
+on a clock that only moves forward (the driver's ``time.monotonic``, so
+that a step of the wall clock neither fires nor holds back a timeout);
+the wall clock's time at the start dates the events it records. Sending, printing, logging and writing are effects its driver carries
 out (``coordinator.core.zenoh_coordinator`` over zenoh,
 ``coordinator.simulation.memory_stack`` in memory). ``deadline`` says when the
 driver must call ``handle(Timer(), now)`` if nothing arrives before.
@@ -192,7 +194,8 @@ class CoordinatorCore:
         """The fault events so far (also given out as Record effects)."""
         self.first_episode = 0
         self.now = 0.0
-        """The time of the latest event, on the driver's clock."""
+        """The time of the latest event, on the driver's monotonic clock (every deadline is on it)."""
+        self._wall = 0.0  # the wall clock's time minus the monotonic clock's, at the start
         self.idle = False
         """The latest event was a Timer: the driver had nothing queued. Only then is a time-out real: after a
         stall of the driver's process the messages waiting in its queue come first (a module they are from
@@ -213,9 +216,11 @@ class CoordinatorCore:
         """The run is over: every module said Bye (``result`` may be called)."""
 
     # -- driving ----------------------------------------------------------------------
-    def start(self, now: float) -> list[Effect]:
-        """Begin: wait for the Hellos, then play every episode as events come."""
+    def start(self, now: float, wall: float | None = None) -> list[Effect]:
+        """Begin at `now`, the wall clock's `wall` (None: stamps on the driver's clock): wait for the Hellos,
+        then play every episode as events come."""
         self.now = self._last_progress = now
+        self._wall = 0.0 if wall is None else wall - now
         self._life_left = self._life()
         self._deadline = next(self._life_left)
         return self._flush()
@@ -231,6 +236,10 @@ class CoordinatorCore:
         except StopIteration:
             self.done, self._deadline = True, None
         return self._flush()
+
+    def stamp(self) -> float:
+        """The wall-clock time of the latest event: the start's, plus the monotonic time since (events' "at")."""
+        return self.now + self._wall
 
     @property
     def deadline(self) -> float | None:
@@ -320,7 +329,7 @@ class CoordinatorCore:
         self._out.append(Log(level, text))
 
     def record(self, event: dict) -> None:
-        event.setdefault("at", self.now)
+        event.setdefault("at", self.stamp())
         self.events.append(event)
         self._out.append(Record(event))
 
@@ -358,9 +367,9 @@ class CoordinatorCore:
         info = {"episode": self.episode, "step": self.step, "how": how, "detail": detail}
         self.members.lose(i, info)
         fault = self.injected.pop(i, None)
-        event = {"event": "lost", "module": i, **info, "at": self.now}
-        if fault is not None:
-            event["fault"], event["seen_ms"] = fault[0], round((self.now - fault[1]) * 1e3, 1)
+        event = {"event": "lost", "module": i, **info, "at": self.stamp()}
+        if fault is not None:  # the launcher's answer is on its wall clock
+            event["fault"], event["seen_ms"] = fault[0], round((self.stamp() - fault[1]) * 1e3, 1)
         self.record(event)
         self.log(logging.WARNING, f"module {i} lost ({how}{f': {detail}' if detail else ''}) "
                                    f"in episode {self.episode}, step {self.step}")

@@ -62,7 +62,7 @@ class LauncherAnswer:
     index: int
     """The fault's index in the plan."""
     done_at: float | None
-    """When it was done, on the driver's clock (None: not done)."""
+    """When it was done, on the wall clock as ``CoordinatorCore.stamp`` (None: not done)."""
     why: str = ""
     """Why not, when not done."""
 
@@ -158,7 +158,7 @@ class Frame:
     positions: np.ndarray
     """N x 2 int: every module's cell (the lattice's copy)."""
     at: float
-    """When, on the driver's clock."""
+    """When, on the wall clock (``CoordinatorCore.stamp``)."""
 
 
 Effect = Send | Broadcast | Say | Log | Row | SaveState | Record | AskLauncher | Frame

@@ -230,7 +230,7 @@ def episode(core, e: int) -> Wait:
 
 def _frame(core, lattice: Lattice, e: int, t: int) -> None:
     if core.cfg.watch:
-        core._out.append(Frame(e, t, lattice.positions, core.now))
+        core._out.append(Frame(e, t, lattice.positions, core.stamp()))
 
 
 def _play_step(core, lattice: Lattice, e: int, t: int) -> Wait:

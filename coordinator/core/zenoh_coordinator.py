@@ -21,8 +21,10 @@ key (``protocol.telemetry``) once a watcher subscribed (until then they
 are held, so that a watcher slow to start misses nothing and the run does
 not wait for it), and at the end the run's end, after waiting up to the
 start timeout for a watcher. The
-core is driven with wall-clock time (``time.time``), the launcher's clock,
-so that a fault's injection time and its detection compare. A launcher that
+core is driven with ``time.monotonic``, so that a step of the wall clock
+neither fires nor holds back a timeout; it dates events by the wall clock's
+time at its start (the launcher's clock, so that a fault's injection time
+and its detection compare). A launcher that
 goes away (the parent process changes) aborts the run. At the end it reads
 every module's theta from its checkpoint and writes the run's files
 (``coordinator.results`` layout, plus ``timing.json``, ``faults.json`` and,
@@ -119,16 +121,16 @@ class ZenohCoordinator:
 
     def run(self) -> None:
         """Drive the core to the run's end: events in, effects out."""
-        self._carry_out(self.core.start(time.time()))
+        self._carry_out(self.core.start(time.monotonic(), wall=time.time()))
         while not self.core.done:
             if self._launcher.gone():
                 raise RunAborted("the launcher went away")
             deadline = self.core.deadline
-            wait = CHECK_EVERY if deadline is None else min(CHECK_EVERY, max(0.0, deadline - time.time()))
+            wait = CHECK_EVERY if deadline is None else min(CHECK_EVERY, max(0.0, deadline - time.monotonic()))
             event = self._next_event(wait)
             if self.tap is not None:
                 self.tap.event(event)
-            self._carry_out(self.core.handle(event, time.time()))
+            self._carry_out(self.core.handle(event, time.monotonic()))
         if self.tap is not None:
             if not self.transport.wait_matching(self.keys.watch, self.cfg.start_timeout):
                 log.warning("no watcher subscribed to %s: the run's episodes were not shown", self.keys.watch)
@@ -172,7 +174,7 @@ class ZenohCoordinator:
                 self.events.append(effect.event)
             elif isinstance(effect, AskLauncher):
                 done_at, why = self.control.request(effect.index, effect.action, effect.module)
-                pending = self.core.handle(LauncherAnswer(effect.index, done_at, why), time.time()) + pending
+                pending = self.core.handle(LauncherAnswer(effect.index, done_at, why), time.monotonic()) + pending
 
     def _show(self) -> None:
         """Put the held episodes on the watch key, if a watcher is there."""

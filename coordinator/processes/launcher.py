@@ -493,7 +493,7 @@ class CoordinatorSaid:
     episodes: int = 0
     """Episodes done (``progress K``; a resume starts from its episode)."""
     killed: float | None = None
-    """When the launcher SIGKILLed the coordinator as the fault plan asked (time.time())."""
+    """When the launcher SIGKILLed the coordinator as the fault plan asked (time.monotonic())."""
 
 
 class Launch:
@@ -604,7 +604,7 @@ class Launch:
         """One fault request of the coordinator's (``coordinator.faults.fault_control``), done and answered."""
         index, action, i = parse_request(request)
         if action == "kill-coordinator":
-            self.said.killed = time.time()
+            self.said.killed = time.monotonic()
             self.children.signal(self.coord, signal.SIGKILL)
             return
         if self._remote(i):
@@ -703,7 +703,7 @@ class Launch:
         while not said.done:
             if said.killed is not None:
                 self.coord.wait(self.options.stop_timeout)
-                seen_ms = (time.time() - said.killed) * 1e3
+                seen_ms = (time.monotonic() - said.killed) * 1e3
                 raise CoordinatorKilled(f"the coordinator was killed as planned after {said.episodes} "
                                         f"episode(s); continue the run with --resume", self.children.pids, seen_ms)
             self.check("during the run" if said.ready else "before every module said Hello")
