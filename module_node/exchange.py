@@ -77,7 +77,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from protocol.experience import TABLE_SHAPE
+from protocol.experience import TABLE_SHAPE, Payload
 from protocol import messages as m
 from protocol.errors import MisuseError
 from scenarios.conditions import Condition
@@ -264,7 +264,7 @@ class ExchangeCore:
         raise NotImplementedError
 
 
-def encode_counts(counts: np.ndarray) -> bytes:
-    """Counters as the wire carries them (known valid: a message carrying them is not checked by decoding)."""
-    return m.encode_experience(counts, EXPERIENCE_SCHEME)
+def encode_counts(counts: np.ndarray) -> Payload:
+    """Counters as the wire carries them, their table kept (a sender never decodes its own)."""
+    return Payload.of(counts, EXPERIENCE_SCHEME)
 

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 from module_node.exchange import END_ROUND, PARAMETER_ROUND, ExchangeCore
 from module_node.parameter_averaging import ParameterCore
 from module_node.learner import Learner
-from protocol import experience
+from protocol.experience import Payload
 from protocol import messages as m
 from protocol.messages import COORDINATOR_ID, NO_FACE, Placement
 from protocol.errors import ProtocolError
@@ -66,9 +66,7 @@ REJECT_REASONS = ("stale", "early", "duplicate", "misaddressed", "unexpected")
 
 
 def _refuse(reason: str, text: str) -> ProtocolError:
-    exc = ProtocolError(text)
-    exc.reason = reason
-    return exc
+    return ProtocolError(text, reason=reason)
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,7 +226,7 @@ class ModuleNode:
         if self.rule.exchange == "central":
             share = m.ExperienceShare(
                 episode=msg.episode, round=0, sender=self.module, reward=msg.reward,
-                experience=experience.encode(self.learner.history(), UPLOAD_SCHEME))
+                experience=Payload.of(self.learner.history(), UPLOAD_SCHEME))
             return [Outgoing(COORDINATOR_ID, share)]
         if (self.core is not None or self.parameter_core is not None) and (
                 self._placement is None or self._placement.episode != msg.episode):
@@ -284,7 +282,7 @@ class ModuleNode:
         if self.rule.exchange != "central" or not self._ended or self.episodes_done > msg.episode:
             raise _refuse("duplicate" if self.episodes_done > msg.episode else "unexpected",
                           f"summed counters for episode {msg.episode} were not asked for")
-        self.learner.update(msg.reward, experience.decode(msg.experience))
+        self.learner.update(msg.reward, m.experience_of(msg))
         return self._done(msg.episode)
 
     def _catch_up(self, msg: m.SharedUpdate) -> list[Outgoing]:

@@ -106,7 +106,7 @@ class ParameterCore(ExchangeCore):
         if msg.sender in self._inbox.get(j, ()):
             return self._reject("duplicate")
         try:
-            theta = parameters.decode(msg.parameters)
+            theta = m.parameters_of(msg)
         except ProtocolError:
             return self._reject("bad parameters")
         self._inbox.setdefault(j, {})[msg.sender] = theta

@@ -1,7 +1,7 @@
 """Whether the launcher that started this process is still there.
 
 Core objects: ``LAUNCHER_PID_ENV`` (the launcher puts its pid there for its
-children), ``LauncherWatch`` (``gone()``), ``CHECK_EVERY`` and
+children), ``LauncherWatch`` (``gone(now)``), ``CHECK_EVERY`` and
 ``exit_on_sigterm`` (the launcher's terminate unwinds a child like an exit).
 
 A child whose launcher died (SIGKILL, a crash) is re-parented, so its
@@ -12,6 +12,7 @@ minutes); the pid in the environment says which parent to expect. Without
 it (a process started by hand) the parent at start counts.
 """
 
+import math
 import os
 import signal
 
@@ -26,8 +27,14 @@ class LauncherWatch:
     def __init__(self):
         text = os.environ.get(LAUNCHER_PID_ENV, "")
         self.pid = int(text) if text.isdigit() else os.getppid()
+        self._next = -math.inf
 
-    def gone(self) -> bool:
+    def gone(self, now: float) -> bool:
+        """Whether the launcher is gone, looked at once every CHECK_EVERY seconds of ``now`` (a loop's clock):
+        a look is a system call, and a busy loop asks once per message."""
+        if now < self._next:
+            return False
+        self._next = now + CHECK_EVERY
         return os.getppid() != self.pid
 
 

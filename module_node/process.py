@@ -64,7 +64,7 @@ from protocol.envelope import Seal, run_key
 from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
 from protocol.keys import Keys
-from protocol.transport_zenoh import Delivery, Presence, Wakeup, ZenohTransport
+from protocol.transport_zenoh import Inbound, MessageTransport, Presence, Wakeup
 from protocol.wire_count import wire_file
 from scenarios.conditions import CONDITIONS
 
@@ -94,7 +94,7 @@ def _starting_point(cfg: ModuleConfig) -> Checkpoint | None:
 
 
 def _reason(exc: ProtocolError, default: str) -> str:
-    return getattr(exc, "reason", default)
+    return exc.reason or default
 
 
 def warm_caches() -> None:
@@ -164,11 +164,11 @@ class ModuleProcess:
     say Hello), ``turn`` until the node is stopped (one wait for the next
     event and what follows it: ``take``), then ``finish`` (theta saved, Bye)
     or, on ``ModuleFailed``, ``fail``; ``close`` at the end either way.
-    ``transport`` is a ``ZenohTransport`` or anything with its methods;
+    ``transport`` is a ``MessageTransport`` or anything with its methods;
     ``clock`` and ``launcher`` (a ``LauncherWatch``) can be a test's.
     """
 
-    def __init__(self, cfg: ModuleConfig, module: Module, transport: ZenohTransport, *, started: float,
+    def __init__(self, cfg: ModuleConfig, module: Module, transport: MessageTransport, *, started: float,
                  launcher: LauncherWatch, clock: Callable[[], float] = time.monotonic):
         self.cfg = cfg
         self.settings = cfg.settings
@@ -195,7 +195,7 @@ class ModuleProcess:
     # -- the whole life ---------------------------------------------------------------
     def run(self) -> int:
         """The process's life; its exit status."""
-        # A hung module that is continued asks to rejoin; ZenohTransport.post is safe in a handler.
+        # A hung module that is continued asks to rejoin; MessageTransport.post is safe in a handler.
         signal.signal(signal.SIGCONT, lambda signum, frame: self.transport.post("continued"))
         try:
             self.join()
@@ -234,7 +234,7 @@ class ModuleProcess:
         """After a Shutdown: theta saved (synced), Bye said; 0."""
         self.save(sync=True)
         bye = m.Bye(module=self.cfg.module, reason=f"theta saved after {self.node.episodes_done} episodes")
-        self.transport.send(self.keys.coordinator_inbox, m.encode(bye))
+        self.transport.send(self.keys.coordinator_inbox, bye)
         every = self.counters()["rejected"]
         if every:
             log.warning("rejected %d message(s) in all: %s", sum(every.values()), every)
@@ -257,7 +257,7 @@ class ModuleProcess:
     # -- the parts of a turn -----------------------------------------------------------
     def check_alive(self, now: float) -> None:
         """ModuleFailed if the launcher is gone, or the coordinator never answered within the start timeout."""
-        if self.launcher.gone():
+        if self.launcher.gone(now):
             raise ModuleFailed("the launcher went away")
         if not self.node.registered and now - self.started > self.settings.start_timeout:
             raise ModuleFailed(f"no answer from the coordinator in {self.settings.start_timeout:g} s")
@@ -297,7 +297,7 @@ class ModuleProcess:
             wait = min(wait, max(0.0, self.node.wakeup - now))
         return wait
 
-    def take(self, event: Delivery | Presence | Wakeup) -> None:
+    def take(self, event: Inbound | Presence | Wakeup) -> None:
         """One event from the transport."""
         if isinstance(event, Wakeup):
             self.woken()
@@ -328,16 +328,11 @@ class ModuleProcess:
         elif self.rejoin.gone_at is not None:
             self.token_back("seen")
 
-    def deliver(self, event: Delivery) -> None:
-        """A message: to the node, what it answers sent (a checkpoint first when one is due)."""
+    def deliver(self, event: Inbound) -> None:
+        """A message (its transport checked it): to the node, what it answers sent (a checkpoint first when one is due)."""
         self.last_heard = self.clock()
         try:
-            msg = m.decode(event.payload)
-        except ProtocolError as exc:
-            self.refuse("malformed message", event.key, exc)
-            return
-        try:
-            outgoing = self.node.handle(msg, self.last_heard)
+            outgoing = self.node.handle(event.message, self.last_heard)
         except ProtocolError as exc:
             self.refuse(_reason(exc, "unexpected"), event.key, exc)
             return
@@ -380,14 +375,13 @@ class ModuleProcess:
             msg, to = outgoing[k].message, [outgoing[k].to]
             k += 1
             if to[0] == COORDINATOR_ID:
-                t.send(keys.coordinator_inbox, m.encode(msg))
+                t.send(keys.coordinator_inbox, msg)
                 continue
             while k < len(outgoing) and outgoing[k].message is msg and outgoing[k].to != COORDINATOR_ID:
                 to.append(outgoing[k].to)
                 k += 1
-            data = m.encode(msg)
             for group in ([j] for j in to) if t.impairment is not None else [to]:
-                t.send(keys.module_exchange(*group), data, impaired=True)
+                t.send(keys.module_exchange(*group), msg, impaired=True)
 
     def refuse(self, reason: str, key: str, exc: Exception) -> None:
         """Count a message refused; log the first LOGGED_REJECTS."""
@@ -430,9 +424,9 @@ def run_module(cfg: ModuleConfig) -> int:
         log.error("%s", exc)
         return 1
     keys = Keys(cfg.run_id)
-    transport = ZenohTransport(cfg.zenoh, keys.module_subscription(cfg.module),
-                               watch=keys.coordinator_token, token=keys.module_token(cfg.module),
-                               seal=Seal(cfg.run_id, key, sender=cfg.module), impairment=module.impairment)
+    transport = MessageTransport(cfg.zenoh, keys.module_subscription(cfg.module),
+                                 seal=Seal(cfg.run_id, key, sender=cfg.module), watch=keys.coordinator_token,
+                                 token=keys.module_token(cfg.module), impairment=module.impairment)
     return ModuleProcess(cfg, module, transport, started=started, launcher=launcher).run()
 
 

@@ -1,21 +1,29 @@
-"""The sealed envelope every message of a run travels in: run id, sender, sequence, MAC, message bytes.
+"""The sealed envelope every message of a run travels in: version, run, stamp, MAC, message bytes.
 
-Core objects: ``Seal`` (one process's sealing in one run: ``seal(body,
-key)`` and ``open(data, key)``), ``stamp_of`` (who sent an envelope, as its
-header claims: for tools that watch a run), ``run_key`` (the run's secret
-from the environment, ``RUN_KEY_ENV``), ``parse_run_key`` (the hex form's
-check), ``REASONS`` (the reasons ``open`` rejects with) and ``WINDOW``.
+Core objects: ``PROTOCOL_VERSION``, ``Seal`` (one process's sealing in
+one run: ``seal(body, key)``, ``open(data, key)`` and ``open_from(data,
+key)``, which says the sender too; ``protocol.messages.seal_message`` and
+``open_message`` do the same for messages, the check at the boundary),
+``stamp_of`` (who sent an envelope, as its header claims: for tools that
+watch a run), ``run_key`` (the run's secret from the environment,
+``RUN_KEY_ENV``), ``parse_run_key`` (the hex form's check), ``REASONS``
+(the reasons ``open`` and ``open_message`` reject with), ``HEADER`` and
+``WINDOW``.
 
-Wire form: ``MAGIC`` (3 bytes), the run id's length (1 byte), the run id
-(ASCII), the sender (4 bytes, signed big-endian: a module id, -1 the
-coordinator), the sender's incarnation (8 bytes: microseconds since the
-epoch when its process made its Seal), its sequence number (8 bytes, 0, 1,
-2, ... over everything it sends), a 16-byte keyed BLAKE2b tag over (run id,
-the zenoh key the message is published on, sender, incarnation, sequence,
-body), then the body (a ``protocol.messages`` message). ``open`` checks,
-in this order, size (``MAX_PAYLOAD`` plus the header), form, run id, tag,
-then freshness, and raises ``ProtocolError``
-with ``reason`` set to one of ``REASONS``: the receiving process counts that
+Wire form (docs/reference/protocol.md says what each byte is for): the protocol's
+version (1 byte, ``PROTOCOL_VERSION``), the run's mark
+(4 bytes, the start of BLAKE2b of the run id: tells another run's message
+from a forged one), the sender (4 bytes, signed big-endian: a module id,
+-1 the coordinator), the sender's incarnation (8 bytes: microseconds since
+the epoch when its process made its Seal), its sequence number (8 bytes, 0,
+1, 2, ... over everything it sends), a 16-byte keyed BLAKE2b tag over (the
+run id, the zenoh key the message is published on, the 25 bytes before
+the tag, body), then the body (a ``protocol.messages`` message). The run
+id itself is not sent: the key holds it. ``open`` checks, in this order,
+size (``MAX_PAYLOAD`` plus the header), form, run, tag, then freshness;
+``protocol.messages.open_message`` then decodes the body and checks that
+it names the sender its envelope says; each raises ``ProtocolError`` with
+``reason`` set to one of ``REASONS``: the receiving process counts that
 reason and drops the message.
 
 Why a MAC: the keys of a run are visible to anyone on the zenoh network
@@ -26,6 +34,10 @@ hands to its children in the environment (never on a command line, which
 other users can read); without it a process falls back to a key derived from
 the run id, which still separates runs but authenticates nothing (a warning
 says so). Liveliness tokens carry no payload and are not authenticated.
+Why the sender check: the tag proves a process of the run sealed the
+message, and the stamp which one; a body that says it is another's (a
+module's Act naming another module, an Observe not from the coordinator)
+is refused as ``sender mismatch``.
 
 Why a sequence: a genuine envelope captured off the network and published
 again later has a valid tag; taken again, an old ``Neighbours`` would cut a
@@ -54,20 +66,27 @@ import time
 
 from protocol.errors import MAX_PAYLOAD, ProtocolError
 
-MAGIC = b"DG\x02"
+PROTOCOL_VERSION = 3
+"""The wire protocol's version (the messages' layout and the envelope's): the first byte of every envelope."""
+
 TAG_BYTES = 16
-_STAMP = struct.Struct(">iQQ")  # sender, incarnation, sequence
+_STAMP = struct.Struct(">B4siQQ")  # version, run mark, sender, incarnation, sequence
+_COUNTERS = struct.Struct(">QQ")  # incarnation, sequence
+HEADER = _STAMP.size + TAG_BYTES
+"""Bytes the envelope adds to every body (41)."""
 RUN_KEY_ENV = "DGAPS_RUN_KEY"
 """Environment variable holding the run key, hex."""
-REASONS = ("oversized", "malformed envelope", "foreign run", "forged", "replayed", "old incarnation")
-"""Why ``Seal.open`` rejects: too big, not an envelope, another run's, wrong tag, seen before, a dead process's."""
+REASONS = ("oversized", "malformed envelope", "foreign run", "forged", "replayed", "old incarnation",
+           "malformed message", "sender mismatch")
+"""Why ``Seal.open`` (the first six) and ``protocol.messages.open_message`` (all) reject: too big, not an envelope,
+another run's, wrong tag, seen before, a dead process's; a body that is no valid message, one naming another sender."""
 WINDOW = 4096
 """Sequence numbers per sender a receiver remembers (older ones count as replayed)."""
 _MASK = (1 << WINDOW) - 1
 MAX_OVERHEAD = 512
 """Bytes an envelope may add to a body of at most MAX_PAYLOAD."""
 MAX_PREFIXES = 1024
-"""Zenoh keys whose part of the tag's input a Seal keeps (a process seals and opens on a few)."""
+"""Zenoh keys whose keyed MAC a Seal keeps (a process seals and opens on a few)."""
 
 
 def parse_run_key(text: str, where: str = RUN_KEY_ENV) -> bytes:
@@ -89,20 +108,16 @@ def run_key(run_id: str) -> tuple[bytes, bool]:
     return hashlib.blake2b(run_id.encode(), person=b"dgaps-run-id").digest()[:32], False
 
 
+def run_mark(run_id: str) -> bytes:
+    """The 4 bytes that say which run an envelope is of."""
+    return hashlib.blake2b(run_id.encode("ascii"), digest_size=4, person=b"dgaps-run-mark").digest()
+
+
 def stamp_of(data: bytes) -> tuple[int, int, int] | None:
     """(sender, incarnation, sequence) as data's header says, unauthenticated; None if it is no envelope."""
-    if len(data) < len(MAGIC) + 1 or data[:len(MAGIC)] != MAGIC:
+    if len(data) < HEADER or data[0] != PROTOCOL_VERSION:
         return None
-    at = len(MAGIC) + 1 + data[len(MAGIC)]
-    if len(data) < at + _STAMP.size:
-        return None
-    return _STAMP.unpack(data[at:at + _STAMP.size])
-
-
-def _rejected(reason: str, text: str) -> ProtocolError:
-    exc = ProtocolError(text)
-    exc.reason = reason
-    return exc
+    return _STAMP.unpack_from(data)[2:]
 
 
 class _Window:
@@ -139,56 +154,59 @@ class Seal:
         self.run_id = run_id
         self.sender = sender
         self.incarnation = time.time_ns() // 1000 if incarnation is None else incarnation
-        self._head = MAGIC + bytes([len(rid)]) + rid
+        self._mark = run_mark(run_id)
+        self._head = _STAMP.pack(PROTOCOL_VERSION, self._mark, sender, 0, 0)[:-_COUNTERS.size]
         self._rid = rid
-        self._mac = hashlib.blake2b(key=key, digest_size=TAG_BYTES)  # keyed once; each tag starts from a copy
-        self._prefixes: dict[str, bytes] = {}  # zenoh key -> the tag's input before the stamp
+        self._mac = hashlib.blake2b(key=key, digest_size=TAG_BYTES)  # keyed once; each key's starts from a copy
+        self._keyed: dict[str, "hashlib.blake2b"] = {}  # zenoh key -> the MAC fed the run id and that key
         self._seq = itertools.count()
         self._windows: dict[int, _Window] = {}
 
-    def _tag(self, key: str, stamp: bytes, body: bytes) -> bytes:
-        """The tag over (this run's id, key, stamp, body): a run id of another run never gets here."""
-        prefix = self._prefixes.get(key)
-        if prefix is None:
+    def _mac_for(self, key: str):
+        """A MAC fed (run id, zenoh key): a run id of another run, or another key, never gives the same tags."""
+        mac = self._keyed.get(key)
+        if mac is None:
             k = key.encode()
-            prefix = bytes([len(self._rid)]) + self._rid + len(k).to_bytes(4, "big") + k
-            if len(self._prefixes) < MAX_PREFIXES:  # a process uses a few keys; a hostile stream many
-                self._prefixes[key] = prefix
-        h = self._mac.copy()
-        h.update(prefix + stamp)
-        h.update(body)
-        return h.digest()
+            mac = self._mac.copy()
+            mac.update(bytes([len(self._rid)]) + self._rid + len(k).to_bytes(4, "big") + k)
+            if len(self._keyed) < MAX_PREFIXES:  # a process uses a few keys; a hostile stream many
+                self._keyed[key] = mac
+        return mac.copy()
 
     def seal(self, body: bytes, key: str) -> bytes:
         """The envelope of body, to be published on the zenoh key ``key``."""
-        stamp = _STAMP.pack(self.sender, self.incarnation, next(self._seq))
-        return b"".join((self._head, stamp, self._tag(key, stamp, body), body))
+        stamp = self._head + _COUNTERS.pack(self.incarnation, next(self._seq))
+        mac = self._mac_for(key)
+        mac.update(stamp)
+        mac.update(body)
+        return b"".join((stamp, mac.digest(), body))
 
-    def open(self, data: bytes, key: str) -> bytes:
-        """The body of a fresh envelope of this run received on ``key``; ProtocolError (with .reason) otherwise."""
+    def open_from(self, data: bytes, key: str) -> tuple[bytes, int]:
+        """(body, sender) of a fresh envelope of this run received on ``key``; ProtocolError (with .reason)."""
         if len(data) > MAX_PAYLOAD + MAX_OVERHEAD:
-            raise _rejected("oversized", f"{len(data)} bytes exceeds MAX_PAYLOAD")
-        if len(data) < len(MAGIC) + 1 or data[:len(MAGIC)] != MAGIC:
-            raise _rejected("malformed envelope", "no envelope header")
-        n = data[len(MAGIC)]
-        start = len(MAGIC) + 1
-        body_at = start + n + _STAMP.size + TAG_BYTES
-        if len(data) < body_at:
-            raise _rejected("malformed envelope", "envelope cut short")
-        rid = bytes(data[start:start + n])
-        if rid != self._rid:
-            raise _rejected("foreign run", f"run id {rid[:64]!r} is not this run's")
-        stamp = bytes(data[start + n:start + n + _STAMP.size])
-        tag = data[body_at - TAG_BYTES:body_at]
-        body = bytes(data[body_at:])
-        if not hmac.compare_digest(tag, self._tag(key, stamp, body)):
-            raise _rejected("forged", "the tag does not match (not sealed with this run's key, or for another key)")
-        sender, incarnation, seq = _STAMP.unpack(stamp)
+            raise ProtocolError(f"{len(data)} bytes exceeds MAX_PAYLOAD", reason="oversized")
+        if len(data) < HEADER or data[0] != PROTOCOL_VERSION:
+            raise ProtocolError("no envelope header of this version" if data[:1] != bytes([PROTOCOL_VERSION])
+                                else "envelope cut short", reason="malformed envelope")
+        _, mark, sender, incarnation, seq = _STAMP.unpack_from(data)
+        if mark != self._mark:
+            raise ProtocolError(f"run mark {mark.hex()} is not this run's", reason="foreign run")
+        mac = self._mac_for(key)
+        mac.update(data[:_STAMP.size])
+        body = data[HEADER:]
+        mac.update(body)
+        if not hmac.compare_digest(data[_STAMP.size:HEADER], mac.digest()):
+            raise ProtocolError("the tag does not match (not sealed with this run's key, or for another key)",
+                                reason="forged")
         window = self._windows.get(sender)
         if window is None or incarnation > window.incarnation:
             self._windows[sender] = _Window(incarnation, seq)
         elif incarnation < window.incarnation:
-            raise _rejected("old incarnation", f"sender {sender}'s incarnation {incarnation} was succeeded")
+            raise ProtocolError(f"sender {sender}'s incarnation {incarnation} was succeeded", reason="old incarnation")
         elif not window.take(seq):
-            raise _rejected("replayed", f"sender {sender}'s message {seq} was seen before (or is too old)")
-        return body
+            raise ProtocolError(f"sender {sender}'s message {seq} was seen before (or is too old)", reason="replayed")
+        return body, sender
+
+    def open(self, data: bytes, key: str) -> bytes:
+        """The body of a fresh envelope of this run received on ``key``; ProtocolError (with .reason) otherwise."""
+        return self.open_from(data, key)[0]

@@ -15,7 +15,14 @@ MAX_PAYLOAD = 1 << 20  # 1 MiB: bounds every decode before any allocation
 
 
 class ProtocolError(ValueError):
-    """Received bytes are not a valid message or experience payload."""
+    """Received bytes are not a valid message or experience payload.
+
+    ``reason``: a short name of why, for a receiver's counters (the envelope's
+    and the node's reasons), or None."""
+
+    def __init__(self, text: str, reason: str | None = None):
+        super().__init__(text)
+        self.reason = reason
 
 
 class MisuseError(ValueError):

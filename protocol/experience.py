@@ -117,6 +117,56 @@ def counts_from_history(history) -> np.ndarray:
     return flat.astype(np.float64).reshape(TABLE_SHAPE)
 
 
+class Payload:
+    """An experience payload and the count table it holds: the value of a message's experience field.
+
+    ``Payload.of`` makes a sender's own (its table kept, the bytes never
+    decoded); ``Payload.read`` a received one (the bytes decoded once,
+    ProtocolError if invalid). Equal to another payload, or to bytes, with
+    the same bytes. The table is read-only: every holder of the message
+    shares it."""
+
+    __slots__ = ("data", "counts")
+
+    def __init__(self, data: bytes, counts: np.ndarray):
+        counts.flags.writeable = False
+        self.data = data
+        """The payload's bytes (the wire's)."""
+        self.counts = counts
+        """Its 256 x 9 float64 count table."""
+
+    @classmethod
+    def of(cls, counts_or_history, scheme: str) -> "Payload":
+        """Our own experience in ``scheme``: ``encode``'s bytes and the table they decode to (MisuseError on bad input)."""
+        arr = np.asarray(counts_or_history)
+        data = encode(arr, scheme)
+        # Every scheme gives back exactly the table encoded, -0.0 as +0.0 (the codecs' zeros).
+        table = counts_from_history(arr) if _looks_like_history(arr) else np.asarray(arr, dtype=np.float64) + 0.0
+        return cls(data, table)
+
+    @classmethod
+    def read(cls, data) -> "Payload":
+        """A received payload, decoded and checked (ProtocolError naming the problem)."""
+        data = _checked_payload(data)
+        return cls(data, _decode(data, _scheme(data)).reshape(TABLE_SHAPE))
+
+    def __eq__(self, other):
+        if isinstance(other, Payload):
+            return self.data == other.data
+        if isinstance(other, bytes):
+            return self.data == other
+        return NotImplemented
+
+    def __hash__(self):
+        return hash(self.data)
+
+    def __len__(self):
+        return len(self.data)
+
+    def __repr__(self):
+        return f"Payload({len(self.data)} bytes, {_SCHEME_OF_TAG.get(self.data[:1][0] if self.data else 0, '?')})"
+
+
 def cost(scheme: str, counts_or_history) -> int:
     """Payload size in bytes of ``counts_or_history`` encoded in ``scheme``."""
     return len(encode(counts_or_history, scheme))

@@ -1,7 +1,9 @@
 """An exact codec for one module's parameters theta (256 x 9 float64), for parameter averaging.
 
 Core objects: ``encode`` / ``decode`` (a table <-> payload bytes), ``length``
-(the payload's size for a number of rows, without encoding) and ``TAG``.
+(the payload's size for a number of rows, without encoding), ``Parameters``
+(a received payload and the table it holds: what the message decoder makes
+of a ``ParameterShare``'s field) and ``TAG``.
 
 Layout ("rows": only the rows that hold anything): one tag byte ``TAG``,
 varint K (unsigned LEB128), K bytes naming the rows (observations, strictly
@@ -92,3 +94,38 @@ def decode(data) -> np.ndarray:
     table = np.zeros(TABLE_SHAPE)
     table[index] = values
     return table
+
+
+class Parameters:
+    """A received parameter payload, decoded once (``read``: ProtocolError if invalid), and its read-only table.
+
+    Equal to another ``Parameters``, or to bytes, with the same bytes."""
+
+    __slots__ = ("data", "theta")
+
+    def __init__(self, data: bytes, theta: np.ndarray):
+        theta.flags.writeable = False
+        self.data = data
+        """The payload's bytes (the wire's)."""
+        self.theta = theta
+        """The 256 x 9 float64 table."""
+
+    @classmethod
+    def read(cls, data) -> "Parameters":
+        return cls(bytes(data), decode(data))
+
+    def __eq__(self, other):
+        if isinstance(other, Parameters):
+            return self.data == other.data
+        if isinstance(other, bytes):
+            return self.data == other
+        return NotImplemented
+
+    def __hash__(self):
+        return hash(self.data)
+
+    def __len__(self):
+        return len(self.data)
+
+    def __repr__(self):
+        return f"Parameters({len(self.data)} bytes)"

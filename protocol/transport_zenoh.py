@@ -5,12 +5,14 @@ Besides it only ``protocol.router`` (a router-mode session) and
 zenoh.
 
 Core objects: ``ZenohOptions`` (how a process joins the zenoh network),
-``zenoh_config`` (options -> ``zenoh.Config``), ``Delivery`` / ``Presence``
-(what ``recv`` returns), ``Wakeup`` (an event a process posts to itself) and
-``ZenohTransport`` (one session: one subscription, an optional liveliness
-watch and token, express publishers, an optional ``protocol.envelope.Seal``
-an optional ``protocol.impairment.Impairment`` on chosen sends, and a
-``protocol.wire_count.WireCount`` of every put and delivery, ``wire``).
+``zenoh_config`` (options -> ``zenoh.Config``), ``Delivery`` / ``Inbound``
+/ ``Presence`` (what ``recv`` returns), ``Wakeup`` (an event a process
+posts to itself), ``ZenohTransport`` (one session carrying bytes: one
+subscription, an optional liveliness watch and token, express publishers,
+an optional ``protocol.impairment.Impairment`` on chosen sends) and
+``MessageTransport`` (the same session carrying the run's messages, sealed
+by a ``protocol.envelope.Seal``, with a ``protocol.wire_count.WireCount``
+of every put and delivery, ``wire``: what every process of a run uses).
 
 Receiving: the subscription uses a zenoh channel handler (FIFO) that the
 process's main thread pulls itself (``recv``), as the plain zenoh floor
@@ -22,15 +24,17 @@ put on a key of its own subscription (``wake_key``) that never leaves the
 session. The liveliness watch's rare events, and ``post`` (from a signal
 handler), go on a side queue and wake it the same way. So the main loop
 waits with a timeout and never runs inside a zenoh callback. ``close``
-closes the session, which closes the channel. With a seal, ``recv`` opens
-every envelope and drops what does not open (counted in ``rejected`` by
-reason, the first ``LOGGED_REJECTS`` logged), so it returns only bodies of
-this run's messages.
+closes the session, which closes the channel. A ``MessageTransport``'s
+``recv`` opens every envelope, decodes its message and checks it against
+the envelope's sender (``protocol.messages.open_message``: the one check a message
+gets) and drops what does not pass (counted in ``rejected`` by reason, the
+first ``LOGGED_REJECTS`` logged), so it returns only this run's valid
+messages, each counted by its kind as it comes.
 
 Sending: one express publisher per destination key (no batching: every
 message here is small and on a latency path), reliable, with congestion
 control BLOCK, because a dropped message would change the learning run.
-``send(key, data, impaired=True)`` goes through the impairment instead
+``send(key, ..., impaired=True)`` goes through the impairment instead
 (injected loss, duplication, delay, reordering; docs/explanation/faults.md): a sender
 thread puts each message on the wire when the impairment says it is due.
 
@@ -55,13 +59,15 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import zenoh
 
 from protocol.constants import LOGGED_REJECTS
-from protocol.envelope import Seal
+from protocol.envelope import HEADER, Seal
 from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
-from protocol.wire_count import WireCount
+from protocol.messages import Message, open_message, seal_message
+from protocol.wire_count import NO_EPISODE, WireCount
 
 log = logging.getLogger("dgaps.transport")
 
@@ -172,6 +178,15 @@ class Delivery:
     """Its bytes."""
 
 
+class Inbound(msgspec.Struct, frozen=True, gc=False):
+    """A message of the run received on the subscription (a ``MessageTransport``'s), checked."""
+
+    key: str
+    """The key it was published on."""
+    message: Message
+    """The message, decoded and checked against its envelope."""
+
+
 @dataclass(frozen=True, slots=True)
 class Presence:
     """A liveliness token of the watched expression appeared or disappeared."""
@@ -265,11 +280,18 @@ class _Alarm:
 
 
 class ZenohTransport:
-    """One zenoh session of one process: subscribe to one key expression, publish to any."""
+    """One zenoh session of one process carrying bytes: subscribe to one key expression, publish to any.
+
+    With a seal, what it sends is sealed and what it takes is opened: ``recv``
+    returns the bodies of this run's fresh envelopes, and counts the refused
+    ones in ``rejected`` (an observer of a run, the coordinator's telemetry)."""
 
     def __init__(self, options: ZenohOptions, subscribe: str, *, watch: str | None = None,
                  token: str | None = None, queue_size: int = QUEUE_SIZE, seal: Seal | None = None,
                  impairment: Impairment | None = None):
+        self._seal = seal
+        self.rejected: Counter[str] = Counter()
+        """Received envelopes refused, by reason (protocol.envelope.REASONS)."""
         self._options = options
         self._conf = zenoh_config(options)
         self._declared = (subscribe, watch, token, queue_size)
@@ -280,14 +302,9 @@ class ZenohTransport:
         self._lock = threading.Lock()  # publishers are declared by the main and the impairment thread
         self._closed = False
         self._threads = []
-        self._seal = seal
-        self.rejected: Counter[str] = Counter()
-        """Received envelopes that did not open, by reason (protocol.envelope.REASONS)."""
         self.impairment = impairment if impairment is not None and impairment.active else None
         """The impairment on sends marked impaired (None: none); its counters say what it did."""
         self._due = threading.Condition()
-        self.wire = WireCount()
-        """Messages and bytes this session put and took off the wire (written by its process at exit)."""
         self._alarm = _Alarm(self._wake)  # before the watch: its history calls back at once
         try:
             self._open()
@@ -333,25 +350,25 @@ class ZenohTransport:
         self._open()
 
     def _delivery(self, sample) -> Delivery | None:
-        """The sample's message, or None for a wake or an envelope that did not open."""
+        """The sample's bytes (with a seal: its envelope's body), or None for a wake or a refused envelope."""
         data = sample.payload.to_bytes()
         if not data:
             return None  # a wake (no message of the runtime is empty)
         key = str(sample.key_expr)
         if self._seal is None:
-            self.wire.received(data, len(data))
             return Delivery(key, data)
         try:
-            body = self._seal.open(data, key)
+            return Delivery(key, self._seal.open(data, key))
         except ProtocolError as exc:
-            self.wire.received(None, len(data))
-            self.rejected[exc.reason] += 1
-            total = sum(self.rejected.values())
-            if total <= LOGGED_REJECTS:
-                log.warning("rejected a message on %s: %s: %s (%d so far)", key, exc.reason, exc, total)
+            self._refused(key, exc, len(data))
             return None
-        self.wire.received(body, len(data))
-        return Delivery(key, body)
+
+    def _refused(self, key: str, exc: ProtocolError, size: int) -> None:
+        """A delivery of size bytes on key did not pass (exc says why): counted, and the first ones logged."""
+        self.rejected[exc.reason] += 1
+        total = self.rejected.total()
+        if total <= LOGGED_REJECTS:
+            log.warning("rejected a message on %s: %s: %s (%d so far)", key, exc.reason, exc, total)
 
     def _wake(self) -> None:
         try:
@@ -372,15 +389,21 @@ class ZenohTransport:
         return pub
 
     def send(self, key: str, data: bytes, *, impaired: bool = False) -> None:
-        """Publish data on key (sealed, if the transport seals); through the impairment if impaired."""
-        sealed = data if self._seal is None else self._seal.seal(data, key)
+        """Publish data on key (sealed, with a seal); through the impairment if impaired."""
+        self._dispatch(key, data if self._seal is None else self._seal.seal(data, key), None, impaired)
+
+    def _dispatch(self, key: str, data: bytes, note, impaired: bool) -> None:
+        """Put data on key now, or hand it to the impairment; note goes to ``_sent`` once it is on the wire."""
         if impaired and self.impairment is not None:
             with self._due:
-                self.impairment.send((key, sealed, data), time.monotonic())
+                self.impairment.send((key, data, note), time.monotonic())
                 self._due.notify()
             return
-        self._publisher(key).put(sealed)
-        self.wire.sent(data, len(sealed))
+        self._publisher(key).put(data)
+        self._sent(note, len(data))
+
+    def _sent(self, note, size: int) -> None:
+        """A put of size bytes is on the wire (a MessageTransport counts it)."""
 
     def _impaired_sender(self) -> None:
         """Put impaired messages on the wire when they are due, in the impairment's order."""
@@ -394,12 +417,12 @@ class ZenohTransport:
                     at = self.impairment.next_due()
                     self._due.wait(None if at is None else max(0.0, at - now))
                     continue
-            for key, sealed, data in batch:
+            for key, data, note in batch:
                 try:
-                    self._publisher(key).put(sealed)
+                    self._publisher(key).put(data)
                 except zenoh.ZError:
                     return  # the session closed under us
-                self.wire.sent(data, len(sealed))
+                self._sent(note, len(data))
 
     def alive(self, key: str, timeout: float) -> bool:
         """Whether a liveliness token matching key answers a query within timeout seconds.
@@ -438,7 +461,7 @@ class ZenohTransport:
         self._events.append(Wakeup(what))
         self._wake()
 
-    def recv(self, timeout: float | None) -> Delivery | Presence | Wakeup | None:
+    def recv(self, timeout: float | None) -> Delivery | Inbound | Presence | Wakeup | None:
         """The next delivery, presence change or wakeup; None after timeout seconds; TransportClosed once closed."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
@@ -475,3 +498,46 @@ class ZenohTransport:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class MessageTransport(ZenohTransport):
+    """The session of one process of a run: its messages sealed by ``seal``, checked as they come, counted.
+
+    ``send(key, msg)`` encodes and seals msg and puts it on key; ``recv``
+    returns ``Inbound`` for a message that passed ``protocol.messages.open_message``
+    and drops (and counts in ``rejected``) what did not. ``send_body`` seals
+    and puts bytes that are no protocol message (a watched run's telemetry)."""
+
+    def __init__(self, options: ZenohOptions, subscribe: str, *, seal: Seal, watch: str | None = None,
+                 token: str | None = None, queue_size: int = QUEUE_SIZE, impairment: Impairment | None = None):
+        self.wire = WireCount()
+        """Messages and bytes this session put and took off the wire (written by its process at exit)."""
+        super().__init__(options, subscribe, watch=watch, token=token, queue_size=queue_size, seal=seal,
+                         impairment=impairment)
+
+    def send(self, key: str, msg: Message, *, impaired: bool = False) -> None:
+        """Publish msg, sealed, on key; through the impairment if impaired."""
+        data, payload = seal_message(self._seal, msg, key)
+        self._dispatch(key, data, (msg.kind, getattr(msg, "episode", NO_EPISODE), payload), impaired)
+
+    def send_body(self, key: str, body: bytes, kind: str) -> None:
+        """Publish body, sealed, on key: bytes that are no protocol message, counted under kind."""
+        self._dispatch(key, self._seal.seal(body, key), (kind, NO_EPISODE, len(body)), False)
+
+    def _sent(self, note, size: int) -> None:
+        self.wire.sent(*note, size)
+
+    def _delivery(self, sample) -> Inbound | None:
+        """The sample's message, or None for a wake or a refused envelope."""
+        data = sample.payload.to_bytes()
+        if not data:
+            return None  # a wake
+        key = str(sample.key_expr)
+        try:
+            msg = open_message(self._seal, data, key)
+        except ProtocolError as exc:
+            self.wire.refused(len(data))
+            self._refused(key, exc, len(data))
+            return None
+        self.wire.received(msg.kind, getattr(msg, "episode", NO_EPISODE), len(data) - HEADER, len(data))
+        return Inbound(key, msg)

@@ -4,6 +4,9 @@
 fast tier, for while changing a core: every sans-IO core in this one process. A test that starts a
 process, a zenoh session, a network namespace or Dask is marked ``slow``; the guard below fails an
 unmarked test that does, naming what it started.
+
+Every message our own code sends is checked as it is sent (``protocol.messages.check_sends``), in this
+process and, through the environment, in every process a test starts.
 """
 
 import os
@@ -17,9 +20,13 @@ import pytest
 import zenoh
 
 from protocol.keys import new_run_id
+from protocol.messages import CHECK_SENDS_ENV, check_sends, checking_sends
 from scenarios.loader import Scenario, load, replace, with_overrides
 
 SLOW = "slow"
+
+os.environ[CHECK_SENDS_ENV] = "1"
+check_sends(True)
 
 _fast = {"test": None, "refused": []}
 """The node id of the running test while it is not marked slow (None otherwise): the guard's switch."""
@@ -136,6 +143,14 @@ def small():
 def out(tmp_path):
     """A run's output directory, not yet made (the launcher and the CLI make it)."""
     return tmp_path / "out"
+
+
+@pytest.fixture
+def sends_checked():
+    """``sends_checked(on)`` sets the send-side check for one test (the suite runs with it on); restored after."""
+    before = checking_sends()
+    yield check_sends
+    check_sends(before)
 
 
 @pytest.fixture

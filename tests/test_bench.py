@@ -1,5 +1,5 @@
 """`dgaps bench`: one command with sub-commands; the engine's table and ``--against`` timing another checkout's
-engine in a child process; the codec table; the JSON record ``--record`` writes."""
+engine in a child process; the codec table; the profile of a zenoh run; the JSON record ``--record`` writes."""
 
 import json
 import math
@@ -99,3 +99,31 @@ def test_a_record_directory_that_cannot_be_written_is_refused_before_any_work(tm
     assert main(["bench", "codec", "--record", str(tmp_path / "a-file" / "x")]) == 2
     err = capsys.readouterr()
     assert err.out == "" and "--record" in err.err and len(err.err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_bench_profile_says_where_the_cpu_goes_by_thread_and_step_of_the_path(tmp_path, capsys):
+    argv = ["bench", "profile", "--modules", "4", "--episodes", "3", "--floor-steps", "50", "--floor-rounds", "50",
+            "--record", str(tmp_path)]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    (path,) = tmp_path.glob("profile-*.json")
+    figures = json.loads(path.read_text())["figures"]
+    this = figures["trees"]["this"]
+    assert this["step"]["coordinator main"] > 0  # (a round's is the coordinator's beyond a step's: near 0)
+    for what in ("step", "round"):
+        assert this[what]["module main"] > 0 and this[what]["module zenoh rx"] > 0
+        assert figures["floor"][what]["module main"] > 0 and figures["floor"][what]["module zenoh rx"] > 0
+    steps = this["path"]["step"]["module"]
+    for step in ("receive (zenoh pull)", "open envelope", "decode", "node or core", "encode", "send (zenoh put)"):
+        assert steps[step][0] > 0 and steps[step][1] > 0, step
+    assert 0 < sum(s for k, (s, _) in ((k, v) for k, v in steps.items() if k != "main")) <= steps["main"]
+    assert this["wire"]["step"]["act"][0] == pytest.approx(4.0) and this["wire"]["step"]["observe_all"][0] == pytest.approx(1.0)
+    assert this["wire"]["round"]["experience_share"][0] > 0
+    assert "module main" in out and "main threads by step of the path" in out and "put on the wire per round" in out
+
+
+def test_bench_profile_against_something_that_is_not_a_checkout_is_one_line(tmp_path, capsys):
+    assert main(["bench", "profile", "--against", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not a dgaps checkout" in err

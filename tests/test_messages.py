@@ -1,11 +1,10 @@
-"""Message layer: round-trips of every kind, the checks decode applies, and
-fuzzing (random bytes, mutated bytes, mutated msgpack maps) that only
-ProtocolError escapes decode."""
+"""Message layer: round-trips of every kind, the checks decode applies (each naming the problem), the
+send-side check, who may send each kind, and fuzzing (random bytes, mutated bytes, mutated msgpack
+arrays) that only ProtocolError escapes decode."""
 
-import dataclasses
 import math
 
-import msgpack
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -28,7 +27,7 @@ nonneg = st.integers(0, 2**63 - 1)
 small = st.integers(0, 10**6)
 module = st.integers(0, M.MAX_MODULES - 1)
 sender = st.integers(-1, M.MAX_MODULES - 1)
-real = st.floats(allow_nan=False, allow_infinity=False) | st.integers(-(2**53), 2**53)  # ints are exact as floats
+real = st.floats(allow_nan=False, allow_infinity=False)  # (an int is taken too: test_int_accepted_for_float...)
 nonneg_real = st.floats(min_value=0.0, allow_nan=False, allow_infinity=False)
 text = st.text(max_size=40)
 host = st.from_regex(M.HOST_NAME, fullmatch=True)
@@ -41,15 +40,15 @@ def experiences(draw):
     h = np.stack([rng.integers(0, 256, t), rng.integers(0, 9, t)], 1)
     scheme = draw(st.sampled_from(E.SCHEMES))
     if scheme in ("history", "sorted"):
-        return E.encode(h, scheme)
-    return E.encode(E.counts_from_history(h) / draw(st.sampled_from([1, 2, 3, 7.5])), scheme)
+        return E.Payload.of(h, scheme)
+    return E.Payload.of(E.counts_from_history(h) / draw(st.sampled_from([1, 2, 3, 7.5])), scheme)
 
 
 @st.composite
-def parameter_tables(draw):
+def thetas(draw):
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    theta = np.zeros((256, 9))
-    rows = rng.choice(256, draw(st.integers(0, 40)), replace=False)
+    theta = np.zeros(E.TABLE_SHAPE)
+    rows = rng.choice(256, draw(st.integers(0, 20)), replace=False)
     theta[rows] = rng.normal(size=(len(rows), 9))
     return P.encode(theta)
 
@@ -65,8 +64,7 @@ STRATEGIES = {
     M.RoundTick: st.builds(M.RoundTick, episode=nonneg, round=small),
     M.RewardShare: st.builds(M.RewardShare, episode=nonneg, round=small, sender=sender, value=real),
     M.ExperienceShare: st.builds(M.ExperienceShare, episode=nonneg, round=small, sender=sender, reward=real, experience=experiences()),
-    M.ParameterShare: st.builds(M.ParameterShare, episode=nonneg, round=st.integers(0, 2**63 - 1), sender=sender,
-                                parameters=parameter_tables()),
+    M.ParameterShare: st.builds(M.ParameterShare, episode=nonneg, round=small, sender=sender, parameters=thetas()),
     M.Flood: st.builds(M.Flood, episode=nonneg, sender=sender, origin=module, reward=real, experience=experiences()),
     M.Gossip: st.builds(M.Gossip, episode=nonneg, seq=small, sender=sender, s_reward=real, weight=nonneg_real, experience=experiences()),
     M.SharedUpdate: st.builds(M.SharedUpdate, episode=nonneg, alpha=nonneg_real, beta=nonneg_real, reward=real,
@@ -91,13 +89,15 @@ STRATEGIES = {
 messages = st.one_of(*STRATEGIES.values())
 
 
-def test_every_kind_has_a_strategy():
+def test_every_kind_has_a_strategy_and_a_tag_of_its_own():
     assert set(STRATEGIES) == set(M.KINDS.values())
     assert len(M.KINDS) == 24
+    assert sorted(M.TAG.values()) == list(range(1, 25))  # one msgpack byte each
+    assert [cls.kind for cls in M.KINDS.values()] == list(M.KINDS)
 
 
-def wire(msg) -> dict:
-    return msgpack.unpackb(M.encode(msg), raw=False)
+def wire(msg) -> list:
+    return msgspec.msgpack.decode(M.encode(msg))
 
 
 # --------------------------------------------------------------------------
@@ -112,22 +112,22 @@ def test_round_trip(msg):
     assert type(back) is type(msg)
     assert back == msg
     assert M.encode(back) == data
-    w = msgpack.unpackb(data, raw=False)
-    assert w["kind"] == msg.kind and w["version"] == M.PROTOCOL_VERSION
-    assert list(w) == ["kind", "version", *(f.name for f in dataclasses.fields(msg))]
+    w = msgspec.msgpack.decode(data)
+    fields = [getattr(msg, f) for f in msg.__struct_fields__]
+    assert w == [M.TAG[type(msg)], *(f.data if isinstance(f, E.Payload) else f for f in fields)]
 
 
 def test_wire_form_example():
-    assert wire(M.Act(3, 7, 2, 4)) == {"kind": "act", "version": 1, "episode": 3, "step": 7, "module": 2, "action": 4}
-    w = wire(M.ObserveAll(0, 1, (5, -1, 255)))
-    assert w["observations"] == [5, -1, 255]
+    assert M.encode(M.Act(3, 7, 2, 4)) == bytes([0x95, M.TAG[M.Act], 3, 7, 2, 4])  # 6 bytes
+    assert wire(M.ObserveAll(0, 1, [5, -1, 255])) == [M.TAG[M.ObserveAll], 0, 1, [5, -1, 255]]
 
 
-def test_int_accepted_for_float_and_numpy_values_normalised():
+def test_int_accepted_for_float_and_numpy_values_written_as_plain_ones():
     msg = M.RoundDone(episode=np.int64(2), round=0, module=1, converged=np.bool_(True), value=3)
     back = M.decode(M.encode(msg))
     assert back == M.RoundDone(2, 0, 1, True, 3.0)
     assert type(back.value) is float and type(back.episode) is int and type(back.converged) is bool
+    assert M.encode(back) == M.encode(M.RoundDone(2, 0, 1, True, 3.0))  # as the float it is received as
     obs = M.decode(M.encode(M.ObserveAll(0, 0, np.array([1, 2, -1]))))
     assert obs.observations == [1, 2, -1]
 
@@ -142,40 +142,65 @@ def test_expect():
 
 
 # --------------------------------------------------------------------------
-# Misuse: encoding our own invalid message
+# Misuse: encoding our own invalid message (the send-side check)
 
 
 @pytest.mark.parametrize(
-    "msg, problem",
+    "make, problem",
     [
-        (M.Act(0, 0, 0, 9), "Act.action: 9 outside 0..8"),
-        (M.Act(-1, 0, 0, 0), "Act.episode: -1 outside"),
-        (M.Act(0, 0, 0, True), "Act.action: expected int, got bool"),
-        (M.Act(2**63, 0, 0, 0), "Act.episode"),
-        (M.Observe(0, 0, 0, 256), "Observe.observation: 256 outside 0..255"),
-        (M.EpisodeEnd(0, 0, math.nan, 0.0), "EpisodeEnd.reward: nan is not finite"),
-        (M.EpisodeEnd(0, 0, 10**400, 0.0), "EpisodeEnd.reward: int too large"),
-        (M.EpisodeStart(0, -0.1, 1.0, 50), "EpisodeStart.alpha: -0.1 below 0.0"),
-        (M.EpisodeStart(0, 0.1, 1.0, 0), "EpisodeStart.steps: 0 outside 1.."),
-        (M.Gossip(0, 0, 0, 0.0, -1.0, E.encode(np.zeros((256, 9)), "rle")), "Gossip.weight"),
-        (M.Flood(0, 0, 0, 0.0, b"\x15\x00"), "Flood.experience: rle: truncated"),
-        (M.Flood(0, 0, 0, 0.0, "x"), "Flood.experience: expected bytes"),
-        (M.ObserveAll(0, 0, []), "ObserveAll.observations: length 0"),
-        (M.ObserveAll(0, 0, [0, 300]), r"ObserveAll.observations\[1\]: 300 outside -1..255"),
-        (M.Neighbours(0, 0, [1, 1], 0), "Neighbours.neighbours: duplicate"),
-        (M.RoundDone(0, 0, 0, 1, 0.0), "RoundDone.converged: expected bool, got int"),
-        (M.Bye(0, "\ud800"), "Bye.reason: not encodable"),
-        (M.Shutdown("x" * 5000), "Shutdown.reason: 5000 bytes"),
+        (lambda: M.Act(0, 0, 0, 9), "Act.action: expected int <= 8, got 9"),
+        (lambda: M.Act(-1, 0, 0, 0), "Act.episode: expected int >= 0, got -1"),
+        (lambda: M.Act(0, 0, 0, True), "Act.action: expected int, got bool"),
+        (lambda: M.Act(2**63, 0, 0, 0), "Act.episode: expected int <= 9223372036854775807"),
+        (lambda: M.Observe(0, 0, 0, 256), "Observe.observation: expected int <= 255, got 256"),
+        (lambda: M.EpisodeEnd(0, 0, math.nan, 0.0), "EpisodeEnd.reward: expected a finite float, got nan"),
+        (lambda: M.EpisodeEnd(0, 0, 10**400, 0.0), "EpisodeEnd: cannot encode"),
+        (lambda: M.EpisodeStart(0, -0.1, 1.0, 50), "EpisodeStart.alpha: expected float >= 0.0, got -0.1"),
+        (lambda: M.EpisodeStart(0, 0.1, 1.0, 0), "EpisodeStart.steps: expected int >= 1, got 0"),
+        (lambda: M.Gossip(0, 0, 0, 0.0, -1.0, E.encode(np.zeros((256, 9)), "rle")), "Gossip.weight"),
+        (lambda: M.Flood(0, 0, 0, 0.0, b"\x15\x00"), "Flood.experience: rle: truncated"),
+        (lambda: M.Flood(0, 0, 0, 0.0, "x"), "Flood.experience: expected bytes, got str"),
+        (lambda: M.ObserveAll(0, 0, []), "ObserveAll.observations: expected array of length >= 1"),
+        (lambda: M.ObserveAll(0, 0, [0, 300]), r"ObserveAll.observations\[1\]: expected int <= 255, got 300"),
+        (lambda: M.RoundDone(0, 0, 0, 1, 0.0), "RoundDone.converged: expected bool, got int"),
+        (lambda: M.Bye(0, "\ud800"), "Bye: cannot encode"),
+        (lambda: M.Shutdown("x" * 5000), "Shutdown.reason: expected str of length <= 4096"),
+        (lambda: M.HostOrder("h", 0, "jump", 0, ""), "HostOrder.action: invalid enum value 'jump'"),
+        (lambda: {"kind": "act"}, "not a protocol message: dict"),
     ],
 )
-def test_encode_rejects_invalid_fields(msg, problem):
+def test_the_send_side_check_names_the_problem(sends_checked, make, problem):
+    sends_checked(True)
     with pytest.raises(MisuseError, match=problem):
-        M.encode(msg)
+        M.encode(make())
 
 
-def test_encode_and_decode_misuse():
-    with pytest.raises(MisuseError):
-        M.encode({"kind": "act"})
+def test_checks_across_fields_refuse_at_construction():
+    with pytest.raises(MisuseError, match="Neighbours.neighbours: duplicate ids"):
+        M.Neighbours(0, 0, [1, 1], 0)
+    with pytest.raises(MisuseError, match="names the module itself"):
+        M.Placement(0, 0, 0, [0, -1, -1, -1], [0, 0], 0)
+
+
+def test_without_the_check_a_send_costs_no_decode_and_writes_what_it_is_given(monkeypatch, sends_checked):
+    sends_checked(False)
+    monkeypatch.setattr(M, "decode", lambda data: pytest.fail("decoded our own message"))
+    assert M.encode(M.Act(0, 0, 0, 9)) == bytes([0x95, M.TAG[M.Act], 0, 0, 0, 9])
+
+
+@FAST
+@given(messages)
+def test_the_check_changes_no_valid_message(msg):
+    assert M.checking_sends()  # the suite's
+    checked = M.encode(msg)
+    M.check_sends(False)
+    try:
+        assert M.encode(msg) == checked
+    finally:
+        M.check_sends(True)
+
+
+def test_misuse_of_decode():
     with pytest.raises(MisuseError):
         M.decode("not bytes")
 
@@ -183,72 +208,65 @@ def test_encode_and_decode_misuse():
 # --------------------------------------------------------------------------
 # Decode: every kind of bad input, with the problem named
 
-ACT = {"kind": "act", "version": 1, "episode": 0, "step": 0, "module": 0, "action": 1}
+ACT = [M.TAG[M.Act], 0, 0, 0, 1]
 
 
-def with_(**changes):
-    return {**ACT, **changes}
-
-
-def without(key):
-    return {k: v for k, v in ACT.items() if k != key}
+def with_(i, value):
+    return [value if k == i else v for k, v in enumerate(ACT)]
 
 
 @pytest.mark.parametrize(
     "obj, problem",
     [
-        ([1, 2], "not a map: list"),
-        (7, "not a map: int"),
-        ({"version": 1}, "missing or non-string 'kind'"),
-        (with_(kind=3), "missing or non-string 'kind'"),
-        (with_(kind="teleport"), "unknown kind 'teleport'"),
-        (with_(version=2), "Act: version 2, expected 1"),
-        (with_(version=True), "Act: version True"),
-        (without("version"), "Act: version None"),
-        (without("action"), "Act: missing field 'action'"),
-        (with_(extra=1), "Act: unexpected field 'extra'"),
-        ({**ACT, b"action2": 1}, "Act: unexpected field b'action2'"),
-        (with_(action=9), "Act.action: 9 outside 0..8"),
-        (with_(action=-1), "Act.action: -1 outside 0..8"),
-        (with_(action=1.0), "Act.action: expected int, got float"),
-        (with_(action=False), "Act.action: expected int, got bool"),
-        (with_(action=None), "Act.action: expected int, got NoneType"),
-        (with_(action="1"), "Act.action: expected int, got str"),
-        (with_(step=-5), "Act.step: -5 outside"),
-        (with_(episode=2**64 - 1), "Act.episode: 18446744073709551615 outside"),
-        (with_(module=M.MAX_MODULES), "Act.module"),
-        ({"kind": "episode_end", "version": 1, "episode": 0, "module": 0, "reward": math.inf, "mean_reward": 0.0}, "EpisodeEnd.reward: inf is not finite"),
-        ({"kind": "episode_end", "version": 1, "episode": 0, "module": 0, "reward": True, "mean_reward": 0.0}, "EpisodeEnd.reward: expected float, got bool"),
-        ({"kind": "round_done", "version": 1, "episode": 0, "round": 0, "module": 0, "converged": 1, "value": 0.0}, "RoundDone.converged: expected bool"),
-        ({"kind": "observe_all", "version": 1, "episode": 0, "step": 0, "observations": {"a": 1}}, "ObserveAll.observations: expected list of int, got dict"),
-        ({"kind": "observe_all", "version": 1, "episode": 0, "step": 0, "observations": [1, [2]]}, r"observations\[1\]: expected int, got list"),
-        ({"kind": "neighbours", "version": 1, "episode": 0, "module": 0, "neighbours": [-1], "round": 0}, r"Neighbours.neighbours\[0\]: -1 outside"),
-        ({"kind": "flood", "version": 1, "episode": 0, "sender": 0, "origin": 0, "reward": 0.0, "experience": "text"}, "Flood.experience: expected bytes, got str"),
-        ({"kind": "flood", "version": 1, "episode": 0, "sender": 0, "origin": 0, "reward": 0.0, "experience": b"\x99"}, "Flood.experience: experience: unknown scheme"),
-        ({"kind": "flood", "version": 1, "episode": 0, "sender": -2, "origin": 0, "reward": 0.0, "experience": b"\x15\x00\x00"}, "Flood.sender: -2 outside -1.."),
-        ({"kind": "bye", "version": 1, "module": 0, "reason": b"bytes"}, "Bye.reason: expected str, got bytes"),
+        ({"kind": "act"}, "not a message: expected a non-empty array, got map"),
+        (7, "not a message: expected a non-empty array, got int"),
+        ([], "not a message: expected a non-empty array, got an empty array"),
+        (with_(0, "act"), "unknown kind 'act'"),
+        (with_(0, 99), "unknown kind 99"),
+        (ACT[:-1], "Act: 3 fields, expected 4"),
+        (ACT + [1], "Act: 5 fields, expected 4"),
+        (with_(4, 9), "Act.action: expected int <= 8, got 9"),
+        (with_(4, -1), "Act.action: expected int >= 0, got -1"),
+        (with_(4, 1.0), "Act.action: expected int, got float"),
+        (with_(4, False), "Act.action: expected int, got bool"),
+        (with_(4, None), "Act.action: expected int, got None"),
+        (with_(4, "1"), "Act.action: expected int, got str"),
+        (with_(2, -5), "Act.step: expected int >= 0, got -5"),
+        (with_(1, 2**64 - 1), "Act.episode: expected int <= 9223372036854775807, got 18446744073709551615"),
+        (with_(3, M.MAX_MODULES), "Act.module: expected int <= 65535"),
+        ([M.TAG[M.EpisodeEnd], 0, 0, math.inf, 0.0], "EpisodeEnd.reward: expected a finite float, got inf"),
+        ([M.TAG[M.EpisodeEnd], 0, 0, True, 0.0], "EpisodeEnd.reward: expected float, got bool"),
+        ([M.TAG[M.RoundDone], 0, 0, 0, 1, 0.0], "RoundDone.converged: expected bool, got int"),
+        ([M.TAG[M.ObserveAll], 0, 0, {"a": 1}], "ObserveAll.observations: expected array, got object"),
+        ([M.TAG[M.ObserveAll], 0, 0, [1, [2]]], r"ObserveAll.observations\[1\]: expected int, got array"),
+        ([M.TAG[M.Neighbours], 0, 0, [-1], 0], r"Neighbours.neighbours\[0\]: expected int >= 0, got -1"),
+        ([M.TAG[M.Neighbours], 0, 0, [1, 1], 0], "Neighbours.neighbours: duplicate ids"),
+        ([M.TAG[M.Flood], 0, 0, 0, 0.0, "text"], "Flood.experience: expected bytes, got str"),
+        ([M.TAG[M.Flood], 0, 0, 0, 0.0, b"\x99"], "Flood.experience: experience: unknown scheme"),
+        ([M.TAG[M.Flood], 0, -2, 0, 0.0, b"\x15\x00\x00"], "Flood.sender: expected int >= -1, got -2"),
+        ([M.TAG[M.Bye], 0, b"bytes"], "Bye.reason: expected str, got bytes"),
+        ([M.TAG[M.HostOrder], "H", 0, "kill", 0, ""], "HostOrder.host: expected str matching regex"),
     ],
 )
 def test_decode_rejects(obj, problem):
     with pytest.raises(ProtocolError, match=problem):
-        M.decode(msgpack.packb(obj, use_bin_type=True))
+        M.decode(msgspec.msgpack.encode(obj))
 
 
 @pytest.mark.parametrize(
     "data, problem",
     [
-        (b"", "not msgpack"),
-        (b"\xc1", "not msgpack: FormatError"),
-        (msgpack.packb(ACT) + b"\x00", "not msgpack: ExtraData"),
-        (msgpack.packb(ACT)[:-1], "not msgpack"),
-        (b"\x91" * 100_000, "not msgpack: StackError"),
-        (b"\xdd\xff\xff\xff\xff", "exceeds max_array_len"),
-        (b"\xdf\xff\xff\xff\xff", "exceeds max_map_len"),
+        (b"", "not msgpack: Input data was truncated"),
+        (b"\xc1", "not msgpack: MessagePack data is malformed: invalid opcode"),
+        (msgspec.msgpack.encode(ACT) + b"\x00", "not msgpack: MessagePack data is malformed: trailing characters"),
+        (msgspec.msgpack.encode(ACT)[:-1], "not msgpack: Input data was truncated"),
+        (b"\x91" * 100_000, "not a message|nested too deeply"),
+        (b"\xdd\xff\xff\xff\xff", "not msgpack: Input data was truncated"),
+        (b"\xdf\xff\xff\xff\xff", "not a message: Expected array, got object"),
         (b"\xc6\xff\xff\xff\xff", "not msgpack"),
-        (b"\xdb\xff\xff\xff\xff", "not msgpack"),
-        (b"\xd6\xff\x00\x00\x00\x00", "max_ext_len"),
-        (b"\x81\x91\x00\x00", "not msgpack"),  # a list as a map key
-        (b"\x81\xa2\xff\xfe\x00", "UnicodeDecodeError"),
+        (b"\xd6\xff\x00\x00\x00\x00", "not a message: expected a non-empty array"),
+        (b"\x81\x91\x00\x00", "not a message"),  # a list as a map key
+        (bytes([0x93, M.TAG[M.Bye], 0, 0xa2, 0xff, 0xfe]), "not msgpack: Invalid UTF-8"),
         (b"\x00" * (MAX_PAYLOAD + 1), "exceeds MAX_PAYLOAD"),
     ],
 )
@@ -265,6 +283,28 @@ def test_oversized_message_is_misuse():
     assert len(payload) == MAX_PAYLOAD
     with pytest.raises(MisuseError, match="exceeds MAX_PAYLOAD"):
         M.encode(M.Flood(0, 0, 0, 0.0, payload))
+
+
+# --------------------------------------------------------------------------
+# Who may send a kind: the body against its envelope's sender
+
+
+def test_a_body_must_name_the_sender_its_envelope_names():
+    assert M.sender_error(M.Act(0, 0, 3, 1), 3) is None
+    assert M.sender_error(M.Act(0, 0, 3, 1), 2) == "Act.module is 3, its envelope's sender 2"
+    assert M.sender_error(M.RewardShare(0, 0, 4, 0.5), 4) is None
+    assert M.sender_error(M.ExperienceShare(0, 0, M.COORDINATOR_ID, 0.5, b"\x15\x00\x00"), M.COORDINATOR_ID) is None
+    assert M.sender_error(M.Observe(0, 0, 3, 1), 2) == "Observe comes from the coordinator, not from sender 2"
+    assert M.sender_error(M.Shutdown("x"), M.LAUNCHER_ID) is None and M.sender_error(M.Shutdown("x"), 0) is not None
+    assert M.sender_error(M.HostRun("h", []), M.LAUNCHER_ID) is None
+    assert M.sender_error(M.HostRun("h", []), M.COORDINATOR_ID) is not None
+    assert M.sender_error(M.HostHello("h", [4, 5], 9), M.host_agent_id([4, 5])) is None
+    assert M.sender_error(M.HostHello("h", [4, 5], 9), M.host_agent_id([6])) is not None
+    assert M.sender_error(M.ModuleExit("h", 4, 0), M.host_agent_id([4])) is None
+    assert M.sender_error(M.ModuleExit("h", 4, 0), 4) is not None
+    for cls in M.KINDS.values():
+        assert cls.sent_by in ("coordinator", "launcher", "coordinator or launcher", "host agent") or \
+            cls.sent_by in cls.__struct_fields__, cls
 
 
 # --------------------------------------------------------------------------
@@ -304,50 +344,22 @@ msgpack_values = st.recursive(
 )
 
 
-def mutated_fields(msg, data) -> dict:
+def mutated_fields(msg, data) -> list:
     w = wire(msg)
-    keys = list(w)
     for _ in range(data.draw(st.integers(1, 3))):
-        op = data.draw(st.sampled_from(["replace", "delete", "add", "kind"]))
-        if op == "replace" and keys:
-            w[data.draw(st.sampled_from(keys))] = data.draw(msgpack_values)
+        op = data.draw(st.sampled_from(["replace", "delete", "add", "tag"]))
+        if op == "replace" and len(w) > 1:
+            w[data.draw(st.integers(1, len(w) - 1))] = data.draw(msgpack_values)
         elif op == "delete" and w:
-            del w[data.draw(st.sampled_from(list(w)))]
+            del w[data.draw(st.integers(0, len(w) - 1))]
         elif op == "add":
-            w[data.draw(st.text(max_size=8))] = data.draw(msgpack_values)
-        elif op == "kind":
-            w["kind"] = data.draw(st.sampled_from(list(M.KINDS)))
+            w.append(data.draw(msgpack_values))
+        elif op == "tag" and w:
+            w[0] = data.draw(st.sampled_from(list(M.TAG.values())) | st.integers(-5, 300))
     return w
 
 
 @FUZZ
 @given(messages, st.data())
 def test_fuzz_mutated_fields(msg, data):
-    check_decode(msgpack.packb(mutated_fields(msg, data), use_bin_type=True))
-
-
-def outcome(call, arg):
-    try:
-        return call(arg)
-    except (ProtocolError, MisuseError) as exc:
-        return type(exc), str(exc)
-
-
-@FUZZ
-@given(messages, st.data())
-def test_fast_checks_agree_with_the_full_ones(msg, data):
-    """decode and encode with the fast checks give what the full checks alone give, message or error."""
-    wire_bytes = msgpack.packb(mutated_fields(msg, data) if data.draw(st.booleans()) else wire(msg), use_bin_type=True)
-    kept = dict(M._FAST)
-    fast = outcome(M.decode, wire_bytes), outcome(M.encode, msg)
-    M._FAST.clear()
-    try:
-        full = outcome(M.decode, wire_bytes), outcome(M.encode, msg)
-    finally:
-        M._FAST.update(kept)
-    assert fast == full
-
-
-def test_the_frequent_kinds_have_fast_checks():
-    assert {M.ExperienceShare, M.RewardShare, M.RoundDone, M.Act, M.ObserveAll, M.RoundTick} <= set(M._FAST)
-    assert M.Placement not in M._FAST  # its invariant spans fields
+    check_decode(msgspec.msgpack.encode(mutated_fields(msg, data)))

@@ -11,13 +11,14 @@ from module_node.node import Outgoing
 from module_node.process import ModuleFailed, ModuleProcess, load_module
 from protocol import messages as m
 from protocol.keys import Keys, new_run_id
-from protocol.transport_zenoh import Delivery, Presence, ZenohOptions
+from protocol.transport_zenoh import Inbound, Presence, ZenohOptions
 from protocol.wire_count import WireCount
 from scenarios.loader import Agreement
 
 
 class Transport:
-    """What ModuleProcess uses of a ZenohTransport: sends kept in order, events handed out from a queue."""
+    """What ModuleProcess uses of a MessageTransport: sends kept in order (as the receiver decodes them), events
+    handed out from a queue."""
 
     lease = 10.0
 
@@ -30,8 +31,8 @@ class Transport:
         self.closed = False
         self.reopened = 0
 
-    def send(self, key: str, data: bytes, *, impaired: bool = False) -> None:
-        self.sent.append((key, m.decode(data), impaired))
+    def send(self, key: str, msg: m.Message, *, impaired: bool = False) -> None:
+        self.sent.append((key, m.decode(m.encode(msg)), impaired))
 
     def recv(self, timeout):
         return self.events.popleft() if self.events else None
@@ -50,7 +51,7 @@ class Transport:
 
 
 class Launcher:
-    def gone(self) -> bool:
+    def gone(self, now: float) -> bool:
         return False
 
 
@@ -73,7 +74,7 @@ def process(tmp_path: Path, condition="dgaps", impairment=None, **settings):
 
 def deliver(proc: ModuleProcess, *messages: m.Message) -> None:
     for msg in messages:
-        proc.deliver(Delivery(proc.keys.module_subscription(1), m.encode(msg)))
+        proc.deliver(Inbound(proc.keys.module_subscription(1), m.decode(m.encode(msg))))
 
 
 def one_episode(proc: ModuleProcess, episode: int = 0) -> None:
@@ -107,9 +108,9 @@ def test_a_registered_module_waits_for_the_coordinator_up_to_the_idle_timeout(tm
 
 def test_bad_messages_are_counted_by_reason_and_change_nothing(tmp_path):
     proc, _ = process(tmp_path)
-    proc.deliver(Delivery("k", b"\x00not msgpack"))
+    proc.transport.rejected["malformed message"] += 1  # refused by the transport: never delivered
     deliver(proc, m.UpdateDone(episode=0, module=3), m.EpisodeEnd(episode=4, module=1, reward=1.0, mean_reward=1.0))
-    assert proc.rejected == Counter({"malformed message": 1, "unexpected": 1, "early": 1})
+    assert proc.rejected == Counter({"unexpected": 1, "early": 1})
     assert proc.transport.sent == [] and proc.node.episodes_done == 0
     assert proc.counters()["rejected"] == {"early": 1, "malformed message": 1, "unexpected": 1}
 
@@ -119,11 +120,11 @@ def test_an_episode_whose_count_is_due_is_on_disk_before_its_update_done_goes_ou
     on_disk = []
     record = proc.transport.send
 
-    def send(key, data, *, impaired=False):
-        if isinstance(m.decode(data), m.UpdateDone):
+    def send(key, msg, *, impaired=False):
+        if isinstance(msg, m.UpdateDone):
             ckpt = checkpoint.load(tmp_path, 1)
             on_disk.append(None if ckpt is None else ckpt.episodes_done)
-        record(key, data, impaired=impaired)
+        record(key, msg, impaired=impaired)
 
     proc.transport.send = send
     for episode in range(3):

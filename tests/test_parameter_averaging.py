@@ -98,9 +98,7 @@ def test_a_core_sends_its_theta_to_every_neighbour_and_refuses_what_does_not_fit
     assert core.handle(share(0, 2, 2, t), 0.0) == []  # round ahead
     assert core.handle(share(0, 4, 2, t), 0.0) == []  # not one of the k rounds
     assert core.handle(m.ParameterShare(episode=0, round=3, sender=2, parameters=parameters.encode(t)), 0.0) == []
-    bad = m.ParameterShare.__new__(m.ParameterShare)
-    for name, value in (("episode", 0), ("round", PARAMETER_ROUND), ("sender", 2), ("parameters", b"\x31\x05")):
-        object.__setattr__(bad, name, value)
+    bad = m.ParameterShare(episode=0, round=PARAMETER_ROUND, sender=2, parameters=b"\x31\x05")  # built, not decoded
     assert core.handle(bad, 0.0) == []
     assert core.rejected == {"not a neighbour": 1, "duplicate": 1, "round ahead of the clock": 1,
                              "not a parameter round": 2, "bad parameters": 1}

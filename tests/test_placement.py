@@ -1,6 +1,6 @@
 """protocol.messages.Placement: round trip, and every malformed one rejected with the field named; run ids and keys."""
 
-import msgpack
+import msgspec
 import pytest
 
 from protocol import messages as m
@@ -11,10 +11,11 @@ GOOD = m.Placement(episode=3, step=50, module=2, faces=[5, -1, 1, -1], parity=[1
 
 
 def raw(**changes):
-    d = {"kind": "placement", "version": 1, "episode": 3, "step": 50, "module": 2, "faces": [5, -1, 1, -1],
+    """GOOD's wire array with fields changed (``...``: left out; ``extra``: one more element; ``tag``: another)."""
+    d = {"tag": m.TAG[m.Placement], "episode": 3, "step": 50, "module": 2, "faces": [5, -1, 1, -1],
          "parity": [1, 0], "displacement": 0}
     d.update(changes)
-    return msgpack.packb({k: v for k, v in d.items() if v is not ...}, use_bin_type=True)
+    return msgspec.msgpack.encode([v for v in d.values() if v is not ...])
 
 
 def test_round_trip():
@@ -31,9 +32,9 @@ def test_round_trip():
     ({"displacement": True}, "displacement"),
     ({"episode": -1}, "episode"),
     ({"step": 1.5}, "step"),
-    ({"extra": 1}, "extra"),
-    ({"module": ...}, "module"),
-    ({"version": 2}, "version"),
+    ({"extra": 1}, "Placement: 7 fields, expected 6"),
+    ({"module": ...}, "Placement: 5 fields, expected 6"),
+    ({"tag": 99}, "unknown kind 99"),
 ])
 def test_bad_messages_are_rejected_naming_the_problem(changes, where):
     with pytest.raises(ProtocolError, match=where.replace("[", r"\[").replace("]", r"\]")):

@@ -4,7 +4,8 @@
 leans on an alarm thread for its timeouts, on a side queue for liveliness
 changes and ``post``: these tests hold it to what the runtime's loops rely
 on (timeouts that end, wakes that end a wait, order kept, nothing after
-close).
+close), and a MessageTransport to the check at the boundary (a body naming
+another sender than its envelope: refused and counted).
 """
 
 import threading
@@ -13,8 +14,12 @@ from types import SimpleNamespace
 
 import pytest
 
+from protocol import messages as m
+from protocol import wire_count
+from protocol.envelope import HEADER, Seal
 from protocol.transport_zenoh import (
-    Delivery, Presence, TransportClosed, Wakeup, ZenohOptions, ZenohTransport, free_loopback_endpoint, wake_key)
+    Delivery, Inbound, MessageTransport, Presence, TransportClosed, Wakeup, ZenohOptions, ZenohTransport,
+    free_loopback_endpoint, wake_key)
 
 
 @pytest.fixture
@@ -106,3 +111,24 @@ def test_a_reopened_session_hears_and_is_heard_again_and_sees_the_tokens_that_ar
     assert receiver.recv(10.0) == Delivery(keys.inbox, b"after")
     receiver.send(keys.ctl, b"back")
     assert sender.recv(10.0) == Delivery(keys.ctl, b"back")
+
+
+@pytest.mark.slow
+def test_a_forged_body_sender_is_refused_and_counted(keys, run_id):
+    """A process of the run (it holds the key) whose body names another sender: refused, counted, never returned."""
+    endpoint = free_loopback_endpoint()
+    key = b"k" * 32
+    with MessageTransport(ZenohOptions(listen=(endpoint,)), keys.inbox,
+                          seal=Seal(run_id, key, sender=m.COORDINATOR_ID)) as coordinator:
+        with ZenohTransport(ZenohOptions(connect=(endpoint,)), keys.module) as module_0:
+            assert module_0.wait_matching(keys.inbox, 10.0)
+            seal = Seal(run_id, key, sender=0)
+            forged = m.Act(episode=0, step=0, module=3, action=1)  # module 0 answering for module 3
+            module_0.send(keys.inbox, seal.seal(m.encode(forged), keys.inbox))
+            honest = m.Act(episode=0, step=0, module=0, action=1)
+            module_0.send(keys.inbox, seal.seal(m.encode(honest), keys.inbox))
+            assert coordinator.recv(10.0) == Inbound(keys.inbox, honest)  # the forged one was dropped before it
+    assert coordinator.rejected == {"sender mismatch": 1}
+    rows = {(d, k): (n, p, s) for d, _, k, n, p, s in coordinator.wire.rows()}
+    sealed = HEADER + len(m.encode(forged))
+    assert rows == {("received", wire_count.REJECTED): (1, 0, sealed), ("received", "act"): (1, sealed - HEADER, sealed)}

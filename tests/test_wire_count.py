@@ -16,7 +16,6 @@ import io
 import json
 from collections import Counter
 
-import msgpack
 import numpy as np
 import pytest
 from tbparse import SummaryReader
@@ -165,17 +164,21 @@ def test_tensorboard_logs_the_bytes_each_episode_put_on_the_wire(zenoh_run, tmp_
     assert set(df["tag"]) == {*tensorboard.TAGS, tensorboard.BYTES_TAG}
 
 
-def test_peek_reads_kind_and_episode_as_decode_does():
+def test_counts_are_keyed_by_the_kind_and_episode_in_hand():
+    count = wire_count.WireCount()
     msgs = [m.EpisodeStart(episode=7, alpha=0.1, beta=1.0, steps=5), m.Shutdown(reason="x"),
-            m.RoundDone(episode=300, round=2, module=1, converged=False, value=0.5),
-            m.RoundTick(episode=70000, round=3), m.Act(episode=2**33, step=1, module=0, action=4),
-            m.Hello(module=3, pid=99, episodes_done=0)]
+            m.Act(episode=2**33, step=1, module=0, action=4), m.Act(episode=2**33, step=2, module=0, action=1)]
     for msg in msgs:
-        back = m.decode(m.encode(msg))
-        assert wire_count.peek(m.encode(msg)) == (back.kind, getattr(back, "episode", wire_count.NO_EPISODE))
-    for junk in (b"", b"\xff\x00", msgpack.packb([1, 2]), msgpack.packb({"kind": 3}), m.encode(msgs[0])[:9]):
-        assert wire_count.peek(junk)[1] == wire_count.NO_EPISODE
-        assert wire_count.peek(junk)[0] == wire_count.UNREADABLE
+        count.sent(msg.kind, getattr(msg, "episode", wire_count.NO_EPISODE), len(m.encode(msg)), len(m.encode(msg)) + 41)
+    count.received("episode_start", 7, 20, 61)
+    count.refused(99)
+    act = len(m.encode(msgs[2]))
+    assert count.rows() == [
+        ["received", wire_count.NO_EPISODE, wire_count.REJECTED, 1, 0, 99],
+        ["received", 7, "episode_start", 1, 20, 61],
+        ["sent", wire_count.NO_EPISODE, "shutdown", 1, len(m.encode(msgs[1])), len(m.encode(msgs[1])) + 41],
+        ["sent", 7, "episode_start", 1, len(m.encode(msgs[0])), len(m.encode(msgs[0])) + 41],
+        ["sent", 2**33, "act", 2, 2 * act, 2 * act + 82]]
 
 
 def test_a_directory_without_counts_is_one_line_exit_2(tmp_path, capsys):
@@ -186,7 +189,7 @@ def test_a_directory_without_counts_is_one_line_exit_2(tmp_path, capsys):
 
 def test_a_count_that_cannot_be_written_is_a_warning_not_an_error(tmp_path, caplog):
     count = wire_count.WireCount()
-    count.sent(m.encode(m.Shutdown(reason="x")), 60)
+    count.sent("shutdown", wire_count.NO_EPISODE, len(m.encode(m.Shutdown(reason="x"))), 60)
     blocker = tmp_path / "file"
     blocker.write_text("")
     assert count.write(blocker / "wire" / "coordinator.json", process="coordinator") is False

@@ -30,7 +30,6 @@ undefined for them. The whole message on the wire is the msgpack envelope
 around the rle payload the cores really sent.
 """
 
-import dataclasses
 import itertools
 import json
 import math
@@ -39,6 +38,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from coordinator import results
@@ -92,8 +92,14 @@ def wire_size(msg: m.Message) -> int:
     payload = getattr(msg, "experience", None)
     if payload is None:
         return len(m.encode(msg))
-    stub = len(m.encode(dataclasses.replace(msg, experience=_EMPTY)))
-    return stub - _bin_header(len(_EMPTY)) - len(_EMPTY) + _bin_header(len(payload)) + len(payload)
+    data = _bytes(payload)
+    stub = len(m.encode(msgspec.structs.replace(msg, experience=_EMPTY)))
+    return stub - _bin_header(len(_EMPTY)) - len(_EMPTY) + _bin_header(len(data)) + len(data)
+
+
+def _bytes(payload) -> bytes:
+    """The bytes of an experience field (a Payload, or plain bytes in a message built in memory)."""
+    return payload.data if isinstance(payload, experience.Payload) else payload
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,10 +225,10 @@ class _Pricer:
 
     def price(self, msg: m.Message) -> tuple[bool, dict[str, int | None]]:
         """(carries its origin's own counters?, scheme -> payload bytes, None where undefined)."""
-        payload = msg.experience
+        payload = _bytes(msg.experience)
         held = self._tables.get(payload)
         if held is None:
-            table = experience.decode(payload)
+            table = m.experience_of(msg)
             sizes = {s: (len(payload) if experience.scheme_of(payload) == s else experience.cost(s, table))
                      for s in experience.SCHEMES if s not in TIME_ORDER_SCHEMES}
             held = self._tables[payload] = (table, sizes)

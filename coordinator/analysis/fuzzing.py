@@ -18,7 +18,7 @@ decoder, or an accepted input that breaks the decoder's promise (a message
 that does not re-encode to itself, a count table that is not 256 x 9,
 finite and non-negative). A reject's reason is the envelope's ``reason``
 where it has one, else the error text's first two clauses with numbers and
-quoted text blanked out (``Act.action: N outside N..N``), so that reasons
+quoted text blanked out (``Act.action: expected int <= N, got N``), so that reasons
 form a short list. ``dgaps fuzz`` drives it (``coordinator.cli.fuzz``).
 
 Of ``messages``, the share ``live`` is published into the live run (random
@@ -37,19 +37,20 @@ import re
 import resource
 import secrets
 import time
-import typing
 from collections import Counter
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
-import msgpack
+import msgspec
+import msgspec.inspect as mi
 import numpy as np
 
 from protocol import experience, parameters
 from protocol import messages as m
-from protocol.envelope import MAGIC, Seal
+from protocol.envelope import PROTOCOL_VERSION, Seal
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
 from protocol.mutation import mutate, random_edits
+from protocol.parameters import Parameters
 
 DECODERS = ("envelope", "message", "experience")
 """Every decoder a receiving process runs on bytes from the network."""
@@ -88,36 +89,35 @@ def _parameters(rng: np.random.Generator) -> bytes:
     return parameters.encode(theta)
 
 
-def _value(rng: np.random.Generator, kind, check) -> object:
-    """A value of python type kind that passes check (small numbers: ids, actions, observations and counts fit)."""
-    if kind is bool:
+def _value(rng: np.random.Generator, t) -> object:
+    """A value that the field type t (``msgspec.inspect``'s) accepts: small numbers, so ids, actions,
+    observations and counts fit; a list of ints: distinct ones, as many as it takes."""
+    if isinstance(t, mi.BoolType):
         return bool(rng.random() < 0.5)
-    if kind is str:
-        if check.choices:  # e.g. HostOrder.action
-            return check.choices[int(rng.integers(len(check.choices)))]
-        return "r" * int(rng.integers(0 if check.pattern is None else 1, 20))  # "r..." fits a host name's pattern
-    if typing.get_args(kind) == (str,):  # a list of texts (HostRun.flags)
-        return ["r" * int(rng.integers(0, 20)) for _ in range(int(rng.integers(0, 4)))]
-    if kind is bytes:
-        return _payload(rng)
-    if kind is float:
+    if isinstance(t, mi.LiteralType):  # e.g. HostOrder.action
+        return t.values[int(rng.integers(len(t.values)))]
+    if isinstance(t, mi.StrType):
+        return "r" * int(rng.integers(0 if t.pattern is None else 1, 20))  # "r..." fits a host name's pattern
+    if isinstance(t, mi.CustomType):  # an experience payload, or a theta
+        return _parameters(rng) if t.cls is Parameters else _payload(rng)
+    if isinstance(t, mi.FloatType):
         return float(np.round(rng.exponential(3), 3))  # non-negative: fits NonNegReal too
-    if kind is int:
-        return int(rng.integers(max(check.lo, -1), min(check.hi, 8) + 1))
-    item = check.item  # a list of ints: distinct ones, as many as it takes
-    pool = np.arange(max(item.lo, 0), min(item.hi, 8) + 1)
-    n = int(rng.integers(check.min_len, min(check.max_len, len(pool)) + 1))
+    if isinstance(t, mi.IntType):
+        return int(rng.integers(max(t.ge, -1), min(t.le, 8) + 1))
+    if isinstance(t.item_type, mi.StrType):  # a list of texts (HostRun.flags)
+        return ["r" * int(rng.integers(0, 20)) for _ in range(int(rng.integers(0, 4)))]
+    item = t.item_type
+    pool = np.arange(max(item.ge, 0), min(item.le, 8) + 1)
+    n = int(rng.integers(t.min_length or 0, min(t.max_length, len(pool)) + 1))
     return [int(x) for x in rng.permutation(pool)[:n]]
 
 
 def _message(rng: np.random.Generator, cls) -> bytes:
     """A valid encoding of a random cls (drawn again where a check across fields refuses it)."""
-    kinds, checks = typing.get_type_hints(cls), typing.get_type_hints(cls, include_extras=True)
+    info = mi.type_info(cls)
     for _ in range(100):
-        values = {f.name: _parameters(rng) if checks[f.name] == m.ParameterBytes
-                  else _value(rng, kinds[f.name], checks[f.name].__metadata__[0]) for f in fields(cls)}
         try:
-            return m.encode(cls(**values))
+            return m.encode(cls(*(_value(rng, f.type) for f in info.fields)))
         except MisuseError:
             continue
     raise AssertionError(f"no valid {cls.__name__} drawn in 100 tries")
@@ -137,27 +137,25 @@ _HUGE = (b"\xdd\xff\xff\xff\xff", b"\xdf\xff\xff\xff\xff", b"\xdb\xff\xff\xff\xf
 
 
 def _in_field(raw: bytes) -> bytes:
-    """An Act map of kind and version plus one more field "x" holding the raw msgpack bytes raw."""
-    head = msgpack.packb({"kind": "act", "version": m.PROTOCOL_VERSION})
-    return bytes([head[0] + 1]) + head[1:] + b"\xa1x" + raw
+    """An Act whose last field holds the raw msgpack bytes raw."""
+    head = msgspec.msgpack.encode([m.TAG[m.Act], 0, 0, 0])
+    return bytes([head[0] + 1]) + head[1:] + raw
 
 
 def shapes() -> list[tuple[str, bytes]]:
     big = bytes(MAX_PAYLOAD + 1)
-    kind_act = {"kind": "act", "version": m.PROTOCOL_VERSION}
+    act = m.TAG[m.Act]
     out = [
-        ("oversized envelope", MAGIC + b"\x10" + big),
+        ("oversized envelope", bytes([PROTOCOL_VERSION]) + big),
         ("oversized message", b"\xc6" + (MAX_PAYLOAD + 1).to_bytes(4, "big") + big),
         ("oversized experience", b"\x15" + big),
-        ("message at MAX_PAYLOAD", msgpack.packb({**kind_act, "pad": bytes(MAX_PAYLOAD - 64)})),
+        ("message at MAX_PAYLOAD", msgspec.msgpack.encode([act, 0, 0, 0, bytes(MAX_PAYLOAD - 64)])),
         ("deep array nesting", b"\x91" * 100_000 + b"\xc0"),
         ("deep map nesting", b"\x81\xa1k" * 50_000 + b"\xc0"),
         ("deep nesting in a field", _in_field(b"\x91" * 10_000 + b"\xc0")),
-        ("65 keys", msgpack.packb({f"k{i}": i for i in range(65)})),
-        ("65537 observations", msgpack.packb({"kind": "observe_all", "version": m.PROTOCOL_VERSION, "episode": 0,
-                                              "step": 0, "observations": [0] * 65537})),
-        ("int beyond 64 bits", msgpack.packb({**kind_act, "episode": 2**64 - 1, "step": 0, "module": 0,
-                                              "action": 0})),
+        ("65 fields", msgspec.msgpack.encode([act, *range(64)])),
+        ("65537 observations", msgspec.msgpack.encode([m.TAG[m.ObserveAll], 0, 0, [0] * 65537])),
+        ("int beyond 64 bits", msgspec.msgpack.encode([act, 2**64 - 1, 0, 0, 0])),
         ("experience varint 2**63 entries", b"\x12\x00" + b"\xff" * 8 + b"\x7f"),
         ("experience history T = 2**62", b"\x13" + b"\xff" * 8 + b"\x3f"),
         ("experience 2**60 observations", b"\x15\x00" + b"\xff" * 8 + b"\x0f"),
@@ -207,19 +205,18 @@ class HostileInputs:
         return mutate(data, random_edits(self.rng))
 
     def _fields(self) -> bytes:
-        wire = msgpack.unpackb(self._pick(self.valid["message"]))
+        wire = msgspec.msgpack.decode(self._pick(self.valid["message"]))
         for _ in range(1 + int(self._uniform() * 3)):
             op = int(self._uniform() * 4)
-            keys = list(wire)
-            if op == 0 and keys:
-                wire[self._pick(keys)] = self._pick(_FIELD_VALUES)
-            elif op == 1 and keys:
-                del wire[self._pick(keys)]
+            if op == 0 and len(wire) > 1:
+                wire[1 + int(self._uniform() * (len(wire) - 1))] = self._pick(_FIELD_VALUES)
+            elif op == 1 and len(wire) > 1:
+                del wire[1 + int(self._uniform() * (len(wire) - 1))]
             elif op == 2:
-                wire["f" * (1 + int(self._uniform() * 5))] = self._pick(_FIELD_VALUES)
+                wire.append(self._pick(_FIELD_VALUES))
             else:
-                wire["kind"] = self._pick(list(m.KINDS))
-        return msgpack.packb(wire, use_bin_type=True)
+                wire[0] = self._pick(list(m.TAG.values()))
+        return msgspec.msgpack.encode(wire)
 
     def draw(self) -> tuple[str, bytes]:
         cls = CLASSES[bisect.bisect_right(self._cum, self._uniform())]

@@ -1,4 +1,4 @@
-"""``dgaps bench engine|zenoh|cpu|hosts|codec|watch``: the benchmarks, one sub-command each, and ``--record DIR``.
+"""``dgaps bench engine|zenoh|cpu|profile|hosts|codec|watch``: the benchmarks, one sub-command each, and ``--record DIR``.
 
 Core objects: ``SUBCOMMANDS`` (name -> one line of help, its flags, its
 run), ``add_arguments`` and ``main``. Each run checks its flags and calls its
@@ -78,24 +78,47 @@ def _zenoh(args) -> dict:
                        floor_steps=args.floor_steps, pings=args.pings, say=_say)
 
 
-def _cpu_flags(p: argparse.ArgumentParser) -> None:
+def _cpu_flags(p: argparse.ArgumentParser, episodes: int = 3, measured: str = "measured, between a first and a "
+               "last one left out") -> None:
+    """The flags of the CPU benchmarks (cpu, profile): a robot of N modules, E episodes a run, the floor's length."""
     _scenario(p)
     p.add_argument("--modules", type=int, default=15, metavar="N", help="robot size (default: 15)")
-    p.add_argument("--episodes", type=int, default=3, metavar="E",
-                   help="episodes measured, between a first and a last one left out (default: 3)")
+    p.add_argument("--episodes", type=int, default=episodes, metavar="E",
+                   help=f"episodes {measured} (default: {episodes})")
     p.add_argument("--floor-steps", type=int, default=500, metavar="S",
                    help="steps the floor times of each step pattern (default: 500)")
     p.add_argument("--floor-rounds", type=int, default=500, metavar="K",
                    help="exchange rounds the floor times (default: 500)")
 
 
+def _cpu_checked(args) -> dict:
+    """The CPU benchmarks' common arguments, checked."""
+    at_least(("--modules", args.modules, 2), ("--episodes", args.episodes, 1), ("--floor-steps", args.floor_steps, 1),
+             ("--floor-rounds", args.floor_rounds, 1))
+    return dict(modules=args.modules, episodes=args.episodes, floor_steps=args.floor_steps,
+                floor_rounds=args.floor_rounds, say=_say, note=_note)
+
+
 def _cpu(args) -> dict:
     from coordinator.bench.cpu import bench_cpu
 
-    at_least(("--modules", args.modules, 2), ("--episodes", args.episodes, 1), ("--floor-steps", args.floor_steps, 1),
-             ("--floor-rounds", args.floor_rounds, 1))
-    return bench_cpu(args.scenario, modules=args.modules, episodes=args.episodes, floor_steps=args.floor_steps,
-                     floor_rounds=args.floor_rounds, say=_say, note=_note)
+    return bench_cpu(args.scenario, **_cpu_checked(args))
+
+
+def _profile_flags(p: argparse.ArgumentParser) -> None:
+    _cpu_flags(p, episodes=10, measured="profiled of each run, after a first one left out")
+    p.add_argument("--against", type=Path, metavar="TREE",
+                   help="another checkout of dgaps (e.g. from git worktree add, with its .venv) profiled beside "
+                        "this one, alternately")
+    p.add_argument("--repeat", type=int, default=1, metavar="K",
+                   help="runs of each checkout and pattern, in turn; the median run of each is shown (default: 1)")
+
+
+def _profile(args) -> dict:
+    from coordinator.bench.profile import bench_profile
+
+    at_least(("--repeat", args.repeat, 1))
+    return bench_profile(args.scenario, against=args.against, repeat=args.repeat, **_cpu_checked(args))
 
 
 def _hosts_flags(p: argparse.ArgumentParser) -> None:
@@ -158,6 +181,8 @@ SUBCOMMANDS = {
     "engine": ("the engine's module-steps per second per condition, and the PettingZoo env's", _engine_flags, _engine),
     "zenoh": ("the zenoh runtime beside a plain zenoh-python floor, pattern by pattern", _zenoh_flags, _zenoh),
     "cpu": ("CPU per step and per exchange round: the runtime, its floor, the cores' own work", _cpu_flags, _cpu),
+    "profile": ("where a zenoh run's CPU goes: by process, thread and step of the message path, beside the floor",
+                _profile_flags, _profile),
     "hosts": ("what a host link's latency costs a run over several hosts (root: network namespaces)", _hosts_flags,
               _hosts),
     "codec": ("microseconds per call of the experience codecs and the exchange messages", _codec_flags, _codec),

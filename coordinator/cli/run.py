@@ -75,6 +75,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"a module that takes longer to answer is lost: how soon a hang is seen (default: {REPLY_TIMEOUT:g})")
     z.add_argument("--round-timeout", type=float, default=None, metavar="SECONDS",
                    help=f"an exchange round waits this long for a missing report (default: {ROUND_TIMEOUT:g})")
+    z.add_argument("--check-sends", action="store_true",
+                   help="every process checks each message it sends and stops on the first invalid one, naming it "
+                        "(for developers: a decode per send)")
     fault_flags.add_arguments(p.add_argument_group("faults (--engine zenoh; docs/explanation/faults.md)"))
     h = p.add_argument_group("several hosts (--engine zenoh; docs/how-to/several-hosts.md)")
     h.add_argument("--hosts", type=Path, metavar="FILE",
@@ -159,6 +162,7 @@ def scenario_from_args(args) -> Scenario:
                                             ("--record-actions", args.record_actions),
                                             ("--reply-timeout", args.reply_timeout is not None),
                                             ("--round-timeout", args.round_timeout is not None),
+                                            ("--check-sends", args.check_sends),
                                             ("--hosts", args.hosts is not None), ("--run-id", args.run_id is not None),
                                             ("--key-file", args.key_file is not None)) if given]
     zenoh_flags += fault_flags.given(args)
@@ -205,7 +209,8 @@ def launch_options(args, several: dict, watch: "Target | None") -> "LaunchOption
         zenoh_config=args.zenoh_config, connect=tuple(args.connect), record_actions=args.record_actions,
         checkpoint_every=1 if args.checkpoint_every is None else args.checkpoint_every,
         reply_timeout=args.reply_timeout or defaults.reply_timeout,
-        round_timeout=args.round_timeout or defaults.round_timeout, watch=watch, **several)
+        round_timeout=args.round_timeout or defaults.round_timeout, watch=watch, check_sends=args.check_sends,
+        **several)
 
 
 def main(args) -> int:
@@ -221,6 +226,10 @@ def main(args) -> int:
     options = launch_options(args, several, watch) if args.engine == "zenoh" else None
     condition = args.condition or scenario.scenario.condition
     writable_dir(args.out)
+    if args.check_sends:
+        from protocol.messages import check_sends
+
+        check_sends(True)  # the launcher's own (a run over several hosts talks to the host agents)
     if args.engine == "zenoh":
         from coordinator.processes.launcher import CoordinatorKilled, LaunchError
     else:

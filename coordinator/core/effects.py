@@ -1,6 +1,6 @@
 """What goes into the coordinator's core and what comes out: events and effects, as values.
 
-Core objects: the events (``Received``, ``Malformed``, ``ModuleGone``,
+Core objects: the events (``Received``, ``ModuleGone``,
 ``Timer``, ``LauncherAnswer``) that a driver hands to
 ``coordinator.core.coordinator_core.CoordinatorCore.handle(event, now)``,
 and the effects it returns (``Send``, ``Broadcast``, ``Say``, ``Log``,
@@ -31,15 +31,7 @@ class Received:
     """A valid message arrived for the coordinator."""
 
     message: m.Message
-    """The decoded message (protocol.messages validated it)."""
-
-
-@dataclass(frozen=True, slots=True)
-class Malformed:
-    """Bytes arrived for the coordinator that are no valid message (counted, never acted on)."""
-
-    detail: str
-    """What the decoder said."""
+    """The decoded message (its transport checked it: protocol.messages.open_message)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,7 +59,7 @@ class LauncherAnswer:
     """Why not, when not done."""
 
 
-Event = Received | Malformed | ModuleGone | Timer | LauncherAnswer
+Event = Received | ModuleGone | Timer | LauncherAnswer
 Wait = Generator[float | None, Event, object]
 """A phase of the core: yields the deadline it waits for (None: only for an event), receives the event."""
 

@@ -18,9 +18,10 @@ import numpy as np
 
 from coordinator.physics.lattice import Lattice
 from coordinator.core.effects import (
-    AskLauncher, Frame, LauncherAnswer, Malformed, ModuleGone, Received, RunAborted, Timer, Wait)
+    AskLauncher, Frame, LauncherAnswer, ModuleGone, Received, RunAborted, Timer, Wait)
 from module_node.exchange import PARAMETER_ROUND
 from protocol import experience
+from protocol.experience import Payload
 from protocol import messages as m
 from protocol.errors import MisuseError
 
@@ -64,9 +65,6 @@ def poll(core, deadline: float | None) -> Wait:
     if isinstance(event, ModuleGone):
         if 0 <= event.module < core.n:
             core.lose(event.module, "liveliness")
-        return None
-    if isinstance(event, Malformed):
-        core.reject("malformed message", event.detail)
         return None
     if not isinstance(event, Received):
         raise MisuseError(f"{type(event).__name__} while no launcher answer is awaited")
@@ -149,8 +147,6 @@ def hellos(core) -> Wait:
         event = yield deadline
         if isinstance(event, ModuleGone) and event.module in live:
             raise RunAborted(f"module {event.module} went away before the run started")
-        if isinstance(event, Malformed):
-            core.reject("malformed message", event.detail)
         if not isinstance(event, Received):
             continue
         msg = event.message
@@ -175,8 +171,6 @@ def finish(core) -> Wait:
         event = yield deadline
         if isinstance(event, ModuleGone):
             left.add(event.module)  # gone: its theta file tells whether it was saved
-        elif isinstance(event, Malformed):
-            core.reject("malformed message", event.detail)
         elif isinstance(event, Received) and isinstance(event.message, m.Bye) and 0 <= event.message.module < core.n:
             left.add(event.message.module)
 
@@ -270,7 +264,7 @@ def _central(core, e: int, dx: float) -> Wait:
     total = np.zeros(experience.TABLE_SHAPE)
     for i in sorted(shares):
         total += m.experience_of(shares[i])
-    payload = experience.encode(total, TOTAL_SCHEME)
+    payload = Payload.of(total, TOTAL_SCHEME)
     core.broadcast(m.ExperienceShare(episode=e, round=0, sender=m.COORDINATOR_ID, reward=dx, experience=payload))
     core.shared_updates[e] = m.SharedUpdate(episode=e, alpha=float(core.alphas[e] * core.scale),
                                             beta=float(core.betas[e]), reward=dx, experience=payload)

@@ -8,8 +8,8 @@ coordinator.core.zenoh_coordinator ...``, started by
 ``coordinator.processes.launcher``).
 
 This file does the I/O the core leaves out, and decides nothing: it turns
-the transport's deliveries into events (a message decoded and validated, or
-``Malformed``; a module's liveliness token gone, ``ModuleGone``; nothing
+the transport's deliveries into events (a message its transport checked,
+``Received``; a module's liveliness token gone, ``ModuleGone``; nothing
 before the core's deadline, ``Timer``) and carries out the core's effects
 (``coordinator.core.effects``): messages sealed and put on the module's
 control key or the broadcast key, journal rows and the checkpoint
@@ -52,7 +52,7 @@ from coordinator import results
 from coordinator.faults import fault_plan
 from coordinator.core.coordinator_core import CoordinatorConfig, CoordinatorCore
 from coordinator.core.effects import (
-    AskLauncher, Broadcast, LauncherAnswer, Log, Malformed, ModuleGone, Received, Record, Row, RunAborted,
+    AskLauncher, Broadcast, LauncherAnswer, Log, ModuleGone, Received, Record, Row, RunAborted,
     SaveState, Say, Send, Timer)
 from coordinator.core.exchange_clock import ClockTiming
 from coordinator.faults.fault_control import FaultControl
@@ -65,17 +65,18 @@ from protocol import experience, files, telemetry
 from protocol import messages as m
 from protocol.constants import FLOOD_PERIOD, REPLY_TIMEOUT, ROUND_TIMEOUT, START_TIMEOUT
 from protocol.envelope import Seal, run_key
-from protocol.errors import ProtocolError
 from protocol.keys import Keys, check_run_id
 from protocol.messages import COORDINATOR_ID
 from protocol.transport_zenoh import (
-    LOOPBACK_ANY_PORT, Presence, ZenohOptions, ZenohTransport, free_loopback_endpoint)
+    LOOPBACK_ANY_PORT, MessageTransport, Presence, ZenohOptions, free_loopback_endpoint)
 from protocol.wire_count import wire_file
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import load
 
 log = logging.getLogger("dgaps.coordinator")
 
+TELEMETRY_KIND = "telemetry"
+"""The kind the wire counts give the episodes put on the watch key (no protocol message: protocol.telemetry)."""
 TIMING_FILE = "timing.json"
 ACTIONS_FILE = "actions.npy"
 FAULTS_FILE = "faults.json"
@@ -144,10 +145,7 @@ class ZenohCoordinator:
         if isinstance(delivery, Presence):
             i = self.keys.module_of_token(delivery.key)
             return Timer() if i is None or delivery.alive else ModuleGone(i)
-        try:
-            return Received(m.decode(delivery.payload))
-        except ProtocolError as exc:
-            return Malformed(str(exc))
+        return Received(delivery.message)
 
     def _carry_out(self, effects) -> None:
         pending = list(effects)
@@ -159,9 +157,9 @@ class ZenohCoordinator:
                     self._views.append(telemetry.encode(view))
                     self._show()
             if isinstance(effect, Send):
-                self.transport.send(self._control_keys[effect.module], m.encode(effect.message))
+                self.transport.send(self._control_keys[effect.module], effect.message)
             elif isinstance(effect, Broadcast):
-                self.transport.send(self.keys.broadcast, m.encode(effect.message))
+                self.transport.send(self.keys.broadcast, effect.message)
             elif isinstance(effect, Say):
                 self.say(effect.line, flush=True)
             elif isinstance(effect, Log):
@@ -180,7 +178,7 @@ class ZenohCoordinator:
         """Put the held episodes on the watch key, if a watcher is there."""
         if self._views and self.transport.matched(self.keys.watch):
             for data in self._views:
-                self.transport.send(self.keys.watch, data)
+                self.transport.send_body(self.keys.watch, data, TELEMETRY_KIND)
             self._views = []
 
     def write(self):
@@ -241,15 +239,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="carry out the scenario's kill/hang faults through the launcher (requests on stdout, answers on stdin)")
 
 
-def _open(args, keys: Keys, seal: Seal) -> tuple[ZenohTransport, list[str]]:
+def _open(args, keys: Keys, seal: Seal) -> tuple[MessageTransport, list[str]]:
     """The coordinator's transport; a listen endpoint ending in :0 gets a free port (retried if taken)."""
     listen = args.listen if args.listen is not None else ([] if args.zenoh_config else [LOOPBACK_ANY_PORT])
     for attempt in range(5):
         chosen = [free_loopback_endpoint() if e == LOOPBACK_ANY_PORT else e for e in listen]
         options = ZenohOptions(config_file=args.zenoh_config, connect=tuple(args.connect), listen=tuple(chosen))
         try:
-            return ZenohTransport(options, keys.coordinator_inbox, watch=keys.module_tokens,
-                                  token=keys.coordinator_token, seal=seal), chosen
+            return MessageTransport(options, keys.coordinator_inbox, seal=seal, watch=keys.module_tokens,
+                                    token=keys.coordinator_token), chosen
         except ConnectionError:
             if LOOPBACK_ANY_PORT not in listen or attempt == 4:
                 raise
@@ -316,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if not finished:
             try:
-                transport.send(keys.broadcast, m.encode(m.Shutdown(reason="coordinator stopping")))
+                transport.send(keys.broadcast, m.Shutdown(reason="coordinator stopping"))
             except Exception as exc:  # the session may be half closed already
                 log.warning("could not broadcast Shutdown: %s", exc)
         transport.close()

@@ -57,7 +57,7 @@ from protocol.constants import HELLO_INTERVAL, HOST_START_TIMEOUT, STOP_TIMEOUT
 from protocol.envelope import RUN_KEY_ENV, Seal, parse_run_key
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
-from protocol.transport_zenoh import SMALL_RUNTIME, Delivery, Presence, ZenohOptions, ZenohTransport
+from protocol.transport_zenoh import SMALL_RUNTIME, Inbound, MessageTransport, Presence, ZenohOptions
 
 log = logging.getLogger("dgaps.host")
 
@@ -304,9 +304,9 @@ def run_host_agent(cfg: HostAgentConfig, out=sys.stdout) -> int:
             Path(config).write_text(CLIENT_CONFIG)
         network = ["--zenoh-config", config, *(a for e in cfg.connect for a in ("--connect", e))]
         modules = _Modules(cfg, network)
-        transport = ZenohTransport(ZenohOptions(config_file=config, connect=cfg.connect), keys.host_control(cfg.host),
-                                   watch=keys.launcher_token, token=keys.host_token(cfg.host),
-                                   seal=Seal(cfg.run_id, key, sender=m.host_agent_id(cfg.modules)))
+        transport = MessageTransport(ZenohOptions(config_file=config, connect=cfg.connect), keys.host_control(cfg.host),
+                                     seal=Seal(cfg.run_id, key, sender=m.host_agent_id(cfg.modules)),
+                                     watch=keys.launcher_token, token=keys.host_token(cfg.host))
         print(f"host {cfg.host} joined run {cfg.run_id}: modules {' '.join(map(str, cfg.modules))}", file=out,
               flush=True)
         status = 1
@@ -321,10 +321,10 @@ def run_host_agent(cfg: HostAgentConfig, out=sys.stdout) -> int:
             print(f"host {cfg.host} stopped (status {status})", file=out, flush=True)
 
 
-def _serve(cfg: HostAgentConfig, core: HostAgentCore, modules: _Modules, transport: ZenohTransport, keys: Keys,
+def _serve(cfg: HostAgentConfig, core: HostAgentCore, modules: _Modules, transport: MessageTransport, keys: Keys,
            out) -> int:
     def send(msg: m.Message) -> None:
-        transport.send(keys.hosts_inbox, m.encode(msg))
+        transport.send(keys.hosts_inbox, msg)
 
     started = time.monotonic()
     next_hello = started
@@ -349,10 +349,10 @@ def _serve(cfg: HostAgentConfig, core: HostAgentCore, modules: _Modules, transpo
                 log.error("the launcher went away: stopping the modules")
                 return 1
             continue
-        if not isinstance(event, Delivery):
+        if not isinstance(event, Inbound):
             continue
         try:
-            commands = core.handle(m.decode(event.payload))
+            commands = core.handle(event.message)
         except ProtocolError as exc:
             log.warning("rejected a message on %s: %s", event.key, exc)
             continue

@@ -22,9 +22,8 @@ import time
 from coordinator.hosts.hosts_file import HostsPlan
 from protocol import messages as m
 from protocol.envelope import Seal
-from protocol.errors import ProtocolError
 from protocol.keys import Keys
-from protocol.transport_zenoh import Delivery, Presence, ZenohOptions, ZenohTransport
+from protocol.transport_zenoh import Inbound, MessageTransport, Presence, ZenohOptions
 
 SHUTDOWN_WAIT = 5.0
 """Seconds the launcher waits at the end for the agents' tokens to go."""
@@ -42,9 +41,9 @@ class RemoteHosts:
         self.keys = Keys(run_id)
         self.flags = flags
         self.order_timeout = order_timeout
-        self.transport = ZenohTransport(ZenohOptions(connect=plan.connect), self.keys.hosts_inbox,
-                                        watch=self.keys.host_tokens, token=self.keys.launcher_token,
-                                        seal=Seal(run_id, key, sender=m.LAUNCHER_ID))
+        self.transport = MessageTransport(ZenohOptions(connect=plan.connect), self.keys.hosts_inbox,
+                                          seal=Seal(run_id, key, sender=m.LAUNCHER_ID),
+                                          watch=self.keys.host_tokens, token=self.keys.launcher_token)
         self.hello: dict[str, int] = {}
         """Host -> the agent's pid, for every agent that said HostHello."""
         self.exits: dict[int, int] = {}
@@ -55,7 +54,7 @@ class RemoteHosts:
         self._next = 0
 
     def _to(self, host: str, msg: m.Message) -> None:
-        self.transport.send(self.keys.host_control(host), m.encode(msg))
+        self.transport.send(self.keys.host_control(host), msg)
 
     def _take(self, timeout: float) -> bool:
         """Handle at most one event from the agents, waiting up to timeout; False if none came."""
@@ -67,12 +66,9 @@ class RemoteHosts:
             if host is not None and not event.alive and host in self.hello:
                 self.lost_hosts.setdefault(host, time.time())
             return True
-        if not isinstance(event, Delivery):
+        if not isinstance(event, Inbound):
             return True
-        try:
-            msg = m.decode(event.payload)
-        except ProtocolError:
-            return True  # sealed with the run's key but not a message of this code's version
+        msg = event.message
         if isinstance(msg, m.HostHello):
             self._hello(msg)
         elif isinstance(msg, m.HostAck):

@@ -81,6 +81,7 @@ from module_node.config import ModuleSettings
 from module_node.process import warm_caches
 from protocol.constants import FLOOD_PERIOD, REPLY_TIMEOUT, ROUND_TIMEOUT, START_TIMEOUT, STOP_TIMEOUT
 from protocol.envelope import RUN_KEY_ENV
+from protocol.messages import CHECK_SENDS_ENV
 from protocol.keys import new_run_id
 from protocol.transport_zenoh import SMALL_RUNTIME
 from protocol.wire_count import WIRE_DIR
@@ -128,6 +129,8 @@ class LaunchOptions:
     """The run key, hex (with hosts: the one the host agents have); None: a fresh random one."""
     watch: Target | None = None
     """Where an observer process (coordinator.viz.observer) logs the run to Rerun; None: the run is not watched."""
+    check_sends: bool = False
+    """Every process checks each message it sends (``protocol.messages.check_sends``): for developers."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -523,7 +526,8 @@ class Launch:
             self.network += ["--zenoh-config", options.zenoh_config]
         for e in options.connect if self.hosts is None else self.hosts.connect:
             self.network += ["--connect", e]
-        self.children = _Children(options.stop_timeout, {RUN_KEY_ENV: self.run_key}, self.run_id)
+        checks = {CHECK_SENDS_ENV: "1"} if options.check_sends else {}
+        self.children = _Children(options.stop_timeout, {RUN_KEY_ENV: self.run_key, **checks}, self.run_id)
         self.lines: queue.SimpleQueue = queue.SimpleQueue()
         self.said = CoordinatorSaid()
         self.restarts: list[dict] = []

@@ -35,8 +35,10 @@ arguments):
   divided by the rounds.
 
 Each timed pattern also gives the CPU it cost (``*_cpu_ms``: user + sys of
-the hub and every peer, from /proc, per step or round), since with more
-processes than cores every pattern is CPU-bound (``dgaps bench cpu``).
+the hub and every peer, from /proc, per step or round; ``*_threads_ms`` the
+same by thread: the hub's and the peers' main threads and zenoh's), since
+with more processes than cores every pattern is CPU-bound (``dgaps bench
+cpu``, ``dgaps bench profile``).
 
 Every wait is bounded: the hub and each peer run a watchdog that ends the
 process after ``--deadline`` seconds (a peer also when its parent is gone),
@@ -66,6 +68,8 @@ STOP_WAIT = 5.0
 WARMUP = 20
 """Untimed steps (and one untimed exchange) before each timed pattern."""
 _HEAD = struct.Struct("<cii")  # opcode, sender or step, round
+ZENOH_POOLS = ("app", "tx", "rx", "net", "acc")
+"""zenoh's thread pools, which name its threads (``rx-0``, ...)."""
 
 
 def session(listen: str | None, connect: str | None) -> zenoh.Session:
@@ -104,17 +108,24 @@ def _watchdog(deadline: float, parent: int | None, on_expiry) -> None:
     threading.Thread(target=run, daemon=True, name="floor-watchdog").start()
 
 
-def _cpu(pids) -> float:
-    """CPU seconds the live threads of the processes pids have run so far (/proc/PID/task/*/schedstat, ns)."""
-    total = 0
-    for pid in pids:
+def _cpu(pids) -> dict[str, float]:
+    """CPU seconds the live threads of the processes pids have run so far (/proc/PID/task/*/schedstat, ns),
+    by thread: "hub main", "peer zenoh rx", ... (the first pid is the hub's; zenoh names its threads)."""
+    total: dict[str, float] = {}
+    for k, pid in enumerate(pids):
         for task in os.listdir(f"/proc/{pid}/task"):
             try:
                 with open(f"/proc/{pid}/task/{task}/schedstat") as f:
-                    total += int(f.read().split()[0])
+                    ns = int(f.read().split()[0])
+                with open(f"/proc/{pid}/task/{task}/comm") as f:
+                    name = f.read().strip()
             except FileNotFoundError:
-                pass  # a thread that ended meanwhile
-    return total / 1e9
+                continue  # a thread that ended meanwhile
+            pool = name.split("-")[0]
+            thread = "main" if int(task) == pid else f"zenoh {pool}" if pool in ZENOH_POOLS else "other"
+            key = f"{'peer' if k else 'hub'} {thread}"
+            total[key] = total.get(key, 0.0) + ns / 1e9
+    return total
 
 
 def _wait_matching(pubs, timeout: float) -> None:
@@ -243,7 +254,10 @@ def hub(args) -> int:
             def timed(name: str, times: int, run) -> None:
                 cpu = _cpu(pids)
                 result[name] = run()
-                result[f"{name[:-3]}_cpu_ms"] = (_cpu(pids) - cpu) * 1e3 / times
+                after = _cpu(pids)
+                threads = {k: (v - cpu.get(k, 0.0)) * 1e3 / times for k, v in after.items()}
+                result[f"{name[:-3]}_cpu_ms"] = sum(threads.values())
+                result[f"{name[:-3]}_threads_ms"] = threads
 
             for k in range(WARMUP):
                 step(k, 0)
