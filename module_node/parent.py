@@ -1,7 +1,7 @@
 """Whether the launcher that started this process is still there.
 
 Core objects: ``LAUNCHER_PID_ENV`` (the launcher puts its pid there for its
-children), ``LauncherWatch`` (``gone(now)``), ``CHECK_EVERY`` and
+children), ``LauncherWatch`` (``gone()``), ``CHECK_EVERY`` and
 ``exit_on_sigterm`` (the launcher's terminate unwinds a child like an exit).
 
 A child whose launcher died (SIGKILL, a crash) is re-parented, so its
@@ -15,6 +15,7 @@ it (a process started by hand) the parent at start counts.
 import math
 import os
 import signal
+import time
 
 LAUNCHER_PID_ENV = "DGAPS_LAUNCHER_PID"
 CHECK_EVERY = 1.0
@@ -29,9 +30,10 @@ class LauncherWatch:
         self.pid = int(text) if text.isdigit() else os.getppid()
         self._next = -math.inf
 
-    def gone(self, now: float) -> bool:
-        """Whether the launcher is gone, looked at once every CHECK_EVERY seconds of ``now`` (a loop's clock):
-        a look is a system call, and a busy loop asks once per message."""
+    def gone(self) -> bool:
+        """Whether the launcher is gone, looked at once every CHECK_EVERY seconds: a look is a system call,
+        and a busy loop asks once per message."""
+        now = time.monotonic()
         if now < self._next:
             return False
         self._next = now + CHECK_EVERY

@@ -65,7 +65,7 @@ from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
 from protocol.keys import Keys
 from protocol.transport_zenoh import Inbound, MessageTransport, Presence, Wakeup
-from protocol.wire_count import wire_file
+from protocol.wire_count import spool_file, wire_file
 from scenarios.conditions import CONDITIONS
 
 log = logging.getLogger("dgaps.module")
@@ -191,6 +191,7 @@ class ModuleProcess:
         self.after = started
         """When the last wait for an event returned (a long gap to the next: the process did not run)."""
         self.rejoin = Rejoin(max(transport.lease / 2, CHECK_EVERY + 0.5), self.settings.return_timeout)
+        transport.wire.spool_to(spool_file(cfg.run_dir, cfg.module))  # past episodes' counts out of memory
 
     # -- the whole life ---------------------------------------------------------------
     def run(self) -> int:
@@ -257,7 +258,7 @@ class ModuleProcess:
     # -- the parts of a turn -----------------------------------------------------------
     def check_alive(self, now: float) -> None:
         """ModuleFailed if the launcher is gone, or the coordinator never answered within the start timeout."""
-        if self.launcher.gone(now):
+        if self.launcher.gone():
             raise ModuleFailed("the launcher went away")
         if not self.node.registered and now - self.started > self.settings.start_timeout:
             raise ModuleFailed(f"no answer from the coordinator in {self.settings.start_timeout:g} s")

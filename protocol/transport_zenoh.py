@@ -518,7 +518,7 @@ class MessageTransport(ZenohTransport):
     def send(self, key: str, msg: Message, *, impaired: bool = False) -> None:
         """Publish msg, sealed, on key; through the impairment if impaired."""
         data, payload = seal_message(self._seal, msg, key)
-        self._dispatch(key, data, (msg.kind, getattr(msg, "episode", NO_EPISODE), payload), impaired)
+        self._dispatch(key, data, (msg.kind, int(getattr(msg, "episode", NO_EPISODE)), payload), impaired)
 
     def send_body(self, key: str, body: bytes, kind: str) -> None:
         """Publish body, sealed, on key: bytes that are no protocol message, counted under kind."""

@@ -3,7 +3,8 @@
 Core objects: ``WireCount`` (tallies keyed by direction, episode and message
 kind: messages, payload bytes, sealed bytes; ``write`` as JSON at exit),
 ``read`` (one file back), ``WIRE_DIR`` / ``wire_file`` (where a process's
-file goes: ``run-<r>/wire/coordinator.json``, ``run-<r>/wire/module-<i>.json``)
+file goes: ``run-<r>/wire/coordinator.json``, ``run-<r>/wire/module-<i>.json``),
+``spool_file``
 and ``COLUMNS``.
 
 ``protocol.transport_zenoh.ZenohTransport`` holds one and updates it at
@@ -17,15 +18,17 @@ goes on the wire (a dropped one never, a duplicate twice). A delivery the
 receiver refused (``protocol.envelope.REASONS``) is counted under kind
 ``REJECTED`` with no payload. The episode is the message's ``episode``
 field (``NO_EPISODE`` for Hello, Bye, Shutdown), so the count does not
-depend on when a message arrives. Nothing is written until ``write``.
+depend on when a message arrives. A process's tallies of past episodes
+are spooled to ``run-<r>/wire/<process>.rows`` (``spool_file``) as the run
+goes on, so what the count holds in memory does not grow with the episodes;
+``write`` makes the JSON file from both and removes the spool.
 """
 
 import json
 import logging
+import os
 import threading
 from pathlib import Path
-
-from protocol.files import atomic_write_bytes
 
 log = logging.getLogger("dgaps.wire")
 
@@ -43,12 +46,38 @@ def wire_file(run_dir: Path, module: int | None) -> Path:
     return Path(run_dir) / WIRE_DIR / ("coordinator.json" if module is None else f"module-{int(module)}.json")
 
 
+def spool_file(run_dir: Path, module: int | None) -> Path:
+    """Where a process's tallies of past episodes wait for its wire file: wire/coordinator.rows, wire/module-<i>.rows."""
+    return wire_file(run_dir, module).with_suffix(".rows")
+
+
 class WireCount:
-    """Messages and bytes one process sent and received, by (direction, episode, kind)."""
+    """Messages and bytes one process sent and received, by (direction, episode, kind).
+
+    With a spool (``spool_to``) the tallies of past episodes leave memory:
+    once a message of an episode LAG episodes later is counted, the rows of
+    the episodes before go to the spool, one JSON row a line, so memory holds
+    a few episodes however long the run. A message of an episode already
+    spooled (more than LAG late) is kept in memory and added in at ``write``,
+    which writes the same file, byte for byte, as without a spool."""
+
+    LAG = 2
+    """Episodes a tally stays in memory after a later one began (late messages of it are still usual)."""
 
     def __init__(self):
         self._lock = threading.Lock()  # the main thread and the impairment's sender both count
         self._rows: dict[tuple[str, int, str], list[int]] = {}
+        self._spool: Path | None = None
+        self._spooled = NO_EPISODE  # every row of an episode up to this one is in the spool
+        self._top = NO_EPISODE  # the latest episode counted
+
+    def spool_to(self, path: Path) -> None:
+        """Send the tallies of past episodes to the file at path (made afresh) from now on."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"")
+        with self._lock:
+            self._spool = path
 
     def _add(self, key: tuple[str, int, str], payload: int, sealed: int) -> None:
         with self._lock:
@@ -58,6 +87,27 @@ class WireCount:
             row[0] += 1
             row[1] += payload
             row[2] += sealed
+            if key[1] > self._top:
+                self._top = key[1]
+                if self._spool is not None and self._top - self.LAG > self._spooled:
+                    self._spool_until(self._top - self.LAG)
+
+    def _spool_until(self, episode: int) -> None:
+        """Append the rows of episodes (spooled, episode] to the spool, sorted by (episode, direction, kind), then
+        the late ones (of episodes spooled before); the rows of later episodes and episode-less ones stay (lock held)."""
+        keys = [key for key in self._rows if key[1] != NO_EPISODE and key[1] <= episode]
+        keys.sort(key=lambda key: (key[1] <= self._spooled, key[1], key[0], key[2]))
+        lines = [json.dumps([*key, *self._rows.pop(key)]) + "\n" for key in keys]
+        self._spooled = episode
+        try:
+            with open(self._spool, "a") as f:
+                f.writelines(lines)
+        except OSError as exc:
+            log.warning("could not spool the wire counts to %s (kept in memory from now on): %s", self._spool, exc)
+            self._spool = None
+            for line in lines:
+                d, e, k, *v = json.loads(line)
+                self._rows[(d, e, k)] = v
 
     def sent(self, kind: str, episode: int, payload: int, sealed: int) -> None:
         """One put of a message of ``kind`` and ``episode``: ``payload`` bytes of its encoding, ``sealed`` on the wire."""
@@ -71,21 +121,78 @@ class WireCount:
         """One delivery of ``sealed`` bytes that the receiver refused."""
         self._add(("received", NO_EPISODE, REJECTED), 0, sealed)
 
-    def rows(self) -> list[list]:
-        """Every tally as a COLUMNS row, sorted."""
+    def held(self) -> int:
+        """Tallies held in memory (the spool's not counted)."""
         with self._lock:
-            return [[d, e, k, *v] for (d, e, k), v in sorted(self._rows.items())]
+            return len(self._rows)
+
+    def rows(self) -> list[list]:
+        """Every tally as a COLUMNS row, sorted (the spooled ones read back)."""
+        with self._lock:
+            return list(self._merged())
+
+    def _merged(self):
+        """Every row in order, the spool's and the ones in memory (lock held).
+
+        The spool's rows in (episode, direction, kind) order are read once per direction and merged with the
+        ones in memory; the rest (the late ones, written after) are added to those in memory first."""
+        extra = {key: list(v) for key, v in self._rows.items()}
+        for in_order, key, v in self._spooled_rows():
+            if not in_order:
+                have = extra.setdefault(key, [0, 0, 0])
+                extra[key] = [a + b for a, b in zip(have, v)]
+        memory = sorted(extra.items())
+        at = 0
+        for direction in ("received", "sent"):
+            for in_order, key, v in self._spooled_rows():
+                if not in_order or key[0] != direction:
+                    continue
+                while at < len(memory) and memory[at][0] < key:
+                    yield [*memory[at][0], *memory[at][1]]
+                    at += 1
+                if at < len(memory) and memory[at][0] == key:
+                    v = [a + b for a, b in zip(v, memory[at][1])]
+                    at += 1
+                yield [*key, *v]
+            while at < len(memory) and memory[at][0][0] == direction:
+                yield [*memory[at][0], *memory[at][1]]
+                at += 1
+
+    def _spooled_rows(self):
+        """(in order, key, values) of every spooled row: in order when it sorts after every in-order row before."""
+        if self._spool is None or not self._spool.is_file():
+            return
+        last = None
+        with open(self._spool) as f:
+            for line in f:
+                d, e, k, *v = json.loads(line)
+                order = (e, d, k)
+                in_order = last is None or order > last
+                if in_order:
+                    last = order
+                yield in_order, (d, e, k), v
 
     def write(self, path: Path, **header) -> bool:
-        """The tallies and header (who counted: process, module, ...) as JSON at path, atomically.
+        """The tallies and header (who counted: process, module, ...) as JSON at path, atomically; the spool removed.
 
+        The rows are streamed from the spool: writing holds no more of them in memory than counting did.
         False (and a warning) if it cannot be written: the process is on its way out, and its exit
         status must stay the run's, not the count's."""
         path = Path(path)
-        doc = {**header, "columns": list(COLUMNS), "rows": self.rows()}
+        head = json.dumps({**header, "columns": list(COLUMNS), "rows": []})[:-2]  # the rows go between "[" and "]}"
+        tmp = path.with_name(path.name + ".tmp")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(path, (json.dumps(doc) + "\n").encode())
+            with self._lock, open(tmp, "w") as f:
+                f.write(head)
+                for n, row in enumerate(self._merged()):
+                    f.write((", " if n else "") + json.dumps(row))
+                f.write("]}\n")
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+            if self._spool is not None:
+                self._spool.unlink(missing_ok=True)
         except OSError as exc:
             log.warning("could not write the wire counts to %s: %s", path, exc)
             return False

@@ -51,7 +51,7 @@ class Transport:
 
 
 class Launcher:
-    def gone(self, now: float) -> bool:
+    def gone(self) -> bool:
         return False
 
 

@@ -181,6 +181,51 @@ def test_counts_are_keyed_by_the_kind_and_episode_in_hand():
         ["sent", 2**33, "act", 2, 2 * act, 2 * act + 82]]
 
 
+def _count_episodes(count, episodes: int) -> None:
+    """What a module counts in ``episodes`` episodes, with Hellos, refusals and a message three episodes late."""
+    count.sent("hello", wire_count.NO_EPISODE, 8, 49)
+    for e in range(episodes):
+        for step in range(5):
+            count.received("observe_all", e, 30 + step, 71 + step)
+            count.sent("act", e, 6, 47)
+        count.sent("reward_share", e, 15 + e % 3, 56 + e % 3)
+        count.received("reward_share", e, 15, 56)
+        if e % 7 == 3:
+            count.refused(90)
+        if e >= 3 and e % 5 == 0:
+            count.received("round_tick", e - 3, 5, 46)  # late: its episode is spooled already
+    count.sent("bye", wire_count.NO_EPISODE, 30, 71)
+
+
+def test_past_episodes_leave_memory_and_the_file_is_the_same_byte_for_byte(tmp_path):
+    memory, spooled = wire_count.WireCount(), wire_count.WireCount()
+    spooled.spool_to(tmp_path / "module-1.rows")
+    _count_episodes(memory, 60)
+    _count_episodes(spooled, 60)
+    assert spooled.rows() == memory.rows()
+    assert memory.write(tmp_path / "a" / "module-1.json", process="module-1", module=1)
+    assert spooled.write(tmp_path / "b" / "module-1.json", process="module-1", module=1)
+    assert (tmp_path / "b" / "module-1.json").read_bytes() == (tmp_path / "a" / "module-1.json").read_bytes()
+    assert not (tmp_path / "module-1.rows").exists()
+    doc = wire_count.read(tmp_path / "b" / "module-1.json")
+    assert sum(r["messages"] for r in doc["rows"] if r["kind"] == "act") == 300
+    assert doc["rows"] == [dict(zip(wire_count.COLUMNS, r)) for r in sorted(memory.rows())]
+
+
+def test_what_a_count_holds_does_not_grow_with_the_episodes(tmp_path):
+    held = []
+    for episodes in (50, 500):
+        count = wire_count.WireCount()
+        count.spool_to(tmp_path / f"{episodes}.rows")
+        _count_episodes(count, episodes)
+        held.append(count.held())
+    unspooled = wire_count.WireCount()
+    _count_episodes(unspooled, 500)
+    # The in-memory tallies are those of the last LAG + 1 episodes, the late ones of the last episodes and the
+    # episode-less ones: the same after 50 episodes as after 500 (without a spool: every one of them).
+    assert held[0] == held[1] < 30 < unspooled.held()
+
+
 def test_a_directory_without_counts_is_one_line_exit_2(tmp_path, capsys):
     code = main(["bandwidth", "--run", str(tmp_path), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err

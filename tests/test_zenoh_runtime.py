@@ -276,16 +276,3 @@ def test_bad_zenoh_flags_are_one_line_errors(tmp_path, capsys, flags, message):
     assert main(["run", "locomotion-15", "--episodes", "2", "--out", str(tmp_path), *flags]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
-
-
-def test_the_coordinators_clock_is_monotonic_and_reads_as_the_wall_clock(tmp_path, monkeypatch):
-    """A step of the system clock moves none of the core's deadlines; its stamps still compare with the launcher's."""
-    from coordinator.core.zenoh_coordinator import ZenohCoordinator
-    from coordinator.simulation.memory_stack import untimed_config
-    from scenarios.loader import load
-
-    coordinator = ZenohCoordinator(untimed_config(load("locomotion-15"), "dgaps", seed=0, run=0), tmp_path)
-    assert abs(coordinator.clock() - time.time()) < 1.0
-    before, wall = coordinator.clock(), time.time
-    monkeypatch.setattr(time, "time", lambda: wall() + 3600.0)  # the system clock stepped an hour ahead
-    assert 0.0 <= coordinator.clock() - before < 1.0

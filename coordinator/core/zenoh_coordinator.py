@@ -69,7 +69,7 @@ from protocol.keys import Keys, check_run_id
 from protocol.messages import COORDINATOR_ID
 from protocol.transport_zenoh import (
     LOOPBACK_ANY_PORT, MessageTransport, Presence, ZenohOptions, free_loopback_endpoint)
-from protocol.wire_count import wire_file
+from protocol.wire_count import spool_file, wire_file
 from scenarios.conditions import CONDITIONS
 from scenarios.loader import load
 
@@ -292,6 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     coordinator.transport = transport
+    transport.wire.spool_to(spool_file(coordinator.run_dir, None))
     finished = False
     try:
         for e in listening:

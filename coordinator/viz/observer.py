@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
             log.info("watching run %s", args.run_id)
             print(READY.decode(), flush=True)
             while not observer.done:
-                if launcher.gone(time.monotonic()):
+                if launcher.gone():
                     log.error("the launcher went away")
                     return 1
                 observer.take(transport.recv(DRAIN if observer.ending else CHECK_EVERY))
