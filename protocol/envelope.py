@@ -173,13 +173,20 @@ class Seal:
                 self._keyed[key] = mac
         return mac.copy()
 
-    def seal(self, body: bytes, key: str) -> bytes:
-        """The envelope of body, to be published on the zenoh key ``key``."""
-        stamp = self._head + _COUNTERS.pack(self.incarnation, next(self._seq))
+    def _tag(self, key: str, stamp: bytes, body: bytes) -> bytes:
+        """The TAG_BYTES that vouch for (stamp, body) on ``key``: the run key's MAC.
+
+        The one place that authenticates: a per-process signature would be made here (beside the MAC or
+        instead of it, with TAG_BYTES its size) and checked where ``open_from`` compares the tag."""
         mac = self._mac_for(key)
         mac.update(stamp)
         mac.update(body)
-        return b"".join((stamp, mac.digest(), body))
+        return mac.digest()
+
+    def seal(self, body: bytes, key: str) -> bytes:
+        """The envelope of body, to be published on the zenoh key ``key``."""
+        stamp = self._head + _COUNTERS.pack(self.incarnation, next(self._seq))
+        return b"".join((stamp, self._tag(key, stamp, body), body))
 
     def open_from(self, data: bytes, key: str) -> tuple[bytes, int]:
         """(body, sender) of a fresh envelope of this run received on ``key``; ProtocolError (with .reason)."""
@@ -191,11 +198,8 @@ class Seal:
         _, mark, sender, incarnation, seq = _STAMP.unpack_from(data)
         if mark != self._mark:
             raise ProtocolError(f"run mark {mark.hex()} is not this run's", reason="foreign run")
-        mac = self._mac_for(key)
-        mac.update(data[:_STAMP.size])
         body = data[HEADER:]
-        mac.update(body)
-        if not hmac.compare_digest(data[_STAMP.size:HEADER], mac.digest()):
+        if not hmac.compare_digest(data[_STAMP.size:HEADER], self._tag(key, data[:_STAMP.size], body)):
             raise ProtocolError("the tag does not match (not sealed with this run's key, or for another key)",
                                 reason="forged")
         window = self._windows.get(sender)

@@ -60,6 +60,9 @@ ENTRIES = (
     ("run-<r>/wire/coordinator.json", ZENOH, ALWAYS, "what the coordinator put on and took off zenoh: messages, "
      "payload and sealed bytes by direction, episode and kind; `dgaps bandwidth --run DIR` reads them"),
     ("run-<r>/wire/module-<i>.json", ZENOH, ALWAYS, "the same for module i (none for a process killed with SIGKILL)"),
+    ("run-<r>/wire/module-<i>.rows", ZENOH, "while the run goes on", "the tallies of module i's (or the coordinator's, "
+     "coordinator.rows) past episodes, one JSON row a line, until its wire file is written; left by a process killed "
+     "with SIGKILL"),
 )
 HEADER = """# The run directory
 
