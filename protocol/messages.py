@@ -434,7 +434,7 @@ _WITH_EXPERIENCE = (ExperienceShare, Flood, Gossip, SharedUpdate)
 # Codec
 
 
-def _enc_hook(obj):
+def enc_hook(obj):
     """What msgspec cannot write itself: a payload's bytes, numpy values as plain ones."""
     if isinstance(obj, (Payload, Parameters)):
         return obj.data
@@ -445,20 +445,17 @@ def _enc_hook(obj):
     raise NotImplementedError(f"cannot encode {type(obj).__name__}")
 
 
-def _dec_hook(cls, obj):
-    if cls is Payload:
+def dec_hook(cls, obj):
+    """What msgspec cannot read itself: a payload field's bin as a Payload or Parameters, decoded."""
+    if cls is Payload or cls is Parameters:
         if not isinstance(obj, bytes):
             raise TypeError(f"Expected `bytes`, got `{type(obj).__name__}`")
-        return Payload.read(obj)  # ProtocolError (a ValueError): the decoder names the field
-    if cls is Parameters:
-        if not isinstance(obj, bytes):
-            raise TypeError(f"Expected `bytes`, got `{type(obj).__name__}`")
-        return Parameters.read(obj)
+        return cls.read(obj)  # ProtocolError (a ValueError): the decoder names the field
     raise NotImplementedError(f"no decoder for {cls!r}")
 
 
-_encoder = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
-_decoder = msgspec.msgpack.Decoder(Message, dec_hook=_dec_hook)
+_encoder = msgspec.msgpack.Encoder(enc_hook=enc_hook)
+_decoder = msgspec.msgpack.Decoder(Message, dec_hook=dec_hook)
 _checking = os.environ.get(CHECK_SENDS_ENV) == "1"
 
 

@@ -72,6 +72,12 @@ def test_bench_codec_prints_every_codec_and_records_the_same_figures(tmp_path, c
         cells = line[len(row["what"]):].split()
         assert int(cells[0]) == row["bytes"] > 0
         assert float(cells[1]) == round(row["encode_us"], 1) and row["encode_us"] > 0
+    forms = record["figures"]["wire_forms"]
+    assert [f["kind"] for f in forms] == ["act", "observe_all", "experience_share"]
+    for f in forms:  # the same message as an array is shorter than as a map of field names
+        assert 0 < f["array_bytes"] < f["map_bytes"] and f["array_decode_us"] > 0 and f["map_decode_us"] > 0
+        line = next(x for x in out if x.startswith(f"{f['kind']}, array / map"))
+        assert line.split()[4:7] == [str(f["array_bytes"]), "/", str(f["map_bytes"])]
     exchange = record["figures"]["exchange"]
     assert exchange["rounds"] > 0 and exchange["ms_per_round"] > 0
     assert f"{exchange['rounds']} rounds, {exchange['ms_per_round']:.2f} ms per round" in out[-2]

@@ -11,7 +11,9 @@ decode and merge, and per ``protocol.messages`` encode and decode of an
 ``ExperienceShare`` carrying the averaged table, and per receive (decode and
 the counts a core uses: ``messages.experience_of``, where it exists, else a
 second ``experience.decode``); message calls each get a payload not seen
-before, as a receiving module does. Last, one agree-rc exchange of 15
+before, as a receiving module does. Then the messages' wire form (msgpack
+arrays) beside maps of field names, bytes and decode time of three kinds:
+what chose arrays. Last, one agree-rc exchange of 15
 modules over ``coordinator.simulation.memory_bus`` (wire form: every message
 encoded and decoded): the CPU that the protocol and the cores spend per
 round, the part of a zenoh round that is ours. Numbers, not assertions: the
@@ -143,6 +145,39 @@ def _messages(averaged, say: Callable[[str], None]) -> dict:
     return share
 
 
+def _wire_forms(averaged, say: Callable[[str], None]) -> list[dict]:
+    """The messages' wire form beside the other msgspec offers: each kind as a map of field names (same types,
+    same checks), bytes and microseconds per decode of an Act, an ObserveAll of 15 and an averaged share."""
+    import msgspec
+
+    from protocol import experience as E
+    from protocol import messages as M
+
+    def as_map(cls):
+        fields = [(f.name, f.type) for f in msgspec.structs.fields(cls)]
+        return msgspec.defstruct(cls.__name__, fields, tag=cls.kind, frozen=True, forbid_unknown_fields=True)
+
+    cases = [M.Act(episode=1200, step=37, module=2, action=4),
+             M.ObserveAll(episode=1200, step=37, observations=list(range(0, 150, 10))),
+             M.ExperienceShare(episode=1200, round=12, sender=2, reward=0.375,
+                               experience=E.Payload.of(averaged, "rle"))]
+    maps = {type(msg): as_map(type(msg)) for msg in cases}
+    decoder = msgspec.msgpack.Decoder(maps[M.Act] | maps[M.ObserveAll] | maps[M.ExperienceShare],
+                                      dec_hook=M.dec_hook)
+    encoder = msgspec.msgpack.Encoder(enc_hook=M.enc_hook)
+    rows = []
+    for msg in cases:
+        array = M.encode(msg)
+        mapped = encoder.encode(maps[type(msg)](*(getattr(msg, f) for f in msg.__struct_fields__)))
+        row = {"kind": msg.kind, "array_bytes": len(array), "map_bytes": len(mapped),
+               "array_decode_us": _us(lambda: M.decode(array), 2000),
+               "map_decode_us": _us(lambda: decoder.decode(mapped), 2000)}
+        rows.append(row)
+        say(f"{msg.kind + ', array / map':<34} {row['array_bytes']:4d} / {row['map_bytes']:<4d}"
+            f" {row['array_decode_us']:8.2f} / {row['map_decode_us']:.2f} us to decode")
+    return rows
+
+
 def bench_codec(*, repeat: int, say: Callable[[str], None] = print) -> dict:
     """The codecs', the messages' and one in-memory exchange's cost, said line by line; returns the figures."""
     from protocol import experience as E
@@ -155,8 +190,9 @@ def bench_codec(*, repeat: int, say: Callable[[str], None] = print) -> dict:
     say(f"{'what':<34} {'bytes':>6} {'encode us':>10} {'decode us':>10}")
     codecs = _codecs(own, own_counts, averaged, repeat, say)
     share = _messages(averaged, say)
+    forms = _wire_forms(averaged, say)
     rounds, seconds = exchange_in_memory()
     say(f"agree-rc exchange, 15 modules (3 x 5) over the in-memory bus, wire form: {rounds} rounds, "
         f"{seconds / rounds * 1e3:.2f} ms per round for all modules and the clock, one process")
-    return {"repeat": repeat, "codecs": codecs, "experience_share": share,
+    return {"repeat": repeat, "codecs": codecs, "experience_share": share, "wire_forms": forms,
             "exchange": {"modules": 15, "rounds": rounds, "ms_per_round": seconds / rounds * 1e3}}
