@@ -117,7 +117,34 @@ def counts_from_history(history) -> np.ndarray:
     return flat.astype(np.float64).reshape(TABLE_SHAPE)
 
 
-class Payload:
+class WireBytes:
+    """A field's payload bytes beside the 256 x 9 table they hold (read-only: every holder of the message shares
+    it): equal to another of its class, or to bytes, with the same bytes; hashed and sized as its bytes."""
+
+    __slots__ = ("data", "table")
+
+    def __init__(self, data: bytes, table: np.ndarray):
+        table.flags.writeable = False
+        self.data = data
+        """The payload's bytes (the wire's)."""
+        self.table = table
+        """The 256 x 9 float64 table they decode to."""
+
+    def __eq__(self, other):
+        if isinstance(other, type(self)):
+            return self.data == other.data
+        if isinstance(other, bytes):
+            return self.data == other
+        return NotImplemented
+
+    def __hash__(self):
+        return hash(self.data)
+
+    def __len__(self):
+        return len(self.data)
+
+
+class Payload(WireBytes):
     """An experience payload and the count table it holds: the value of a message's experience field.
 
     ``Payload.of`` makes a sender's own (its table kept, the bytes never
@@ -126,14 +153,12 @@ class Payload:
     the same bytes. The table is read-only: every holder of the message
     shares it."""
 
-    __slots__ = ("data", "counts")
+    __slots__ = ()
 
-    def __init__(self, data: bytes, counts: np.ndarray):
-        counts.flags.writeable = False
-        self.data = data
-        """The payload's bytes (the wire's)."""
-        self.counts = counts
+    @property
+    def counts(self) -> np.ndarray:
         """Its 256 x 9 float64 count table."""
+        return self.table
 
     @classmethod
     def of(cls, counts_or_history, scheme: str) -> "Payload":
@@ -149,19 +174,6 @@ class Payload:
         """A received payload, decoded and checked (ProtocolError naming the problem)."""
         data = _checked_payload(data)
         return cls(data, _decode(data, _scheme(data)).reshape(TABLE_SHAPE))
-
-    def __eq__(self, other):
-        if isinstance(other, Payload):
-            return self.data == other.data
-        if isinstance(other, bytes):
-            return self.data == other
-        return NotImplemented
-
-    def __hash__(self):
-        return hash(self.data)
-
-    def __len__(self):
-        return len(self.data)
 
     def __repr__(self):
         return f"Payload({len(self.data)} bytes, {_SCHEME_OF_TAG.get(self.data[:1][0] if self.data else 0, '?')})"

@@ -23,6 +23,7 @@ import numpy as np
 
 from protocol.jit import njit
 from protocol.errors import MAX_PAYLOAD, MisuseError, ProtocolError
+from protocol.experience import WireBytes
 from protocol.experience_kernels import N_ACTIONS, N_OBSERVATIONS, TABLE_SHAPE, varint_length
 
 TAG = 0x31
@@ -96,36 +97,22 @@ def decode(data) -> np.ndarray:
     return table
 
 
-class Parameters:
+class Parameters(WireBytes):
     """A received parameter payload, decoded once (``read``: ProtocolError if invalid), and its read-only table.
 
     Equal to another ``Parameters``, or to bytes, with the same bytes."""
 
-    __slots__ = ("data", "theta")
+    __slots__ = ()
 
-    def __init__(self, data: bytes, theta: np.ndarray):
-        theta.flags.writeable = False
-        self.data = data
-        """The payload's bytes (the wire's)."""
-        self.theta = theta
+    @property
+    def theta(self) -> np.ndarray:
         """The 256 x 9 float64 table."""
+        return self.table
 
     @classmethod
     def read(cls, data) -> "Parameters":
+        """A received payload, decoded and checked (ProtocolError naming the problem)."""
         return cls(bytes(data), decode(data))
-
-    def __eq__(self, other):
-        if isinstance(other, Parameters):
-            return self.data == other.data
-        if isinstance(other, bytes):
-            return self.data == other
-        return NotImplemented
-
-    def __hash__(self):
-        return hash(self.data)
-
-    def __len__(self):
-        return len(self.data)
 
     def __repr__(self):
         return f"Parameters({len(self.data)} bytes)"
