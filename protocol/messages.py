@@ -248,6 +248,7 @@ class ParameterShare(_Kind, tag=24):
     round: NonNegInt
     sender: SenderId
     parameters: Parameters
+    """Its theta (``protocol.parameters``), decoded as it is read."""
 
 
 class Flood(_Kind, tag=11):
