@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from coordinator.bench import cpu
+from coordinator.bench.against import Tree, alternately, their_figures
 from coordinator.bench.record import SCHEMA, write_record
 from coordinator.cli.main import main
 
@@ -129,7 +131,29 @@ def test_bench_profile_says_where_the_cpu_goes_by_thread_and_step_of_the_path(tm
     assert "module main" in out and "main threads by step of the path" in out and "put on the wire per round" in out
 
 
-def test_bench_profile_against_something_that_is_not_a_checkout_is_one_line(tmp_path, capsys):
-    assert main(["bench", "profile", "--against", str(tmp_path)]) == 2
+@pytest.mark.parametrize("bench", ["profile", "cpu", "zenoh"])
+def test_bench_against_something_that_is_not_a_checkout_is_refused_in_one_line(bench, tmp_path, capsys):
+    assert main(["bench", bench, "--against", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not a dgaps checkout" in err
+
+
+@pytest.mark.slow  # a child process of this checkout's own command line
+def test_another_checkouts_figures_are_its_own_benchmarks_record_taken_in_turn(capsys):
+    notes = []
+    mine, theirs = alternately(lambda: {"run": len(notes)}, lambda: their_figures(Tree.here(), "codec", ["--repeat", "5"]),
+                               2, notes.append)
+    assert mine == [{"run": 0}, {"run": 2}]  # this checkout's run first, then the other's, in turn
+    assert len(notes) == 4 and "this checkout" in notes[0] and "other checkout" in notes[1]
+    assert len(theirs) == 2 and theirs[0].keys() == theirs[1].keys() and theirs[0]
+    assert capsys.readouterr().out == ""  # the other's table is not printed, its figures are returned
+
+
+def test_the_cpu_medians_are_each_patterns_over_the_runs():
+    def run(dgaps, floor, cores):
+        return {"patterns": {"synchronous_step": {"dgaps_ms": dgaps, "floor_ms": floor, "cores_ms": cores,
+                                                  "ratio": dgaps / floor}}}
+    runs = [run(3.0, 1.0, 0.5), run(9.0, 2.0, 1.0), run(4.0, 1.0, 1.0)]
+    [(key, got)] = cpu._medians(runs).items()
+    assert key == "synchronous_step"
+    assert got == {"dgaps_ms": 4.0, "ratio": 4.0, "over_bound": 2.0}  # each its own median: 2 = 3 / 1.5 and 4 / 2

@@ -23,7 +23,10 @@ pattern it says, in CPU milliseconds summed over every process:
 
 ``bound`` is (floor + cores) / floor: the least the dgaps / floor ratio
 can be on this machine, with a transport that costs nothing beyond the
-floor's own. Numbers, not assertions.
+floor's own; ``/bound`` is dgaps / (floor + cores). With ``--against
+TREE`` (``coordinator.bench.against``) the other checkout's own ``dgaps
+bench cpu`` runs after each of this one's, ``--repeat`` times, and the
+medians are set side by side. Numbers, not assertions.
 """
 
 import os
@@ -32,6 +35,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from coordinator.bench.against import Tree, alternately, median, their_figures
 from coordinator.bench.runtime import LOADED_STOP_TIMEOUT, floor, sealed_sizes
 from scenarios.conditions import ConditionName as C
 from coordinator.errors import UserError
@@ -94,10 +98,64 @@ def _measured(base, episodes: int, floor_steps: int, floor_rounds: int, say: Cal
 
 
 def bench_cpu(name: str, *, modules: int, episodes: int, floor_steps: int, floor_rounds: int,
-              say: Callable[[str], None] = print, note: Callable[[str], None] = print) -> dict:
+              against: Path | None = None, repeat: int = 1, say: Callable[[str], None] = print,
+              note: Callable[[str], None] = print) -> dict:
     """Each pattern's CPU beside its floor and the cores' work: the table said line by line (note: a line per
-    run as it ends); returns the figures (CPU ms per step or round, every process summed)."""
+    run as it ends); returns the figures (CPU ms per step or round, every process summed).
+
+    repeat: runs (with against: of this checkout and that one, in turn), then each pattern's medians."""
+    other = None if against is None else Tree.at(against)  # refused before any work
     base = resized(load(name), modules)
+
+    def ours() -> dict:
+        figures = _figures(base, episodes, floor_steps, floor_rounds, note)
+        _say_table(figures["patterns"], modules, say)
+        return figures
+
+    if other is None and repeat == 1:
+        return ours()
+    args = [name, "--modules", str(modules), "--episodes", str(episodes), "--floor-steps", str(floor_steps),
+            "--floor-rounds", str(floor_rounds)]
+    if other is None:
+        mine, theirs = [ours() for _ in range(repeat)], []
+    else:
+        mine, theirs = alternately(ours, lambda: their_figures(other, "cpu", args), repeat, note)
+    medians = {"this": _medians(mine), "other": _medians(theirs) if theirs else None}
+    _say_medians(medians, repeat, against, say)
+    return {"scenario": base.scenario.name, "modules": modules, "episodes": episodes, "repeat": repeat,
+            "against": None if against is None else str(against), "medians": medians,
+            "runs": {"this": mine, "other": theirs}}
+
+
+def over_bound(p: dict) -> float:
+    """dgaps's CPU over the bound's (floor + cores): 1 is the least a transport that costs nothing more allows."""
+    return p["dgaps_ms"] / (p["floor_ms"] + p["cores_ms"])
+
+
+def _medians(runs: list[dict]) -> dict:
+    """pattern -> the median over runs of its dgaps CPU, its ratio to the floor and to the bound."""
+    return {key: {"dgaps_ms": median(r["patterns"][key]["dgaps_ms"] for r in runs),
+                  "ratio": median(r["patterns"][key]["ratio"] for r in runs),
+                  "over_bound": median(over_bound(r["patterns"][key]) for r in runs)}
+            for key in runs[0]["patterns"]}
+
+
+def _say_medians(medians: dict, repeat: int, against: Path | None, say: Callable[[str], None]) -> None:
+    mine, theirs = medians["this"], medians["other"]
+    say(f"median of {repeat} run(s), CPU ms per pattern; over bound: dgaps / (floor + cores)"
+        + (f"; beside {against}, in turn" if theirs else ""))
+    say(f"{'pattern':<20} {'dgaps':>8} {'/floor':>7} {'/bound':>7}"
+        + (f" {'other':>8} {'/floor':>7} {'/bound':>7} {'other/this':>11}" if theirs else ""))
+    for key, p in mine.items():
+        line = f"{key:<20} {p['dgaps_ms']:8.2f} {p['ratio']:7.2f} {p['over_bound']:7.2f}"
+        if theirs:
+            q = theirs[key]
+            line += f" {q['dgaps_ms']:8.2f} {q['ratio']:7.2f} {q['over_bound']:7.2f} {q['dgaps_ms'] / p['dgaps_ms']:11.2f}"
+        say(line)
+
+
+def _figures(base, episodes: int, floor_steps: int, floor_rounds: int, note: Callable[[str], None]) -> dict:
+    """One run's figures: each pattern's CPU (dgaps, floor, cores), its bound and ratio."""
     steps = base.episode.steps
     zen, mem, f, reasks = _measured(base, episodes, floor_steps, floor_rounds, note)
     round_z = (zen["rc"][0] - zen["sync"][0]) / zen["rc"][1]
@@ -108,18 +166,20 @@ def bench_cpu(name: str, *, modules: int, episodes: int, floor_steps: int, floor
                                 mem["seq"][0] / steps, f["sequential_cpu_ms"] / 1e3),
             "exchange_round": (f"exchange round ({zen['rc'][1]:.0f} an episode)", round_z, round_m,
                                f["round_cpu_ms"] / 1e3)}
+    patterns = {key: {"label": label, "dgaps_ms": ours * 1e3, "floor_ms": theirs * 1e3, "cores_ms": cores_s * 1e3,
+                      "bound": (theirs + cores_s) / theirs, "ratio": ours / theirs}
+                for key, (label, ours, cores_s, theirs) in rows.items()}
+    return {"scenario": base.scenario.name, "modules": base.robot.modules, "episodes": episodes,
+            "floor_steps": floor_steps, "floor_rounds": floor_rounds, "reasks_per_step": reasks, "patterns": patterns}
+
+
+def _say_table(patterns: dict, modules: int, say: Callable[[str], None]) -> None:
     cores = len(os.sched_getaffinity(0))
     say(f"CPU milliseconds, every process summed, {modules} modules (this machine: {cores} cores)")
-    say(f"{'pattern':<34} {'dgaps':>8} {'floor':>8} {'cores':>8} {'bound':>6} {'dgaps/floor':>12}")
-    patterns = {}
-    for key, (label, ours, cores_s, theirs) in rows.items():
-        patterns[key] = {"label": label, "dgaps_ms": ours * 1e3, "floor_ms": theirs * 1e3, "cores_ms": cores_s * 1e3,
-                         "bound": (theirs + cores_s) / theirs, "ratio": ours / theirs}
-        p = patterns[key]
-        say(f"{label:<34} {p['dgaps_ms']:8.2f} {p['floor_ms']:8.2f} {p['cores_ms']:8.2f} {p['bound']:6.2f} "
-            f"{p['ratio']:12.2f}")
+    say(f"{'pattern':<34} {'dgaps':>8} {'floor':>8} {'cores':>8} {'bound':>6} {'dgaps/floor':>12} {'/bound':>7}")
+    for p in patterns.values():
+        say(f"{p['label']:<34} {p['dgaps_ms']:8.2f} {p['floor_ms']:8.2f} {p['cores_ms']:8.2f} {p['bound']:6.2f} "
+            f"{p['ratio']:12.2f} {over_bound(p):7.2f}")
     say("dgaps: real zenoh runs, start-up and shutdown left out; floor: coordinator/rigs/zenoh_floor.py, same "
         "processes and sizes; cores: the same work in memory, no transport; bound: (floor + cores) / floor, the "
-        "least dgaps/floor can be")
-    return {"scenario": base.scenario.name, "modules": modules, "episodes": episodes, "floor_steps": floor_steps,
-            "floor_rounds": floor_rounds, "reasks_per_step": reasks, "patterns": patterns}
+        "least dgaps/floor can be; /bound: dgaps / (floor + cores)")

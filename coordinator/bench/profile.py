@@ -1,7 +1,6 @@
 """``dgaps bench profile``: where the CPU of a zenoh run goes, by process, thread and step of the message path.
 
-Core objects: ``bench_profile`` (the tables and their figures), ``Tree``
-(a checkout whose runtime is profiled: this one, or ``--against`` another),
+Core objects: ``bench_profile`` (the tables and their figures),
 ``profile_run`` (one profiled run) and ``window`` (what changed between two
 snapshots).
 
@@ -33,14 +32,11 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import tempfile
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
-from coordinator.bench import STEPS
+from coordinator.bench.against import Tree
 from coordinator.bench.runtime import floor
 from coordinator.errors import UserError
 from scenarios.conditions import ConditionName as C
@@ -56,22 +52,6 @@ ROLES = (("coordinator", "coordinator.core.zenoh_coordinator"), ("module", "modu
 PATH_ROWS = ("receive (zenoh pull)", "take the sample", "open envelope", "decode", "experience codec", "count bytes",
              "node or core", "encode", "seal envelope", "send (zenoh put)", "carry out effects", "launcher poll")
 """The rig's steps of the path, in the order a message meets them (``coordinator/rigs/path_profile``)."""
-
-
-@dataclass(frozen=True)
-class Tree:
-    """A checkout whose runtime is profiled: its root and the Python of its environment."""
-
-    root: Path
-    python: str
-
-    @classmethod
-    def at(cls, root: Path) -> "Tree":
-        root = root.resolve()
-        if not (root / "coordinator" / "cli" / "main.py").is_file():
-            raise UserError(f"--against {root}: not a dgaps checkout with coordinator/cli/main.py")
-        venv = root / ".venv" / "bin" / "python"
-        return cls(root, str(venv) if venv.is_file() else sys.executable)
 
 
 def _threads(pid: int) -> dict[str, float]:
@@ -235,7 +215,7 @@ def bench_profile(scenario: str, *, modules: int, episodes: int, against: Path |
 
     repeat: runs of each checkout and pattern, one checkout's and the other's in turn; each table is the run
     whose CPU per step (per round) is the median of them."""
-    trees = {"this": Tree(Path(__file__).resolve().parents[2], sys.executable)}
+    trees = {"this": Tree.here()}
     if against is not None:
         trees["other"] = Tree.at(against)  # refused before any work
     base = resized(load(scenario), modules)

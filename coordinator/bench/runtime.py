@@ -29,6 +29,11 @@ PSS and threads (median, each process at its largest, sampled after every
 episode; ``coordinator.processes.process_stats``) and how many such modules
 this machine's memory holds.
 
+With ``--against TREE`` (``coordinator.bench.against``) the other
+checkout's own ``dgaps bench zenoh`` runs after each of this one's,
+``--repeat`` times, and each pattern's median ratio to its floor is set
+beside the other's.
+
 Numbers, not assertions: the machine is shared, so compare rows of one
 run. The launcher is imported when the benchmark runs.
 """
@@ -49,6 +54,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coordinator.bench import STEPS, pingpong
+from coordinator.bench.against import Tree, alternately, median, their_figures
 from coordinator.errors import UserError
 from scenarios.conditions import ConditionName as C
 from scenarios.loader import load, replace, resized
@@ -197,8 +203,55 @@ def _memory_lines(m: Measured) -> list[str]:
 
 
 def bench_zenoh(name: str, *, sizes: list[int], episodes: int, rounds: int, floor_steps: int, pings: int,
-                say: Callable[[str], None] = print) -> dict:
-    """The runtime beside its floor at every robot size, saying the table line by line; returns the figures."""
+                against: Path | None = None, repeat: int = 1, say: Callable[[str], None] = print,
+                note: Callable[[str], None] = print) -> dict:
+    """The runtime beside its floor at every robot size, saying the table line by line; returns the figures.
+
+    repeat: runs (with against: of this checkout and that one, in turn), then each pattern's medians."""
+    other = None if against is None else Tree.at(against)  # refused before any work
+
+    def ours() -> dict:
+        return _bench_once(name, sizes, episodes, rounds, floor_steps, pings, say)
+
+    if other is None and repeat == 1:
+        return ours()
+    args = [name, *itertools.chain.from_iterable(("--modules", str(n)) for n in sizes), "--episodes", str(episodes),
+            "--rounds", str(rounds), "--floor-steps", str(floor_steps), "--pings", str(pings)]
+    if other is None:
+        mine, theirs = [ours() for _ in range(repeat)], []
+    else:
+        mine, theirs = alternately(ours, lambda: their_figures(other, "zenoh", args), repeat, note)
+    medians = {"this": _medians(mine), "other": _medians(theirs) if theirs else None}
+    _say_medians(medians, repeat, against, say)
+    return {"scenario": mine[0]["scenario"], "episodes": episodes, "rounds": rounds, "floor_steps": floor_steps,
+            "repeat": repeat, "against": None if against is None else str(against), "medians": medians,
+            "runs": {"this": mine, "other": theirs}}
+
+
+def _medians(runs: list[dict]) -> dict:
+    """N -> pattern -> the median over runs of dgaps's figure, the floor's and their ratio."""
+    return {n: {key: {what: median(r["modules"][n]["patterns"][key][what] for r in runs)
+                      for what in ("dgaps", "floor", "ratio")}
+                for key in runs[0]["modules"][n]["patterns"]}
+            for n in runs[0]["modules"]}
+
+
+def _say_medians(medians: dict, repeat: int, against: Path | None, say: Callable[[str], None]) -> None:
+    mine, theirs = medians["this"], medians["other"]
+    say(f"median of {repeat} run(s), ratio to the floor" + (f"; beside {against}, in turn" if theirs else ""))
+    say(f"{'pattern':<20} {'N':>3} {'ratio':>7}" + (f" {'other':>7} {'other/this':>11}" if theirs else ""))
+    for n, patterns in mine.items():
+        for key, p in patterns.items():
+            line = f"{key:<20} {n:>3} {p['ratio']:7.2f}"
+            if theirs:
+                q = theirs[n][key]
+                line += f" {q['ratio']:7.2f} {q['ratio'] / p['ratio']:11.2f}"
+            say(line)
+
+
+def _bench_once(name: str, sizes: list[int], episodes: int, rounds: int, floor_steps: int, pings: int,
+                say: Callable[[str], None]) -> dict:
+    """One run of every robot size beside its floor, the table said line by line; the figures."""
     base = load(name)
     median, p99 = adapter_rtt(pings)
     say(f"round trip between two processes through protocol.transport_zenoh: median {median:.0f} us, p99 {p99:.0f} us")

@@ -66,6 +66,7 @@ def _zenoh_flags(p: argparse.ArgumentParser) -> None:
                    help="timed steps of each floor step pattern (default: 200)")
     p.add_argument("--pings", type=int, default=1000, metavar="K",
                    help="adapter ping-pong round trips timed (default: 1000)")
+    _against_flags(p, "measured by its own dgaps bench zenoh", "the medians of each are set side by side")
 
 
 def _zenoh(args) -> dict:
@@ -73,9 +74,10 @@ def _zenoh(args) -> dict:
 
     sizes = args.modules or [6, 15, 30]
     at_least(*(("--modules", n, 2) for n in sizes), ("--episodes", args.episodes, 1), ("--rounds", args.rounds, 1),
-             ("--floor-steps", args.floor_steps, 1), ("--pings", args.pings, 1))
+             ("--floor-steps", args.floor_steps, 1), ("--pings", args.pings, 1), ("--repeat", args.repeat, 1))
     return bench_zenoh(args.scenario, sizes=sizes, episodes=args.episodes, rounds=args.rounds,
-                       floor_steps=args.floor_steps, pings=args.pings, say=_say)
+                       floor_steps=args.floor_steps, pings=args.pings, against=args.against, repeat=args.repeat,
+                       say=_say, note=_note)
 
 
 def _cpu_flags(p: argparse.ArgumentParser, episodes: int = 3, measured: str = "measured, between a first and a "
@@ -99,19 +101,30 @@ def _cpu_checked(args) -> dict:
                 floor_rounds=args.floor_rounds, say=_say, note=_note)
 
 
+def _against_flags(p: argparse.ArgumentParser, what: str, shown: str) -> None:
+    """--against TREE and --repeat K (coordinator.bench.against)."""
+    p.add_argument("--against", type=Path, metavar="TREE",
+                   help=f"another checkout of dgaps (e.g. from git worktree add, with its .venv) {what} beside "
+                        "this one, alternately")
+    p.add_argument("--repeat", type=int, default=1, metavar="K",
+                   help=f"runs of each checkout, in turn; {shown} (default: 1)")
+
+
+def _cpu_and_against_flags(p: argparse.ArgumentParser) -> None:
+    _cpu_flags(p)
+    _against_flags(p, "measured by its own dgaps bench cpu", "the medians of each are set side by side")
+
+
 def _cpu(args) -> dict:
     from coordinator.bench.cpu import bench_cpu
 
-    return bench_cpu(args.scenario, **_cpu_checked(args))
+    at_least(("--repeat", args.repeat, 1))
+    return bench_cpu(args.scenario, against=args.against, repeat=args.repeat, **_cpu_checked(args))
 
 
 def _profile_flags(p: argparse.ArgumentParser) -> None:
     _cpu_flags(p, episodes=10, measured="profiled of each run, after a first one left out")
-    p.add_argument("--against", type=Path, metavar="TREE",
-                   help="another checkout of dgaps (e.g. from git worktree add, with its .venv) profiled beside "
-                        "this one, alternately")
-    p.add_argument("--repeat", type=int, default=1, metavar="K",
-                   help="runs of each checkout and pattern, in turn; the median run of each is shown (default: 1)")
+    _against_flags(p, "profiled", "the median run of each pattern is shown")
 
 
 def _profile(args) -> dict:
@@ -180,7 +193,8 @@ def _watch(args) -> dict:
 SUBCOMMANDS = {
     "engine": ("the engine's module-steps per second per condition, and the PettingZoo env's", _engine_flags, _engine),
     "zenoh": ("the zenoh runtime beside a plain zenoh-python floor, pattern by pattern", _zenoh_flags, _zenoh),
-    "cpu": ("CPU per step and per exchange round: the runtime, its floor, the cores' own work", _cpu_flags, _cpu),
+    "cpu": ("CPU per step and per exchange round: the runtime, its floor, the cores' own work",
+            _cpu_and_against_flags, _cpu),
     "profile": ("where a zenoh run's CPU goes: by process, thread and step of the message path, beside the floor",
                 _profile_flags, _profile),
     "hosts": ("what a host link's latency costs a run over several hosts (root: network namespaces)", _hosts_flags,
