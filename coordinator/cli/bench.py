@@ -1,4 +1,4 @@
-"""``dgaps bench engine|zenoh|cpu|profile|hosts|codec|watch``: the benchmarks, one sub-command each, and ``--record DIR``.
+"""``dgaps bench engine|zenoh|cpu|profile|hosts|links|codec|watch``: the benchmarks, one sub-command each, and ``--record DIR``.
 
 Core objects: ``SUBCOMMANDS`` (name -> one line of help, its flags, its
 run), ``add_arguments`` and ``main``. Each run checks its flags and calls its
@@ -159,6 +159,38 @@ def _hosts(args) -> dict | None:
         return None
 
 
+def _links_flags(p: argparse.ArgumentParser) -> None:
+    _scenario(p)
+    p.add_argument("--modules", type=int, default=15, metavar="N", help="robot size, split over two hosts (default: 15)")
+    p.add_argument("--rate", action="append", metavar="RATE",
+                   help="a link rate in tc's units (12mbit, 250kbit), no loss; repeatable (default: 12mbit 1mbit 250kbit)")
+    p.add_argument("--loss", type=float, action="append", metavar="P",
+                   help="a loss probability of every packet on an unlimited link; repeatable (default: 0.01 0.05 0.2)")
+    p.add_argument("--condition", action="append", choices=CONDITIONS, dest="conditions",
+                   help="a scheme to run at every setting; repeatable (default: central agree-end agree-rc flood-id gossip)")
+    p.add_argument("--episodes", type=int, default=4, metavar="E", help="episodes of each run (default: 4)")
+
+
+def _links(args) -> dict | None:
+    from coordinator.bench.host_links import RunFailed
+    from coordinator.bench.links import SCHEMES, SETTINGS, bench_links
+    from coordinator.rigs.link_shaping import LinkShape, parse_rate
+
+    at_least(("--modules", args.modules, 2), ("--episodes", args.episodes, 2))
+    try:
+        rates = [LinkShape(parse_rate(r)) for r in args.rate or ()]
+        losses = [LinkShape(loss=p) for p in args.loss or ()]
+    except ValueError as exc:
+        raise UserError(f"--rate, --loss: {exc}") from None
+    settings = [LinkShape(), *rates, *losses] if rates or losses else list(SETTINGS)
+    try:
+        return bench_links(args.scenario, modules=args.modules, settings=settings,
+                           schemes=tuple(args.conditions or SCHEMES), episodes=args.episodes, say=_say)
+    except RunFailed as exc:
+        _note(f"dgaps bench links: error: {exc}")
+        return None
+
+
 def _codec_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeat", type=int, default=300, metavar="K", help="calls per timed batch (default: 300)")
 
@@ -199,6 +231,8 @@ SUBCOMMANDS = {
                 _profile_flags, _profile),
     "hosts": ("what a host link's latency costs a run over several hosts (root: network namespaces)", _hosts_flags,
               _hosts),
+    "links": ("each scheme over host links rate-limited and lossy (root: network namespaces, tc)", _links_flags,
+              _links),
     "codec": ("microseconds per call of the experience codecs and the exchange messages", _codec_flags, _codec),
     "watch": ("what watching a zenoh run in Rerun costs: wall time watched and not, the recording's size",
               _watch_flags, _watch),

@@ -10,7 +10,8 @@ Host ``a`` holds the bridge, its router, the launcher and the coordinator;
 every other host its router (connected to a's, directly or, with
 ``latency_ms``, through a ``coordinator.rigs.delay_line`` on host a: a
 link of that one-way latency) and a host agent with the modules the
-placement gives it. Every process is started with the same
+placement gives it. With ``shape`` every host link is rate-limited and
+lossy (``coordinator.rigs.link_shaping``). Every process is started with the same
 commands a person types on real hosts (docs/how-to/several-hosts.md), through ``ip
 netns exec``. The routers listen on their host's address and on loopback,
 port 7447 (each namespace has ports of its own), and the processes of a
@@ -23,6 +24,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from coordinator.rigs.link_shaping import LinkShape
 from coordinator.rigs.netns import Lines, Testbed
 from protocol.key_file import write_new_key
 from protocol.keys import new_run_id
@@ -65,12 +67,13 @@ class Launched:
 class HostsTestbed:
     """Namespace hosts 'a' (coordinator) and `placement`'s (host -> modules), with a router each, under tmp."""
 
-    def __init__(self, tmp: Path, placement: dict[str, tuple[int, ...]], latency_ms: float | None = None):
+    def __init__(self, tmp: Path, placement: dict[str, tuple[int, ...]], latency_ms: float | None = None,
+                 shape: LinkShape | None = None):
         self.tmp = Path(tmp)
         self.placement = placement
         self.latency_ms = latency_ms
         """With a value: each host's router reaches a's through a delay line of this one-way latency."""
-        self.net = Testbed(("a", *placement))
+        self.net = Testbed(("a", *placement), shape=shape)
         self.key_file = self.tmp / "run.key"
         self.hosts_file = self.tmp / "hosts.toml"
         self.routers: dict[str, subprocess.Popen] = {}

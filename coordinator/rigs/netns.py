@@ -1,8 +1,11 @@
 """Hosts on one machine: Linux network namespaces on a bridge, for tests and benchmarks of runs over several hosts.
 
 Core objects: ``Testbed`` (a context manager: ``start`` a process on a host,
-``cut`` / ``heal`` a host's link to the bridge, ``close`` removes every
-namespace, link and process it made), ``NetHost`` (one namespace: its name,
+``cut`` / ``heal`` a host's link to the bridge, with a ``LinkShape`` every
+host link rate-limited and lossy both ways (``coordinator.rigs.link_shaping``),
+``counters`` what a link carried and dropped, ``unshape`` removes every qdisc
+and filter, ``close`` removes them and every namespace, link and process it
+made), ``NetHost`` (one namespace: its name,
 address and link), ``Lines`` (a process's stdout, line by line, with waits)
 and ``unavailable`` (why a testbed cannot be made here, or None).
 
@@ -25,6 +28,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+from coordinator.rigs.link_shaping import Counters, LinkShape, clear_commands, in_namespace, read_counters, shape_commands
 from protocol.constants import STOP_TIMEOUT
 
 BRIDGE = "br0"
@@ -99,9 +103,14 @@ class Lines:
 
 
 class Testbed:
-    """Hosts ``labels`` (the first holds the bridge) as network namespaces on one bridge."""
+    """Hosts ``labels`` (the first holds the bridge) as network namespaces on one bridge.
 
-    def __init__(self, labels=("a", "b", "c")):
+    shape: every host link (each veth pair, both of its ends) rate-limited and lossy; None: as fast as the kernel."""
+
+    def __init__(self, labels=("a", "b", "c"), shape: LinkShape | None = None):
+        self.shape = shape
+        self._shaped: list[tuple[str, str]] = []
+        """(namespace, device) of every shaped device, until unshaped."""
         self.suffix = secrets.token_hex(3)
         net = secrets.randbelow(512)
         prefix = f"198.{18 + net // 256}.{net % 256}"
@@ -139,6 +148,11 @@ class Testbed:
         _ip("-n", a.netns, "link", "set", BRIDGE, "up")
         for h in list(self.hosts.values())[1:]:
             _ip("link", "add", h.link, "netns", a.netns, "type", "veth", "peer", "name", "eth0", "netns", h.netns)
+            if self.shape is not None:  # before the bridge takes the port in, so it sees the port's one-segment GSO
+                for ns, dev in ((a.netns, h.link), (h.netns, "eth0")):
+                    self._shaped.append((ns, dev))
+                    for argv in shape_commands(dev, self.shape):
+                        _ip("netns", "exec", ns, *argv)
             _ip("-n", a.netns, "link", "set", h.link, "master", BRIDGE, "up")
             _ip("-n", h.netns, "addr", "add", f"{h.address}/24", "dev", "eth0")
             _ip("-n", h.netns, "link", "set", "eth0", "up")
@@ -157,6 +171,27 @@ class Testbed:
     def heal(self, label: str) -> None:
         """Put host label back on the bridge."""
         _ip("-n", self.first.netns, "link", "set", self.hosts[label].link, "up")
+
+    def counters(self, label: str) -> tuple[Counters, Counters]:
+        """Host label's shaped link, so far: (host to bridge, bridge to host)."""
+        h = self.hosts[label]
+        return (read_counters(in_namespace(h.netns), "eth0"), read_counters(in_namespace(self.first.netns), h.link))
+
+    def qdiscs(self) -> list[str]:
+        """Every qdisc of every host's devices other than the kernel's own (noqueue), as 'namespace: tc line'."""
+        found = []
+        for h in self.hosts.values():
+            done = subprocess.run(["ip", "netns", "exec", h.netns, "tc", "qdisc", "show"], capture_output=True,
+                                  text=True, timeout=30)
+            found += [f"{h.netns}: {line}" for line in done.stdout.splitlines() if line and " noqueue " not in line]
+        return found
+
+    def unshape(self) -> None:
+        """Remove every qdisc, class and filter the shape added (the links are as fast as the kernel again)."""
+        while self._shaped:
+            ns, dev = self._shaped.pop()
+            for argv in clear_commands(dev):
+                _ip("netns", "exec", ns, *argv)
 
     @staticmethod
     def stop(proc: subprocess.Popen, timeout: float = STOP_TIMEOUT) -> int | None:
@@ -190,6 +225,10 @@ class Testbed:
                 except ProcessLookupError:
                     pass
         errors = []
+        try:
+            self.unshape()
+        except RuntimeError as exc:
+            errors.append(str(exc))
         for ns in reversed(self._made):
             try:
                 _ip("netns", "del", ns)
