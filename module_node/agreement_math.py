@@ -1,8 +1,10 @@
-"""The agreement rules both sides compute: the pairwise matching, its convergence streak, the reports.
+"""The agreement rules both sides compute: the pairwise matching, its convergence streak, the reports, the trimmed
+combination.
 
 Core objects: ``partner_face`` (the pairwise matching rule, compiled),
-``PAIRWISE_STREAK`` and ``REPORT_EVERY`` (which rounds a module reports:
-the engine counts their bytes). The exchange cores (``module_node.averaging``) and the
+``PAIRWISE_STREAK``, ``REPORT_EVERY`` (which rounds a module reports:
+the engine counts their bytes) and ``trim_keep`` (which values a robust combination
+keeps, ``agreement.trim``). The exchange cores (``module_node.averaging``) and the
 fast engine (``coordinator.engine.exchange_math``) both import them from
 here, so the rule has one copy; docs/explanation/agreement.md gives the semantics.
 """
@@ -27,3 +29,39 @@ def partner_face(r, x_parity, y_parity):
     if match < 2:
         return 1 if x_parity == match else 3
     return 0 if y_parity == match - 2 else 2
+
+
+TRIM_DEGREE = 3
+"""A trimmed combination trims only among this many values or more (2F + 1 against F = 1 faulty neighbour)."""
+
+
+@njit(plain=True)
+def trim_keep(own, values, count, keep, always):
+    """Fill keep[:count] with the values[:count] a trimmed combination keeps; return how many.
+
+    With fewer than TRIM_DEGREE values every one is kept. Otherwise the
+    largest (the first of equals) is dropped if it exceeds own, then the
+    smallest of the rest if it is below own (W-MSR with F = 1: a value
+    between one's own and the others' cannot be told from an honest one);
+    with always, both are dropped whatever own is (a trimmed mean).
+    """
+    for k in range(count):
+        keep[k] = True
+    if count < TRIM_DEGREE:
+        return count
+    kept = count
+    hi = 0
+    for k in range(1, count):
+        if values[k] > values[hi]:
+            hi = k
+    if always or values[hi] > own:
+        keep[hi] = False
+        kept -= 1
+    lo = -1
+    for k in range(count):
+        if keep[k] and (lo < 0 or values[k] < values[lo]):
+            lo = k
+    if always or values[lo] < own:
+        keep[lo] = False
+        kept -= 1
+    return kept

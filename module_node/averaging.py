@@ -16,7 +16,14 @@ arrived it updates and reports ``RoundDone(r, converged, x)``:
   ``partner_face(r, x mod 2, y mod 2)`` (matching r mod 4), if any, and
   x <- (x + x_j) / 2; an unmatched module keeps x and is done at once.
 
-C is averaged with the same weights. ``converged`` is the module's own test:
+C is averaged with the same weights. Defences (``agreement.bounds``,
+``agreement.trim``): a share whose reward no episode allows (|R| > T) is
+rejected and its sender left out of every later round of the episode (it is
+still sent shares, so its own rounds go on); with ``trim`` and three or more
+shares in a round, the largest above x and the smallest below it are left
+out (``module_node.agreement_math.trim_keep``). A lying module
+(``pinned``) keeps its x and C in every round, and keeps a share of any
+later round (neighbours that leave it out do not wait for it, and run ahead). ``converged`` is the module's own test:
 |x_new - x_old| < tolerance in this round (pairwise: in each of the last
 ``PAIRWISE_STREAK`` rounds, a full cycle of matchings).
 
@@ -42,9 +49,11 @@ otherwise not reported, and the clock takes the module's next report as
 saying so (``coordinator.core.exchange_clock``).
 """
 
+import math
+
 import numpy as np
 
-from module_node.agreement_math import PAIRWISE_STREAK, REPORT_EVERY, partner_face
+from module_node.agreement_math import PAIRWISE_STREAK, REPORT_EVERY, partner_face, trim_keep
 from module_node.exchange import EARLY_LIMIT, END_ROUND, ExchangeCore, Outbox, encode_counts
 from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
@@ -57,9 +66,11 @@ from scenarios.loader import Agreement
 class AveragingCore(ExchangeCore):
     """Neighbour or pairwise averaging of the reward (and, with counters, of C)."""
 
-    def __init__(self, module: int, agreement: Agreement, *, counters: bool):
+    def __init__(self, module: int, agreement: Agreement, *, counters: bool, reward_bound: float = math.inf):
         super().__init__(module, agreement)
         self.counters = counters
+        self.reward_bound = reward_bound
+        """Shares whose reward exceeds this in size are rejected (inf: no bounds)."""
         self.pairwise = agreement.update == "pairwise"
         self.tolerance = agreement.stop_tolerance
         self.accepts = (m.ExperienceShare,) if counters else (m.RewardShare,)
@@ -67,8 +78,9 @@ class AveragingCore(ExchangeCore):
         self._reset(0.0, np.zeros(TABLE_SHAPE))
 
     @classmethod
-    def for_condition(cls, rule: Condition, module: int, agreement: Agreement, **_) -> "AveragingCore":
-        return cls(module, agreement, counters=rule.counters == "exchange")
+    def for_condition(cls, rule: Condition, module: int, agreement: Agreement, *, reward_bound: float = math.inf,
+                      **_) -> "AveragingCore":
+        return cls(module, agreement, counters=rule.counters == "exchange", reward_bound=reward_bound)
 
     @property
     def value(self) -> float:
@@ -84,6 +96,7 @@ class AveragingCore(ExchangeCore):
         self._inbox: dict[int, dict[int, tuple[float, np.ndarray | None]]] = {}
         self._streak = 0
         self._due = -1  # the latest round this module knows it may open
+        self._left_out: set[int] = set()  # neighbours whose share was implausible this episode
 
     def partners(self, r: int) -> tuple[int, ...]:
         """The modules this one exchanges with in round r."""
@@ -152,7 +165,7 @@ class AveragingCore(ExchangeCore):
         r = msg.round
         if r < self._round or (r == self._round and self._finished):
             return self._reject("stale round")
-        if r > self._round + 1 and not self.pairwise:
+        if r > self._round + 1 and not self.pairwise and not self.pinned:
             # A neighbour opens round r + 1 only with this module's share of round r.
             return self._reject("round ahead of the clock")
         if r == self._round and msg.sender not in self.partners(r):
@@ -161,6 +174,12 @@ class AveragingCore(ExchangeCore):
             return self._reject("duplicate")
         if r > self._round and sum(len(b) for k, b in self._inbox.items() if k > self._round) >= EARLY_LIMIT:
             return self._reject("too many early shares")
+        if msg.sender in self._left_out:
+            return self._reject("implausible reward")
+        if abs(msg.reward if self.counters else msg.value) > self.reward_bound:
+            self._left_out.add(msg.sender)
+            self._reject("implausible reward")
+            return self._try_finish() + self._advance() if r == self._round else []
         box = self._inbox.setdefault(r, {})
         if self.counters:
             try:
@@ -179,7 +198,7 @@ class AveragingCore(ExchangeCore):
         if self._finished:
             return []
         box = self._inbox[self._round]
-        partners = self.partners(self._round)
+        partners = [j for j in self.partners(self._round) if j not in self._left_out]
         if any(j not in box for j in partners):
             return []
         self._finish(partners, box)
@@ -211,8 +230,14 @@ class AveragingCore(ExchangeCore):
 
     def _finish(self, got, box) -> None:
         old = self._x
+        if self.agreement.trim and not self.pairwise:
+            keep = np.ones(len(got), dtype=np.bool_)
+            trim_keep(old, np.array([box[j][0] for j in got]), len(got), keep, False)
+            got = [j for j, k in zip(got, keep) if k]
         # Same operations in the same order as coordinator.engine.exchange_math.mix_round.
-        if self.pairwise and got:
+        if self.pinned:
+            new = old
+        elif self.pairwise and got:
             value, counts = box[got[0]]
             new = (old + value) / 2.0
             if self.counters:

@@ -26,13 +26,14 @@ from protocol.constants import GOSSIP_INTERVAL, HELLO_INTERVAL, IDLE_TIMEOUT, RE
 from protocol.keys import check_run_id
 from protocol.transport_zenoh import LOOPBACK_ANY_PORT, ZenohOptions
 from scenarios.conditions import CONDITIONS
-from scenarios.loader import Agreement, Faults, Scenario, ScenarioError, load_data
+from module_node.lies import Lie, lie_event
+from scenarios.loader import LIES, Agreement, Faults, Scenario, ScenarioError, load_data
 
 LATEST = -1
 """``ModuleConfig.from_checkpoint``: the latest checkpoint there is."""
 IMPAIRMENT = ("loss", "duplicate", "delay_ms", "reorder")
 """The fields of a scenario's ``[faults]`` a module applies itself (its scheduled events are the launcher's)."""
-_NON_NEGATIVE = ("seed", "run", "checkpoint_every")
+_NON_NEGATIVE = ("seed", "run", "checkpoint_every", "steps", "lie_episode", "lie_duration")
 _POSITIVE = ("gossip_interval", "hello_interval", "start_timeout", "idle_timeout", "return_timeout")
 
 
@@ -62,6 +63,16 @@ class ModuleSettings:
     """Give up when nothing arrives for this many seconds (a hung coordinator)."""
     return_timeout: float = RETURN_TIMEOUT
     """Give up when the coordinator's liveliness token, once gone, has not come back within this many seconds."""
+    steps: int = 0
+    """T, an episode's steps: the largest plausible reward (agreement.bounds) and a lie's inflation (0: not given)."""
+    lie_module: int = -1
+    """The run's lying module (module_node.lies; -1: nobody lies)."""
+    lie_episode: int = 0
+    """The episode its lie begins in."""
+    lie_duration: int = 0
+    """Episodes it lies for (0: to the end)."""
+    lie_what: str = ""
+    """What it shares (scenarios.loader.LIES)."""
 
     def __post_init__(self):
         if self.condition not in CONDITIONS:
@@ -74,12 +85,27 @@ class ModuleSettings:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.impairment.events:
             raise ValueError("impairment: a module applies loss, duplication, delay and reordering, not fault events")
+        if self.lie_module >= 0 and self.lie_what not in LIES:
+            raise ValueError(f"lie_what must be one of {', '.join(LIES)}, got {self.lie_what!r}")
+        if (self.agreement.bounds or self.lie_module >= 0) and self.steps < 1:
+            raise ValueError("steps (T) is needed with agreement.bounds and with a lie")
+
+    def lie_for(self, module: int) -> Lie | None:
+        """The lie module ``module`` carries out, or None."""
+        if module != self.lie_module:
+            return None
+        until = self.lie_episode + self.lie_duration if self.lie_duration else None
+        return Lie(self.lie_what, self.lie_episode, until, self.seed, self.run, self.steps)
 
     @classmethod
     def of_run(cls, scenario: Scenario, condition: str, *, seed: int, run: int, **more) -> "ModuleSettings":
-        """The settings of run ``run`` of ``scenario`` under ``condition``: its [agreement] and its impairment."""
+        """The settings of run ``run`` of ``scenario`` under ``condition``: its [agreement], its impairment, T, its lie."""
+        lie = lie_event(scenario.faults)
+        liar = {} if lie is None else {"lie_module": lie.module, "lie_episode": lie.episode,
+                                       "lie_duration": lie.duration, "lie_what": lie.what}
         return cls(seed=seed, condition=condition, run=run, agreement=scenario.agreement,
-                   impairment=dataclasses.replace(scenario.faults, events=()), **more)
+                   impairment=dataclasses.replace(scenario.faults, events=()), steps=scenario.episode.steps,
+                   **liar, **more)
 
     def to_json(self) -> str:
         """The settings as one line of JSON (``from_json`` reads it back equal)."""

@@ -72,6 +72,7 @@ done); agree-step has no end tick (``start`` ends it). Counters travel as
 """
 
 # numba: compiled kernels read this file's constants.
+import math
 from collections import Counter
 from collections.abc import Sequence
 
@@ -121,16 +122,21 @@ class ExchangeCore:
         self.faces: tuple[int | None, ...] = (None,) * 4
         self.position = (0, 0)
         self.rejected: Counter[str] = Counter()
+        self.pinned = False
+        """This module lies this episode and keeps sharing its own value in every round (module_node.lies);
+        only the averaging core iterates, so only it reads this."""
         self._early: list[m.Message] = []
         self._cut: tuple[int, frozenset[int]] | None = None
 
     @classmethod
     def for_condition(cls, rule: Condition, module: int, agreement: Agreement, *,
-                      gossip_rng: np.random.Generator | None, gossip_interval: float) -> "ExchangeCore":
+                      gossip_rng: np.random.Generator | None, gossip_interval: float,
+                      reward_bound: float = math.inf) -> "ExchangeCore":
         """This core for module ``module`` under the condition ``rule`` (``module_node.cores.make_core``'s call).
 
         A core that takes more than the module and the settings (the
-        counters flag, gossip's stream) overrides this."""
+        counters flag, gossip's stream, the largest plausible reward)
+        overrides this."""
         return cls(module, agreement)
 
     @property

@@ -14,10 +14,17 @@ stored and forwarded at the next tick. The clock ends the flood
 after ``max_rounds``. The module then learns from the mean of the collected
 rewards and the sum of the collected counters (alpha unscaled): with no loss,
 every module collects every id, which is ``central``'s update exactly.
+Defences: with ``agreement.bounds`` a flood whose reward no episode allows
+(|R| > T) is rejected, neither kept nor forwarded; with ``agreement.trim``
+the module learns from the mean reward and the summed counters of what it
+collected less the largest and the smallest reward (``trim_keep``, always).
 """
+
+import math
 
 import numpy as np
 
+from module_node.agreement_math import trim_keep
 from module_node.exchange import END_ROUND, ExchangeCore, Outbox, encode_counts
 from protocol.messages import COORDINATOR_ID
 from protocol import messages as m
@@ -31,12 +38,19 @@ class FloodingCore(ExchangeCore):
 
     accepts = (m.Flood,)
 
-    def __init__(self, module: int, agreement: Agreement):
+    def __init__(self, module: int, agreement: Agreement, reward_bound: float = math.inf):
         super().__init__(module, agreement)
+        self.reward_bound = reward_bound
+        """Floods whose reward exceeds this in size are rejected (inf: no bounds)."""
         self.collected: dict[int, tuple[float, np.ndarray]] = {}
         """origin id -> (R, C) of every module seen this episode."""
         self.repeats = 0
         """Floods of an origin already seen this episode (the algorithm's normal redundancy)."""
+
+    @classmethod
+    def for_condition(cls, rule, module: int, agreement: Agreement, *, reward_bound: float = math.inf,
+                      **_) -> "FloodingCore":
+        return cls(module, agreement, reward_bound)
 
     def _begin(self, reward: float, counts: np.ndarray, now: float) -> Outbox:
         self.collected = {self.module: (reward, counts)}
@@ -75,6 +89,8 @@ class FloodingCore(ExchangeCore):
         if msg.origin in self.collected:
             self.repeats += 1
             return []
+        if abs(msg.reward) > self.reward_bound:
+            return self._reject("implausible reward")
         try:
             counts = m.experience_of(msg)
         except ProtocolError:
@@ -86,12 +102,21 @@ class FloodingCore(ExchangeCore):
         self._saw_new = True
         return []
 
-    def _mean(self) -> float:
+    def _kept(self) -> list[int]:
+        """The collected ids learned from, ascending (the engine's order): all, or all but the trimmed two."""
         ids = sorted(self.collected)
+        if not self.agreement.trim:
+            return ids
+        keep = np.ones(len(ids), dtype=np.bool_)
+        trim_keep(0.0, np.array([self.collected[i][0] for i in ids]), len(ids), keep, True)
+        return [i for i, k in zip(ids, keep) if k]
+
+    def _mean(self) -> float:
+        ids = self._kept()
         return sum(self.collected[i][0] for i in ids) / len(ids)
 
     def _result(self) -> tuple[float, np.ndarray]:
         total = np.zeros(TABLE_SHAPE)
-        for i in sorted(self.collected):
+        for i in self._kept():
             total += self.collected[i][1]
         return self._mean(), total

@@ -43,7 +43,7 @@ class GossipCore(ExchangeCore):
 
     @classmethod
     def for_condition(cls, rule: Condition, module: int, agreement: Agreement, *,
-                      gossip_rng: np.random.Generator | None, gossip_interval: float) -> "GossipCore":
+                      gossip_rng: np.random.Generator | None, gossip_interval: float, **_) -> "GossipCore":
         if gossip_rng is None:
             raise MisuseError("gossip needs the module's gossip stream (gossip_rng)")
         return cls(module, agreement, gossip_rng, interval=gossip_interval)

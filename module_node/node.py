@@ -50,6 +50,8 @@ from dataclasses import dataclass
 from module_node.exchange import END_ROUND, PARAMETER_ROUND, ExchangeCore
 from module_node.parameter_averaging import ParameterCore
 from module_node.learner import Learner
+from module_node.lies import Lie
+from protocol import experience
 from protocol.experience import Payload
 from protocol import messages as m
 from protocol.messages import COORDINATOR_ID, NO_FACE, Placement
@@ -83,7 +85,7 @@ class ModuleNode:
     """Module `module`'s protocol state under `condition`, learning with `learner` (and `core`)."""
 
     def __init__(self, module: int, condition: str, learner: Learner, core: ExchangeCore | None = None,
-                 *, parameter_core: ParameterCore | None = None, episodes_done: int = 0):
+                 *, parameter_core: ParameterCore | None = None, episodes_done: int = 0, lie: Lie | None = None):
         if condition not in CONDITIONS:
             raise ValueError(f"condition {condition!r} is not one of {', '.join(CONDITIONS)}")
         self.rule = CONDITIONS[condition]
@@ -98,6 +100,8 @@ class ModuleNode:
         self.learner = learner
         self.core = core
         self.parameter_core = parameter_core
+        self.lie = lie
+        """What this module shares instead of its own values, if it lies (module_node.lies)."""
         self.neighbours: tuple[int, ...] = ()
         self.registered = False
         self.stopped: str | None = None
@@ -223,18 +227,24 @@ class ModuleNode:
 
     # -- episode end -----------------------------------------------------------
     def _episode_end(self, msg: m.EpisodeEnd, now: float) -> list[Outgoing]:
+        reward, history = msg.reward, None
+        if self.lie is not None and self.lie.active(msg.episode):
+            reward, history = self.lie.apply(msg.episode, msg.reward, self.learner.history())
+        counts = None if history is None else experience.counts_from_history(history)
         if self.rule.exchange == "central":
             share = m.ExperienceShare(
-                episode=msg.episode, round=0, sender=self.module, reward=msg.reward,
-                experience=Payload.of(self.learner.history(), UPLOAD_SCHEME))
+                episode=msg.episode, round=0, sender=self.module, reward=reward,
+                experience=Payload.of(self.learner.history() if history is None else history, UPLOAD_SCHEME))
             return [Outgoing(COORDINATOR_ID, share)]
         if (self.core is not None or self.parameter_core is not None) and (
                 self._placement is None or self._placement.episode != msg.episode):
             raise _refuse("unexpected", f"EpisodeEnd of episode {msg.episode} before its Placement")
         if self.core is None:
-            return self._learn(msg.reward if self.rule.reward == "own" else msg.mean_reward, None, now)
+            return self._learn(reward if self.rule.reward == "own" else msg.mean_reward, counts, now)
         faces, parity = self._faces()
-        out = self.core.start(msg.episode, msg.reward, self.learner.counts(), faces, parity, now)
+        self.core.pinned = history is not None
+        out = self.core.start(msg.episode, reward, self.learner.counts() if counts is None else counts, faces,
+                              parity, now)
         return self._after_core(out, now)
 
     def _faces(self):

@@ -146,11 +146,12 @@ def load_module(cfg: ModuleConfig) -> Module:
     if impairment.active and "impairment" in counted:
         impairment.dropped, impairment.duplicated, impairment.reordered = (
             counted["impairment"][k] for k in ("dropped", "duplicated", "reordered"))
-    core = make_core(s.condition, cfg.module, s.agreement, gossip_rng=gossip_rng, gossip_interval=s.gossip_interval)
+    core = make_core(s.condition, cfg.module, s.agreement, gossip_rng=gossip_rng, gossip_interval=s.gossip_interval,
+                     steps=s.steps)
     learner = Learner(module_stream(s.seed, s.run, cfg.module), None if start is None else start.theta)
     node = ModuleNode(cfg.module, s.condition, learner, core,
                       parameter_core=make_parameter_core(s.condition, cfg.module, s.agreement),
-                      episodes_done=0 if start is None else start.episodes_done)
+                      episodes_done=0 if start is None else start.episodes_done, lie=s.lie_for(cfg.module))
     node.learned = [list(r) for r in counted.get("learned", [])]  # what its checkpoint's theta has learned from
     # Where it started: the theta the learner holds, hashed as a checkpoint file would be (equal to the file's iff equal).
     origin = {} if start is None else {"episodes_done": start.episodes_done, "sha256": checkpoint.sha256_of(learner.theta)}

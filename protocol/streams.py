@@ -17,12 +17,14 @@ spawn_key=key)))`` with these keys:
   order keys ``(r, 4, k, 0)``, consumed as in learning (one double per
   decision; N doubles per step), so a trial never reuses a learning draw.
 - injected message impairment on module i's outgoing exchanges in run r:
-  ``(r, 5, i)``.
+  ``(r, 5, i)``;
+- a lying module's random counters in run r: ``(r, 6)``: T doubles per
+  episode from episode 0 on, whether it lies then or not.
 """
 
 import numpy as np
 
-ORDER_KEYS, DECISIONS, FAULT_DRAWS, GOSSIP_CHOICES, EVALUATION, IMPAIRMENT = 0, 1, 2, 3, 4, 5
+ORDER_KEYS, DECISIONS, FAULT_DRAWS, GOSSIP_CHOICES, EVALUATION, IMPAIRMENT, LIE_DRAWS = 0, 1, 2, 3, 4, 5, 6
 """The second element of every spawn key: which kind of draws the stream gives."""
 
 
@@ -59,3 +61,8 @@ def evaluation_streams(seed: int, run: int, trial: int, n: int) -> tuple[list[np
 def impairment_stream(seed: int, run: int, module: int) -> np.random.Generator:
     """Message loss, duplication, delay and reordering on module `module`'s outgoing exchanges."""
     return _stream(seed, (run, IMPAIRMENT, module))
+
+
+def lie_stream(seed: int, run: int) -> np.random.Generator:
+    """A lying module's random counters (the run has at most one liar)."""
+    return _stream(seed, (run, LIE_DRAWS))

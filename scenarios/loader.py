@@ -107,6 +107,11 @@ class Agreement:
     """Averaging at an episode's end: exactly this many rounds, no convergence test (0: to tolerance)."""
     parameter_rounds: int = 1
     """params, params-agree: rounds of theta averaging with the face neighbours after every update (k)."""
+    bounds: bool = False
+    """A module rejects a neighbour's reward no episode allows (|R| > T) and leaves that neighbour out (counted)."""
+    trim: bool = False
+    """Robust combination: with 3 or more neighbours, drop the largest above one's own value and the smallest
+    below it (W-MSR, one faulty neighbour); flood-id: the trimmed mean of what it collected."""
 
     @property
     def round_limit(self) -> int:
@@ -119,13 +124,17 @@ class Agreement:
         return 0.0 if self.budget else self.tolerance
 
 
-FAULT_KINDS = ("kill", "hang", "partition", "kill-coordinator")
+FAULT_KINDS = ("kill", "hang", "partition", "kill-coordinator", "lie")
+LIES = ("inflate", "flip", "counters", "stale")
+"""What a lying module (fault kind 'lie') shares: its reward + 2T, its reward negated, random counters of T
+steps, or the reward and counters of the episode its lie began, again and again (module_node.lies)."""
 
 
 @dataclass(frozen=True, slots=True)
 class FaultEvent:
     kind: str = "kill"
-    """'kill' (SIGKILL a module), 'hang' (SIGSTOP it), 'partition' (cut the group off), 'kill-coordinator'."""
+    """'kill' (SIGKILL a module), 'hang' (SIGSTOP it), 'partition' (cut the group off), 'kill-coordinator',
+    'lie' (the module shares false values: ``what``)."""
     module: int = -1
     """Module id to kill or hang; -1 draws one from the run's fault stream."""
     episode: int = -1
@@ -136,6 +145,8 @@ class FaultEvent:
     """Episodes until the module restarts (kill), resumes (hang) or the partition heals; 0 = never."""
     group: tuple = ()
     """partition: module ids that can only talk among themselves while it lasts."""
+    what: str = ""
+    """lie: one of LIES."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -257,7 +268,17 @@ def _fault_events(where: str, value) -> tuple:
         event = FaultEvent(**kwargs)
         if event.kind == "partition" and not event.group:
             raise ScenarioError(f"{where}: faults.events[{k}].group must list the module ids cut off by the partition")
+        if (event.kind == "lie") != (event.what != ""):
+            raise ScenarioError(f"{where}: faults.events[{k}].what is for a lie, and a lie needs one: "
+                                f"{', '.join(LIES)}")
+        if event.kind == "lie" and event.what not in LIES:
+            raise ScenarioError(f"{where}: faults.events[{k}].what = {event.what!r} is not one of {', '.join(LIES)}")
+        if event.kind == "lie" and (event.module < 0 or event.episode < 0):
+            raise ScenarioError(f"{where}: faults.events[{k}]: a lie's module and episode must be given (>= 0), "
+                                f"not drawn")
         events.append(event)
+    if sum(e.kind == "lie" for e in events) > 1:
+        raise ScenarioError(f"{where}: faults.events: at most one lie (one lying module) in a run")
     return tuple(events)
 
 

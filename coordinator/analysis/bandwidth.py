@@ -256,7 +256,8 @@ def measure_exchange(scenario: Scenario, condition: str, played: Sequence[Played
         raise AnalysisError(f"cannot measure {condition!r} (known: {', '.join(MEASURED_EXCHANGES)})")
     n = scenario.robot.modules
     ag = scenario.agreement
-    cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=VIRTUAL_GOSSIP_INTERVAL)
+    cores = {i: make_core(condition, i, ag, gossip_rng=gossip_stream(seed, 0, i), gossip_interval=VIRTUAL_GOSSIP_INTERVAL,
+                          steps=scenario.episode.steps)
              for i in range(n)}
     clock = clock_for(condition, ag, BUS_TIMING)
     # flood-id: ticks first, so rounds match the engine's count (docs/explanation/agreement.md).

@@ -15,7 +15,9 @@ the coordinator's mean step, episode and exchange-round times
 counters, read when the first episode is in the journal and again after
 the run, so start-up is left out), the packets the loss filter dropped and those
 a full queue dropped, and whether the run is the engine's run (TCP resends
-what is lost, so it should be; a round closed by its time-out is not).
+what is lost, so it should be; a round closed by its time-out is not). A
+run that fails (its modules lost by silence on a link too slow for it) is
+a row saying so, and the table goes on.
 Gossip is asynchronous in real time, so only its first episode is the
 engine's anywhere; flood-id's rounds are real time, so its rounds are left
 out of the comparison.
@@ -33,7 +35,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from coordinator.bench.host_links import LOG_TAIL_CHARS, RUN_TIMEOUT, STEPS, RunFailed
+from coordinator.bench.host_links import RUN_TIMEOUT, STEPS
 from coordinator.core.journal import JOURNAL_FILE
 from coordinator.errors import UserError
 from coordinator.rigs.link_shaping import LinkShape
@@ -89,10 +91,10 @@ def _run(testbed, name: str, modules: int, condition: str, episodes: int, out: P
                                str(episodes), "--set", f"episode.steps={STEPS}", "--record-actions"])
     _first_episode(out / "run-0" / JOURNAL_FILE, run.run, t0 + RUN_TIMEOUT)
     before = {h: testbed.net.counters(h) for h in testbed.placement}
-    if run.finish(RUN_TIMEOUT) != 0:
-        log = (out / "run-0" / "logs" / "coordinator.log").read_text(errors="replace")
-        raise RunFailed(f"the {condition} run over {shape.label} links failed; its coordinator's log ends:\n"
-                        f"{log[-LOG_TAIL_CHARS:]}")
+    if run.finish(RUN_TIMEOUT) != 0:  # a link too slow for a scheme is a finding, not the end of the table
+        log = (out / "run-0" / "logs" / "coordinator.log").read_text(errors="replace").strip().splitlines()
+        return {"link": shape.label, "rate_bit": shape.rate_bit, "loss": shape.loss, "condition": condition,
+                "failed": log[-1] if log else "(no log)", "wall_s": time.perf_counter() - t0}
     wall = time.perf_counter() - t0
     after = {h: testbed.net.counters(h) for h in testbed.placement}
     moved = {f: sum(getattr(c1, f) - getattr(c0, f) for h in after for c0, c1 in zip(before[h], after[h]))
@@ -117,6 +119,8 @@ HEAD = (f"{'link':<24} {'scheme':<9} {'step ms':>8} {'episode ms':>10} {'rounds'
 
 
 def row_line(r: dict) -> str:
+    if "failed" in r:
+        return f"{r['link']:<24} {r['condition']:<9} {'':>72} {r['wall_s']:6.0f}  failed: {r['failed'][-90:]}"
     round_ms = "-" if r["round_ms"] is None else f"{r['round_ms']:.1f}"
     return (f"{r['link']:<24} {r['condition']:<9} {r['step_ms']:8.2f} {r['episode_ms']:10.1f} {r['rounds']:6.1f} "
             f"{round_ms:>8} {r['bytes_per_episode'] / 1e3:10.1f} {r['packets']:8d} {r['lost']:6d} "
@@ -125,12 +129,16 @@ def row_line(r: dict) -> str:
 
 def verdict(rows: list[dict], rate_bit: int = VERDICT_RATE) -> list[dict]:
     """Per scheme measured both unshaped and at rate_bit (no loss): whether it fits (see the module docstring)."""
-    base = {r["condition"]: r for r in rows if r["rate_bit"] is None and r["loss"] == 0}
+    base = {r["condition"]: r for r in rows if r["rate_bit"] is None and r["loss"] == 0 and "failed" not in r}
     out = []
     for r in rows:
         if r["rate_bit"] != rate_bit or r["loss"] != 0 or r["condition"] not in base:
             continue
         b = base[r["condition"]]
+        if "failed" in r:
+            out.append({"condition": r["condition"], "slowdown": float("inf"), "unshaped_episode_ms": b["episode_ms"],
+                        "bus_ms": b["bytes_per_episode"] * 8 / rate_bit * 1e3, "same_run": False, "fits": False})
+            continue
         slowdown = r["episode_ms"] / b["episode_ms"]
         bus_ms = b["bytes_per_episode"] * 8 / rate_bit * 1e3
         same = r["same_run"] in ("yes", "first episode")
@@ -144,7 +152,7 @@ def bench_links(name: str, *, modules: int, settings: list[LinkShape] | None = N
                 episodes: int, say: Callable[[str], None] = print) -> dict:
     """Every scheme over every link setting, saying a row per run and the verdict; returns the figures.
 
-    UserError when namespaces cannot be built here; RunFailed when a run fails."""
+    UserError when namespaces cannot be built here; a run that fails is a row that says so."""
     from coordinator.rigs.hosts_testbed import HostsTestbed
     from coordinator.rigs.link_shaping import rate_text
     from coordinator.rigs.netns import unavailable

@@ -171,8 +171,7 @@ def _links_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=4, metavar="E", help="episodes of each run (default: 4)")
 
 
-def _links(args) -> dict | None:
-    from coordinator.bench.host_links import RunFailed
+def _links(args) -> dict:
     from coordinator.bench.links import SCHEMES, SETTINGS, bench_links
     from coordinator.rigs.link_shaping import LinkShape, parse_rate
 
@@ -183,12 +182,8 @@ def _links(args) -> dict | None:
     except ValueError as exc:
         raise UserError(f"--rate, --loss: {exc}") from None
     settings = [LinkShape(), *rates, *losses] if rates or losses else list(SETTINGS)
-    try:
-        return bench_links(args.scenario, modules=args.modules, settings=settings,
-                           schemes=tuple(args.conditions or SCHEMES), episodes=args.episodes, say=_say)
-    except RunFailed as exc:
-        _note(f"dgaps bench links: error: {exc}")
-        return None
+    return bench_links(args.scenario, modules=args.modules, settings=settings,
+                       schemes=tuple(args.conditions or SCHEMES), episodes=args.episodes, say=_say)
 
 
 def _codec_flags(p: argparse.ArgumentParser) -> None:

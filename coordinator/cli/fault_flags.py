@@ -6,11 +6,13 @@ Core objects: ``add_arguments`` (``--fault``, ``--loss``, ``--duplicate``,
 a bad flag is a ``coordinator.errors.UserError`` naming it).
 
 ``--fault KIND:KEY=VALUE,KEY=VALUE...``: KIND is a ``FaultEvent`` kind
-(kill, hang, partition, kill-coordinator), the keys its fields (module,
-episode, step, duration, group), ints, -1 drawn from the run's fault stream;
-a group lists module ids joined by ``+``. Example:
+(kill, hang, partition, kill-coordinator, lie), the keys its fields (module,
+episode, step, duration, group, what), ints, -1 drawn from the run's fault
+stream; a group lists module ids joined by ``+``; ``what`` names a lie
+(inflate, flip, counters, stale). Example:
 ``--fault kill:module=3,episode=5,step=10,duration=2``,
-``--fault partition:group=0+1+2,episode=4,duration=3``. Events given by flag
+``--fault partition:group=0+1+2,episode=4,duration=3``,
+``--fault lie:module=7,episode=0,what=flip``. Events given by flag
 come after the scenario's; the impairment flags replace the scenario's
 values.
 """
@@ -27,7 +29,8 @@ def add_arguments(group) -> None:
     group.add_argument("--fault", action="append", default=[], metavar="KIND:KEY=VALUE,...",
                        help="inject a fault: KIND one of " + ", ".join(FAULT_KINDS) +
                             "; keys module, episode, step (T: the episode's end), duration (episodes), "
-                            "group (ids joined by +); -1 = drawn; repeatable")
+                            "group (ids joined by +), what (a lie: inflate, flip, counters, stale); -1 = drawn; "
+                            "repeatable")
     group.add_argument("--loss", type=float, metavar="P", help="drop each module-to-module exchange message with probability P")
     group.add_argument("--duplicate", type=float, metavar="P", help="deliver each exchange message twice with probability P")
     group.add_argument("--delay-ms", type=float, metavar="MS", help="hold each exchange message back a uniform 0..MS ms")
@@ -55,6 +58,9 @@ def parse_fault(text: str) -> dict:
             raise ValueError(f"{item!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
         if key in table:
             raise ValueError(f"{key} given twice")
+        if key == "what":
+            table[key] = value.strip()
+            continue
         try:
             table[key] = [int(v) for v in value.split("+")] if key == "group" else int(value)
         except ValueError:

@@ -24,7 +24,7 @@ from pathlib import Path
 from coordinator.cli.flags import writable_dir
 from coordinator.errors import UserError
 from scenarios.conditions import CONDITIONS, ConditionName as C
-from scenarios.loader import Scenario, load, resized, with_overrides
+from scenarios.loader import Scenario, load, replace, resized, with_overrides
 
 STORM_CONDITIONS = (C.CENTRAL, C.AGREE_END, C.AGREE_RC)
 """The conditions a storm runs, unless --condition names one."""
@@ -46,6 +46,9 @@ def add_arguments(p) -> None:
     p.add_argument("--loss-study", action="store_true",
                    help="instead of the battery: learning under loss in the in-memory stack, against the loss-free "
                         "run of each seed; a table and DIR/loss-study.png (docs/explanation/faults.md)")
+    p.add_argument("--lie-study", action="store_true",
+                   help="instead of the battery: learning in the engine beside one lying module, every lie x "
+                        "scheme x defence over --seeds seeds; DIR/cells.jsonl and a table (docs/explanation/faults.md)")
     p.add_argument("--loss-rates", default="0.1,0.2,0.3,0.4", metavar="P,P,...",
                    help="--loss-study: the loss probabilities (default: 0.1,0.2,0.3,0.4)")
     p.add_argument("--duplicate", type=float, default=0.1, metavar="P",
@@ -76,6 +79,27 @@ def _rates(text: str) -> list[float]:
     if bad:
         raise UserError(f"--loss-rates must lie strictly between 0 and 1, got {bad[0]:g}")
     return rates
+
+
+def lie_study_main(args, scenario: Scenario) -> int:
+    """--lie-study: the engine's runs, seed after seed over every cell, DIR/cells.jsonl, the table."""
+    from coordinator.analysis.lie_study import SCHEMES, cells, lie_study, study_table
+    from coordinator.progress import Progress
+
+    if args.seeds < 1:
+        raise UserError(f"--seeds must be at least 1, got {args.seeds}")
+    schemes = tuple(SCHEMES) if args.condition is None else (args.condition,)
+    if any(c not in SCHEMES for c in schemes):
+        raise UserError(f"--lie-study runs {', '.join(SCHEMES)}; not --condition {args.condition}")
+    seeds = range(args.seed, args.seed + args.seeds)
+    progress = Progress(args.episodes * len(cells(schemes)) * len(seeds), "lie study")
+    try:
+        rows = lie_study(scenario, schemes, seeds, args.out, progress, _say)
+    finally:
+        progress.close()
+    print(json.dumps(rows, indent=2) if args.json else study_table(rows))
+    print(f"(rows: {args.out / 'cells.jsonl'})")
+    return 0
 
 
 def loss_study_main(args, scenario: Scenario) -> int:
@@ -170,14 +194,21 @@ def main(args) -> int:
     if args.seed < 0:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
     writable_dir(args.out)
+    rounds = scenario.agreement.max_rounds
     scenario = battery_base(scenario, args.episodes)
+    if args.lie_study:  # the engine's study keeps the scenario's rounds; zenoh runs are kept short
+        scenario = replace(scenario, "agreement", max_rounds=rounds)
     options = LaunchOptions(checkpoint_every=1, reply_timeout=args.reply_timeout, round_timeout=args.round_timeout)
     what = (f"a loss study, {', '.join(LOSS_CONDITIONS) if args.condition is None else args.condition}"
-            if args.loss_study else args.condition or C.AGREE_END)
+            if args.loss_study else "a lie study" if args.lie_study else args.condition or C.AGREE_END)
     _say(f"dgaps faults: {scenario.scenario.name}, {scenario.robot.modules} modules, T = {scenario.episode.steps}, "
          f"{args.episodes} episodes, {what}{f', a storm of {args.storm}' if args.storm else ''}, seed {args.seed}, "
          f"reply timeout {args.reply_timeout:g} s, "
          f"round timeout {args.round_timeout:g} s, max_rounds {scenario.agreement.max_rounds}")
+    if args.lie_study:
+        if args.storm is not None or args.loss_study:
+            raise UserError("--lie-study, --loss-study and --storm are different commands: give one")
+        return lie_study_main(args, scenario)
     if args.loss_study:
         if args.storm is not None:
             raise UserError("--loss-study and --storm are two different commands: give one")

@@ -18,6 +18,7 @@ explicit --episodes (docs/explanation/runtime.md, "How long a zenoh run takes").
 """
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -165,7 +166,7 @@ def scenario_from_args(args) -> Scenario:
                                             ("--check-sends", args.check_sends),
                                             ("--hosts", args.hosts is not None), ("--run-id", args.run_id is not None),
                                             ("--key-file", args.key_file is not None)) if given]
-    zenoh_flags += fault_flags.given(args)
+    zenoh_flags += [flag for flag in fault_flags.given(args) if flag != "--fault"]  # a lie runs in the engine too
     if args.engine != "zenoh" and zenoh_flags:
         raise UserError(f"{zenoh_flags[0]} needs --engine zenoh")
     if args.checkpoint_every is not None and args.checkpoint_every < 0:
@@ -175,8 +176,10 @@ def scenario_from_args(args) -> Scenario:
             raise UserError(f"{flag} must be positive, got {value:g}")
     scenario = fault_flags.apply(scenario, args)
     if scenario.faults != Faults():
-        if args.engine != "zenoh":
-            raise UserError("[faults] needs --engine zenoh (the local engine injects no faults); "
+        only_lies = (all(e.kind == "lie" for e in scenario.faults.events)
+                     and dataclasses.replace(scenario.faults, events=()) == Faults())
+        if args.engine != "zenoh" and not only_lies:
+            raise UserError("[faults] needs --engine zenoh (the local engine injects only lies); "
                             "remove the section or add --engine zenoh")
         from coordinator.faults import fault_plan
 

@@ -325,6 +325,9 @@ def _inject(core, e: int, t: int) -> Wait:
         if f.kind == "partition":
             core.record({**base, "group": list(f.group), "until": f.until})
             continue
+        if f.kind == "lie":  # the module lies by itself (module_node.lies); the record says when
+            core.record({**base, "what": f.what, "until": f.until})
+            continue
         if f.kind == "kill-coordinator":
             core.record(base)  # durable before the kill: a resumed run never repeats it
             yield from ask(core, k, "kill-coordinator", -1)

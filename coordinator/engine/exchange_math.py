@@ -22,6 +22,15 @@ are bit for bit the cores' ones and the counters agree to rounding.
 Faces: ``faces[i, f]`` is the live module on face f (0 N, 1 E, 2 S, 3 W) of
 live module i, or -1; ``neighbourhood`` compacts them into the arrays the
 rounds read (``mix_round``, whose vectors carry a pad slot, ``PAD``).
+Defences (``agreement.bounds``, ``agreement.trim``) and a lying module
+(``module_node.lies``): ``pin`` is the module whose value stays as it is in
+every averaging round (a liar that keeps sharing its lie; -1: none),
+``bound`` the largest |reward| a share may carry (inf: no bounds; a module
+leaves a neighbour whose share exceeds it out of every round, as the cores
+do when they reject its first share), ``trim`` the robust rule
+(``module_node.agreement_math.trim_keep``), whose kept neighbours depend on
+the values, so its counters' mixing matrix is built round by round.
+
 Pairwise matchings use lattice-coordinate parity
 (``module_node.agreement_math.partner_face``, the one copy of the rule):
 ``origin`` is the grid cell of lattice (0, 0). docs/explanation/same-run.md says why each
@@ -32,7 +41,7 @@ import numpy as np
 from protocol.jit import njit
 
 from coordinator.physics import rules
-from module_node.agreement_math import PAIRWISE_STREAK, partner_face
+from module_node.agreement_math import PAIRWISE_STREAK, partner_face, trim_keep
 from scenarios.conditions import CONDITIONS, ConditionName as C
 
 DGAPS, DGAPS_MEAN, AGREE_STEP, AGREE_END, AGREE_RC, FLOOD_ID, GOSSIP, PARAMS, PARAMS_AGREE, CENTRAL = (
@@ -160,30 +169,104 @@ def padded(x):
 
 
 @njit
-def average(grid, pos, origin, live, pairwise, tolerance, max_rounds, x, with_m, m):
+def average(grid, pos, origin, live, pairwise, tolerance, max_rounds, x, with_m, m, pin=-1, bound=np.inf,
+            trim=False):
     """Average x in place to convergence (docs/explanation/agreement.md); m = mixing matrix if with_m. Returns rounds."""
     n = x.shape[0]
     faces = np.empty((n, 4), dtype=np.int64)
     live_faces(grid, pos, live, faces)
     nbr, deg, partner = neighbourhood(faces, live, pos, origin)
+    if bound < np.inf:
+        _leave_out(x, bound, nbr, deg, partner)
     need = PAIRWISE_STREAK if pairwise else 1
     v = padded(x)
-    rounds = _rounds(v, np.empty(n + 1), np.zeros(n, dtype=np.int64), nbr, deg, partner, live, pairwise,
-                     tolerance, max_rounds, need)
+    if trim and not pairwise:
+        rounds = _trimmed_rounds(v, nbr, deg, live, tolerance, max_rounds, pin, with_m, m)
+    else:
+        rounds = _rounds(v, np.empty(n + 1), np.zeros(n, dtype=np.int64), nbr, deg, partner, live, pairwise,
+                         tolerance, max_rounds, need, pin)
+        if with_m:
+            mixing_matrix(nbr, deg, partner, live, pairwise, rounds, m, pin)
     x[:] = v[:n]
-    if with_m:
-        mixing_matrix(nbr, deg, partner, live, pairwise, rounds, m)
     return rounds
 
 
 @njit(leaf=True)
-def _rounds(x, spare, streak, nbr, deg, partner, live, pairwise, tolerance, max_rounds, need):
+def _leave_out(x, bound, nbr, deg, partner):
+    """Every module's neighbours and partners without those whose value exceeds bound (its own is never checked)."""
+    n = nbr.shape[0]
+    for i in range(n):
+        k = 0
+        for f in range(deg[i]):
+            j = nbr[i, f]
+            if abs(x[j]) <= bound:
+                nbr[i, k] = j
+                k += 1
+        for f in range(k, 4):
+            nbr[i, f] = n
+        deg[i] = k
+        for r in range(4):
+            j = partner[r, i]
+            if j >= 0 and abs(x[j]) > bound:
+                partner[r, i] = -1
+
+
+@njit
+def _trimmed_rounds(v, nbr, deg, live, tolerance, max_rounds, pin, with_m, m):
+    """Neighbour rounds on the padded v with the trimmed rule (and m, the counters' weights, alongside). Rounds."""
+    n = nbr.shape[0]
+    new_v = np.empty(n + 1)
+    keep = np.zeros((n, 4), dtype=np.bool_)
+    vals = np.empty(4)
+    kept = np.zeros(n, dtype=np.int64)
+    if with_m:
+        m[:, :] = np.eye(n)
+    new_m = np.empty((n, n))
+    rounds = 0
+    while rounds < max_rounds:
+        for i in range(n):
+            for f in range(deg[i]):
+                vals[f] = v[nbr[i, f]]
+            kept[i] = trim_keep(v[i], vals, deg[i], keep[i], False)
+            total = v[i]
+            for f in range(deg[i]):
+                if keep[i, f]:
+                    total += v[nbr[i, f]]
+            new_v[i] = total / (1.0 + kept[i])
+        if pin >= 0:
+            new_v[pin] = v[pin]
+        new_v[n] = PAD
+        if with_m:
+            for i in range(n):
+                for c in range(n):
+                    acc = m[i, c]
+                    if i != pin:
+                        for f in range(deg[i]):
+                            if keep[i, f]:
+                                acc += m[nbr[i, f], c]
+                        acc /= 1.0 + kept[i]
+                    new_m[i, c] = acc
+            m[:, :] = new_m
+        done = True
+        for i in range(n):
+            done &= abs(new_v[i] - v[i]) < tolerance or not live[i]
+        v[:] = new_v
+        rounds += 1
+        if done:
+            break
+    return rounds
+
+
+@njit(leaf=True)
+def _rounds(x, spare, streak, nbr, deg, partner, live, pairwise, tolerance, max_rounds, need, pin):
     """average's rounds on the padded x in place (spare: scratch of its size, streak: zeros). Returns the rounds."""
     n = nbr.shape[0]
     v, new_v = x, spare
     rounds = 0
     while rounds < max_rounds:
         mix_round(v, nbr, deg, partner, live, pairwise, rounds, new_v)
+        if pin >= 0:
+            new_v[pin] = v[pin]
         done = True
         if need == 1:  # no streaks to keep: one pass that the compiler can vectorise
             for i in range(n):
@@ -209,7 +292,7 @@ def _rounds(x, spare, streak, nbr, deg, partner, live, pairwise, tolerance, max_
 
 
 @njit
-def _round_matrix(nbr, deg, partner, live, pairwise, r):
+def _round_matrix(nbr, deg, partner, live, pairwise, r, pin):
     """W with x(after round r) = W x(before): one round as a matrix, column k the round of e_k."""
     n = nbr.shape[0]
     w = np.empty((n, n))
@@ -218,13 +301,15 @@ def _round_matrix(nbr, deg, partner, live, pairwise, r):
     for k in range(n):
         e[k] = 1.0
         mix_round(e, nbr, deg, partner, live, pairwise, r, col)
+        if pin >= 0:
+            col[pin] = e[pin]
         w[:, k] = col[:n]
         e[k] = 0.0
     return w
 
 
 @njit
-def mixing_matrix(nbr, deg, partner, live, pairwise, rounds, m):
+def mixing_matrix(nbr, deg, partner, live, pairwise, rounds, m, pin=-1):
     """m = the product of rounds 0 .. rounds-1 as a matrix, by repeated squaring.
 
     Averaging is linear, so this is what the rounds do to the identity matrix
@@ -232,12 +317,12 @@ def mixing_matrix(nbr, deg, partner, live, pairwise, rounds, m):
     Pairwise rounds repeat with period 4: m = W_{q-1}..W_0 (W_3 W_2 W_1 W_0)^c.
     """
     if pairwise:
-        base = _round_matrix(nbr, deg, partner, live, pairwise, 0)
+        base = _round_matrix(nbr, deg, partner, live, pairwise, 0, pin)
         for r in range(1, 4):
-            base = _round_matrix(nbr, deg, partner, live, pairwise, r) @ base
+            base = _round_matrix(nbr, deg, partner, live, pairwise, r, pin) @ base
         cycles, rest = rounds // 4, rounds % 4
     else:
-        base = _round_matrix(nbr, deg, partner, live, pairwise, 0)
+        base = _round_matrix(nbr, deg, partner, live, pairwise, 0, pin)
         cycles, rest = rounds, 0
     acc = np.eye(nbr.shape[0])
     while cycles:
@@ -247,7 +332,7 @@ def mixing_matrix(nbr, deg, partner, live, pairwise, rounds, m):
         if cycles:
             base = base @ base
     for r in range(rest):
-        acc = _round_matrix(nbr, deg, partner, live, pairwise, r) @ acc
+        acc = _round_matrix(nbr, deg, partner, live, pairwise, r, pin) @ acc
     m[:, :] = acc
 
 
@@ -270,24 +355,39 @@ def step_exchange(grid, pos, origin, live, pairwise, first_round, k, x, faces, n
 
 
 @njit
-def flood(grid, pos, live, timeout, max_rounds, rewards, agreed, mix):
-    """Flooding with no loss: round r brings every id at distance r + 1. Returns rounds."""
+def flood(grid, pos, live, timeout, max_rounds, rewards, agreed, mix, bound=np.inf, trim=False):
+    """Flooding with no loss: round r brings every id at distance r + 1. Returns rounds.
+
+    bound: a flood whose reward exceeds it is neither kept nor forwarded by anyone but its origin; trim: each
+    module drops the largest and the smallest reward it collected (trim_keep, always) with their counters."""
     n = rewards.shape[0]
     faces = np.empty((n, 4), dtype=np.int64)
     live_faces(grid, pos, live, faces)
     dist, diameter = distances(faces, live)
     # The last new id arrives in round diameter - 1; then timeout quiet rounds.
     rounds = min(diameter + timeout, max_rounds)
+    ids = np.empty(n, dtype=np.int64)
+    vals = np.empty(n)
+    keep = np.zeros(n, dtype=np.bool_)
     for i in range(n):
-        total = 0.0
         count = 0
         for j in range(n):
-            got = live[i] and 0 <= dist[i, j] <= rounds
-            mix[i, j] = 1.0 if got else 0.0
+            got = live[i] and 0 <= dist[i, j] <= rounds and (j == i or abs(rewards[j]) <= bound)
+            mix[i, j] = 0.0
             if got:
-                total += rewards[j]
+                ids[count] = j
+                vals[count] = rewards[j]
                 count += 1
-        agreed[i] = total / count if count else 0.0
+        if trim:
+            trim_keep(0.0, vals, count, keep, True)
+        total = 0.0
+        kept = 0
+        for k in range(count):
+            if not trim or keep[k]:
+                mix[i, ids[k]] = 1.0
+                total += vals[k]
+                kept += 1
+        agreed[i] = total / kept if kept else 0.0
     return rounds
 
 
@@ -477,11 +577,13 @@ def average_parameters(grid, pos, live, theta, rounds, touched, dirty, sent_rows
 
 
 @njit
-def end_of_episode(cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip, agreed, mix):
+def end_of_episode(cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip, agreed, mix, pin=-1,
+                   bound=np.inf, trim=False):
     """agreed / mix for condition cond at the episode's final configuration.
 
     step_x (N x 1) is agree-step's per-step estimate (from the play kernel),
-    u_gossip the gossip uniforms of this episode (N x 2 x G; unused otherwise).
+    u_gossip the gossip uniforms of this episode (N x 2 x G; unused otherwise);
+    pin, bound and trim as in the module docstring (averaging and flooding only).
     """
     if cond == DGAPS or cond == PARAMS:
         agreed[:] = rewards
@@ -498,10 +600,10 @@ def end_of_episode(cond, grid, pos, origin, rewards, dx, step_x, live, params, u
         agreed[:] = rewards
         with_m = cond == AGREE_RC
         rounds = average(grid, pos, origin, live, pairwise, params[P_TOLERANCE], int(params[P_ROUND_LIMIT]), agreed,
-                         with_m, mix)
+                         with_m, mix, pin, bound, trim)
         return not with_m, rounds
     if cond == FLOOD_ID:
-        rounds = flood(grid, pos, live, int(params[P_FLOOD_TIMEOUT]), max_rounds, rewards, agreed, mix)
+        rounds = flood(grid, pos, live, int(params[P_FLOOD_TIMEOUT]), max_rounds, rewards, agreed, mix, bound, trim)
         return False, rounds
     if cond == GOSSIP:
         return False, gossip(grid, pos, live, rewards, u_gossip, agreed, mix)

@@ -12,6 +12,13 @@ sum_j M[i, j] C_j). Own counters are M = I; central is one shared theta with
 M = ones. The agreement conditions fill R and M in
 ``coordinator.engine.exchange_math``; agree-step's estimate is averaged after every
 time step inside ``play_steps`` (docs/explanation/agreement.md).
+
+A lying module (``module_node.lies``, the scenario's one ``lie`` event) is
+``LieSpec``: ``_lie`` turns its reward and its row of the histories the
+modules learn from into what it shares, after the episode's dx is taken
+(the metrics are the robot's true motion; the recorded actions its true
+actions), and pins its value in the averaging rounds. The defences are the
+scenario's ``agreement.bounds`` (|R| <= T) and ``agreement.trim``.
 """
 
 from collections.abc import Callable
@@ -24,7 +31,8 @@ from coordinator.engine import exchange_math as xm
 from coordinator.engine import wire_bytes as wb
 from coordinator.physics import rules
 from coordinator.physics.lattice import initial_cells
-from protocol.streams import coordinator_stream, gossip_stream, module_streams
+from module_node import lies
+from protocol.streams import coordinator_stream, gossip_stream, lie_stream, module_streams
 from module_node.gaps import Schedule, policy_row, row_total, sample_row, update_row_with
 from protocol.experience import TABLE_SHAPE
 from scenarios.conditions import CONDITIONS
@@ -243,6 +251,51 @@ def learn(theta_i, hist_o, hist_a, weights, live, step, beta, counts, rows, seen
     return nrows
 
 
+@dataclass(frozen=True, slots=True)
+class LieSpec:
+    """The run's lie as the kernel reads it (module -1: nobody lies)."""
+
+    module: int = -1
+    code: int = 0
+    first: int = 0
+    until: int = -1
+    """The first episode it no longer lies in (-1: it lies to the end)."""
+
+    @staticmethod
+    def of(scenario: Scenario) -> "LieSpec":
+        e = lies.lie_event(scenario.faults)
+        if e is None:
+            return LieSpec()
+        return LieSpec(e.module, lies.CODES[e.what], e.episode, e.episode + e.duration if e.duration else -1)
+
+
+@njit(leaf=True)
+def _lie(lie, ge, rewards, hist_o, hist_a, lie_o, lie_a, u_lie, stale_o, stale_a, stale_r, live):
+    """If module lie[0] lies in global episode ge: its shared reward into rewards, the histories the modules
+    learn from into lie_o / lie_a, and its id (the pinned module); else -1 (learn from hist_o / hist_a)."""
+    i, code, first, until = lie[0], lie[1], lie[2], lie[3]
+    if i < 0 or ge < first or (until >= 0 and ge >= until) or not live[i]:
+        return -1
+    n, steps = hist_o.shape
+    if ge == first:
+        stale_r[0] = rewards[i]
+        for t in range(steps):
+            stale_o[t] = hist_o[i, t]
+            stale_a[t] = hist_a[i, t]
+    rewards[i] = lies.lied_reward(code, rewards[i], stale_r[0], float(steps))
+    for j in range(n):  # no slice copies: a leaf kernel allocates nothing
+        for t in range(steps):
+            lie_o[j, t] = hist_o[j, t]
+            lie_a[j, t] = hist_a[j, t]
+    if code == lies.COUNTERS:
+        lies.random_history(u_lie, lie_o[i], lie_a[i])
+    elif code == lies.STALE:
+        for t in range(steps):
+            lie_o[i, t] = stale_o[t]
+            lie_a[i, t] = stale_a[t]
+    return i
+
+
 @njit(leaf=True)
 def _owners(same, owner):
     """owner[i]: the first module of i's run of bitwise-equal tables (same[i]: theta[i] equals theta[i - 1])."""
@@ -306,9 +359,13 @@ def _learn_modules(theta, hist_o, hist_a, live, alpha, agreed, mix, own_counters
 def run_chunk(
     cond, theta, init_grid, init_pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas, betas,
     scale, params, base, first, dx_out, moves_out, rounds_out, wire_out, delta_out, actions_out, agreed_out, record,
-    carry,
+    carry, lie, u_lie, stale_o, stale_a, stale_r, bound, trim,
 ):
     """Play and learn len(alphas) episodes, the first being episode ``first``; theta is updated in place.
+
+    lie (module, code, first, until as int64), u_lie (episodes x T, its
+    random counters' doubles) and the stale arrays: the lie (``_lie``);
+    bound, trim: the defences (exchange_math).
 
     u_dec is N x episodes x T, u_perm episodes x T x N, u_gossip N x episodes
     x 2 x G (gossip only; G = 0 otherwise), each with room for at least
@@ -347,6 +404,8 @@ def run_chunk(
     spare = np.zeros(theta.shape) if theta_k else np.zeros((1, 1, 1))
     probs, stamp = policy_cache(theta.shape[0])
     scratch = play_scratch(n)
+    lie_o = np.zeros((n, steps), dtype=np.int64)
+    lie_a = np.zeros((n, steps), dtype=np.int64)
     for e in range(alphas.shape[0]):
         now = e + 1
         if not shared:
@@ -362,12 +421,15 @@ def run_chunk(
         dx = rewards.mean()
         dx_out[e] = dx
         moves_out[e] = moves
+        pin = _lie(lie, first + e, rewards, hist_o, hist_a, lie_o, lie_a, u_lie[e], stale_o, stale_a,
+                   stale_r, live)
+        learn_o, learn_a = (hist_o, hist_a) if pin < 0 else (lie_o, lie_a)
         # Each condition gives per-module rewards and counter weights.
         own_counters, rounds = xm.end_of_episode(
-            cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip[:, e], agreed, mix)
+            cond, grid, pos, origin, rewards, dx, step_x, live, params, u_gossip[:, e], agreed, mix, pin, bound, trim)
         rounds_out[e] = rounds + steps * step_k + theta_k
         wire[0] += wb.episode_bytes(cond, base, first + e, grid, pos, origin, live, rewards, params, rounds,
-                                    hist_o, hist_a, u_gossip[:, e])
+                                    learn_o, learn_a, u_gossip[:, e])
         wire_out[e] = wire[0]
         delta_out[e] = wire[0]
         if record:
@@ -377,10 +439,10 @@ def run_chunk(
                     actions_out[e, t, i] = hist_a[i, t]
         alpha = alphas[e] * scale
         if shared:
-            learn(theta[0], hist_o, hist_a, ones, live, alpha * dx, beta, work[0], work[1], work[2], work[3],
+            learn(theta[0], learn_o, learn_a, ones, live, alpha * dx, beta, work[0], work[1], work[2], work[3],
                   probs[0], stamp[0], now)
             continue
-        _learn_modules(theta, hist_o, hist_a, live, alpha, agreed, mix, own_counters, beta, work, probs, stamp, now,
+        _learn_modules(theta, learn_o, learn_a, live, alpha, agreed, mix, own_counters, beta, work, probs, stamp, now,
                        owner, same, touched, dirty)
         if theta_k:
             deg = xm.average_parameters(grid, pos, live, theta, theta_k, touched, dirty, sent_rows, sent_dirty, spare)
@@ -445,6 +507,12 @@ def run_local(
     u_dec = np.empty((n, chunk, steps))
     u_perm = np.empty((chunk, steps, n))
     u_gossip = np.empty((n, chunk, 2, gossip_rounds))
+    spec = LieSpec.of(scenario)
+    lie = np.array([spec.module, spec.code, spec.first, spec.until], dtype=np.int64)
+    lie_rng = lie_stream(seed, run) if spec.module >= 0 else None
+    u_lie = np.zeros((chunk, steps))
+    stale_o, stale_a, stale_r = np.zeros(steps, dtype=np.int64), np.zeros(steps, dtype=np.int64), np.zeros(1)
+    bound = float(steps) if scenario.agreement.bounds else np.inf
     for first in range(0, total, CHUNK):
         k = min(CHUNK, total - first)
         # Decisions: module i's stream, one double per decision, in time order.
@@ -455,12 +523,15 @@ def run_local(
         # Gossip: module i's stream, per episode G delays then G partner choices.
         for i, r in enumerate(gossip_rngs):
             r.random(out=u_gossip[i, :k].reshape(-1))
+        # A lie's random counters: T doubles per episode (module_node.lies).
+        if lie_rng is not None:
+            lie_rng.random(out=u_lie[:k].reshape(-1))
         sl = slice(first, first + k)
         run_chunk(
             rule.code, theta, grid, pos, origin, synchronous, u_dec, u_perm, u_gossip, alphas[sl], betas[sl],
             lr.alpha_scale if rule.scaled else 1.0, params, base, first, dx[sl], moves[sl], rounds[sl], wire[sl],
             delta[sl], actions[sl] if record_actions else actions, agreed[sl] if record_actions else agreed,
-            record_actions, carry,
+            record_actions, carry, lie, u_lie, stale_o, stale_a, stale_r, bound, scenario.agreement.trim,
         )
         if progress is not None:
             progress(dx[sl])

@@ -21,9 +21,9 @@ PROCESS_FAULTS = ("kill", "hang", "kill-coordinator")
 @dataclass(frozen=True, slots=True)
 class PlannedFault:
     kind: str
-    """'kill', 'hang', 'partition' or 'kill-coordinator'."""
+    """'kill', 'hang', 'partition', 'kill-coordinator' or 'lie'."""
     module: int
-    """The module killed or hung (-1 for partition and kill-coordinator)."""
+    """The module killed, hung or lying (-1 for partition and kill-coordinator)."""
     episode: int
     """Episode in which it happens."""
     step: int
@@ -32,10 +32,12 @@ class PlannedFault:
     """Episode at which it is undone (restart, SIGCONT, partition healed); None = never."""
     group: tuple[int, ...] = ()
     """partition: the modules cut off from the rest."""
+    what: str = ""
+    """lie: what the module shares (the module carries its lie out itself; module_node.lies)."""
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "module": self.module, "episode": self.episode, "step": self.step,
-                "until": self.until, "group": list(self.group)}
+                "until": self.until, "group": list(self.group), **({"what": self.what} if self.what else {})}
 
 
 def plan(faults: Faults, seed: int, run: int, modules: int, episodes: int, steps: int) -> list[PlannedFault]:
@@ -43,12 +45,13 @@ def plan(faults: Faults, seed: int, run: int, modules: int, episodes: int, steps
     rng = fault_stream(seed, run)
     out = []
     for k, e in enumerate(faults.events):
-        per_module = e.kind in ("kill", "hang")
+        per_module = e.kind in ("kill", "hang", "lie")
         module = e.module
         if per_module and module < 0:
             module = int(rng.integers(modules))
         episode = e.episode if e.episode >= 0 else int(rng.integers(1, max(2, episodes)))
-        step = e.step if e.step >= 0 else int(rng.integers(steps))
+        # A lie takes effect when its episode's exchange starts (step T); it draws nothing.
+        step = e.step if e.step >= 0 else steps if e.kind == "lie" else int(rng.integers(steps))
         if per_module and module >= modules:
             raise ValueError(f"faults.events[{k}].module = {module}: the robot has modules 0..{modules - 1}")
         if episode >= episodes:
@@ -61,7 +64,7 @@ def plan(faults: Faults, seed: int, run: int, modules: int, episodes: int, steps
             raise ValueError(f"faults.events[{k}].group: no module {bad[0]} in a robot of {modules}")
         out.append(PlannedFault(
             kind=e.kind, module=module if per_module else -1, episode=episode, step=step,
-            until=episode + e.duration if e.duration > 0 else None, group=tuple(e.group),
+            until=episode + e.duration if e.duration > 0 else None, group=tuple(e.group), what=e.what,
         ))
     return out
 
@@ -87,7 +90,7 @@ class FaultScript:
 
     def undone_at(self, episode: int) -> list[tuple[int, PlannedFault]]:
         """The faults undone at the start of this episode (restart, continue, heal)."""
-        return [(k, f) for k, f in enumerate(self.plan) if f.until == episode and f.kind != "kill-coordinator"]
+        return [(k, f) for k, f in enumerate(self.plan) if f.until == episode and f.kind not in ("kill-coordinator", "lie")]
 
     def cut(self, episode: int, step: int) -> frozenset:
         """The modules cut off by a partition active at this episode and step."""

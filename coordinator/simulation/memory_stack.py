@@ -51,6 +51,7 @@ from coordinator.simulation.memory_bus import FOREVER, ready_links
 from module_node.cores import make_core
 from module_node.parameter_averaging import make_parameter_core
 from module_node.learner import Learner
+from module_node.lies import lie_of
 from module_node.node import ModuleNode, Outgoing
 from protocol import messages as m
 from protocol.constants import VIRTUAL_GOSSIP_INTERVAL
@@ -131,7 +132,8 @@ class MemoryStack:
         gossip = gossip_stream(c.seed, c.run, i)
         if start is not None:
             gossip.bit_generator.state = start.gossip
-        core = make_core(c.condition, i, c.scenario.agreement, gossip_rng=gossip, gossip_interval=self.gossip_interval)
+        core = make_core(c.condition, i, c.scenario.agreement, gossip_rng=gossip, gossip_interval=self.gossip_interval,
+                         steps=c.scenario.episode.steps)
         learner = Learner(module_stream(c.seed, c.run, i), None if start is None else start.theta)
         self.gossip[i] = gossip
         f = c.scenario.faults
@@ -143,7 +145,8 @@ class MemoryStack:
             self.impairment_rng[i] = rng
         return ModuleNode(i, c.condition, learner, core,
                           parameter_core=make_parameter_core(c.condition, i, c.scenario.agreement),
-                          episodes_done=0 if start is None else start.episodes_done)
+                          episodes_done=0 if start is None else start.episodes_done,
+                          lie=lie_of(c.scenario.faults, i, c.seed, c.run, c.scenario.episode.steps))
 
     @classmethod
     def resume(cls, cfg: CoordinatorConfig, before: "MemoryStack", **kw) -> "MemoryStack":
