@@ -38,7 +38,7 @@ from pathlib import Path
 from coordinator.bench.host_links import RUN_TIMEOUT, STEPS
 from coordinator.core.journal import JOURNAL_FILE
 from coordinator.errors import UserError
-from coordinator.rigs.link_shaping import LinkShape
+from coordinator.rigs.link_shaping import LinkShape, parse_rate
 
 SETTINGS = (LinkShape(), LinkShape(12_000_000), LinkShape(1_000_000), LinkShape(250_000), LinkShape(loss=0.01),
             LinkShape(loss=0.05), LinkShape(loss=0.20))
@@ -50,6 +50,17 @@ FIT_SLOWDOWN = 1.5
 VERDICT_RATE = 1_000_000
 POLL_S = 0.02
 """Seconds between looks at the journal for the first episode."""
+
+
+def settings_of(rates, losses) -> list[LinkShape]:
+    """The unshaped links, each rate in tc's units (no loss) and each loss (no rate limit); SETTINGS if none given.
+
+    UserError naming a bad rate or loss."""
+    try:
+        shaped = [LinkShape(parse_rate(r)) for r in rates] + [LinkShape(loss=p) for p in losses]
+    except ValueError as exc:
+        raise UserError(f"--rate, --loss: {exc}") from None
+    return [LinkShape(), *shaped] if shaped else list(SETTINGS)
 
 
 def _same(run_dir: Path, local, condition: str) -> str:

@@ -172,16 +172,10 @@ def _links_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _links(args) -> dict:
-    from coordinator.bench.links import SCHEMES, SETTINGS, bench_links
-    from coordinator.rigs.link_shaping import LinkShape, parse_rate
+    from coordinator.bench.links import SCHEMES, bench_links, settings_of
 
     at_least(("--modules", args.modules, 2), ("--episodes", args.episodes, 2))
-    try:
-        rates = [LinkShape(parse_rate(r)) for r in args.rate or ()]
-        losses = [LinkShape(loss=p) for p in args.loss or ()]
-    except ValueError as exc:
-        raise UserError(f"--rate, --loss: {exc}") from None
-    settings = [LinkShape(), *rates, *losses] if rates or losses else list(SETTINGS)
+    settings = settings_of(args.rate or (), args.loss or ())
     return bench_links(args.scenario, modules=args.modules, settings=settings,
                        schemes=tuple(args.conditions or SCHEMES), episodes=args.episodes, say=_say)
 
