@@ -14,6 +14,9 @@ per run. The defences are the scenario's ``agreement.bounds`` (a reward no
 episode allows is rejected) and ``agreement.trim`` (the trimmed rule);
 central learns from the coordinator's sum and the true dx, so only a lie in
 the counters reaches it, and neither defence applies to it or to gossip.
+params-agree agrees on the reward as agree-end does (with its defences),
+then averages theta with its neighbours: the liar's theta, learned from its
+lie, takes part as any module's.
 The seeds go round the cells (every cell's seed 0, then every cell's seed
 1, ...), so a study stopped early has every cell with the same number of
 seeds.
@@ -28,7 +31,7 @@ from coordinator import results
 from scenarios.loader import LIES, Scenario, replace
 
 SCHEMES = {"central": ("none",), "agree-end": ("none", "bounds", "trim"), "agree-rc": ("none", "bounds", "trim"),
-           "flood-id": ("none", "bounds", "trim"), "gossip": ("none",)}
+           "flood-id": ("none", "bounds", "trim"), "gossip": ("none",), "params-agree": ("none", "bounds", "trim")}
 """Each scheme and the defences it can use."""
 HONEST = "none"
 DEFENCE_SETTINGS = {"none": {}, "bounds": {"bounds": True}, "trim": {"trim": True}}
