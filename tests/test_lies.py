@@ -36,8 +36,8 @@ def _stack(s, condition):
     return stack, stack.run()
 
 
-CASES = ([(c, w, d) for c in ("agree-end", "agree-rc", "flood-id") for w in LIES for d in DEFENCES]
-         + [(c, w, "none") for c in ("central", "gossip") for w in LIES])
+CASES = ([(c, w, d) for c in ("agree-end", "agree-rc", "flood-id", "params-agree") for w in LIES for d in DEFENCES]
+         + [(c, w, "none") for c in ("central", "gossip", "params") for w in LIES])
 
 
 @pytest.mark.parametrize(("condition", "what", "defence"), CASES)
@@ -48,10 +48,10 @@ def test_a_lie_in_the_stack_in_memory_is_the_engine(condition, what, defence):
     assert_same_run(got, want, theta_tol=1e-9, agreed_tol=1e-9,
                     ignore=("rounds",) if condition == "gossip" else ())
     rejected = sum(n.core.rejected["implausible reward"] for n in stack.nodes.values() if n.core is not None)
-    assert (rejected > 0) == (what == "inflate" and defence == "bounds" and condition != "gossip")
+    assert (rejected > 0) == (what == "inflate" and defence == "bounds" and condition not in ("gossip", "params"))
 
 
-@pytest.mark.parametrize("condition", ["agree-end", "agree-rc", "flood-id", "central"])
+@pytest.mark.parametrize("condition", ["agree-end", "agree-rc", "flood-id", "params-agree", "central"])
 def test_a_lie_changes_learning_and_an_honest_run_is_untouched_by_the_defences(condition):
     honest = run_local(scenario(None), condition, seed=SEED, run=2)
     lied = run_local(scenario("counters" if condition == "central" else "flip"), condition, seed=SEED, run=2)
@@ -109,7 +109,7 @@ def test_a_lie_is_one_named_module_from_a_given_episode():
 
 
 ZENOH_CELLS = [("agree-end", "inflate", "bounds"), ("agree-rc", "flip", "trim"), ("flood-id", "stale", "trim"),
-               ("central", "counters", "none")]
+               ("central", "counters", "none"), ("params-agree", "inflate", "trim")]
 """One cell of the lie study per scheme over zenoh (gossip is asynchronous in real time: only its first episode,
 before any lie is learned from, is the engine's anywhere)."""
 
