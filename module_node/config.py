@@ -25,9 +25,9 @@ from pathlib import Path
 from protocol.constants import GOSSIP_INTERVAL, HELLO_INTERVAL, IDLE_TIMEOUT, RETURN_TIMEOUT, START_TIMEOUT
 from protocol.keys import check_run_id
 from protocol.transport_zenoh import LOOPBACK_ANY_PORT, ZenohOptions
-from scenarios.conditions import CONDITIONS
+from scenarios.conditions import CONDITIONS, LIES
 from module_node.lies import Lie, lie_event
-from scenarios.loader import LIES, Agreement, Faults, Scenario, ScenarioError, load_data
+from scenarios.loader import Agreement, Faults, Scenario, ScenarioError, load_data
 
 LATEST = -1
 """``ModuleConfig.from_checkpoint``: the latest checkpoint there is."""
@@ -72,7 +72,7 @@ class ModuleSettings:
     lie_duration: int = 0
     """Episodes it lies for (0: to the end)."""
     lie_what: str = ""
-    """What it shares (scenarios.loader.LIES)."""
+    """What it shares (scenarios.conditions.LIES)."""
 
     def __post_init__(self):
         if self.condition not in CONDITIONS:

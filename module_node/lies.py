@@ -8,7 +8,7 @@ one module's ``Lie``, or None).
 
 A liar lies from the episode of its event on, for ``duration`` episodes (0:
 to the end of the run); its module and episode are given, never drawn, so
-that the module reads its lie from the scenario alone. What it shares (``scenarios.loader.LIES``):
+that the module reads its lie from the scenario alone. What it shares (``scenarios.conditions.LIES``):
 
 - ``inflate``: R + 2T, a reward no episode allows (a module moves at most
   one cell a step, so |R| <= T);
@@ -32,7 +32,8 @@ import numpy as np
 from protocol.experience_kernels import CELLS, N_ACTIONS
 from protocol.jit import njit
 from protocol.streams import lie_stream
-from scenarios.loader import LIES, Faults
+from scenarios.conditions import LIES
+from scenarios.loader import Faults
 
 CODES = {what: k for k, what in enumerate(LIES)}
 """The engine's code of each lie."""

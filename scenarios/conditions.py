@@ -6,7 +6,8 @@ member per row: code that names a condition uses a member, never a string),
 order of docs/explanation/model.md, "The conditions"; the engine's kernel code of a condition is its
 ``code``, its position here) and the vocabularies of the columns
 (``REWARDS``, ``COUNTERS``, ``EXCHANGES`` and its ``MODULE_EXCHANGES``,
-``WHEN``, ``CLOCKS``).
+``WHEN``, ``CLOCKS``), and ``LIES``, what a lying module may share (the
+engine's code of a lie is its position there).
 
 Every consumer reads this table rather than naming conditions: the loader
 validates names against it, the module node picks its reward and its
@@ -139,3 +140,8 @@ CONDITIONS = _rows(
     (ConditionName.CENTRAL, "mean", "summed", "central", "episode end", "none", False, True, "own",
      "one shared policy learns from the mean displacement and every module's counters, summed by the coordinator"),
 )
+
+
+LIES = ("inflate", "flip", "counters", "stale")
+"""What a lying module (fault kind 'lie') shares: its reward + 2T, its reward negated, random counters of T
+steps, or the reward and counters of the episode its lie began, again and again (module_node.lies)."""

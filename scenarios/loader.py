@@ -23,7 +23,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from scenarios.conditions import CONDITIONS, ConditionName
+from scenarios.conditions import CONDITIONS, LIES, ConditionName
 
 SCHEDULES = ("sequential", "synchronous")
 UPDATES = ("neighbors", "pairwise")
@@ -125,9 +125,6 @@ class Agreement:
 
 
 FAULT_KINDS = ("kill", "hang", "partition", "kill-coordinator", "lie")
-LIES = ("inflate", "flip", "counters", "stale")
-"""What a lying module (fault kind 'lie') shares: its reward + 2T, its reward negated, random counters of T
-steps, or the reward and counters of the episode its lie began, again and again (module_node.lies)."""
 
 
 @dataclass(frozen=True, slots=True)

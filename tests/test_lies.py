@@ -14,7 +14,8 @@ from coordinator.engine.local import run_local
 from coordinator.simulation.memory_stack import MemoryStack, untimed_config
 from module_node.agreement_math import trim_keep
 from module_node.lies import INFLATE_STEPS, Lie
-from scenarios.loader import LIES, ScenarioError, load, replace
+from scenarios.conditions import LIES
+from scenarios.loader import ScenarioError, load, replace
 
 EPISODES, SEED, LIAR = 10, 11, 4
 DEFENCES = {"none": {}, "bounds": {"bounds": True}, "trim": {"trim": True}}

@@ -28,7 +28,8 @@ import time
 from pathlib import Path
 
 from coordinator import results
-from scenarios.loader import LIES, Scenario, replace
+from scenarios.conditions import LIES
+from scenarios.loader import Scenario, replace
 
 SCHEMES = {"central": ("none",), "agree-end": ("none", "bounds", "trim"), "agree-rc": ("none", "bounds", "trim"),
            "flood-id": ("none", "bounds", "trim"), "gossip": ("none",), "params-agree": ("none", "bounds", "trim")}
