@@ -17,6 +17,7 @@ command runs.
 """
 
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -48,12 +49,13 @@ def add_arguments(p) -> None:
                         "run of each seed; a table and DIR/loss-study.png (docs/explanation/faults.md)")
     p.add_argument("--lie-study", action="store_true",
                    help="instead of the battery: learning in the engine beside one lying module, every lie x "
-                        "scheme x defence over --seeds seeds; DIR/cells.jsonl and a table (docs/explanation/faults.md)")
+                        "scheme x defence, --seeds runs of --episodes each; resumable (the runs already in DIR are "
+                        "kept); DIR/cells.jsonl, DIR/lie-study.md and DIR/lie-study.png (docs/how-to/faults-and-resume.md)")
     p.add_argument("--loss-rates", default="0.1,0.2,0.3,0.4", metavar="P,P,...",
                    help="--loss-study: the loss probabilities (default: 0.1,0.2,0.3,0.4)")
     p.add_argument("--duplicate", type=float, default=0.1, metavar="P",
                    help="--loss-study: duplication probability of every lossy run (default: 0.1)")
-    p.add_argument("--seeds", type=int, default=3, metavar="K", help="--loss-study: seeds S .. S+K-1 (default: 3)")
+    p.add_argument("--seeds", type=int, default=3, metavar="K", help="--loss-study, --lie-study: seeds S .. S+K-1, a run each (default: 3)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default: 0)")
     p.add_argument("--out", type=Path, default=Path("runs/faults"), metavar="DIR",
                    help="where the runs go, one directory each (default: runs/faults)")
@@ -82,8 +84,8 @@ def _rates(text: str) -> list[float]:
 
 
 def lie_study_main(args, scenario: Scenario) -> int:
-    """--lie-study: the engine's runs, seed after seed over every cell, DIR/cells.jsonl, the table."""
-    from coordinator.analysis.lie_study import SCHEMES, cells, lie_study, study_table
+    """--lie-study: the runs not yet in DIR, seed after seed over every cell; DIR/cells.jsonl, the table, the report."""
+    from coordinator.analysis.lie_study import SCHEMES, lie_study, study_table, todo_of, write_report
     from coordinator.progress import Progress
 
     if args.seeds < 1:
@@ -92,13 +94,14 @@ def lie_study_main(args, scenario: Scenario) -> int:
     if any(c not in SCHEMES for c in schemes):
         raise UserError(f"--lie-study runs {', '.join(SCHEMES)}; not --condition {args.condition}")
     seeds = range(args.seed, args.seed + args.seeds)
-    progress = Progress(args.episodes * len(cells(schemes)) * len(seeds), "lie study")
+    progress = Progress(args.episodes * len(todo_of(scenario, schemes, seeds, args.out)), "lie study")
     try:
         rows = lie_study(scenario, schemes, seeds, args.out, progress, _say)
     finally:
         progress.close()
+    report, plot = write_report(scenario, rows, args.out, shlex.join(["dgaps", *sys.argv[1:]]))
     print(json.dumps(rows, indent=2) if args.json else study_table(rows))
-    print(f"(rows: {args.out / 'cells.jsonl'})")
+    print(f"(report: {report}; plot: {plot}; rows: {args.out / 'cells.jsonl'})")
     return 0
 
 
