@@ -12,6 +12,8 @@ from coordinator.rigs.link_shaping import DROP, KEEP, SKF_AD_RANDOM, LinkShape, 
 UDP_SINK = """
 import socket, sys
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind((sys.argv[1], 9999)); s.settimeout(2.0)
+# Room for every packet: a sink the load keeps from running must not drop what the link delivered.
+s.setsockopt(socket.SOL_SOCKET, 33, 16 << 20)  # SO_RCVBUFFORCE (root), which the socket module does not name
 print("ready", flush=True)
 got = 0
 try:
@@ -73,7 +75,7 @@ def test_a_rate_only_link_has_no_drop_class_and_a_lossy_one_has_its_filter():
 def _need_shaping() -> None:
     why = netns.unavailable() or (None if shutil.which("tc") else "the tc command (iproute2) is not installed")
     if why is not None:
-        pytest.skip(f"cannot test shaped links here: {why}")
+        pytest.fail(f"cannot test shaped links here: {why}")
 
 
 def _namespaces() -> str:
@@ -92,7 +94,9 @@ def test_a_shaped_link_drops_its_share_limits_its_rate_and_every_qdisc_goes_afte
         net.start("b", [sys.executable, "-c", UDP_SOURCE, a, "2000"]).wait(60)
         got = int(lines.wait_for(str.isdigit, 30.0))
         out, back = net.counters("b")
-        assert out.lost + out.overflowed == 2000 - got
+        # Every datagram the sink missed, the link dropped; it carries a few packets of its own too (ARP, neighbour
+        # discovery), which it may drop as well.
+        assert got <= out.sent_packets and 0 <= out.lost + out.overflowed - (2000 - got) <= 10
         assert 0.15 < out.lost / 2000 < 0.25  # 20 % +- 5 (the binomial's sd is 0.9 %)
         tcp = net.start("a", [sys.executable, "-c", TCP_SINK, a])
         tcp_lines = netns.Lines(tcp.stdout)
