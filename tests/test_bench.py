@@ -145,7 +145,8 @@ def test_another_checkouts_figures_are_its_own_benchmarks_record_taken_in_turn(c
                                2, notes.append)
     assert mine == [{"run": 0}, {"run": 2}]  # this checkout's run first, then the other's, in turn
     assert len(notes) == 4 and "this checkout" in notes[0] and "other checkout" in notes[1]
-    assert len(theirs) == 2 and theirs[0].keys() == theirs[1].keys() and theirs[0]
+    assert len(theirs) == 2 and theirs[0].keys() == theirs[1].keys() and len(theirs[0]) > 1
+    assert len(theirs[0]["commit"]["sha"]) == 40  # the code the figures measured
     assert capsys.readouterr().out == ""  # the other's table is not printed, its figures are returned
 
 

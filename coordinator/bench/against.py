@@ -46,7 +46,8 @@ class Tree:
 
 
 def their_figures(tree: Tree, bench: str, args: list[str]) -> dict:
-    """The figures of ``dgaps bench <bench> ARGS`` run by tree's own code (its record's ``figures``)."""
+    """The figures of ``dgaps bench <bench> ARGS`` run by tree's own code (its record's ``figures``, with the
+    record's ``commit``: which code they measured)."""
     with tempfile.TemporaryDirectory(prefix="dgaps-against-") as tmp:
         cmd = [tree.python, "-m", "coordinator.cli.main", "bench", bench, *args, "--record", tmp]
         done = subprocess.run(cmd, cwd=tree.root, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -54,7 +55,8 @@ def their_figures(tree: Tree, bench: str, args: list[str]) -> dict:
         if done.returncode != 0 or not records:
             last = done.stderr.strip().splitlines()[-1:] or ["no error output"]
             raise UserError(f"dgaps bench {bench} of {tree.root} failed (status {done.returncode}): {last[0]}")
-        return json.loads(records[-1].read_text())["figures"]
+        record = json.loads(records[-1].read_text())
+        return {**record["figures"], "commit": record["commit"]}
 
 
 def alternately(ours: Callable[[], dict], theirs: Callable[[], dict], repeat: int,
