@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from coordinator.bench import cpu
-from coordinator.bench.against import Tree, alternately, their_figures
+from coordinator.bench.against import Tree, alternately, runs_and_medians, their_figures
 from coordinator.bench.record import SCHEMA, write_record
 from coordinator.cli.main import main
 
@@ -148,6 +148,14 @@ def test_another_checkouts_figures_are_its_own_benchmarks_record_taken_in_turn(c
     assert len(theirs) == 2 and theirs[0].keys() == theirs[1].keys() and len(theirs[0]) > 1
     assert len(theirs[0]["commit"]["sha"]) == 40  # the code the figures measured
     assert capsys.readouterr().out == ""  # the other's table is not printed, its figures are returned
+
+
+def test_without_another_checkout_the_runs_are_this_ones_alone():
+    runs = iter(range(3))
+    done = runs_and_medians(lambda: {"run": next(runs)}, None, "cpu", [], 3, lambda rs: [r["run"] for r in rs],
+                            lambda line: None)
+    assert done == {"medians": {"this": [0, 1, 2], "other": None}, "runs": {"this": [{"run": 0}, {"run": 1}, {"run": 2}],
+                                                                         "other": []}}
 
 
 def test_the_cpu_medians_are_each_patterns_over_the_runs():

@@ -4,7 +4,8 @@ Core objects: ``Tree`` (a checkout of dgaps and the Python of its
 environment), ``their_figures`` (one run of a ``dgaps bench`` sub-command
 in another checkout, by that checkout's own command line, its figures read
 back from the record it writes), ``alternately`` (K runs of this
-checkout's and the other's, one after the other) and ``median``.
+checkout's and the other's, one after the other), ``runs_and_medians``
+(those runs and their medians, as the benchmarks record them) and ``median``.
 
 The other checkout runs its own code with its own Python (``TREE/.venv``
 when there is one), so an older commit in a temporary worktree (``git
@@ -69,6 +70,18 @@ def alternately(ours: Callable[[], dict], theirs: Callable[[], dict], repeat: in
         other.append(theirs())
         note(f"run {k + 1} of {repeat}: the other checkout done")
     return mine, other
+
+
+def runs_and_medians(ours: Callable[[], dict], other: Tree | None, bench: str, args: list[str], repeat: int,
+                     medians_of: Callable[[list[dict]], dict], note: Callable[[str], None]) -> dict:
+    """repeat runs of ours (with other: of its ``dgaps bench <bench> ARGS`` in turn): the figures' ``medians``
+    and ``runs``, each {"this": ..., "other": ...} (the other's None or [] without other)."""
+    if other is None:
+        mine, theirs = [ours() for _ in range(repeat)], []
+    else:
+        mine, theirs = alternately(ours, lambda: their_figures(other, bench, args), repeat, note)
+    return {"medians": {"this": medians_of(mine), "other": medians_of(theirs) if theirs else None},
+            "runs": {"this": mine, "other": theirs}}
 
 
 def median(values) -> float:

@@ -35,7 +35,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from coordinator.bench.against import Tree, alternately, median, their_figures
+from coordinator.bench.against import Tree, median, runs_and_medians
 from coordinator.bench.runtime import LOADED_STOP_TIMEOUT, floor, sealed_sizes
 from scenarios.conditions import ConditionName as C
 from coordinator.errors import UserError
@@ -116,15 +116,10 @@ def bench_cpu(name: str, *, modules: int, episodes: int, floor_steps: int, floor
         return ours()
     args = [name, "--modules", str(modules), "--episodes", str(episodes), "--floor-steps", str(floor_steps),
             "--floor-rounds", str(floor_rounds)]
-    if other is None:
-        mine, theirs = [ours() for _ in range(repeat)], []
-    else:
-        mine, theirs = alternately(ours, lambda: their_figures(other, "cpu", args), repeat, note)
-    medians = {"this": _medians(mine), "other": _medians(theirs) if theirs else None}
-    _say_medians(medians, repeat, against, say)
+    done = runs_and_medians(ours, other, "cpu", args, repeat, _medians, note)
+    _say_medians(done["medians"], repeat, against, say)
     return {"scenario": base.scenario.name, "modules": modules, "episodes": episodes, "repeat": repeat,
-            "against": None if against is None else str(against), "medians": medians,
-            "runs": {"this": mine, "other": theirs}}
+            "against": None if against is None else str(against), **done}
 
 
 def over_bound(p: dict) -> float:

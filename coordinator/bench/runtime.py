@@ -54,7 +54,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coordinator.bench import STEPS, pingpong
-from coordinator.bench.against import Tree, alternately, median, their_figures
+from coordinator.bench.against import Tree, median, runs_and_medians
 from coordinator.errors import UserError
 from scenarios.conditions import ConditionName as C
 from scenarios.loader import load, replace, resized
@@ -217,15 +217,10 @@ def bench_zenoh(name: str, *, sizes: list[int], episodes: int, rounds: int, floo
         return ours()
     args = [name, *itertools.chain.from_iterable(("--modules", str(n)) for n in sizes), "--episodes", str(episodes),
             "--rounds", str(rounds), "--floor-steps", str(floor_steps), "--pings", str(pings)]
-    if other is None:
-        mine, theirs = [ours() for _ in range(repeat)], []
-    else:
-        mine, theirs = alternately(ours, lambda: their_figures(other, "zenoh", args), repeat, note)
-    medians = {"this": _medians(mine), "other": _medians(theirs) if theirs else None}
-    _say_medians(medians, repeat, against, say)
-    return {"scenario": mine[0]["scenario"], "episodes": episodes, "rounds": rounds, "floor_steps": floor_steps,
-            "repeat": repeat, "against": None if against is None else str(against), "medians": medians,
-            "runs": {"this": mine, "other": theirs}}
+    done = runs_and_medians(ours, other, "zenoh", args, repeat, _medians, note)
+    _say_medians(done["medians"], repeat, against, say)
+    return {"scenario": done["runs"]["this"][0]["scenario"], "episodes": episodes, "rounds": rounds, "floor_steps": floor_steps, "repeat": repeat,
+            "against": None if against is None else str(against), **done}
 
 
 def _medians(runs: list[dict]) -> dict:
