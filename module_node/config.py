@@ -170,6 +170,8 @@ class ModuleConfig:
     """How to join the zenoh network."""
     from_checkpoint: int | None = None
     """Start from the checkpoint covering this many episodes; LATEST: the latest one; None: from scratch."""
+    identity: Path | None = None
+    """The run's identity directory (protocol.identity): sign with this module's key, verify every sender; None: not signed."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -183,6 +185,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help=f"zenoh endpoint to listen on; repeatable (default without --zenoh-config: {LOOPBACK_ANY_PORT})")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file to start from")
+    p.add_argument("--identity", type=Path, metavar="DIR",
+                   help="the run's key files (protocol.identity): sign as this module, take only what its sender "
+                        "signed (default: the run key's tag alone)")
     p.add_argument("--from-checkpoint", metavar="EPISODES|latest",
                    help="start from the checkpoint that covers EPISODES episodes, or the latest one (default: from scratch)")
 
@@ -207,4 +212,4 @@ def config_from_args(args) -> ModuleConfig:
     listen = args.listen if args.listen is not None else ([] if args.zenoh_config else [LOOPBACK_ANY_PORT])
     return ModuleConfig(
         settings=settings, run_id=args.run_id, module=args.module, run_dir=args.run_dir, from_checkpoint=start,
-        zenoh=ZenohOptions(config_file=args.zenoh_config, connect=tuple(args.connect), listen=tuple(listen)))
+        identity=args.identity, zenoh=ZenohOptions(config_file=args.zenoh_config, connect=tuple(args.connect), listen=tuple(listen)))

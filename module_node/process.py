@@ -61,6 +61,7 @@ from protocol import experience, jit
 from protocol import messages as m
 from protocol.constants import LOGGED_REJECTS
 from protocol.envelope import Seal, run_key
+from protocol.identity import identity_from
 from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
 from protocol.keys import Keys
@@ -422,13 +423,18 @@ def run_module(cfg: ModuleConfig) -> int:
         warm_caches()  # counters travel: the codec now (numba, from its cache), not at the first payload
     try:
         module = load_module(cfg)
+        identity = identity_from(cfg.identity, cfg.module)
     except ModuleFailed as exc:
         log.error("%s", exc)
         return 1
+    except ValueError as exc:
+        log.error("--identity: %s", exc)
+        return 1
     keys = Keys(cfg.run_id)
     transport = MessageTransport(cfg.zenoh, keys.module_subscription(cfg.module),
-                                 seal=Seal(cfg.run_id, key, sender=cfg.module), watch=keys.coordinator_token,
-                                 token=keys.module_token(cfg.module), impairment=module.impairment)
+                                 seal=Seal(cfg.run_id, key, sender=cfg.module, identity=identity),
+                                 watch=keys.coordinator_token, token=keys.module_token(cfg.module),
+                                 impairment=module.impairment)
     return ModuleProcess(cfg, module, transport, started=started, launcher=launcher).run()
 
 

@@ -18,9 +18,11 @@ from a forged one), the sender (4 bytes, signed big-endian: a module id,
 the epoch when its process made its Seal), its sequence number (8 bytes, 0,
 1, 2, ... over everything it sends), a 16-byte keyed BLAKE2b tag over (the
 run id, the zenoh key the message is published on, the 25 bytes before
-the tag, body), then the body (a ``protocol.messages`` message). The run
-id itself is not sent: the key holds it. ``open`` checks, in this order,
-size (``MAX_PAYLOAD`` plus the header), form, run, tag, then freshness;
+the tag, body), with an identity (``protocol.identity``) the sender's
+64-byte Ed25519 signature of the stamp, the tag and the body, then the body
+(a ``protocol.messages`` message). The run id itself is not sent: the key
+holds it. ``open`` checks, in this order, size (``MAX_PAYLOAD`` plus the
+header), form, run, tag, the signature (with an identity), then freshness;
 ``protocol.messages.open_message`` then decodes the body and checks that
 it names the sender its envelope says; each raises ``ProtocolError`` with
 ``reason`` set to one of ``REASONS``: the receiving process counts that
@@ -35,9 +37,18 @@ other users can read); without it a process falls back to a key derived from
 the run id, which still separates runs but authenticates nothing (a warning
 says so). Liveliness tokens carry no payload and are not authenticated.
 Why the sender check: the tag proves a process of the run sealed the
-message, and the stamp which one; a body that says it is another's (a
+message, and the stamp says which one; a body that says it is another's (a
 module's Act naming another module, an Observe not from the coordinator)
 is refused as ``sender mismatch``.
+
+Why a signature: every process of a run holds the run key, so the tag
+cannot tell one process of the run from another, and the stamp is only
+what the sealer wrote: a module could seal messages in any other module's
+name. With an identity (``dgaps run --sign``) each process signs with a
+private key only it holds, and a receiver checks the signature against the
+public key of the sender the stamp claims, before the freshness check (so a
+forger cannot move another sender's window either): a message that does not
+match is ``impersonated``, and no process can speak for another.
 
 Why a sequence: a genuine envelope captured off the network and published
 again later has a valid tag; taken again, an old ``Neighbours`` would cut a
@@ -65,6 +76,7 @@ import struct
 import time
 
 from protocol.errors import MAX_PAYLOAD, ProtocolError
+from protocol.identity import SIGNATURE_BYTES, Identity
 
 PROTOCOL_VERSION = 3
 """The wire protocol's version (the messages' layout and the envelope's): the first byte of every envelope."""
@@ -76,10 +88,11 @@ HEADER = _STAMP.size + TAG_BYTES
 """Bytes the envelope adds to every body (41)."""
 RUN_KEY_ENV = "DGAPS_RUN_KEY"
 """Environment variable holding the run key, hex."""
-REASONS = ("oversized", "malformed envelope", "foreign run", "forged", "replayed", "old incarnation",
+REASONS = ("oversized", "malformed envelope", "foreign run", "forged", "impersonated", "replayed", "old incarnation",
            "malformed message", "sender mismatch")
-"""Why ``Seal.open`` (the first six) and ``protocol.messages.open_message`` (all) reject: too big, not an envelope,
-another run's, wrong tag, seen before, a dead process's; a body that is no valid message, one naming another sender."""
+"""Why ``Seal.open`` (the first seven) and ``protocol.messages.open_message`` (all) reject: too big, not an envelope,
+another run's, wrong tag, a signature not its sender's, seen before, a dead process's; a body that is no valid
+message, one naming another sender."""
 WINDOW = 4096
 """Sequence numbers per sender a receiver remembers (older ones count as replayed)."""
 _MASK = (1 << WINDOW) - 1
@@ -145,9 +158,11 @@ class _Window:
 class Seal:
     """Seal (as ``sender``) and open the messages of run ``run_id`` with ``key``.
 
-    incarnation: this process's (default: now, in microseconds since the epoch)."""
+    incarnation: this process's (default: now, in microseconds since the epoch); identity: sign what it seals
+    and take only what its claimed sender signed (``protocol.identity``; None: the tag alone)."""
 
-    def __init__(self, run_id: str, key: bytes, *, sender: int, incarnation: int | None = None):
+    def __init__(self, run_id: str, key: bytes, *, sender: int, incarnation: int | None = None,
+                 identity: Identity | None = None):
         rid = run_id.encode("ascii")
         if not 0 < len(rid) < 256:
             raise ValueError(f"run id {run_id!r} must be 1 to 255 ASCII characters")
@@ -161,6 +176,9 @@ class Seal:
         self._keyed: dict[str, "hashlib.blake2b"] = {}  # zenoh key -> the MAC fed the run id and that key
         self._seq = itertools.count()
         self._windows: dict[int, _Window] = {}
+        self.identity = identity
+        self.overhead = HEADER + (0 if identity is None else SIGNATURE_BYTES)
+        """Bytes this Seal's envelopes add to a body."""
 
     def _mac_for(self, key: str):
         """A MAC fed (run id, zenoh key): a run id of another run, or another key, never gives the same tags."""
@@ -176,8 +194,7 @@ class Seal:
     def _tag(self, key: str, stamp: bytes, body: bytes) -> bytes:
         """The TAG_BYTES that vouch for (stamp, body) on ``key``: the run key's MAC.
 
-        The one place that authenticates: a per-process signature would be made here (beside the MAC or
-        instead of it, with TAG_BYTES its size) and checked where ``open_from`` compares the tag."""
+        With an identity the sender's signature follows the tag (``seal``; ``open_from`` checks it after the tag)."""
         mac = self._mac_for(key)
         mac.update(stamp)
         mac.update(body)
@@ -186,22 +203,28 @@ class Seal:
     def seal(self, body: bytes, key: str) -> bytes:
         """The envelope of body, to be published on the zenoh key ``key``."""
         stamp = self._head + _COUNTERS.pack(self.incarnation, next(self._seq))
-        return b"".join((stamp, self._tag(key, stamp, body), body))
+        head = stamp + self._tag(key, stamp, body)
+        if self.identity is None:
+            return head + body
+        return b"".join((head, self.identity.sign(head + body), body))
 
     def open_from(self, data: bytes, key: str) -> tuple[bytes, int]:
         """(body, sender) of a fresh envelope of this run received on ``key``; ProtocolError (with .reason)."""
         if len(data) > MAX_PAYLOAD + MAX_OVERHEAD:
             raise ProtocolError(f"{len(data)} bytes exceeds MAX_PAYLOAD", reason="oversized")
-        if len(data) < HEADER or data[0] != PROTOCOL_VERSION:
+        if len(data) < self.overhead or data[0] != PROTOCOL_VERSION:
             raise ProtocolError("no envelope header of this version" if data[:1] != bytes([PROTOCOL_VERSION])
                                 else "envelope cut short", reason="malformed envelope")
         _, mark, sender, incarnation, seq = _STAMP.unpack_from(data)
         if mark != self._mark:
             raise ProtocolError(f"run mark {mark.hex()} is not this run's", reason="foreign run")
-        body = data[HEADER:]
+        body = data[self.overhead:]
         if not hmac.compare_digest(data[_STAMP.size:HEADER], self._tag(key, data[:_STAMP.size], body)):
             raise ProtocolError("the tag does not match (not sealed with this run's key, or for another key)",
                                 reason="forged")
+        if self.identity is not None and not self.identity.verify(sender, data[:HEADER] + body,
+                                                                  data[HEADER:self.overhead]):
+            raise ProtocolError(f"the signature is not sender {sender}'s", reason="impersonated")
         window = self._windows.get(sender)
         if window is None or incarnation > window.incarnation:
             self._windows[sender] = _Window(incarnation, seq)

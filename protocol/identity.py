@@ -3,7 +3,8 @@
 Core objects: ``Identity`` (one process's: its private key, if it sends,
 and every sender's public key; ``sign(data)`` and ``verify(sender, data,
 signature)``), ``new_keys`` (a fresh key pair per sender, the launcher's),
-``write_keys`` and ``read_identity`` (the files that hand them out),
+``write_keys``, ``read_identity`` and ``identity_from`` (the files that
+hand them out, and a process's identity from its ``--identity DIR``),
 ``SIGNATURE_BYTES``.
 
 Why: every process of a run holds the run key (``protocol.envelope``), so
@@ -124,6 +125,11 @@ def read_public(directory: Path) -> dict[int, bytes]:
     if bad:
         raise ValueError(f"public keys {path}: sender {bad[0]}'s key is not {KEY_BYTES} bytes")
     return public
+
+
+def identity_from(directory: Path | None, sender: int | None) -> Identity | None:
+    """read_identity(directory, sender), or None when no directory is given (the run is not signed)."""
+    return None if directory is None else read_identity(directory, sender)
 
 
 def read_identity(directory: Path, sender: int | None) -> Identity:

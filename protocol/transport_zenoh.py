@@ -63,7 +63,7 @@ import msgspec
 import zenoh
 
 from protocol.constants import LOGGED_REJECTS
-from protocol.envelope import HEADER, Seal
+from protocol.envelope import Seal
 from protocol.errors import ProtocolError
 from protocol.impairment import Impairment
 from protocol.messages import Message, open_message, seal_message
@@ -539,5 +539,5 @@ class MessageTransport(ZenohTransport):
             self.wire.refused(len(data))
             self._refused(key, exc, len(data))
             return None
-        self.wire.received(msg.kind, getattr(msg, "episode", NO_EPISODE), len(data) - HEADER, len(data))
+        self.wire.received(msg.kind, getattr(msg, "episode", NO_EPISODE), len(data) - self._seal.overhead, len(data))
         return Inbound(key, msg)

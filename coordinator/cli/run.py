@@ -72,6 +72,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="modules and coordinator save their state every K episodes, so that --resume loses "
                         "nothing (default: 1; 0: only at the end, no resume)")
     z.add_argument("--record-actions", action="store_true", help="write run-<r>/actions.npy (episodes x T x N)")
+    z.add_argument("--sign", action="store_true",
+                   help="every process signs what it sends with a key of its own (Ed25519; the keys in "
+                        "run-<r>/identity/) and takes only what its sender signed: no module can speak for another "
+                        "(one host; docs/how-to/faults-and-resume.md)")
     z.add_argument("--reply-timeout", type=float, default=None, metavar="SECONDS",
                    help=f"a module that takes longer to answer is lost: how soon a hang is seen (default: {REPLY_TIMEOUT:g})")
     z.add_argument("--round-timeout", type=float, default=None, metavar="SECONDS",
@@ -160,7 +164,7 @@ def scenario_from_args(args) -> Scenario:
         raise UserError(f"--runs must be at least 1, got {args.runs}")
     zenoh_flags = [flag for flag, given in (("--zenoh-config", args.zenoh_config is not None), ("--connect", args.connect),
                                             ("--checkpoint-every", args.checkpoint_every is not None),
-                                            ("--record-actions", args.record_actions),
+                                            ("--record-actions", args.record_actions), ("--sign", args.sign),
                                             ("--reply-timeout", args.reply_timeout is not None),
                                             ("--round-timeout", args.round_timeout is not None),
                                             ("--check-sends", args.check_sends),
@@ -169,6 +173,9 @@ def scenario_from_args(args) -> Scenario:
     zenoh_flags += [flag for flag in fault_flags.given(args) if flag != "--fault"]  # a lie runs in the engine too
     if args.engine != "zenoh" and zenoh_flags:
         raise UserError(f"{zenoh_flags[0]} needs --engine zenoh")
+    if args.sign and args.hosts is not None:
+        raise UserError("--sign is for a run on one host (each module's private key is written to this host's run "
+                        "directory); leave out --sign or --hosts")
     if args.checkpoint_every is not None and args.checkpoint_every < 0:
         raise UserError(f"--checkpoint-every must be non-negative, got {args.checkpoint_every}")
     for flag, value in (("--reply-timeout", args.reply_timeout), ("--round-timeout", args.round_timeout)):
@@ -213,7 +220,7 @@ def launch_options(args, several: dict, watch: "Target | None") -> "LaunchOption
         checkpoint_every=1 if args.checkpoint_every is None else args.checkpoint_every,
         reply_timeout=args.reply_timeout or defaults.reply_timeout,
         round_timeout=args.round_timeout or defaults.round_timeout, watch=watch, check_sends=args.check_sends,
-        **several)
+        sign=args.sign, **several)
 
 
 def main(args) -> int:

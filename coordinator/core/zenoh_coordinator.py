@@ -65,6 +65,7 @@ from protocol import experience, files, telemetry
 from protocol import messages as m
 from protocol.constants import FLOOD_PERIOD, REPLY_TIMEOUT, ROUND_TIMEOUT, START_TIMEOUT
 from protocol.envelope import Seal, run_key
+from protocol.identity import identity_from
 from protocol.keys import Keys, check_run_id
 from protocol.messages import COORDINATOR_ID
 from protocol.transport_zenoh import (
@@ -232,6 +233,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"flood-id: length of one flooding round (default: {FLOOD_PERIOD:g})")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="K",
                    help="write the coordinator's checkpoint every K episodes, as the modules do (default: never)")
+    p.add_argument("--identity", type=Path, metavar="DIR",
+                   help="the run's key files (protocol.identity): sign as the coordinator, take only what its sender "
+                        "signed (default: the run key's tag alone)")
     p.add_argument("--resume", action="store_true", help="continue the run in DIR/run-<r>/ from its checkpoint")
     p.add_argument("--watch", action="store_true",
                    help="put every episode on the watch key for a watcher (coordinator.viz.observer), once one subscribed")
@@ -287,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     try:
-        transport, listening = _open(args, keys, Seal(args.run_id, key, sender=COORDINATOR_ID))
+        identity = identity_from(args.identity, COORDINATOR_ID)
+        transport, listening = _open(args, keys, Seal(args.run_id, key, sender=COORDINATOR_ID, identity=identity))
     except (ValueError, ConnectionError) as exc:
         log.error("%s", exc)
         return 2

@@ -81,7 +81,8 @@ from module_node.config import ModuleSettings
 from module_node.process import warm_caches
 from protocol.constants import FLOOD_PERIOD, REPLY_TIMEOUT, ROUND_TIMEOUT, START_TIMEOUT, STOP_TIMEOUT
 from protocol.envelope import RUN_KEY_ENV
-from protocol.messages import CHECK_SENDS_ENV
+from protocol.identity import IDENTITY_DIR, PUBLIC_FILE, new_keys, write_keys
+from protocol.messages import CHECK_SENDS_ENV, COORDINATOR_ID
 from protocol.keys import new_run_id
 from protocol.transport_zenoh import SMALL_RUNTIME
 from protocol.wire_count import WIRE_DIR
@@ -131,6 +132,9 @@ class LaunchOptions:
     """Where an observer process (coordinator.viz.observer) logs the run to Rerun; None: the run is not watched."""
     check_sends: bool = False
     """Every process checks each message it sends (``protocol.messages.check_sends``): for developers."""
+    sign: bool = False
+    """Every process signs what it sends with a key of its own and takes only what its sender signed
+    (protocol.identity: the launcher writes the keys to run-<r>/identity/); one host only."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -409,7 +413,7 @@ def _fresh(run_dir: Path) -> None:
     """Remove what an earlier run left in run_dir (a fresh run must not resume or restart from it)."""
     for name in RUN_STATE:
         (run_dir / name).unlink(missing_ok=True)
-    for sub in (checkpoint.MODULES_DIR, "logs", WIRE_DIR):
+    for sub in (checkpoint.MODULES_DIR, "logs", WIRE_DIR, IDENTITY_DIR):
         shutil.rmtree(run_dir / sub, ignore_errors=True)
 
 
@@ -428,6 +432,8 @@ def _coordinator_argv(options: LaunchOptions, scenario_file: Path, run_id: str, 
         argv.append("--record-actions")
     if options.watch is not None:
         argv.append("--watch")
+    if options.sign:
+        argv += ["--identity", str(results.run_dir(out, run) / IDENTITY_DIR)]
     if resume:
         argv.append("--resume")
     return argv
@@ -438,7 +444,8 @@ def _observer_argv(options: LaunchOptions, scenario: Scenario, run_id: str, run_
     """The observer process's command line (coordinator.viz.observer)."""
     return [options.python, "-m", "coordinator.viz.observer", "--run-id", run_id,
             "--modules", str(scenario.robot.modules), *([] if scenario.robot.ground else ["--no-ground"]),
-            *network, *options.watch.for_run(run_dir).flags()]
+            *network, *options.watch.for_run(run_dir).flags(),
+            *(["--identity", str(run_dir / IDENTITY_DIR)] if options.sign else [])]
 
 
 def _start_observer(children: _Children, argv: list[str], log_path: Path, deadline: float) -> None:
@@ -517,6 +524,9 @@ class Launch:
         self.hosts = options.hosts
         if self.hosts is not None:
             self.hosts.check(scenario.robot.modules)
+            if options.sign:
+                raise LaunchError("signing (sign=True, dgaps run --sign) is for a run on one host: the modules' "
+                                  "private keys are written to this host's run directory")
         self.run_id = options.run_id or new_run_id()
         self.run_key = options.run_key or secrets.token_hex(32)
         self.run_dir = results.run_dir(Path(out), run)
@@ -550,6 +560,9 @@ class Launch:
         self.logs.mkdir(parents=True, exist_ok=True)
         scenario_file = self.run_dir / "scenario.toml"
         files.atomic_write_bytes(scenario_file, scenario_toml(self.scenario).encode())
+        keys = self.run_dir / IDENTITY_DIR
+        if self.options.sign and not (keys / PUBLIC_FILE).exists():  # a resumed run keeps its keys
+            write_keys(keys, new_keys([COORDINATOR_ID, *range(self.scenario.robot.modules)]))
         return scenario_file
 
     def start(self, scenario_file: Path) -> None:
@@ -587,7 +600,7 @@ class Launch:
             return
         connect = ["--connect", self.said.listening[0]] if not self.network else self.network
         flags = ["--run-id", self.run_id, "--module", str(i), "--run-dir", str(self.run_dir), *self.module_flags,
-                 *connect]
+                 *connect, *(["--identity", str(self.run_dir / IDENTITY_DIR)] if self.options.sign else [])]
         if from_checkpoint is not None:
             flags += ["--from-checkpoint", from_checkpoint]
         self.modules[i] = self.children.start_module(name, self.module_cmd, flags, self.logs / f"module-{i}.log",

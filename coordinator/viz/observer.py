@@ -33,6 +33,7 @@ from module_node.parent import CHECK_EVERY, LauncherWatch, exit_on_sigterm
 from protocol import messages as m
 from protocol import telemetry
 from protocol.envelope import Seal, run_key
+from protocol.identity import identity_from
 from protocol.errors import ProtocolError
 from protocol.keys import Keys, check_run_id
 from protocol.transport_zenoh import Delivery, Presence, ZenohOptions, ZenohTransport
@@ -128,6 +129,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file to start from")
     p.add_argument("--viewer", metavar="ADDRESS", help='"spawn", or a Rerun viewer\'s address')
     p.add_argument("--save", type=Path, metavar="FILE.rrd", help="write the recording to this file")
+    p.add_argument("--identity", type=Path, metavar="DIR",
+                   help="a signed run's key files (protocol.identity): take only what its sender signed")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -145,12 +148,17 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     key, _ = run_key(args.run_id)
+    try:
+        identity = identity_from(args.identity, None)
+    except ValueError as exc:
+        log.error("--identity: %s", exc)
+        return 2
     options = ZenohOptions(config_file=args.zenoh_config, connect=tuple(args.connect))
     observer = Observer(keys, recording)
     launcher = LauncherWatch()
     try:
         with ZenohTransport(options, keys.watched, watch=keys.coordinator_token,
-                            seal=Seal(args.run_id, key, sender=OBSERVER_ID)) as transport:
+                            seal=Seal(args.run_id, key, sender=OBSERVER_ID, identity=identity)) as transport:
             log.info("watching run %s", args.run_id)
             print(READY.decode(), flush=True)
             while not observer.done:
