@@ -59,6 +59,16 @@ def test_bench_bad_input_is_one_line_exit_2(argv, needle, capsys):
 
 
 @pytest.mark.slow  # git says the commit
+def test_bench_sign_times_every_message_with_and_without_a_signature(capsys):
+    assert main(["bench", "sign", "--messages", "5"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    rows = [line.split() for line in out[1:]]
+    assert [r[-6] for r in rows] == ["unsigned", "signed"] * 3
+    for unsigned, signed in zip(rows[0::2], rows[1::2]):
+        assert int(signed[-5]) - int(unsigned[-5]) == 64  # the signature's bytes
+        assert float(unsigned[-1]) == 1.0 and float(signed[-2]) > 0 and float(unsigned[-2]) > 0
+
+
 def test_bench_codec_prints_every_codec_and_records_the_same_figures(tmp_path, capsys):
     assert main(["bench", "codec", "--repeat", "3", "--record", str(tmp_path / "records")]) == 0
     out = capsys.readouterr().out.splitlines()

@@ -1,4 +1,4 @@
-"""``dgaps bench engine|zenoh|cpu|profile|hosts|links|codec|watch``: the benchmarks, one sub-command each, and ``--record DIR``.
+"""``dgaps bench engine|zenoh|cpu|profile|hosts|links|codec|sign|watch``: the benchmarks, one sub-command each, and ``--record DIR``.
 
 Core objects: ``SUBCOMMANDS`` (name -> one line of help, its flags, its
 run), ``add_arguments`` and ``main``. Each run checks its flags and calls its
@@ -191,6 +191,18 @@ def _codec(args) -> dict:
     return bench_codec(repeat=args.repeat, say=_say)
 
 
+def _sign_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--messages", type=int, default=2000, metavar="K",
+                   help="messages sealed and opened per timed batch (default: 2000)")
+
+
+def _sign(args) -> dict:
+    from coordinator.bench.signing import bench_signing
+
+    at_least(("--messages", args.messages, 1))
+    return bench_signing(messages=args.messages, say=_say)
+
+
 def _watch_flags(p: argparse.ArgumentParser) -> None:
     _scenario(p)
     p.add_argument("--modules", type=int, default=15, metavar="N", help="robot size (default: 15)")
@@ -223,6 +235,8 @@ SUBCOMMANDS = {
     "links": ("each scheme over host links rate-limited and lossy (root: network namespaces, tc)", _links_flags,
               _links),
     "codec": ("microseconds per call of the experience codecs and the exchange messages", _codec_flags, _codec),
+    "sign": ("CPU per message sealed and opened, with the run key's tag alone and with each process's signature",
+             _sign_flags, _sign),
     "watch": ("what watching a zenoh run in Rerun costs: wall time watched and not, the recording's size",
               _watch_flags, _watch),
 }
