@@ -58,7 +58,6 @@ def test_bench_bad_input_is_one_line_exit_2(argv, needle, capsys):
     assert err.strip().splitlines()[-1].count(needle) == 1 and "error" in err.strip().splitlines()[-1]
 
 
-@pytest.mark.slow  # git says the commit
 def test_bench_sign_times_every_message_with_and_without_a_signature(capsys):
     assert main(["bench", "sign", "--messages", "5"]) == 0
     out = capsys.readouterr().out.splitlines()
@@ -69,6 +68,7 @@ def test_bench_sign_times_every_message_with_and_without_a_signature(capsys):
         assert float(unsigned[-1]) == 1.0 and float(signed[-2]) > 0 and float(unsigned[-2]) > 0
 
 
+@pytest.mark.slow  # git says the commit
 def test_bench_codec_prints_every_codec_and_records_the_same_figures(tmp_path, capsys):
     assert main(["bench", "codec", "--repeat", "3", "--record", str(tmp_path / "records")]) == 0
     out = capsys.readouterr().out.splitlines()
