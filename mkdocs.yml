@@ -59,4 +59,5 @@ nav:
       - The experiments: results/experiments.md
       - Faults and loss: results/faults.md
       - Bandwidth: results/bandwidth.md
+      - What a byte buys: results/frontier.md
       - Performance: results/performance.md
