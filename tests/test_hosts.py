@@ -230,7 +230,7 @@ def test_two_routers_meet_as_routers_and_stop_cleanly_on_sigterm_and_on_ctrl_c()
 def _need_namespaces() -> None:
     why = unavailable()
     if why is not None:
-        pytest.skip(f"cannot test several hosts here: {why}")
+        pytest.fail(f"cannot test several hosts here: {why}")
 
 
 def _running(pid: int) -> bool:

@@ -83,10 +83,11 @@ def test_bench_cpu_sets_each_pattern_beside_its_floor_and_the_cores_work(capsys,
     rows = [line for line in out if line.startswith(("synchronous step", "sequential step", "exchange round"))]
     assert len(rows) == 3, out
     for row in rows:
-        ours, floor, cores, bound, ratio = map(float, row.split()[-5:])
+        ours, floor, cores, bound, ratio, over_bound = map(float, row.split()[-6:])
         assert ours > 0 and floor > 0 and cores > 0, row
         assert bound == pytest.approx((floor + cores) / floor, rel=0.05, abs=0.02) and bound > 1, row
         assert ratio == pytest.approx(ours / floor, rel=0.05, abs=0.02), row
+        assert over_bound == pytest.approx(ours / (floor + cores), rel=0.05, abs=0.02), row
     assert processes_mentioning("dgaps-bench-cpu-") == []
     # The record holds the figures the table printed, with the command line that made them.
     (path,) = tmp_path.glob("cpu-*.json")
@@ -95,6 +96,6 @@ def test_bench_cpu_sets_each_pattern_beside_its_floor_and_the_cores_work(capsys,
     patterns = record["figures"]["patterns"]
     assert len(patterns) == 3 and record["figures"]["modules"] == 4
     for row, p in zip(rows, patterns.values()):
-        ours, floor, cores, bound, ratio = map(float, row.split()[-5:])
+        ours, floor, cores = map(float, row.split()[-6:-3])
         assert (round(p["dgaps_ms"], 2), round(p["floor_ms"], 2), round(p["cores_ms"], 2)) == (ours, floor, cores)
         assert row.startswith(p["label"])
