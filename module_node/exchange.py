@@ -192,7 +192,7 @@ class ExchangeCore:
             raise MisuseError(f"module {self.module}: exchange of episode {self.episode} is not over")
         return self._result()
 
-    # -- helpers for subclasses ----------------------------------------------
+    # -- shared by the subclasses ------------------------------------------
     def _enter(self, episode: int, neighbours: Sequence[int | None], position: Sequence[int]) -> None:
         """Validate and take the episode number, the faces and the position."""
         if not isinstance(episode, (int, np.integer)) or episode < 0:

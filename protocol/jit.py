@@ -100,7 +100,7 @@ class _Deferred:
 
 
 def njit(fn=None, *, leaf: bool = False, plain: bool = False):
-    """numba.njit with the on-disk cache; ``@njit(leaf=True)`` for the helpers of hot loops.
+    """numba.njit with the on-disk cache; ``@njit(leaf=True)`` for the small functions of hot loops.
 
     numba counts references to the arrays that compiled functions pass each
     other (an atomic add and subtract per array per call); in the engine's
