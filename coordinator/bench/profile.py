@@ -8,9 +8,10 @@ For each checkout (alternately, when ``--against`` names another) it runs
 dgaps and agree-rc, each under the synchronous schedule, by that
 checkout's own launcher (in a child process of its Python) with the
 profiling rig (``coordinator/rigs/path_profile``) on the path of every
-process. Over the episodes after the first it reads,
-from /proc, the CPU time of every thread of every process (a module's and
-the coordinator's main thread, zenoh's ``rx``, ``tx`` and ``app`` pools,
+process. Over the episodes from the first progress line to the last
+but one (by the last the processes may be exiting) it reads, from /proc,
+the CPU time of every thread of every process (a module's and the
+coordinator's main thread, zenoh's ``rx``, ``tx`` and ``app`` pools,
 the rest), the rig's own time of each step of the message path in the main
 threads, and the run's wire counts (messages and sealed bytes put on the
 wire, by kind). A synchronous step is dgaps's CPU over its steps; an
@@ -24,8 +25,9 @@ the processes: by process and thread beside the floor's; the main threads'
 CPU by step of the path (each step's own time: a step's wrapped callees are
 their own rows; "the rest of the loop" is what no step holds), per message
 the process took in; messages and bytes put on the wire beside the floor's.
-The rig's timers cost a little themselves (a few us per wrapped call), so
-the rows are a little above an unprofiled run's. Numbers, not assertions.
+The rig's timers cost a little themselves (a few us per wrapped call, and a
+dump of its tallies at every progress line), so the rows are a little above
+an unprofiled run's. Numbers, not assertions.
 """
 
 import json
@@ -97,8 +99,9 @@ def window(before: dict, after: dict) -> dict[str, float]:
     return out
 
 
-def _steps_of(dumps: Path) -> dict[str, dict]:
-    """role -> {"main": main thread seconds, step: (own seconds, calls)} over the window (two dumps a process)."""
+def _steps_of(dumps: Path, signals: int) -> dict[str, dict]:
+    """role -> {"main": main thread seconds, step: (own seconds, calls)} over the window: the first and the last
+    of the dumps of each process that took every one of the signals."""
     by_pid: dict[int, list[dict]] = {}
     for f in dumps.glob("*.json"):
         doc = json.loads(f.read_text())
@@ -106,9 +109,9 @@ def _steps_of(dumps: Path) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for docs in by_pid.values():
         role = next((r for r, mark in ROLES if mark in " ".join(docs[0]["argv"])), None)
-        if role is None or len(docs) < 2:
+        if role is None or len(docs) != signals:
             continue
-        a, b = sorted(docs, key=lambda d: d["main_thread_ns"])[:2]
+        a, b = min(docs, key=lambda d: d["main_thread_ns"]), max(docs, key=lambda d: d["main_thread_ns"])
         mine = out.setdefault(role, {"main": 0.0})
         mine["main"] += (b["main_thread_ns"] - a["main_thread_ns"]) / 1e9
         for step, (ns, calls) in b["steps"].items():
@@ -155,18 +158,18 @@ def profile_run(tree: Tree, scenario: str, modules: int, condition: str, episode
     dumps.mkdir(parents=True)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (str(RIG), os.environ.get("PYTHONPATH")))),
            "PATH_PROFILE_DIR": str(dumps)}
-    cmd = [tree.python, "-c", _CHILD, scenario, str(modules), condition, str(episodes + 2), str(out / "run")]
+    total = episodes + 2
+    cmd = [tree.python, "-c", _CHILD, scenario, str(modules), condition, str(total), str(out / "run")]
     snaps = []
     with subprocess.Popen(cmd, cwd=tree.root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           text=True) as proc:
-        for line in proc.stdout:  # progress lines come at most every PROGRESS_INTERVAL s of the coordinator's
+        # A snapshot at every progress line but the last (by then the processes may be exiting): the lines come
+        # at most every PROGRESS_INTERVAL s of the coordinator's, so short episodes come several to a line.
+        for line in proc.stdout:
             words = line.split()
-            if words[:1] != ["progress"] or len(snaps) == 2:
-                continue
-            done = int(words[1])
-            if done >= (1 if not snaps else snaps[0][0] + episodes):
+            if words[:1] == ["progress"] and int(words[1]) < total:
                 pids = _processes(out)
-                snaps.append((done, {pid: (role, _threads(pid)) for pid, role in pids.items()}))
+                snaps.append((int(words[1]), {pid: (role, _threads(pid)) for pid, role in pids.items()}))
                 for pid in pids:
                     os.kill(pid, signal.SIGUSR1)
         try:
@@ -174,15 +177,22 @@ def profile_run(tree: Tree, scenario: str, modules: int, condition: str, episode
         except subprocess.TimeoutExpired:
             proc.kill()
             raise UserError(f"the profiled {condition} run of {tree.root} did not end in {RUN_TIMEOUT:g} s") from None
-    if proc.returncode != 0 or len(snaps) < 2:
-        raise UserError(f"the profiled {condition} run of {tree.root} failed (status {proc.returncode}, "
-                        f"{len(snaps)} windows' ends seen): {err.strip().splitlines()[-1:]}")
-    (first, a), (last, b) = snaps
+    if proc.returncode != 0:
+        raise UserError(f"the profiled {condition} run of {tree.root} failed (status {proc.returncode}): "
+                        f"{err.strip().splitlines()[-1:]}")
+    if len(snaps) < 2:
+        from coordinator.core.coordinator_core import PROGRESS_INTERVAL
+
+        raise UserError(f"the profiled {condition} run's episodes were too short to take a window of (progress "
+                        f"lines come at most every {PROGRESS_INTERVAL:g} s; {len(snaps)} came before the last): "
+                        f"give it more --episodes")
+    signals = len(snaps)
+    (first, a), (last, b) = snaps[0], snaps[-1]
     from coordinator.results import read_metrics
 
     run_dir = out / "run" / "run-0"
     rounds = int(sum(read_metrics(run_dir / "metrics.csv")["rounds"][first:last]))
-    return {"episodes": last - first, "rounds": rounds, "cpu": window(a, b), "path": _steps_of(dumps),
+    return {"episodes": last - first, "rounds": rounds, "cpu": window(a, b), "path": _steps_of(dumps, signals),
             "wire": _wire(run_dir, first, last)}
 
 

@@ -123,7 +123,7 @@ def _cpu(args) -> dict:
 
 
 def _profile_flags(p: argparse.ArgumentParser) -> None:
-    _cpu_flags(p, episodes=10, measured="profiled of each run, after a first one left out")
+    _cpu_flags(p, episodes=10, measured="profiled of each run, between a first and a last one left out")
     _against_flags(p, "profiled", "the median run of each pattern is shown")
 
 
