@@ -20,7 +20,10 @@ coordinator), its private key as 64 hex digits, created with mode 0600
 (refused when anyone but its owner may read or write it), and
 ``public.json``, every sender's public key as hex. The launcher writes them
 before it starts a process; each process reads its own private key and the
-public file.
+public file. Over several hosts each host agent makes its own modules' keys
+and keeps them in its host's run directory (``HOSTS_DIR``); only their
+public keys travel (``HostKeys`` to the launcher, every sender's in
+``RunKeys`` back).
 """
 
 import json
@@ -31,6 +34,8 @@ from pathlib import Path
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
+from protocol import files
+
 SIGNATURE_BYTES = 64
 """Bytes of an Ed25519 signature."""
 KEY_BYTES = 32
@@ -38,6 +43,8 @@ KEY_BYTES = 32
 IDENTITY_DIR = "identity"
 """The run directory's folder of key files."""
 PUBLIC_FILE = "public.json"
+HOSTS_DIR = "host-{host}"
+"""Under the identity directory: the folder of host agent {host}'s modules' keys (over several hosts)."""
 
 
 def _raw_public(key: Ed25519PrivateKey) -> bytes:
@@ -85,15 +92,21 @@ def public_of(private: dict[int, bytes]) -> dict[int, bytes]:
     return {s: _raw_public(Ed25519PrivateKey.from_private_bytes(k)) for s, k in private.items()}
 
 
-def write_keys(directory: Path, private: dict[int, bytes]) -> None:
-    """directory/<sender>.key (mode 0600, never over an existing file) for each sender, and directory/public.json."""
+def write_keys(directory: Path, private: dict[int, bytes], public: dict[int, bytes] | None = None) -> None:
+    """directory/<sender>.key (mode 0600, never over an existing file) for each sender of private, and
+    directory/public.json: public (default: private's public keys)."""
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
     for sender, key in private.items():
         fd = os.open(directory / f"{sender}.key", os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "w") as f:
             f.write(key.hex() + "\n")
-    public = {str(s): k.hex() for s, k in sorted(public_of(private).items())}
-    (directory / PUBLIC_FILE).write_text(json.dumps(public, indent=1) + "\n")
+    write_public(directory, public_of(private) if public is None else public)
+
+
+def write_public(directory: Path, public: dict[int, bytes]) -> None:
+    """directory/public.json: every sender's public key as hex (replaced whole: a reader never sees half)."""
+    table = {str(s): k.hex() for s, k in sorted(public.items())}
+    files.atomic_write_bytes(directory / PUBLIC_FILE, (json.dumps(table, indent=1) + "\n").encode())
 
 
 def _read_private(path: Path) -> bytes:

@@ -29,8 +29,8 @@ Layout, for run id R and module id i:
 
 A run over several hosts (docs/how-to/several-hosts.md) adds, for host name H:
 
-- ``dgaps/R/host/H/ctl``: launcher -> host agent H (HostRun, HostOrder, Shutdown);
-- ``dgaps/R/hosts/in``: host agents -> launcher (HostHello, HostAck, ModuleExit);
+- ``dgaps/R/host/H/ctl``: launcher -> host agent H (HostRun, HostOrder, Shutdown, RunKeys);
+- ``dgaps/R/hosts/in``: host agents -> launcher (HostHello, HostAck, ModuleExit, HostKeys);
 - ``dgaps/R/live/host/H`` and ``dgaps/R/live/launcher``: liveliness tokens;
   the launcher watches ``dgaps/R/live/host/*``, every agent the launcher's.
 """

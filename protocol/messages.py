@@ -5,7 +5,8 @@ Core objects: one frozen ``msgspec.Struct`` per message kind (``Hello``,
 ``EpisodeEnd``, ``RoundTick``, ``RewardShare``, ``ExperienceShare``, ``ParameterShare``,
 ``Flood``, ``Gossip``, ``SharedUpdate``, ``RoundDone``, ``UpdateDone``,
 ``Bye``, ``Shutdown``, ``Placement``, and the host agents' ``HostHello``,
-``HostRun``, ``HostOrder``, ``HostAck``, ``ModuleExit``), ``Message`` (their
+``HostRun``, ``HostOrder``, ``HostAck``, ``ModuleExit`` and, in a signed
+run, ``HostKeys`` and ``RunKeys``), ``Message`` (their
 union), ``KINDS`` (kind name -> class), ``encode``, ``decode``, ``expect``,
 ``experience_of`` (the counts an experience field carries), ``parameters_of``
 (the theta a parameter field carries), ``sender_error``
@@ -113,6 +114,8 @@ HostName = Annotated[str, msgspec.Meta(pattern=f"^{HOST_NAME.pattern}$")]
 HostAction = Literal[HOST_ACTIONS]
 TextList = Annotated[list[Text], msgspec.Meta(max_length=256)]
 ExitStatus = _int(-255, 255)
+PublicKey = Annotated[bytes, msgspec.Meta(min_length=32, max_length=32)]
+"""An Ed25519 public key, raw (``protocol.identity``)."""
 
 
 def _unique(cls: str, field: str, ids) -> None:
@@ -419,10 +422,30 @@ class ModuleExit(_Kind, tag=23):
     status: ExitStatus
 
 
+class HostKeys(_Kind, tag=25):
+    """Host agent -> launcher, beside each HostHello of a signed run: its modules' public keys (their private keys
+    were made on its host and stay there)."""
+
+    kind: ClassVar[str] = "host_keys"
+    sent_by: ClassVar[str] = "host agent"
+    host: HostName
+    keys: Annotated[dict[ModuleId, PublicKey], msgspec.Meta(min_length=1, max_length=MAX_MODULES)]
+
+
+class RunKeys(_Kind, tag=26):
+    """Launcher -> host agent of a signed run, just before HostRun: every sender's public key (the coordinator's
+    as -1), for its modules to check what they take in."""
+
+    kind: ClassVar[str] = "run_keys"
+    sent_by: ClassVar[str] = "launcher"
+    host: HostName
+    keys: Annotated[dict[SenderId, PublicKey], msgspec.Meta(min_length=1, max_length=MAX_MODULES + 1)]
+
+
 Message = (
     Hello | EpisodeStart | Observe | ObserveAll | Act | Neighbours | EpisodeEnd | RoundTick
     | RewardShare | ExperienceShare | Flood | Gossip | SharedUpdate | RoundDone | UpdateDone | Bye | Shutdown
-    | Placement | HostHello | HostRun | HostOrder | HostAck | ModuleExit | ParameterShare
+    | Placement | HostHello | HostRun | HostOrder | HostAck | ModuleExit | ParameterShare | HostKeys | RunKeys
 )
 KINDS: dict[str, type] = {cls.kind: cls for cls in Message.__args__}
 """Kind name -> class, in tag order."""
@@ -562,7 +585,8 @@ def sender_error(msg: Message, sender: int) -> str | None:
     if roles is not None:
         return None if sender in roles else f"{name} comes from the {by}, not from sender {sender}"
     if by == "host agent":
-        agent = host_agent_id(msg.modules) if isinstance(msg, HostHello) and msg.modules else None
+        ids = msg.modules if isinstance(msg, HostHello) else msg.keys if isinstance(msg, HostKeys) else None
+        agent = host_agent_id(ids) if ids else None
         ok = sender == agent if agent is not None else sender <= host_agent_id([0])
         return None if ok else f"{name} comes from a host agent, not from sender {sender}"
     named = getattr(msg, by)

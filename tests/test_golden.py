@@ -71,6 +71,10 @@ EXAMPLES = [  # (message, zenoh key, sender): one of every kind
     (m.ModuleExit(host="b", module=1, status=-9), KEYS.hosts_inbox, m.host_agent_id([0, 1, 2])),
     (m.ParameterShare(episode=3, round=PARAMETER_ROUND, sender=2, parameters=P.Parameters.read(P.encode(_table() - 1.5 * (_table() > 2)))),
      KEYS.module_exchange(1, 5), 2),
+    (m.HostKeys(host="b", keys={i: bytes(range(i, i + 32)) for i in (0, 1, 2)}), KEYS.hosts_inbox,
+     m.host_agent_id([0, 1, 2])),
+    (m.RunKeys(host="b", keys={i: bytes(range(i + 1, i + 33)) for i in (-1, 0, 1, 2, 3)}), KEYS.host_control("b"),
+     m.LAUNCHER_ID),
 ]
 # Central's upload: a history, the cheapest experience to code.
 UPLOAD = (m.ExperienceShare(episode=3, round=0, sender=2, reward=-0.25, experience=E.Payload.of(HISTORY, "history")),
@@ -85,11 +89,15 @@ def _field(value):
     if isinstance(value, P.Parameters):
         nz = np.argwhere(value.theta)
         return {"payload": value.data.hex(), "theta": [[int(o), int(a), float(value.theta[o, a])] for o, a in nz]}
+    if isinstance(value, dict):  # HostKeys', RunKeys' sender -> public key
+        return {"public_keys": {str(sender): key.hex() for sender, key in value.items()}}
     return value
 
 
 def _payload(value: dict):
-    """An experience or parameter field of a vector, from its hex."""
+    """An experience, parameter or public keys field of a vector, from its hex."""
+    if "public_keys" in value:
+        return {int(sender): bytes.fromhex(key) for sender, key in value["public_keys"].items()}
     data = bytes.fromhex(value["payload"])
     return E.Payload.read(data) if "scheme" in value else P.Parameters.read(data)
 
@@ -135,7 +143,7 @@ def test_the_codec_gives_every_vector_and_takes_it_back():
         assert m.open_message(receiver, sealed, env["zenoh_key"]) == described, name
         assert sealed[0] == doc["protocol_version"] and sealed.endswith(body), name
         for field, value in doc["fields"].items():
-            if isinstance(value, dict):  # an experience or a theta: the values listed are the payload's
+            if isinstance(value, dict) and "payload" in value:  # an experience or a theta: the values listed are the payload's
                 table = np.zeros(E.TABLE_SHAPE)
                 for o, a, c in value.get("counts", value.get("theta")):
                     table[o, a] = c

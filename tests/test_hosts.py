@@ -33,13 +33,16 @@ from coordinator.engine.local import run_local
 from coordinator.results import read_metrics
 from coordinator.rigs import netns
 from coordinator.rigs.delay_line import DelayLine
-from coordinator.hosts.host_agent import HostAgentCore, Signal, Start, StopAll, check_module_flags
+from coordinator.hosts.host_agent import HostAgentCore, KeepKeys, Signal, Start, StopAll, check_module_flags
 from coordinator.hosts.hosts_file import load_hosts, parse_ids
 from coordinator.rigs.hosts_testbed import DGAPS, HostsTestbed
 from coordinator.rigs.netns import Lines, unavailable
 from module_node.config import ModuleSettings
 from protocol import messages as m
+from protocol import wire_count
+from protocol.envelope import HEADER
 from protocol.errors import ProtocolError
+from protocol.identity import HOSTS_DIR, IDENTITY_DIR, SIGNATURE_BYTES, read_public
 from protocol.key_file import read_key, write_new_key
 from tests.reference import replay
 
@@ -126,6 +129,26 @@ def test_the_host_agent_core_does_only_its_own_modules_orders():
     assert isinstance(refused[0], StopAll) and "--run-dir is the host agent's to set" in refused[0].reason
     with pytest.raises(ValueError, match="condition"):
         check_module_flags(["--settings", json.dumps({"seed": 1, "condition": "nonsense"})])
+
+
+def test_a_signing_host_agent_says_its_public_keys_and_keeps_the_runs_table_before_any_start():
+    mine = {0: b"\x01" * 32, 1: b"\x02" * 32}
+    core = HostAgentCore("b", (0, 1), public=mine)
+    keys, hello = core.hellos(4242)
+    assert keys == m.HostKeys(host="b", keys=mine) and hello == m.HostHello(host="b", modules=[0, 1], pid=4242)
+    flags = ["--settings", ModuleSettings(seed=3, run=2, condition="central").to_json()]
+    table = {-1: b"\x03" * 32, **mine, 2: b"\x04" * 32}
+    assert core.handle(m.RunKeys(host="b", keys=table)) == []
+    assert core.handle(m.HostRun(host="b", flags=flags)) == [KeepKeys(table)] and core.run == 2
+    assert core.handle(m.HostRun(host="b", flags=flags)) == []  # told again (a Hello raced): kept once
+    # A launcher that does not sign, or gives this host's modules other keys, stops the agent by name.
+    (stop,) = HostAgentCore("b", (0, 1), public=mine).handle(m.HostRun(host="b", flags=flags))
+    assert isinstance(stop, StopAll) and "the run is not signed" in stop.reason
+    (stop,) = HostAgentCore("b", (0, 1), public=mine).handle(m.RunKeys(host="b", keys={**table, 1: b"\x05" * 32}))
+    assert isinstance(stop, StopAll) and "other public keys" in stop.reason
+    (stop,) = HostAgentCore("b", (0, 1)).handle(m.RunKeys(host="b", keys=table))
+    assert isinstance(stop, StopAll) and "start dgaps host with --sign" in stop.reason
+    assert HostAgentCore("b", (0, 1)).hellos(7) == [m.HostHello(host="b", modules=[0, 1], pid=7)]
 
 
 @pytest.mark.slow
@@ -292,6 +315,37 @@ def test_a_run_over_three_namespace_hosts_is_the_local_run(hosts, tmp_path, cond
     print(f"{condition}: {EPISODES} episodes x {STEPS} steps over hosts a, b, c equal the local engine "
           f"(actions, dx, theta to 1e-9); step {timing['step_ms_median']:.2f} ms, episode "
           f"{timing['episode_ms_median']:.0f} ms, run {time.perf_counter() - t0:.1f} s")
+
+
+@pytest.mark.slow
+def test_a_signed_run_over_hosts_is_the_local_run_and_no_private_key_leaves_its_host(hosts, tmp_path, small):
+    out = tmp_path / "out"
+    run = hosts.launch(out, run_args(["--condition", "agree-rc", "--sign"]), {h: ("--sign",) for h in PLACEMENT})
+    assert run.finish(RUN_TIMEOUT) == 0, (out / "run-0" / "logs" / "coordinator.log").read_text()[-2000:]
+    local = run_local(small(EPISODES, STEPS, max_rounds=12), "agree-rc", seed=0, record_actions=True)
+    assert_same_run(run_of_dir(out / "run-0"), local, theta_tol=1e-9)
+    keys = out / "run-0" / IDENTITY_DIR
+    assert [p.name for p in keys.glob("*.key")] == ["-1.key"]  # the coordinator's: every module is on b or c
+    public = read_public(keys)
+    assert sorted(public) == [-1, *range(6)] and len(set(public.values())) == 7
+    for host, modules in PLACEMENT.items():
+        mine = keys / HOSTS_DIR.format(host=host)
+        assert sorted(p.name for p in mine.glob("*.key")) == [f"{i}.key" for i in modules]
+        assert {stat.S_IMODE(p.stat().st_mode) for p in mine.glob("*.key")} == {0o600}
+        assert read_public(mine) == public
+    for i in range(6):  # what each module sealed was signed: the signature's bytes on every message
+        rows = [r for r in wire_count.read(wire_count.wire_file(out / "run-0", i))["rows"] if r["direction"] == "sent"]
+        assert rows and all(r["sealed_bytes"] - r["payload_bytes"] == r["messages"] * (HEADER + SIGNATURE_BYTES)
+                            for r in rows)
+
+
+@pytest.mark.slow
+def test_a_host_agent_that_does_not_sign_in_a_signed_run_is_named(hosts, tmp_path):
+    out = tmp_path / "out"
+    run = hosts.launch(out, run_args(["--condition", "central", "--sign"], episodes=1), {"b": ("--sign",)})
+    assert run.finish(RUN_TIMEOUT) != 0
+    said = (hosts.tmp / "run.log").read_text()
+    assert "host agent 'c' does not sign" in said and "start dgaps host with --sign" in said
 
 
 def _journal(out: Path) -> list[int]:

@@ -85,14 +85,19 @@ STRATEGIES = {
                            from_checkpoint=text),
     M.HostAck: st.builds(M.HostAck, host=host, index=small, done=st.booleans(), done_at=nonneg_real, reason=text),
     M.ModuleExit: st.builds(M.ModuleExit, host=host, module=module, status=st.integers(-255, 255)),
+    M.HostKeys: st.builds(M.HostKeys, host=host, keys=st.dictionaries(module, st.binary(min_size=32, max_size=32),
+                                                                      min_size=1, max_size=4)),
+    M.RunKeys: st.builds(M.RunKeys, host=host, keys=st.dictionaries(st.integers(-1, 20), st.binary(min_size=32,
+                                                                                                   max_size=32),
+                                                                    min_size=1, max_size=4)),
 }
 messages = st.one_of(*STRATEGIES.values())
 
 
 def test_every_kind_has_a_strategy_and_a_tag_of_its_own():
     assert set(STRATEGIES) == set(M.KINDS.values())
-    assert len(M.KINDS) == 24
-    assert sorted(M.TAG.values()) == list(range(1, 25))  # one msgpack byte each
+    assert len(M.KINDS) == 26
+    assert sorted(M.TAG.values()) == list(range(1, 27))  # one msgpack byte each
     assert [cls.kind for cls in M.KINDS.values()] == list(M.KINDS)
 
 
@@ -302,6 +307,10 @@ def test_a_body_must_name_the_sender_its_envelope_names():
     assert M.sender_error(M.HostHello("h", [4, 5], 9), M.host_agent_id([6])) is not None
     assert M.sender_error(M.ModuleExit("h", 4, 0), M.host_agent_id([4])) is None
     assert M.sender_error(M.ModuleExit("h", 4, 0), 4) is not None
+    assert M.sender_error(M.HostKeys("h", {4: b"k" * 32, 5: b"k" * 32}), M.host_agent_id([4, 5])) is None
+    assert M.sender_error(M.HostKeys("h", {4: b"k" * 32}), M.host_agent_id([3])) is not None
+    assert M.sender_error(M.RunKeys("h", {-1: b"k" * 32}), M.LAUNCHER_ID) is None
+    assert M.sender_error(M.RunKeys("h", {-1: b"k" * 32}), M.COORDINATOR_ID) is not None
     for cls in M.KINDS.values():
         assert cls.sent_by in ("coordinator", "launcher", "coordinator or launcher", "host agent") or \
             cls.sent_by in cls.__struct_fields__, cls

@@ -104,6 +104,9 @@ def _value(rng: np.random.Generator, t) -> object:
         return float(np.round(rng.exponential(3), 3))  # non-negative: fits NonNegReal too
     if isinstance(t, mi.IntType):
         return int(rng.integers(max(t.ge, -1), min(t.le, 8) + 1))
+    if isinstance(t, mi.DictType):  # HostKeys', RunKeys' sender -> public key
+        senders = _value(rng, mi.ListType(t.key_type, min_length=1, max_length=t.max_length))
+        return {s: rng.bytes(t.value_type.min_length) for s in senders}
     if isinstance(t.item_type, mi.StrType):  # a list of texts (HostRun.flags)
         return ["r" * int(rng.integers(0, 20)) for _ in range(int(rng.integers(0, 4)))]
     item = t.item_type

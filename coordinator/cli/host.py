@@ -24,6 +24,9 @@ def add_arguments(p) -> None:
                    help="the run key (dgaps key FILE; mode 600); default: the DGAPS_RUN_KEY environment variable")
     p.add_argument("--zenoh-config", metavar="FILE",
                    help="zenoh JSON5 config file for the agent and its modules (default: clients of the router)")
+    p.add_argument("--sign", action="store_true",
+                   help="a signed run (dgaps run --sign): make each module's key here, keep it on this host and "
+                        "hand out only its public key")
     p.add_argument("--start-timeout", type=float, default=HOST_START_TIMEOUT, metavar="SECONDS",
                    help=f"give up when dgaps run has not answered in this long (default: {HOST_START_TIMEOUT:g})")
 
@@ -53,7 +56,7 @@ def main(args) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format=f"%(asctime)s host {args.name}: %(message)s")
     cfg = HostAgentConfig(run_id=args.run_id, host=args.name, modules=modules, out=args.out,
                           connect=tuple(args.connect), run_key=key, zenoh_config=args.zenoh_config,
-                          start_timeout=args.start_timeout)
+                          start_timeout=args.start_timeout, sign=args.sign)
     try:
         return run_host_agent(cfg)
     except ConnectionError as exc:

@@ -74,8 +74,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     z.add_argument("--record-actions", action="store_true", help="write run-<r>/actions.npy (episodes x T x N)")
     z.add_argument("--sign", action="store_true",
                    help="every process signs what it sends with a key of its own (Ed25519; the keys in "
-                        "run-<r>/identity/) and takes only what its sender signed: no module can speak for another "
-                        "(one host; docs/how-to/faults-and-resume.md)")
+                        "run-<r>/identity/; with --hosts, each dgaps host --sign makes its modules' keys) and takes "
+                        "only what its sender signed: no module can speak for another "
+                        "(docs/how-to/faults-and-resume.md)")
     z.add_argument("--reply-timeout", type=float, default=None, metavar="SECONDS",
                    help=f"a module that takes longer to answer is lost: how soon a hang is seen (default: {REPLY_TIMEOUT:g})")
     z.add_argument("--round-timeout", type=float, default=None, metavar="SECONDS",
@@ -173,9 +174,6 @@ def scenario_from_args(args) -> Scenario:
     zenoh_flags += [flag for flag in fault_flags.given(args) if flag != "--fault"]  # a lie runs in the engine too
     if args.engine != "zenoh" and zenoh_flags:
         raise UserError(f"{zenoh_flags[0]} needs --engine zenoh")
-    if args.sign and args.hosts is not None:
-        raise UserError("--sign is for a run on one host (each module's private key is written to this host's run "
-                        "directory); leave out --sign or --hosts")
     if args.checkpoint_every is not None and args.checkpoint_every < 0:
         raise UserError(f"--checkpoint-every must be non-negative, got {args.checkpoint_every}")
     for flag, value in (("--reply-timeout", args.reply_timeout), ("--round-timeout", args.round_timeout)):

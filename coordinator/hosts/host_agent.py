@@ -2,7 +2,7 @@
 
 Core objects: ``HostAgentConfig``, ``HostAgentCore`` (sans-IO: a message
 from the launcher in, the commands to carry out and the messages to send
-out), the commands ``Start``, ``Signal`` and ``StopAll``, ``check_module_flags``
+out), the commands ``Start``, ``Signal``, ``KeepKeys`` and ``StopAll``, ``check_module_flags``
 (flags from the launcher, checked as a module process would) and ``run_host_agent``
 (the adapter: a zenoh session, subprocesses, signals; what ``dgaps host`` runs).
 
@@ -29,8 +29,16 @@ with the agent (parent-death signal SIGKILL), so a killed agent leaves no
 module behind: its modules' tokens go and the coordinator counts them lost,
 inert blocks, as after any kill.
 
+In a signed run (``dgaps host --sign`` beside ``dgaps run --sign``) the
+agent makes a key pair for each of its modules when it starts, says their
+public keys (``HostKeys``) before each ``HostHello``, and takes the run's
+table of every sender's public key (``RunKeys``) before ``HostRun``; it
+writes its modules' private keys and the table to
+``run-<r>/identity/host-<name>/`` on its own host (``KeepKeys``) and gives
+its modules ``--identity`` there, so no private key crosses the network.
+
 The agent adds the flags it owns (run id, module, run directory, zenoh
-network, checkpoint start) and refuses a ``HostRun`` that sets them or that
+network, checkpoint start, identity) and refuses a ``HostRun`` that sets them or that
 ``python -m module_node`` would not accept. Its modules and itself are zenoh
 clients of the host's router (or what ``--zenoh-config`` says); the run key
 comes from its key file or ``DGAPS_RUN_KEY`` and goes to the modules in
@@ -41,6 +49,7 @@ import argparse
 import ctypes
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -56,12 +65,14 @@ from protocol import messages as m
 from protocol.constants import HELLO_INTERVAL, HOST_START_TIMEOUT, STOP_TIMEOUT
 from protocol.envelope import RUN_KEY_ENV, Seal, parse_run_key
 from protocol.errors import ProtocolError
+from protocol.identity import HOSTS_DIR, IDENTITY_DIR, new_keys, public_of, write_keys
 from protocol.keys import Keys
 from protocol.transport_zenoh import SMALL_RUNTIME, Inbound, MessageTransport, Presence, ZenohOptions
 
 log = logging.getLogger("dgaps.host")
 
-OWN_FLAGS = ("--run-id", "--module", "--run-dir", "--connect", "--listen", "--zenoh-config", "--from-checkpoint")
+OWN_FLAGS = ("--run-id", "--module", "--run-dir", "--connect", "--listen", "--zenoh-config", "--from-checkpoint",
+             "--identity")
 """Module flags the agent sets itself; a HostRun that sets one is refused."""
 CLIENT_CONFIG = '{ mode: "client", scouting: { multicast: { enabled: false } } }\n'
 """The zenoh config of the agent and its modules without --zenoh-config: clients of the host's router."""
@@ -95,6 +106,13 @@ class Signal:
 
 
 @dataclass(frozen=True, slots=True)
+class KeepKeys:
+    """A signed run: write the modules' private keys and every sender's public key (``public``) before any start."""
+
+    public: dict[int, bytes]
+
+
+@dataclass(frozen=True, slots=True)
 class StopAll:
     """Stop every module process and end the agent."""
 
@@ -120,9 +138,13 @@ def check_module_flags(flags: list[str]) -> int:
 class HostAgentCore:
     """What the agent of host ``host``, owner of ``modules``, does about each message; no IO."""
 
-    def __init__(self, host: str, modules: tuple[int, ...]):
+    def __init__(self, host: str, modules: tuple[int, ...], public: dict[int, bytes] | None = None):
+        """public: a signed run's public keys of this host's modules (their private keys are the adapter's)."""
         self.host = host
         self.modules = frozenset(modules)
+        self.public = public
+        self.table: dict[int, bytes] | None = None
+        """A signed run's public key of every sender (RunKeys), once told."""
         self.flags: list[str] | None = None
         """The module flags of the run (HostRun), once told."""
         self.run = 0
@@ -130,8 +152,10 @@ class HostAgentCore:
         self.processes: dict[int, str] = {}
         """Module -> 'running' or 'stopped', for the processes that have not exited."""
 
-    def hello(self, pid: int) -> m.HostHello:
-        return m.HostHello(host=self.host, modules=sorted(self.modules), pid=pid)
+    def hellos(self, pid: int) -> list[m.Message]:
+        """What the agent says until the launcher answers: its keys (a signed run), then its HostHello."""
+        hello = m.HostHello(host=self.host, modules=sorted(self.modules), pid=pid)
+        return [hello] if self.public is None else [m.HostKeys(host=self.host, keys=self.public), hello]
 
     def _ack(self, index: int, reason: str) -> m.HostAck:
         return m.HostAck(host=self.host, index=index, done=False, done_at=0.0, reason=reason)
@@ -140,16 +164,22 @@ class HostAgentCore:
         """Commands (Start, Signal, StopAll) and messages (refusals) for msg; ProtocolError if it is not for us."""
         if isinstance(msg, m.Shutdown):
             return [StopAll(msg.reason)]
-        if not isinstance(msg, (m.HostRun, m.HostOrder)) or msg.host != self.host:
+        if not isinstance(msg, (m.HostRun, m.HostOrder, m.RunKeys)) or msg.host != self.host:
             raise ProtocolError(f"unexpected {msg.kind} for host {getattr(msg, 'host', '?')}")
+        if isinstance(msg, m.RunKeys):
+            return self._run_keys(msg)
         if isinstance(msg, m.HostRun):
-            if self.flags is None:
-                try:
-                    self.run = check_module_flags(msg.flags)
-                except ValueError as exc:
-                    return [StopAll(f"the launcher's module flags are refused: {exc}")]
-                self.flags = list(msg.flags)
-            return []
+            if self.flags is not None:
+                return []
+            if self.public is not None and self.table is None:
+                return [StopAll("the run is not signed, and this host signs (dgaps host --sign): leave out --sign, "
+                                "or give dgaps run --sign")]
+            try:
+                self.run = check_module_flags(msg.flags)
+            except ValueError as exc:
+                return [StopAll(f"the launcher's module flags are refused: {exc}")]
+            self.flags = list(msg.flags)
+            return [] if self.table is None else [KeepKeys(self.table)]
         i, k = msg.module, msg.index
         if self.flags is None:
             return [self._ack(k, "no HostRun yet")]
@@ -164,6 +194,16 @@ class HostAgentCore:
             return [self._ack(k, f"no process of module {i}")]
         sig = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[msg.action]
         return [Signal(k, i, sig)]
+
+    def _run_keys(self, msg: m.RunKeys) -> list:
+        if self.public is None:
+            return [StopAll("the run is signed (dgaps run --sign), and this host does not sign: start dgaps host "
+                            "with --sign")]
+        if any(msg.keys.get(i) != k for i, k in self.public.items()):
+            return [StopAll("the launcher's RunKeys give this host's modules other public keys than their own")]
+        if self.table is None:
+            self.table = dict(msg.keys)
+        return []
 
     def done(self, command: Start | Signal, at: float) -> m.HostAck:
         """The answer once command is carried out (at: wall clock, seconds)."""
@@ -213,6 +253,8 @@ class HostAgentConfig:
     """Seconds between HostHellos until the launcher answers."""
     python: str = sys.executable
     """The interpreter that runs the modules."""
+    sign: bool = False
+    """A signed run: make each module's key pair here and hand out only the public keys (dgaps host --sign)."""
 
 
 _libc = ctypes.CDLL(None, use_errno=True)
@@ -234,8 +276,18 @@ class _Modules:
         self.cfg = cfg
         self.network = network
         self.procs: dict[int, subprocess.Popen] = {}
+        self.private = new_keys(cfg.modules) if cfg.sign else None
+        self.identity: Path | None = None
+        """Where the modules' keys are (a signed run, once the launcher gave the table)."""
         # The agent is its modules' launcher: they stop by themselves if it dies (module_node.parent).
         self.env = {**SMALL_RUNTIME, **os.environ, RUN_KEY_ENV: cfg.run_key, LAUNCHER_PID_ENV: str(os.getpid())}
+
+    def keep_keys(self, run: int, public: dict[int, bytes]) -> None:
+        """Write the modules' private keys and every sender's public key into this host's run directory."""
+        directory = results.run_dir(self.cfg.out, run) / IDENTITY_DIR / HOSTS_DIR.format(host=self.cfg.host)
+        shutil.rmtree(directory, ignore_errors=True)  # an earlier agent's keys (a resumed run): this one's are new
+        write_keys(directory, self.private, public)
+        self.identity = directory
 
     def start(self, flags: list[str], run: int, module: int, from_checkpoint: str) -> None:
         run_dir = results.run_dir(self.cfg.out, run)
@@ -245,6 +297,8 @@ class _Modules:
                 "--run-dir", str(run_dir), *self.network]
         if from_checkpoint:
             argv += ["--from-checkpoint", from_checkpoint]
+        if self.identity is not None:
+            argv += ["--identity", str(self.identity)]
         with open(logs / f"module-{module}.log", "ab") as log_file:
             # The agent's main thread starts every child: the death signal follows that thread.
             self.procs[module] = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
@@ -296,7 +350,6 @@ def run_host_agent(cfg: HostAgentConfig, out=sys.stdout) -> int:
     """The agent's life; its exit status (0 after the launcher's Shutdown)."""
     keys = Keys(cfg.run_id)
     key = parse_run_key(cfg.run_key)
-    core = HostAgentCore(cfg.host, cfg.modules)
     with tempfile.TemporaryDirectory(prefix="dgaps-host-") as tmp:
         config = cfg.zenoh_config
         if config is None:
@@ -304,6 +357,7 @@ def run_host_agent(cfg: HostAgentConfig, out=sys.stdout) -> int:
             Path(config).write_text(CLIENT_CONFIG)
         network = ["--zenoh-config", config, *(a for e in cfg.connect for a in ("--connect", e))]
         modules = _Modules(cfg, network)
+        core = HostAgentCore(cfg.host, cfg.modules, None if modules.private is None else public_of(modules.private))
         transport = MessageTransport(ZenohOptions(config_file=config, connect=cfg.connect), keys.host_control(cfg.host),
                                      seal=Seal(cfg.run_id, key, sender=m.host_agent_id(cfg.modules)),
                                      watch=keys.launcher_token, token=keys.host_token(cfg.host))
@@ -336,7 +390,8 @@ def _serve(cfg: HostAgentConfig, core: HostAgentCore, modules: _Modules, transpo
                 log.error("no answer from the launcher in %g s", cfg.start_timeout)
                 return 1
             if now >= next_hello:
-                send(core.hello(os.getpid()))
+                for msg in core.hellos(os.getpid()):
+                    send(msg)
                 next_hello = now + cfg.hello_interval
         for i, rc in modules.exits():
             log.info("module %d exited with status %d", i, rc)
@@ -362,6 +417,9 @@ def _serve(cfg: HostAgentConfig, core: HostAgentCore, modules: _Modules, transpo
                 return 0 if core.flags is not None else 1
             if isinstance(c, m.HostAck):
                 send(c)
+                continue
+            if isinstance(c, KeepKeys):
+                modules.keep_keys(core.run, c.public)
                 continue
             try:
                 if isinstance(c, Start):

@@ -15,6 +15,14 @@ bounded, for its ``HostAck``. It watches the agents' liveliness tokens: an
 agent that goes away before every module said Hello fails the run; after
 that its modules are lost like any killed module (the coordinator sees
 their tokens go) and the run goes on.
+
+A signed run (``dgaps run --sign``): each agent (``dgaps host --sign``)
+makes its own modules' keys and says their public keys (``HostKeys``)
+before each ``HostHello``; once every agent has, the launcher answers each
+with every sender's public key (``RunKeys``: the agents', its own
+coordinator's and its own modules') and then ``HostRun``. A private key
+never leaves the host it was made on. An agent that signs in a run that
+does not, or the other way round, is refused by name.
 """
 
 import time
@@ -36,7 +44,9 @@ class HostsError(RuntimeError):
 class RemoteHosts:
     """Orders to, and reports from, the host agents of run ``run_id`` (as ``plan`` places the modules)."""
 
-    def __init__(self, plan: HostsPlan, run_id: str, key: bytes, flags: list[str], order_timeout: float):
+    def __init__(self, plan: HostsPlan, run_id: str, key: bytes, flags: list[str], order_timeout: float,
+                 local_keys: dict[int, bytes] | None = None):
+        """local_keys: a signed run's public keys of the senders on the launcher's host; None: not signed."""
         self.plan = plan
         self.keys = Keys(run_id)
         self.flags = flags
@@ -46,6 +56,13 @@ class RemoteHosts:
                                           watch=self.keys.host_tokens, token=self.keys.launcher_token)
         self.hello: dict[str, int] = {}
         """Host -> the agent's pid, for every agent that said HostHello."""
+        self.signed = local_keys is not None
+        self.public: dict[int, bytes] = dict(local_keys or {})
+        """A signed run's public key of every sender: complete once every agent said HostKeys."""
+        self._keyed: set[str] = set()
+        """The hosts whose agents said HostKeys."""
+        self._told = False
+        """Every agent of a signed run has been told the keys and the run."""
         self.exits: dict[int, int] = {}
         """Module -> exit status of its last process that exited (as its agent reported)."""
         self.lost_hosts: dict[str, float] = {}
@@ -71,21 +88,57 @@ class RemoteHosts:
         msg = event.message
         if isinstance(msg, m.HostHello):
             self._hello(msg)
+        elif isinstance(msg, m.HostKeys):
+            self._host_keys(msg)
         elif isinstance(msg, m.HostAck):
             self._acks[msg.index] = msg
         elif isinstance(msg, m.ModuleExit) and self.plan.host_of(msg.module) == msg.host:
             self.exits[msg.module] = msg.status
         return True
 
-    def _hello(self, msg: m.HostHello) -> None:
-        want = next((h for h in self.plan.hosts if h.name == msg.host), None)
+    def _planned(self, host: str, pid: str) -> tuple[int, ...]:
+        """The modules the hosts file places on host; HostsError if it names no such host."""
+        want = next((h for h in self.plan.hosts if h.name == host), None)
         if want is None:
-            raise HostsError(f"host agent {msg.host!r} (pid {msg.pid}) is not in the hosts file")
-        if sorted(want.modules) != msg.modules:
+            raise HostsError(f"host agent {host!r} ({pid}) is not in the hosts file")
+        return tuple(sorted(want.modules))
+
+    def _hello(self, msg: m.HostHello) -> None:
+        want = self._planned(msg.host, f"pid {msg.pid}")
+        if list(want) != msg.modules:
             raise HostsError(f"host agent {msg.host!r} has modules {msg.modules}, the hosts file "
-                             f"{sorted(want.modules)}: give dgaps host the same --modules")
+                             f"{list(want)}: give dgaps host the same --modules")
+        if self.signed and msg.host not in self._keyed:  # an agent says its keys just before its Hello
+            raise HostsError(f"host agent {msg.host!r} does not sign, and this run does (dgaps run --sign): "
+                             f"start dgaps host with --sign")
         self.hello[msg.host] = msg.pid
-        self._to(msg.host, m.HostRun(host=msg.host, flags=self.flags))  # answer every Hello: one may race
+        # Answer every Hello (one may race); a signed run's only once every agent's keys are in.
+        if not self.signed:
+            self._to(msg.host, m.HostRun(host=msg.host, flags=self.flags))
+        elif self._told:
+            self._tell_signed(msg.host)
+        elif len(self.hello) == len(self.plan.hosts):
+            for host in self.hello:
+                self._tell_signed(host)
+            self._told = True
+
+    def _tell_signed(self, host: str) -> None:
+        self._to(host, m.RunKeys(host=host, keys=self.public))
+        self._to(host, m.HostRun(host=host, flags=self.flags))
+
+    def _host_keys(self, msg: m.HostKeys) -> None:
+        want = self._planned(msg.host, "its HostKeys")
+        if not self.signed:
+            raise HostsError(f"host agent {msg.host!r} signs (dgaps host --sign), and this run does not: give "
+                             f"dgaps run --sign, or leave out --sign on host {msg.host}")
+        if tuple(sorted(msg.keys)) != want:
+            raise HostsError(f"host agent {msg.host!r} gave keys of modules {sorted(msg.keys)}, the hosts file "
+                             f"places {list(want)} there")
+        known = {i: self.public[i] for i in msg.keys if i in self.public}
+        if known and known != {i: msg.keys[i] for i in known}:
+            raise HostsError(f"host agent {msg.host!r} gave other keys than before: a second agent of the host?")
+        self.public.update(msg.keys)
+        self._keyed.add(msg.host)
 
     def wait_ready(self, timeout: float) -> None:
         """Wait until every host agent said Hello (and was told the run); HostsError after timeout."""

@@ -81,7 +81,7 @@ from module_node.config import ModuleSettings
 from module_node.process import warm_caches
 from protocol.constants import FLOOD_PERIOD, REPLY_TIMEOUT, ROUND_TIMEOUT, START_TIMEOUT, STOP_TIMEOUT
 from protocol.envelope import RUN_KEY_ENV
-from protocol.identity import IDENTITY_DIR, PUBLIC_FILE, new_keys, write_keys
+from protocol.identity import IDENTITY_DIR, PUBLIC_FILE, new_keys, read_public, write_keys, write_public
 from protocol.messages import CHECK_SENDS_ENV, COORDINATOR_ID
 from protocol.keys import new_run_id
 from protocol.transport_zenoh import SMALL_RUNTIME
@@ -134,7 +134,8 @@ class LaunchOptions:
     """Every process checks each message it sends (``protocol.messages.check_sends``): for developers."""
     sign: bool = False
     """Every process signs what it sends with a key of its own and takes only what its sender signed
-    (protocol.identity: the launcher writes the keys to run-<r>/identity/); one host only."""
+    (protocol.identity: the launcher writes the keys to run-<r>/identity/; over several hosts each host agent
+    makes its own modules' keys, and the launcher writes every sender's public key there)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -524,9 +525,6 @@ class Launch:
         self.hosts = options.hosts
         if self.hosts is not None:
             self.hosts.check(scenario.robot.modules)
-            if options.sign:
-                raise LaunchError("signing (sign=True, dgaps run --sign) is for a run on one host: the modules' "
-                                  "private keys are written to this host's run directory")
         self.run_id = options.run_id or new_run_id()
         self.run_key = options.run_key or secrets.token_hex(32)
         self.run_dir = results.run_dir(Path(out), run)
@@ -562,20 +560,31 @@ class Launch:
         files.atomic_write_bytes(scenario_file, scenario_toml(self.scenario).encode())
         keys = self.run_dir / IDENTITY_DIR
         if self.options.sign and not (keys / PUBLIC_FILE).exists():  # a resumed run keeps its keys
-            write_keys(keys, new_keys([COORDINATOR_ID, *range(self.scenario.robot.modules)]))
+            # Over several hosts, each host agent makes its own modules' keys (coordinator.hosts.remote_hosts).
+            write_keys(keys, new_keys([COORDINATOR_ID, *(i for i in range(self.scenario.robot.modules)
+                                                         if not self._remote_by_plan(i))]))
         return scenario_file
+
+    def _remote_by_plan(self, i: int) -> bool:
+        """The hosts file places module i on a host agent's host."""
+        return self.hosts is not None and self.hosts.host_of(i) is not None
 
     def start(self, scenario_file: Path) -> None:
         """The host agents ready (several hosts), then the coordinator and, beside it, the fork server."""
         options = self.options
         self.t0 = time.perf_counter()
         if self.hosts is not None:
+            keys = self.run_dir / IDENTITY_DIR
+            local = ({s: k for s, k in read_public(keys).items() if s == COORDINATOR_ID or not self._remote_by_plan(s)}
+                     if options.sign else None)
             self.remote = RemoteHosts(self.hosts, self.run_id, bytes.fromhex(self.run_key), self.module_flags,
-                                      options.start_timeout)
+                                      options.start_timeout, local_keys=local)
             try:
                 self.remote.wait_ready(options.start_timeout)
             except HostsError as exc:
                 raise LaunchError(str(exc)) from None
+            if options.sign:  # every sender's public key, the host agents' modules' too, before any process reads it
+                write_public(keys, self.remote.public)
         argv = _coordinator_argv(options, scenario_file, self.run_id, self.condition, self.seed, self.run, self.out,
                                  self.network, self.resume)
         self.coord = self.children.start("coordinator", argv, self.logs / "coordinator.log", stdout=subprocess.PIPE,
@@ -590,7 +599,7 @@ class Launch:
 
     def _remote(self, i: int) -> bool:
         """Module i runs on a host of the hosts file (its agent starts and signals it)."""
-        return self.remote is not None and self.hosts.host_of(i) is not None
+        return self.remote is not None and self._remote_by_plan(i)
 
     def start_module(self, i: int, from_checkpoint: str | None, name: str) -> None:
         if self._remote(i):

@@ -129,24 +129,26 @@ class HostsTestbed:
         """Where the other hosts' routers connect to host a's."""
         return f"tcp/{self.net.first.address}:{ROUTER_PORT}"
 
-    def host_command(self, host: str, run_id: str, out: Path) -> list[str]:
-        """dgaps host for host, as typed on that host."""
+    def host_command(self, host: str, run_id: str, out: Path, flags: tuple[str, ...] = ()) -> list[str]:
+        """dgaps host for host (and flags), as typed on that host."""
         modules = ",".join(map(str, self.placement[host]))
         return [*DGAPS, "host", "--run-id", run_id, "--name", host, "--modules", modules,
-                "--connect", LOCAL_ROUTER, "--out", str(out), "--key-file", str(self.key_file)]
+                "--connect", LOCAL_ROUTER, "--out", str(out), "--key-file", str(self.key_file), *flags]
 
     def run_command(self, run_id: str, out: Path, args: list[str]) -> list[str]:
         """dgaps run with args over the hosts, as typed on host a."""
         return [*DGAPS, "run", *args, "--engine", "zenoh", "--hosts", str(self.hosts_file), "--run-id", run_id,
                 "--key-file", str(self.key_file), "--out", str(out)]
 
-    def launch(self, out: Path, args: list[str]) -> Launched:
-        """Start the host agents and dgaps run (args: scenario and flags) for one fresh run into out."""
+    def launch(self, out: Path, args: list[str], host_flags: dict[str, tuple[str, ...]] | None = None) -> Launched:
+        """Start the host agents (host_flags: more flags for some) and dgaps run (args: scenario and flags) for one
+        fresh run into out."""
         run_id = new_run_id()
         agents, lines = {}, {}
         for host in self.placement:
             with self.log(f"host-{host}") as log:
-                agents[host] = self.net.start(host, self.host_command(host, run_id, out), log=log)
+                command = self.host_command(host, run_id, out, (host_flags or {}).get(host, ()))
+                agents[host] = self.net.start(host, command, log=log)
             lines[host] = Lines(agents[host].stdout)
         with self.log("run") as log:
             run = self.net.start("a", self.run_command(run_id, out, args), log=log)
