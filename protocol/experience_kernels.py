@@ -72,7 +72,7 @@ _DENSE_BOUND = 2 + CELLS * 9
 # Writers: each returns the new byte position (and bit accumulator state).
 
 
-@njit
+@njit(inline=True)
 def _put_varint(buf, p, n):
     while n >= 0x80:
         buf[p] = (n & 0x7F) | 0x80
@@ -82,7 +82,7 @@ def _put_varint(buf, p, n):
     return p + 1
 
 
-@njit
+@njit(inline=True)
 def _put_bits(buf, p, acc, nacc, value, width):
     """Append ``width`` (0..32) bits of ``value``; (p, acc, nacc) is the writer's state."""
     acc = (acc << width) | value
@@ -95,7 +95,7 @@ def _put_bits(buf, p, acc, nacc, value, width):
     return p, acc, nacc
 
 
-@njit
+@njit(inline=True)
 def _put_gamma(buf, p, acc, nacc, n):
     """Elias gamma code of 1 <= n < 2**63."""
     width = 0
@@ -139,7 +139,7 @@ def _count_mode(values):
     return mode
 
 
-@njit
+@njit(inline=True)
 def _bit_length(n):
     b = 0
     while n > 0:
@@ -173,7 +173,7 @@ def _cheaper_mode(values, mode, scheme):
     return FLOAT_MODE if float_bits < integer_bits else mode
 
 
-@njit
+@njit(inline=True)
 def _put_f64(buf, p, bits):
     for shift in range(56, -8, -8):
         buf[p] = (bits >> shift) & 0xFF
@@ -263,7 +263,7 @@ def encode_counts(flat, scheme):
     return buf, _flush(buf, p, acc, nacc), 0
 
 
-@njit
+@njit(inline=True)
 def _row_end(cells, k, n):
     """The end of the run of cells[k:n] (ascending flat cells) in cells[k]'s observation row."""
     o = cells[k] // N_ACTIONS
@@ -370,7 +370,7 @@ def encode_history(h, scheme):
 # Readers: bit positions; a negative value means the read failed.
 
 
-@njit
+@njit(inline=True)
 def _bits(data, bp, width):
     """``width`` (0..32) bits at bit position bp, MSB first; -1 past the end."""
     end = bp + width
@@ -385,7 +385,7 @@ def _bits(data, bp, width):
     return (acc >> (8 * last - end)) & ((1 << width) - 1)
 
 
-@njit
+@njit(inline=True)
 def _varint(data, bp):
     """(n, bp) of a byte-aligned LEB128 varint; n is -1 if truncated, -2 if over 9 bytes."""
     n = 0
@@ -404,7 +404,7 @@ def _varint(data, bp):
             return -2, bp
 
 
-@njit
+@njit(inline=True)
 def _gamma(data, bp):
     """(zeros, rest, bp) of an Elias gamma code worth 2**zeros + rest.
 
@@ -434,7 +434,7 @@ def _gamma(data, bp):
     return zeros, rest, bp + zeros
 
 
-@njit
+@njit(inline=True)
 def _f64_bits(data, p):
     """The int64 holding the big-endian float64 at byte p (caller checked the length)."""
     b = 0
@@ -443,7 +443,7 @@ def _f64_bits(data, p):
     return b
 
 
-@njit
+@njit(inline=True)
 def _bad_count(c, zero_ok):
     if not (0.0 <= c < COUNT_LIMIT):
         return True

@@ -34,7 +34,7 @@ _PACKAGES = ("coordinator", "module_node", "protocol", "scenarios")
 CONSTANTS_MARK = b"# numba: compiled kernels read this file's constants."
 
 _state = {"deferred": False, "compiled": False}
-_kernels: list[tuple] = []  # deferred mode: (function, leaf) of every kernel defined so far
+_kernels: list[tuple] = []  # deferred mode: (function, leaf, inline) of every kernel defined so far
 
 
 def _source_hash() -> str:
@@ -60,7 +60,9 @@ def _numba():
     return numba
 
 
-def _compiled(f, leaf: bool):
+def _compiled(f, leaf: bool, inline: bool):
+    if inline:
+        return _numba().njit(cache=True, inline="always")(f)
     return _numba().njit(cache=True, _nrt=not leaf)(f)
 
 
@@ -79,8 +81,8 @@ def deferred() -> bool:
 def _compile_all() -> None:
     """Compile every kernel and rebind each module's name to it (numba resolves a kernel's callees there)."""
     _state["deferred"] = False
-    for f, leaf in _kernels:
-        setattr(sys.modules[f.__module__], f.__name__, _compiled(f, leaf))
+    for f, leaf, inline in _kernels:
+        setattr(sys.modules[f.__module__], f.__name__, _compiled(f, leaf, inline))
     _kernels.clear()
 
 
@@ -99,7 +101,7 @@ class _Deferred:
         return getattr(sys.modules[self.fn.__module__], self.fn.__name__)(*args)
 
 
-def njit(fn=None, *, leaf: bool = False, plain: bool = False):
+def njit(fn=None, *, leaf: bool = False, plain: bool = False, inline: bool = False):
     """numba.njit with the on-disk cache; ``@njit(leaf=True)`` for the small functions of hot loops.
 
     numba counts references to the arrays that compiled functions pass each
@@ -108,12 +110,15 @@ def njit(fn=None, *, leaf: bool = False, plain: bool = False):
     no array and calls only leaves, so it is compiled without numba's
     reference counting (``_nrt=False``); its callers pass it the arrays.
     ``plain``: the kernel gives the same bits as plain Python (see
-    ``defer_compilation``).
+    ``defer_compilation``). ``inline``: numba puts the function's body into
+    every kernel that calls it (for the bit readers and writers of the
+    experience codec, called a few times per count: a call each took about
+    40 % of a payload's encoding and decoding).
     """
     def wrap(f):
         if not _state["deferred"]:
-            return _compiled(f, leaf)
-        _kernels.append((f, leaf))
+            return _compiled(f, leaf, inline)
+        _kernels.append((f, leaf, inline))
         return f if plain else _Deferred(f)
 
     return wrap if fn is None else wrap(fn)
