@@ -63,6 +63,7 @@ UPLOAD_SCHEME = "history"
 """Experience sent to the coordinator for central: the raw (o, a) sequence, the cheapest to code."""
 
 _EXCHANGE_KINDS = (m.RewardShare, m.ExperienceShare, m.Flood, m.Gossip)
+_OBSERVE_KINDS = (m.Observe, m.ObserveAll)
 REJECT_REASONS = ("stale", "early", "duplicate", "misaddressed", "unexpected")
 """Why the node refuses a message: an old episode, a later one, a repeat, another module's, out of place."""
 
@@ -132,17 +133,17 @@ class ModuleNode:
 
     def handle(self, msg: m.Message, now: float) -> list[Outgoing]:
         """React to one message; ProtocolError for a message that does not fit the state."""
-        if isinstance(msg, m.Observe | m.ObserveAll):
+        if isinstance(msg, _EXCHANGE_KINDS) and msg.sender != COORDINATOR_ID:  # the most frequent first
+            if self.core is None:
+                raise _refuse("unexpected", f"{msg.kind} from module {msg.sender}: {self.condition} exchanges nothing")
+            return self._after_core(self.core.handle(msg, now), now)
+        if isinstance(msg, _OBSERVE_KINDS):
             return self._observe(msg)
         if isinstance(msg, Placement):
             return self.place(msg, now)
         if self._for_parameters(msg):
             return self._after_parameters(
                 self.parameter_core.tick(msg, now) if isinstance(msg, m.RoundTick) else self.parameter_core.handle(msg, now))
-        if isinstance(msg, _EXCHANGE_KINDS) and msg.sender != COORDINATOR_ID:
-            if self.core is None:
-                raise _refuse("unexpected", f"{msg.kind} from module {msg.sender}: {self.condition} exchanges nothing")
-            return self._after_core(self.core.handle(msg, now), now)
         if isinstance(msg, m.RoundTick):
             if self.core is None:
                 raise _refuse("unexpected", f"RoundTick: {self.condition} has no exchange rounds")

@@ -73,6 +73,8 @@ log = logging.getLogger("dgaps.module")
 
 ASK_TIMEOUT = 0.5
 """Seconds one question whether the coordinator's token is back may take (``module_node.rejoin``)."""
+DRAIN = 32
+"""Queued events one turn takes at most before it looks at its timers again."""
 
 
 class ModuleFailed(Exception):
@@ -192,6 +194,8 @@ class ModuleProcess:
         """When the coordinator was last heard from (or the process last ran)."""
         self.after = started
         """When the last wait for an event returned (a long gap to the next: the process did not run)."""
+        self._exchange_keys: dict[tuple[int, ...], str] = {}
+        """The exchange key of each group of neighbours sent to (a module has a few)."""
         self.rejoin = Rejoin(max(transport.lease / 2, CHECK_EVERY + 0.5), self.settings.return_timeout)
         transport.wire.spool_to(spool_file(cfg.run_dir, cfg.module))  # past episodes' counts out of memory
 
@@ -230,8 +234,15 @@ class ModuleProcess:
         if self.rejoin.ran(self.after - ran_at, self.after):
             log.info("%.1f s without running (lease %g s): saying Hello once the links are settled",
                      self.after - ran_at, self.transport.lease)
-        if event is not None:
+        taken = 0
+        while event is not None:
             self.take(event)
+            taken += 1
+            # What is already queued is taken without the checks above (they look at seconds, a message takes
+            # microseconds); a core with its own timer (gossip) gets its turn between messages.
+            if taken == DRAIN or self.node.stopped is not None or self.node.wakeup is not None:
+                break
+            event = self.transport.recv(0.0)
 
     def finish(self) -> int:
         """After a Shutdown: theta saved (synced), Bye said; 0."""
@@ -383,8 +394,11 @@ class ModuleProcess:
             while k < len(outgoing) and outgoing[k].message is msg and outgoing[k].to != COORDINATOR_ID:
                 to.append(outgoing[k].to)
                 k += 1
-            for group in ([j] for j in to) if t.impairment is not None else [to]:
-                t.send(keys.module_exchange(*group), msg, impaired=True)
+            for group in ((j,) for j in to) if t.impairment is not None else [tuple(to)]:
+                key = self._exchange_keys.get(group)
+                if key is None:
+                    key = self._exchange_keys[group] = keys.module_exchange(*group)
+                t.send(key, msg, impaired=True)
 
     def refuse(self, reason: str, key: str, exc: Exception) -> None:
         """Count a message refused; log the first LOGGED_REJECTS."""

@@ -463,15 +463,19 @@ class ZenohTransport:
 
     def recv(self, timeout: float | None) -> Delivery | Inbound | Presence | Wakeup | None:
         """The next delivery, presence change or wakeup; None after timeout seconds; TransportClosed once closed."""
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = None  # read from the clock only when nothing is queued
         while True:
             if self._events:
                 return self._events.popleft()
             try:
                 sample = self._sub.try_recv()
                 if sample is None:
-                    if deadline is not None and time.monotonic() >= deadline:
-                        return None
+                    if timeout is not None:
+                        now = time.monotonic()
+                        if deadline is None:
+                            deadline = now + timeout
+                        if now >= deadline:
+                            return None
                     self._alarm.arm(deadline)
                     sample = self._sub.recv()
             except zenoh.ZError:
