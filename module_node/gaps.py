@@ -17,28 +17,32 @@ from protocol.jit import njit
 
 @njit(leaf=True, plain=True)
 def policy_row(theta_row, beta, out):
-    """pi(o, .) into out: exp(beta * theta) normalised, row maximum subtracted."""
+    """pi(o, .) into out: exp(beta * theta) normalised, row maximum subtracted.
+
+    Arrays, or (run as plain Python) lists of floats, which plain Python reads several times faster."""
+    n = len(theta_row)
     m = theta_row[0]
-    for a in range(1, theta_row.shape[0]):
+    for a in range(1, n):
         if theta_row[a] > m:
             m = theta_row[a]
     total = 0.0
-    for a in range(theta_row.shape[0]):
+    for a in range(n):
         out[a] = math.exp(beta * (theta_row[a] - m))  # libm's exp, compiled or not (numpy's may differ by an ulp)
         total += out[a]
-    for a in range(theta_row.shape[0]):
+    for a in range(n):
         out[a] /= total
 
 
 @njit(leaf=True, plain=True)
 def sample_row(probs, u):
-    """The first a with u < cumsum(probs)[a]; the last action if rounding leaves none."""
+    """The first a with u < cumsum(probs)[a]; the last action if rounding leaves none (an array or a list)."""
     c = 0.0
-    for a in range(probs.shape[0]):
+    n = len(probs)
+    for a in range(n):
         c += probs[a]
         if u < c:
             return a
-    return probs.shape[0] - 1
+    return n - 1
 
 
 @njit(plain=True)

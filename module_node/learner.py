@@ -24,6 +24,11 @@ from module_node.gaps import policy_row, sample_row, update_row
 from protocol.experience import N_ACTIONS, TABLE_SHAPE
 
 
+_PLAIN = not hasattr(policy_row, "py_func")
+"""The kernels run as plain Python (``protocol.jit.defer_compilation``): a decision reads theta's row as a list of
+floats, the same doubles in the same operations."""
+
+
 def warm_kernels() -> None:
     """Load the compiled kernels now (from numba's cache), not at the first decision."""
     theta, probs, scratch = np.zeros(N_ACTIONS), np.empty(N_ACTIONS), np.empty(N_ACTIONS)
@@ -69,8 +74,13 @@ class Learner:
         """The action for this step's observation (and record it)."""
         if not 0 <= step < len(self._u):
             raise ValueError(f"step {step} outside 0..{len(self._u) - 1} of episode {self.episode}")
-        policy_row(self.theta[observation], self.beta, self._probs)
-        a = int(sample_row(self._probs, self._u[step]))
+        if _PLAIN:
+            probs = [0.0] * N_ACTIONS
+            policy_row(self.theta[observation].tolist(), self.beta, probs)
+            a = sample_row(probs, float(self._u[step]))
+        else:
+            policy_row(self.theta[observation], self.beta, self._probs)
+            a = int(sample_row(self._probs, self._u[step]))
         self.observations[step] = observation
         self.actions[step] = a
         return a
