@@ -219,7 +219,7 @@ def episode(core, e: int) -> Wait:
     core.exchange_round = None
     core.tally.rounds[e] = rounds
     yield from collect(core, "UpdateDone", m.UpdateDone, e, core.members.live, got=updated)
-    core.tally.episode_seconds.append(core.now - t0)
+    core.tally.episode_seconds.add(core.now - t0)
 
 
 def _frame(core, lattice: Lattice, e: int, t: int) -> None:
@@ -254,7 +254,7 @@ def _play_step(core, lattice: Lattice, e: int, t: int) -> Wait:
             moves += 1
         if core.tally.actions is not None:
             core.tally.actions[e, t, i] = a
-    core.tally.step_seconds.append(core.now - ts)
+    core.tally.step_seconds.add(core.now - ts)
     return moves
 
 
