@@ -34,6 +34,11 @@ messages, each counted by its kind as it comes.
 Sending: one express publisher per destination key (no batching: every
 message here is small and on a latency path), reliable, with congestion
 control BLOCK, because a dropped message would change the learning run.
+The first ``MAX_PUBLISHERS`` keys get a declared publisher; a put on any
+later key goes through the session (the same express, reliable put): a
+module's exchange key names its neighbours of the moment, so a long run
+meets ever more of them, and each declared publisher kept holds some 4 KB
+of zenoh's memory.
 ``send(key, ..., impaired=True)`` goes through the impairment instead
 (injected loss, duplication, delay, reordering; docs/explanation/faults.md): a sender
 thread puts each message on the wire when the impairment says it is due.
@@ -104,6 +109,10 @@ keep-alives included, so the FIFO is sized for bursts (central's
 broadcasts, the catch-up after a long stop) that a main thread busy for a
 second (a checkpoint, an evaluation) has not yet taken; it takes memory
 only as it fills."""
+
+
+MAX_PUBLISHERS = 64
+"""Declared publishers a transport keeps (see Sending above; the keys a process needs to match come first)."""
 
 
 RECEIVE_BUFFER = 4 * 1024 * 1024
@@ -377,16 +386,24 @@ class ZenohTransport:
             pass  # the session closed: recv says so itself
 
     # -- sending ---------------------------------------------------------------
-    def _publisher(self, key: str) -> zenoh.Publisher:
+    def _publisher(self, key: str, always: bool = False) -> zenoh.Publisher | None:
+        """key's declared publisher; None once MAX_PUBLISHERS are (always: declared whatever the count)."""
         pub = self._publishers.get(key)
         if pub is None:
             with self._lock:
                 pub = self._publishers.get(key)
-                if pub is None:
+                if pub is None and (always or len(self._publishers) < MAX_PUBLISHERS):
                     pub = self._session.declare_publisher(
                         key, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
                     self._publishers[key] = pub
         return pub
+
+    def _put(self, key: str, data: bytes) -> None:
+        pub = self._publisher(key)
+        if pub is None:
+            self._session.put(key, data, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+        else:
+            pub.put(data)
 
     def send(self, key: str, data: bytes, *, impaired: bool = False) -> None:
         """Publish data on key (sealed, with a seal); through the impairment if impaired."""
@@ -399,7 +416,7 @@ class ZenohTransport:
                 self.impairment.send((key, data, note), time.monotonic())
                 self._due.notify()
             return
-        self._publisher(key).put(data)
+        self._put(key, data)
         self._sent(note, len(data))
 
     def _sent(self, note, size: int) -> None:
@@ -419,7 +436,7 @@ class ZenohTransport:
                     continue
             for key, data, note in batch:
                 try:
-                    self._publisher(key).put(data)
+                    self._put(key, data)
                 except zenoh.ZError:
                     return  # the session closed under us
                 self._sent(note, len(data))
@@ -438,11 +455,11 @@ class ZenohTransport:
 
     def matched(self, key: str) -> bool:
         """Whether some subscriber matches key now (no wait)."""
-        return self._publisher(key).matching_status.matching
+        return self._publisher(key, always=True).matching_status.matching
 
     def wait_matching(self, key: str, timeout: float) -> bool:
         """Wait until some subscriber matches key; False on timeout."""
-        pub = self._publisher(key)
+        pub = self._publisher(key, always=True)
         deadline = time.monotonic() + timeout
         while not pub.matching_status.matching:
             if time.monotonic() >= deadline:

@@ -18,8 +18,8 @@ from protocol import messages as m
 from protocol import wire_count
 from protocol.envelope import HEADER, Seal
 from protocol.transport_zenoh import (
-    Delivery, Inbound, MessageTransport, Presence, TransportClosed, Wakeup, ZenohOptions, ZenohTransport,
-    free_loopback_endpoint, wake_key)
+    MAX_PUBLISHERS, Delivery, Inbound, MessageTransport, Presence, TransportClosed, Wakeup, ZenohOptions,
+    ZenohTransport, free_loopback_endpoint, wake_key)
 
 
 @pytest.fixture
@@ -63,6 +63,29 @@ def test_recv_times_out_then_delivers_in_order_and_skips_empty_payloads(pair, ke
         events.append(event)
     assert events == [Delivery(keys.inbox, b"m%d" % k) for k in range(50)]
     assert receiver.recv(0.05) is None
+
+
+@pytest.mark.slow
+def test_keys_past_the_declared_publishers_go_through_the_session_in_order(pair, keys, run_id):
+    """A module's exchange keys name its neighbours of the moment: a long run meets ever more of them, and
+    the publishers declared for them stop at MAX_PUBLISHERS while every message still arrives, in order."""
+    _, sender = pair
+    receiver = sender  # the module's subscription takes every key naming module 0
+    while receiver.recv(0.3) is not None:
+        pass  # tokens
+    sent = []
+    for k in range(MAX_PUBLISHERS + 40):
+        key = f"dgaps/{run_id}/mod/0/{k + 1}/x"
+        sender.send(key, b"m%d" % k)
+        sent.append(Delivery(key, b"m%d" % k))
+    got = []
+    while len(got) < len(sent):
+        event = receiver.recv(5.0)
+        assert event is not None, f"only {len(got)} of {len(sent)} messages arrived"
+        if isinstance(event, Delivery):
+            got.append(event)
+    assert got == sent
+    assert len(sender._publishers) <= MAX_PUBLISHERS + 1  # the inbox's, declared to match whatever the count
 
 
 @pytest.mark.slow
