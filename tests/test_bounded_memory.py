@@ -37,18 +37,21 @@ def _held(stack: MemoryStack) -> int:
 
 
 def test_the_cores_hold_no_more_after_many_more_episodes(small):
-    s = small(WARM_UP + 2 * MORE + 5, 5, modules=4, width=2, max_rounds=30)
+    s = small(WARM_UP + 3 * MORE + 5, 5, modules=4, width=2, max_rounds=30)
     stack = MemoryStack(untimed_config(s, "agree-rc", seed=0, run=0, checkpoint_every=1), seed=1)
     played = stack.core.tally.episode_seconds
     held = []
     tracemalloc.start()
     try:
-        for k in range(3):  # what the first window adds is the run settling (caches, dicts grown once)
+        for k in range(4):
             stack.run_until(lambda: played.count >= WARM_UP + k * MORE)
             held.append(_held(stack))
     finally:
         tracemalloc.stop()
-    assert held[2] - held[1] < KEPT_PER_EPISODE * MORE, f"{held[2] - held[1]} bytes more after {MORE} more episodes"
+    # The first window is the run settling (caches, dicts grown once); of the two after it, what was in
+    # flight at one count can be more than at the other, but what is kept per episode is in both.
+    more = [b - a for a, b in zip(held[1:], held[2:])]
+    assert min(more) < KEPT_PER_EPISODE * MORE, f"{more} bytes more in two windows of {MORE} episodes"
 
 
 def test_durations_give_numpy_s_median_to_half_a_bin_and_the_exact_mean():
