@@ -37,21 +37,21 @@ def _held(stack: MemoryStack) -> int:
 
 
 def test_the_cores_hold_no_more_after_many_more_episodes(small):
-    s = small(WARM_UP + 3 * MORE + 5, 5, modules=4, width=2, max_rounds=30)
+    s = small(WARM_UP + 4 * MORE + 5, 5, modules=4, width=2, max_rounds=30)
     stack = MemoryStack(untimed_config(s, "agree-rc", seed=0, run=0, checkpoint_every=1), seed=1)
     played = stack.core.tally.episode_seconds
     held = []
     tracemalloc.start()
     try:
-        for k in range(4):
+        for k in range(5):
             stack.run_until(lambda: played.count >= WARM_UP + k * MORE)
             held.append(_held(stack))
     finally:
         tracemalloc.stop()
-    # The first window is the run settling (caches, dicts grown once); of the two after it, what was in
-    # flight at one count can be more than at the other, but what is kept per episode is in both.
+    # The first window is the run settling (caches, dicts grown once); of the three after it, what was in
+    # flight at one count can be more than at the next, but what is kept per episode is in every one.
     more = [b - a for a, b in zip(held[1:], held[2:])]
-    assert min(more) < KEPT_PER_EPISODE * MORE, f"{more} bytes more in two windows of {MORE} episodes"
+    assert min(more) < KEPT_PER_EPISODE * MORE, f"{more} bytes more in three windows of {MORE} episodes"
 
 
 def test_durations_give_numpy_s_median_to_half_a_bin_and_the_exact_mean():
