@@ -34,8 +34,6 @@ from pathlib import Path
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
-from protocol import files
-
 SIGNATURE_BYTES = 64
 """Bytes of an Ed25519 signature."""
 KEY_BYTES = 32
@@ -105,6 +103,8 @@ def write_keys(directory: Path, private: dict[int, bytes], public: dict[int, byt
 
 def write_public(directory: Path, public: dict[int, bytes]) -> None:
     """directory/public.json: every sender's public key as hex (replaced whole: a reader never sees half)."""
+    from protocol import files  # here: it loads numpy, which dgaps key --help does not need
+
     table = {str(s): k.hex() for s, k in sorted(public.items())}
     files.atomic_write_bytes(directory / PUBLIC_FILE, (json.dumps(table, indent=1) + "\n").encode())
 
