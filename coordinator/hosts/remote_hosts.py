@@ -96,11 +96,11 @@ class RemoteHosts:
             self.exits[msg.module] = msg.status
         return True
 
-    def _planned(self, host: str, pid: str) -> tuple[int, ...]:
-        """The modules the hosts file places on host; HostsError if it names no such host."""
+    def _planned(self, host: str, said: str) -> tuple[int, ...]:
+        """The modules the hosts file places on host (said: what named it, for the error); HostsError if none."""
         want = next((h for h in self.plan.hosts if h.name == host), None)
         if want is None:
-            raise HostsError(f"host agent {host!r} ({pid}) is not in the hosts file")
+            raise HostsError(f"host agent {host!r} ({said}) is not in the hosts file")
         return tuple(sorted(want.modules))
 
     def _hello(self, msg: m.HostHello) -> None:

@@ -562,11 +562,11 @@ class Launch:
         if self.options.sign and not (keys / PUBLIC_FILE).exists():  # a resumed run keeps its keys
             # Over several hosts, each host agent makes its own modules' keys (coordinator.hosts.remote_hosts).
             write_keys(keys, new_keys([COORDINATOR_ID, *(i for i in range(self.scenario.robot.modules)
-                                                         if not self._remote_by_plan(i))]))
+                                                         if not self._remote(i))]))
         return scenario_file
 
-    def _remote_by_plan(self, i: int) -> bool:
-        """The hosts file places module i on a host agent's host."""
+    def _remote(self, i: int) -> bool:
+        """The hosts file places module i on a host agent's host (its agent starts and signals it)."""
         return self.hosts is not None and self.hosts.host_of(i) is not None
 
     def start(self, scenario_file: Path) -> None:
@@ -575,7 +575,7 @@ class Launch:
         self.t0 = time.perf_counter()
         if self.hosts is not None:
             keys = self.run_dir / IDENTITY_DIR
-            local = ({s: k for s, k in read_public(keys).items() if s == COORDINATOR_ID or not self._remote_by_plan(s)}
+            local = ({s: k for s, k in read_public(keys).items() if s == COORDINATOR_ID or not self._remote(s)}
                      if options.sign else None)
             self.remote = RemoteHosts(self.hosts, self.run_id, bytes.fromhex(self.run_key), self.module_flags,
                                       options.start_timeout, local_keys=local)
@@ -596,10 +596,6 @@ class Launch:
                                         self.run_id, "--run-dir", str(self.run_dir),
                                         *(["--compiled"] if CONDITIONS[self.condition].counters_travel else [])],
                                        self.logs / "fork-server.log")
-
-    def _remote(self, i: int) -> bool:
-        """Module i runs on a host of the hosts file (its agent starts and signals it)."""
-        return self.remote is not None and self._remote_by_plan(i)
 
     def start_module(self, i: int, from_checkpoint: str | None, name: str) -> None:
         if self._remote(i):
