@@ -36,9 +36,12 @@ def _held(stack: MemoryStack) -> int:
     return sum(t.size for t in snap.traces)
 
 
-def test_the_cores_hold_no_more_after_many_more_episodes(small):
+@pytest.mark.parametrize("condition", ["agree-rc", "central"])
+def test_the_cores_hold_no_more_after_many_more_episodes(small, condition):
     s = small(WARM_UP + 4 * MORE + 5, 5, modules=4, width=2, max_rounds=30)
-    stack = MemoryStack(untimed_config(s, "agree-rc", seed=0, run=0, checkpoint_every=1), seed=1)
+    # central keeps the shared updates of a window of episodes for modules that rejoin: one shorter than the warm-up
+    config = untimed_config(s, condition, seed=0, run=0, checkpoint_every=1, catch_up_episodes=WARM_UP // 2)
+    stack = MemoryStack(config, seed=1)
     played = stack.core.tally.episode_seconds
     held = []
     tracemalloc.start()

@@ -41,6 +41,22 @@ def test_a_restarted_module_catches_up_with_the_shared_theta_in_memory(small):
     assert stack.core.tally.rejected == {}
 
 
+def test_a_module_back_after_more_episodes_than_the_window_keeps_its_copy_behind(small):
+    s = small(12, 8, width=2, fast_learning=True)
+    config = untimed_config(s, "central", seed=SEED, run=2, checkpoint_every=2, catch_up_episodes=1)
+    stack = MemoryStack(config, seed=7, kill_at=(2, 3, 4))
+    stack.run_until(lambda: len(stack.rows) >= 6)
+    stack.restart(2)  # from its checkpoint of 2 episodes: 4 or more missed, 1 held
+    result = stack.run()
+    [rejoined] = [ev for ev in stack.events if ev["event"] == "rejoined"]
+    assert rejoined["caught_up_from"] is None
+    assert stack.core.members.behind == {2}
+    assert list(stack.core.shared_updates) == [11]  # the last episode's only
+    assert not np.array_equal(stack.nodes[2].learner.theta, result.theta)
+    for i in set(range(stack.n)) - {2}:
+        assert np.array_equal(stack.nodes[i].learner.theta, result.theta), i
+
+
 @pytest.mark.slow
 def test_over_zenoh_a_restarted_and_a_continued_module_act_on_the_current_shared_theta(tmp_path, small, assert_gone):
     s = small(9, max_rounds=8, events=[

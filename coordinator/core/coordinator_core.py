@@ -89,6 +89,8 @@ from scenarios.loader import Scenario
 
 PROGRESS_INTERVAL = 0.25
 """Seconds between progress lines."""
+CATCH_UP_EPISODES = 100
+"""Central: the newest episodes whose shared updates are kept for modules that rejoin (each about 20 KB with its decoded table)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,6 +117,8 @@ class CoordinatorConfig:
     """The exchange clock's timeouts (a round times out only when a module fails to report)."""
     checkpoint_every: int = 0
     """Checkpoint the coordinator's state every K episodes, as the modules do (0: never; no resume)."""
+    catch_up_episodes: int = CATCH_UP_EPISODES
+    """Central: a module that rejoins is caught up only if it missed at most this many of the last episodes."""
     resume: bool = False
     """Continue the run from its checkpoint (``CoordinatorCore.resume``)."""
     plan: tuple = field(default_factory=tuple)

@@ -268,6 +268,7 @@ def _central(core, e: int, dx: float) -> Wait:
     core.broadcast(m.ExperienceShare(episode=e, round=0, sender=m.COORDINATOR_ID, reward=dx, experience=payload))
     core.shared_updates[e] = m.SharedUpdate(episode=e, alpha=float(core.alphas[e] * core.scale),
                                             beta=float(core.betas[e]), reward=dx, experience=payload)
+    core.shared_updates.pop(e - core.cfg.catch_up_episodes, None)  # a long run keeps a window, not its history
 
 
 # -- exchanges -----------------------------------------------------------------------------
@@ -384,7 +385,7 @@ def _catch_up(core, i: int, episodes_done: int) -> int | None:
     """Send module i the shared updates it missed, in order; the first one sent, or None if some are not held."""
     missed = range(episodes_done, core.episode)
     if any(e not in core.shared_updates for e in missed):
-        return None  # from before this coordinator began (a resumed run): its copy stays behind
+        return None  # before this coordinator began (a resumed run) or the window: its copy stays behind
     for e in missed:
         core.send(i, core.shared_updates[e])
     core.members.behind.discard(i)
