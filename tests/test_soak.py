@@ -32,6 +32,17 @@ def test_memory_growing_past_the_limit_is_a_leak_and_the_warm_up_is_left_out():
     assert leaks([row]) == [f"coordinator x (pid 3): rss_mb {2 * LEAK_PER_HOUR['rss_mb']:+.1f}/h"]
 
 
+def test_a_count_up_for_one_sample_is_not_a_leak_and_a_staircase_is():
+    spike = [s if k != 16 else Sample(s.t, s.pid, s.role, s.rss_mb, s.uss_mb, s.fds, s.threads + 2)
+             for k, s in enumerate(_series(5, "module 3 x", 18))]  # least squares: +2.3 an hour
+    [row] = slopes(spike)
+    assert row["judged"] and row["threads_per_h"] == 0.0 and leaks([row]) == []
+    stairs = [Sample(s.t, s.pid, s.role, s.rss_mb + 0.5 * (k // 3), s.uss_mb, s.fds, s.threads)
+              for k, s in enumerate(_series(6, "module 4 x", 30))]  # 0.5 MB every 3 minutes: 10 MB an hour
+    [row] = slopes(stairs)
+    assert row["rss_mb_per_h"] == pytest.approx(10.0, rel=0.1)
+
+
 def test_a_short_lived_process_is_listed_but_not_judged():
     [row] = slopes(_series(4, "module 2 x", WARM_UP + int(MIN_MINUTES), fds_per_min=10))
     assert not row["judged"] and row["fds_per_h"] is None and leaks([row]) == []

@@ -13,7 +13,10 @@ first ``WARM_UP`` samples of a pid are left out (a process loads its code
 and opens its sessions in its first minute), and a pid with fewer than
 ``MIN_SAMPLES`` samples after them, or fitted over less than
 ``MIN_MINUTES``, is listed but not judged (a descriptor opened once in a
-minute is 60 an hour). Private memory (USS: the pages no other process
+minute is 60 an hour). The slope is Theil-Sen's, the median of the slopes
+between every two samples, so a figure that steps up and back for a few
+samples (a descriptor or thread held while a link re-forms) or steps once
+is not a growth, and one that keeps growing is. Private memory (USS: the pages no other process
 maps) is judged rather than PSS, which rises when the processes sharing a
 page die, though nothing was kept. The limits are
 per process: a descriptor or thread left behind once a minute (one a
@@ -134,10 +137,11 @@ def read_samples(path: Path) -> list[Sample]:
 
 
 def _slope_per_hour(ts: list[float], ys: list[float]) -> float:
-    n = len(ts)
-    mt, my = sum(ts) / n, sum(ys) / n
-    var = sum((t - mt) ** 2 for t in ts)
-    return 0.0 if var == 0 else sum((t - mt) * (y - my) for t, y in zip(ts, ys)) / var * 3600
+    # Theil-Sen (the median of the pairwise slopes), not least squares: a count up by two for one sample (a thread
+    # while links re-form) fitted 15 minutes by least squares is over 2 threads an hour; a steady growth is the same.
+    from scipy.stats import theilslopes
+
+    return float(theilslopes(ys, ts).slope) * 3600
 
 
 def slopes(samples: list[Sample]) -> list[dict]:
