@@ -4,7 +4,7 @@ Core objects: ``sample`` (every live process with a folder on its command
 line: role, resident and private memory, open descriptors, threads),
 ``Sampler`` (a thread that samples every ``period`` seconds and appends a
 JSON line per process to a file), ``slopes`` (per process that lived long
-enough: the least-squares slope per hour of each figure), ``LEAK_PER_HOUR``
+enough: the Theil-Sen slope per hour of each figure), ``LEAK_PER_HOUR``
 and ``leaks`` (the slopes over the limits) and ``slope_table``.
 
 A process is its pid: a module killed and restarted is a new process whose
