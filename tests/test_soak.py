@@ -43,6 +43,19 @@ def test_a_count_up_for_one_sample_is_not_a_leak_and_a_staircase_is():
     assert row["rss_mb_per_h"] == pytest.approx(10.0, rel=0.1)
 
 
+def test_a_module_opening_its_links_as_peers_return_is_no_leak_and_past_a_fully_linked_one_it_is():
+    linked = [Sample(s.t, s.pid, s.role, s.rss_mb, s.uss_mb, 41, s.threads)
+              for s in _series(7, "module 0 x", 30)]  # fully linked, flat
+    rejoining = [Sample(s.t, 8, "module 1 x", s.rss_mb, s.uss_mb, 26 + k // 3, s.threads)
+                 for k, s in enumerate(_series(8, "module 1 x", 16))]  # restarted with its peers away: 26 -> 30
+    leaking = [Sample(s.t, 9, "module 2 x", s.rss_mb, s.uss_mb, 41 + k // 5, s.threads)
+               for k, s in enumerate(_series(9, "module 2 x", 30))]  # 41 -> 46, one more every 5 minutes
+    rows = {r["pid"]: r for r in slopes(linked + rejoining + leaking)}
+    assert rows[8]["fds_per_h"] > LEAK_PER_HOUR["fds"] and rows[9]["fds_per_h"] > LEAK_PER_HOUR["fds"]
+    assert leaks(list(rows.values())) == [f"module 2 x (pid 9): fds {rows[9]['fds_per_h']:+.1f}/h"]
+    assert leaks([rows[8]]) == [f"module 1 x (pid 8): fds {rows[8]['fds_per_h']:+.1f}/h"]  # none fully linked
+
+
 def test_a_short_lived_process_is_listed_but_not_judged():
     [row] = slopes(_series(4, "module 2 x", WARM_UP + int(MIN_MINUTES), fds_per_min=10))
     assert not row["judged"] and row["fds_per_h"] is None and leaks([row]) == []

@@ -16,7 +16,10 @@ and opens its sessions in its first minute), and a pid with fewer than
 minute is 60 an hour). The slope is Theil-Sen's, the median of the slopes
 between every two samples, so a figure that steps up and back for a few
 samples (a descriptor or thread held while a link re-forms) or steps once
-is not a growth, and one that keeps growing is. Private memory (USS: the pages no other process
+is not a growth, and one that keeps growing is. A descriptor or thread count
+that grows is a leak only above the most that a process of its kind held
+at the start of its fit: a module restarted while its peers were away
+opens their links as they come back. Private memory (USS: the pages no other process
 maps) is judged rather than PSS, which rises when the processes sharing a
 page die, though nothing was kept. The limits are
 per process: a descriptor or thread left behind once a minute (one a
@@ -42,6 +45,8 @@ MIN_MINUTES = 10.0
 LEAK_PER_HOUR = {"rss_mb": 10.0, "uss_mb": 10.0, "fds": 5.0, "threads": 2.0}
 """A process whose figure grows faster than this per hour leaks."""
 FIGURES = tuple(LEAK_PER_HOUR)
+COUNTS = ("fds", "threads")
+"""Figures a process holds a few of per link, bounded by its links."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,10 +172,26 @@ def slopes(samples: list[Sample]) -> list[dict]:
     return rows
 
 
+def _kind(role: str) -> str:
+    # 'module 3 run-0' and 'module 4 run-0' are one kind; 'coordinator run-0' its own
+    words = role.split()
+    return "module" if words[0] == "module" else " ".join(words[:-1])
+
+
 def leaks(rows: list[dict]) -> list[str]:
-    """'role: figure +slope/h' for every judged process whose figure grows faster than LEAK_PER_HOUR."""
+    """'role: figure +slope/h' for every judged process whose figure grows faster than LEAK_PER_HOUR.
+
+    A count (COUNTS) is a leak only once it is above the most that any process of its kind held when its fit
+    began: a module started while its peers are away opens their links as they come back, up to what a fully
+    linked one holds, and that is not a leak however steep its slope over a few minutes."""
+    ceiling: dict[tuple[str, str], float] = {}
+    for r in rows:
+        for name in COUNTS:
+            key = (_kind(r["role"]), name)
+            ceiling[key] = max(ceiling.get(key, r[name][0]), r[name][0])
     return [f"{r['role']} (pid {r['pid']}): {name} {r[f'{name}_per_h']:+.1f}/h" for r in rows if r["judged"]
-            for name, limit in LEAK_PER_HOUR.items() if r[f"{name}_per_h"] > limit]
+            for name, limit in LEAK_PER_HOUR.items() if r[f"{name}_per_h"] > limit
+            and (name not in COUNTS or r[name][1] > ceiling[_kind(r["role"]), name])]
 
 
 def slope_table(rows: list[dict]) -> str:
