@@ -1,6 +1,7 @@
 """Soaks (``dgaps faults --storm K --sample-every S``): the slopes, the leak verdict, and a short soak on real processes."""
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -33,22 +34,21 @@ def test_memory_growing_past_the_limit_is_a_leak_and_the_warm_up_is_left_out():
 
 
 def test_a_count_up_for_one_sample_is_not_a_leak_and_a_staircase_is():
-    spike = [s if k != 16 else Sample(s.t, s.pid, s.role, s.rss_mb, s.uss_mb, s.fds, s.threads + 2)
+    spike = [replace(s, threads=s.threads + 2) if k == 16 else s
              for k, s in enumerate(_series(5, "module 3 x", 18))]  # least squares: +2.3 an hour
     [row] = slopes(spike)
     assert row["judged"] and row["threads_per_h"] == 0.0 and leaks([row]) == []
-    stairs = [Sample(s.t, s.pid, s.role, s.rss_mb + 0.5 * (k // 3), s.uss_mb, s.fds, s.threads)
-              for k, s in enumerate(_series(6, "module 4 x", 30))]  # 0.5 MB every 3 minutes: 10 MB an hour
+    # 0.5 MB every 3 minutes: 10 MB an hour
+    stairs = [replace(s, rss_mb=s.rss_mb + 0.5 * (k // 3)) for k, s in enumerate(_series(6, "module 4 x", 30))]
     [row] = slopes(stairs)
     assert row["rss_mb_per_h"] == pytest.approx(10.0, rel=0.1)
 
 
 def test_a_module_opening_its_links_as_peers_return_is_no_leak_and_past_a_fully_linked_one_it_is():
-    linked = [Sample(s.t, s.pid, s.role, s.rss_mb, s.uss_mb, 41, s.threads)
-              for s in _series(7, "module 0 x", 30)]  # fully linked, flat
-    rejoining = [Sample(s.t, 8, "module 1 x", s.rss_mb, s.uss_mb, 26 + k // 3, s.threads)
+    linked = [replace(s, fds=41) for s in _series(7, "module 0 x", 30)]  # fully linked, flat
+    rejoining = [replace(s, fds=26 + k // 3)
                  for k, s in enumerate(_series(8, "module 1 x", 16))]  # restarted with its peers away: 26 -> 30
-    leaking = [Sample(s.t, 9, "module 2 x", s.rss_mb, s.uss_mb, 41 + k // 5, s.threads)
+    leaking = [replace(s, fds=41 + k // 5)
                for k, s in enumerate(_series(9, "module 2 x", 30))]  # 41 -> 46, one more every 5 minutes
     rows = {r["pid"]: r for r in slopes(linked + rejoining + leaking)}
     assert rows[8]["fds_per_h"] > LEAK_PER_HOUR["fds"] and rows[9]["fds_per_h"] > LEAK_PER_HOUR["fds"]

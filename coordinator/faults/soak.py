@@ -79,6 +79,12 @@ def _role(words: list[str]) -> str | None:
     return None
 
 
+def _kind(role: str) -> str:
+    # _role's words without the module's index and the run: 'module 3 run-0' and 'module 4 run-0' are one kind
+    words = role.split()
+    return "module" if words[0] == "module" else " ".join(words[:-1])
+
+
 def sample(folder: str, t: float) -> list[Sample]:
     """Every live coordinator, fork server and module process whose command line names folder, now."""
     from coordinator.processes.launcher import processes_mentioning
@@ -142,8 +148,7 @@ def read_samples(path: Path) -> list[Sample]:
 
 
 def _slope_per_hour(ts: list[float], ys: list[float]) -> float:
-    # Theil-Sen (the median of the pairwise slopes), not least squares: a count up by two for one sample (a thread
-    # while links re-form) fitted 15 minutes by least squares is over 2 threads an hour; a steady growth is the same.
+    # Theil-Sen, not least squares: a count up for one sample is no growth (the module's docstring)
     from scipy.stats import theilslopes
 
     return float(theilslopes(ys, ts).slope) * 3600
@@ -170,12 +175,6 @@ def slopes(samples: list[Sample]) -> list[dict]:
             row[f"{name}_per_h"] = _slope_per_hour([s.t for s in fit], values) if judged else None
         rows.append(row)
     return rows
-
-
-def _kind(role: str) -> str:
-    # 'module 3 run-0' and 'module 4 run-0' are one kind; 'coordinator run-0' its own
-    words = role.split()
-    return "module" if words[0] == "module" else " ".join(words[:-1])
 
 
 def leaks(rows: list[dict]) -> list[str]:
