@@ -121,7 +121,7 @@ def test_a_record_directory_that_cannot_be_written_is_refused_before_any_work(tm
 
 @pytest.mark.slow
 def test_bench_profile_says_where_the_cpu_goes_by_thread_and_step_of_the_path(tmp_path, capsys):
-    argv = ["bench", "profile", "--modules", "4", "--episodes", "8", "--floor-steps", "50", "--floor-rounds", "50",
+    argv = ["bench", "profile", "--modules", "4", "--episodes", "16", "--floor-steps", "50", "--floor-rounds", "50",
             "--record", str(tmp_path)]
     assert main(argv) == 0
     out = capsys.readouterr().out
