@@ -313,12 +313,12 @@ class ModuleProcess:
 
     def take(self, event: Inbound | Presence | Wakeup) -> None:
         """One event from the transport."""
-        if isinstance(event, Wakeup):
-            self.woken()
+        if isinstance(event, Inbound):
+            self.deliver(event)
         elif isinstance(event, Presence):
             self.presence(event)
         else:
-            self.deliver(event)
+            self.woken()
 
     def woken(self) -> None:
         """The transport's own wakeup (SIGCONT: the process was stopped and continued)."""

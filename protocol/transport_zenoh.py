@@ -480,19 +480,19 @@ class ZenohTransport:
 
     def recv(self, timeout: float | None) -> Delivery | Inbound | Presence | Wakeup | None:
         """The next delivery, presence change or wakeup; None after timeout seconds; TransportClosed once closed."""
-        deadline = None  # read from the clock only when nothing is queued
+        now = None if timeout is None else time.monotonic()
+        deadline = None if now is None else now + timeout
         while True:
             if self._events:
                 return self._events.popleft()
             try:
-                sample = self._sub.try_recv()
-                if sample is None:
-                    if timeout is not None:
-                        now = time.monotonic()
-                        if deadline is None:
-                            deadline = now + timeout
-                        if now >= deadline:
-                            return None
+                # A wait armed and then a blocking pull, which returns at once when something is queued: one
+                # call into zenoh per message instead of a try first (an alarm armed for nothing is harmless).
+                if deadline is not None and now >= deadline:
+                    sample = self._sub.try_recv()
+                    if sample is None:
+                        return None
+                else:
                     self._alarm.arm(deadline)
                     sample = self._sub.recv()
             except zenoh.ZError:
@@ -500,6 +500,8 @@ class ZenohTransport:
             item = self._delivery(sample)
             if item is not None:
                 return item
+            if deadline is not None:
+                now = time.monotonic()
 
     # -- lifetime --------------------------------------------------------------
     def close(self) -> None:
