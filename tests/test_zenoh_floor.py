@@ -44,6 +44,30 @@ def test_the_floor_times_every_pattern_and_stops_its_peers():
     assert processes_mentioning(endpoint) == []  # the peers connected to it are gone
 
 
+@pytest.mark.slow
+def test_with_peer_work_each_peer_main_thread_spends_at_least_that_per_message_it_takes_in():
+    endpoint = free_loopback_endpoint()
+    work_us, steps = 400.0, 20
+    done = subprocess.run([sys.executable, str(FLOOR), "hub", "--listen", endpoint, "--graph", "1;0,2;1",
+                           "--steps", str(steps), "--rounds", "5", "--exchanges", "1", "--share-bytes", "300",
+                           "--peer-work-us", str(work_us), "--deadline", "120"],
+                          stdout=subprocess.PIPE, text=True, timeout=150)
+    assert done.returncode == 0
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    # A step: each of the 3 peers takes in one broadcast; a round: each takes in its neighbours' 4 shares in all.
+    assert got["step_threads_ms"]["peer main"] >= 3 * work_us / 1e3
+    assert got["round_threads_ms"]["peer main"] >= 4 * work_us / 1e3
+    assert processes_mentioning(endpoint) == []
+
+
+@pytest.mark.slow
+def test_negative_peer_work_is_refused_by_name():
+    done = subprocess.run([sys.executable, str(FLOOR), "hub", "--listen", "tcp/127.0.0.1:1", "--graph", "1;0",
+                           "--peer-work-us", "-5"], stderr=subprocess.PIPE, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "work per message must be non-negative" in done.stderr
+
+
 def _imported(path) -> list[str]:
     """The modules a file imports (``from . import x``: '')."""
     return [n for node in ast.walk(ast.parse(path.read_text()))

@@ -34,6 +34,13 @@ arguments):
   the loop. Timed from the hub's start broadcast to the last peer's done,
   divided by the rounds.
 
+With ``--peer-work-us W`` every peer's main thread first does W
+microseconds of Python work (``_work``: dictionary and list operations over
+a few thousand objects) for each message it takes in, standing for what the
+runtime's Python does per message (open, decode, the node, seal): how much
+of zenoh's own threads' CPU grows with the main threads' work, with nothing
+else changed (docs/how-to/benchmarks.md).
+
 Each timed pattern also gives the CPU it cost (``*_cpu_ms``: user + sys of
 the hub and every peer, from /proc, per step or round; ``*_threads_ms`` the
 same by thread: the hub's and the peers' main threads and zenoh's), since
@@ -70,6 +77,7 @@ WARMUP = 20
 _HEAD = struct.Struct("<cii")  # opcode, sender or step, round
 ZENOH_POOLS = ("app", "tx", "rx", "net", "acc")
 """zenoh's thread pools, which name its threads (``rx-0``, ...)."""
+_TABLE = [{"key": k, "row": [k] * 8} for k in range(4096)]  # what --peer-work-us walks over
 
 
 def session(listen: str | None, connect: str | None) -> zenoh.Session:
@@ -95,6 +103,16 @@ def _message(op: bytes, a: int, b: int, size: int) -> bytes:
 
 def _read(payload) -> tuple[bytes, int, int]:
     return _HEAD.unpack_from(payload.to_bytes()[:_HEAD.size])
+
+
+def _work(seconds: float) -> None:
+    """Python work for ``seconds`` of this thread's CPU: dictionary and list operations across _TABLE."""
+    end = time.thread_time() + seconds
+    k = 0
+    while time.thread_time() < end:
+        for entry in _TABLE[k:k + 32]:
+            entry["seen"] = entry.get("seen", 0) + len(entry["row"])
+        k = (k + 1031) % len(_TABLE)
 
 
 def _watchdog(deadline: float, parent: int | None, on_expiry) -> None:
@@ -141,6 +159,7 @@ def peer(args) -> int:
     _watchdog(args.deadline, os.getppid(), lambda: None)
     me, prefix = args.id, f"floor/{args.run_id}"
     neighbours = [int(j) for j in args.neighbours.split(",") if j]
+    work = args.work_us / 1e6
     with session(None, args.connect) as s:
         sub = s.declare_subscriber(f"{prefix}/p/{me}/*", zenoh.handlers.FifoChannel(4096))
         hub = _publisher(s, f"{prefix}/hub")
@@ -163,6 +182,8 @@ def peer(args) -> int:
             else:
                 sample = sub.recv()
             op, a, b = _read(sample.payload)
+            if work and op in (b"S", b"Q", b"Y"):
+                _work(work)
             if op == b"N" and not answered:
                 answered = True
                 _wait_matching(out, args.deadline)
@@ -177,6 +198,8 @@ def peer(args) -> int:
                         p.put(share)
                     while early.get(r, 0) < len(neighbours):
                         op2, _, r2 = _read(sub.recv().payload)
+                        if work:
+                            _work(work)
                         if op2 == b"Y":
                             early[r2] = early.get(r2, 0) + 1
                     early.pop(r, None)
@@ -226,7 +249,8 @@ def hub(args) -> int:
                 procs.append(subprocess.Popen(
                     [sys.executable, os.path.abspath(__file__), "peer", "--id", str(i), "--run-id", run_id,
                      "--connect", args.listen, "--neighbours", graph[i], "--reply-bytes", str(args.reply_bytes),
-                     "--share-bytes", str(args.share_bytes), "--deadline", str(args.deadline)]))
+                     "--share-bytes", str(args.share_bytes), "--deadline", str(args.deadline),
+                     "--work-us", str(args.peer_work_us)]))
             seen: set[int] = set()
             ready: set[int] = set()
             while len(ready) < n:
@@ -305,6 +329,8 @@ def main(argv=None) -> int:
     h.add_argument("--reasks", type=float, default=0.0, help="re-asks per sequential step (mean)")
     h.add_argument("--rounds", type=int, default=50, help="exchange rounds per timed exchange")
     h.add_argument("--exchanges", type=int, default=3, help="timed exchanges")
+    h.add_argument("--peer-work-us", type=float, default=0.0,
+                   help="microseconds of Python work a peer does for each message it takes in (default: 0)")
     pp = roles.add_parser("peer", help="one module's stand-in (the hub starts these)")
     for role in (h, pp):
         role.add_argument("--reply-bytes", type=int, default=105, help="bytes of a peer's reply")
@@ -314,7 +340,10 @@ def main(argv=None) -> int:
     pp.add_argument("--run-id", required=True)
     pp.add_argument("--connect", required=True)
     pp.add_argument("--neighbours", required=True, help="face neighbours' ids, comma separated ('' for none)")
+    pp.add_argument("--work-us", type=float, default=0.0, help="microseconds of Python work per message taken in")
     args = p.parse_args(argv)
+    if (args.peer_work_us if args.role == "hub" else args.work_us) < 0:
+        p.error("the microseconds of work per message must be non-negative")
     return hub(args) if args.role == "hub" else peer(args)
 
 
