@@ -304,6 +304,8 @@ class ZenohTransport:
         self._options = options
         self._conf = zenoh_config(options)
         self._declared = (subscribe, watch, token, queue_size)
+        self._only_key = None if "*" in subscribe or "$" in subscribe else subscribe
+        """The one key a subscription without wildcards receives on (its samples' keys need not be read)."""
         self.lease = int(self._conf.get_json("transport/link/tx/lease")) / 1e3
         """Seconds of silence after which a peer closes its links with this session (zenoh's link lease)."""
         self._events: collections.deque = collections.deque()  # Presence and Wakeup, taken before the FIFO
@@ -363,7 +365,7 @@ class ZenohTransport:
         data = sample.payload.to_bytes()
         if not data:
             return None  # a wake (no message of the runtime is empty)
-        key = str(sample.key_expr)
+        key = self._only_key or str(sample.key_expr)
         if self._seal is None:
             return Delivery(key, data)
         try:
@@ -555,7 +557,7 @@ class MessageTransport(ZenohTransport):
         data = sample.payload.to_bytes()
         if not data:
             return None  # a wake
-        key = str(sample.key_expr)
+        key = self._only_key or str(sample.key_expr)
         try:
             msg = open_message(self._seal, data, key)
         except ProtocolError as exc:
