@@ -45,7 +45,7 @@ node made from a checkpoint starts at ``episodes_done``. Every ``ProtocolError``
 ``REJECT_REASONS``) for the process's counters.
 """
 
-from dataclasses import dataclass
+import msgspec
 
 from module_node.exchange import END_ROUND, PARAMETER_ROUND, ExchangeCore
 from module_node.parameter_averaging import ParameterCore
@@ -72,8 +72,7 @@ def _refuse(reason: str, text: str) -> ProtocolError:
     return ProtocolError(text, reason=reason)
 
 
-@dataclass(frozen=True, slots=True)
-class Outgoing:
+class Outgoing(msgspec.Struct, frozen=True, gc=False):  # one a message: a Struct is made in a sixth of a dataclass's time
     """A message and its destination: COORDINATOR_ID or a module id."""
 
     to: int

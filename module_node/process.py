@@ -194,6 +194,7 @@ class ModuleProcess:
         """When the coordinator was last heard from (or the process last ran)."""
         self.after = started
         """When the last wait for an event returned (a long gap to the next: the process did not run)."""
+        self._inbox = self.keys.coordinator_inbox  # a Keys property formats its key at every read
         self._exchange_keys: dict[tuple[int, ...], str] = {}
         """The exchange key of each group of neighbours sent to (a module has a few)."""
         self.rejoin = Rejoin(max(transport.lease / 2, CHECK_EVERY + 0.5), self.settings.return_timeout)
@@ -389,7 +390,7 @@ class ModuleProcess:
             msg, to = outgoing[k].message, [outgoing[k].to]
             k += 1
             if to[0] == COORDINATOR_ID:
-                t.send(keys.coordinator_inbox, msg)
+                t.send(self._inbox, msg)
                 continue
             while k < len(outgoing) and outgoing[k].message is msg and outgoing[k].to != COORDINATOR_ID:
                 to.append(outgoing[k].to)

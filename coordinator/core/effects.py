@@ -12,43 +12,41 @@ adapter ``coordinator.core.zenoh_coordinator``, the in-memory stack
 and carries out the effects in order: sending, printing, logging and writing
 are the driver's; deciding is the core's.
 
-Each effect is small and says one thing, so that a new publish pattern (say,
+Events and effects are frozen msgspec Structs, not dataclasses: a few are
+made for every message, and a Struct is made in a sixth of the time
+(about 70 ns against 470). Each effect is small and says one thing, so that a new publish pattern (say,
 one put per sender on a key its neighbours subscribe to) is a change to
 ``Send``/``Broadcast`` and the driver, not to the core's phases.
 """
 
 from collections.abc import Generator
-from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 
 from protocol import messages as m
 
 
 # -- events: what happened -----------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class Received:
+class Received(msgspec.Struct, frozen=True, gc=False):
     """A valid message arrived for the coordinator."""
 
     message: m.Message
     """The decoded message (its transport checked it: protocol.messages.open_message)."""
 
 
-@dataclass(frozen=True, slots=True)
-class ModuleGone:
+class ModuleGone(msgspec.Struct, frozen=True, gc=False):
     """A module's liveliness token went away (its process died or lost its session)."""
 
     module: int
     """The module's id (0..N-1)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Timer:
+class Timer(msgspec.Struct, frozen=True, gc=False):
     """Nothing arrived before the core's deadline (or the driver is just giving the core the time)."""
 
 
-@dataclass(frozen=True, slots=True)
-class LauncherAnswer:
+class LauncherAnswer(msgspec.Struct, frozen=True, gc=False):
     """The launcher's answer to an ``AskLauncher``."""
 
     index: int
@@ -65,8 +63,7 @@ Wait = Generator[float | None, Event, object]
 
 
 # -- effects: what to do ----------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class Send:
+class Send(msgspec.Struct, frozen=True, gc=False):
     """Send a message to one module."""
 
     module: int
@@ -75,24 +72,21 @@ class Send:
     """The message."""
 
 
-@dataclass(frozen=True, slots=True)
-class Broadcast:
+class Broadcast(msgspec.Struct, frozen=True, gc=False):
     """Send one message to every module."""
 
     message: m.Message
     """The message."""
 
 
-@dataclass(frozen=True, slots=True)
-class Say:
+class Say(msgspec.Struct, frozen=True, gc=False):
     """One line of the coordinator's protocol to its launcher ("ready", "progress K", "lost I HOW")."""
 
     line: str
     """The line, without its newline."""
 
 
-@dataclass(frozen=True, slots=True)
-class Log:
+class Log(msgspec.Struct, frozen=True, gc=False):
     """A line for the run's log."""
 
     level: int
@@ -101,8 +95,7 @@ class Log:
     """The line."""
 
 
-@dataclass(frozen=True, slots=True)
-class Row:
+class Row(msgspec.Struct, frozen=True, gc=False):
     """A completed episode's metrics row (coordinator.results.METRIC_COLUMNS), to be made durable."""
 
     episode: int
@@ -113,24 +106,21 @@ class Row:
     rounds: int
 
 
-@dataclass(frozen=True, slots=True)
-class SaveState:
+class SaveState(msgspec.Struct, frozen=True):
     """The coordinator's checkpoint (a JSON-able dict), to be written atomically."""
 
     state: dict
     """What ``CoordinatorCore.resume`` takes back."""
 
 
-@dataclass(frozen=True, slots=True)
-class Record:
+class Record(msgspec.Struct, frozen=True):
     """A fault event (injected, lost, rejoined, ...), to be appended durably to the run's event log."""
 
     event: dict
     """The event, JSON-able; ``at`` is on the driver's clock."""
 
 
-@dataclass(frozen=True, slots=True)
-class AskLauncher:
+class AskLauncher(msgspec.Struct, frozen=True, gc=False):
     """Ask the launcher to act on a process; the answer comes back as a ``LauncherAnswer``."""
 
     index: int
@@ -141,8 +131,7 @@ class AskLauncher:
     """The module acted on (-1: the coordinator itself)."""
 
 
-@dataclass(frozen=True, slots=True, eq=False)
-class Frame:
+class Frame(msgspec.Struct, frozen=True, eq=False):
     """The robot at an episode's start (step 0) or after step t - 1 (step t), for a watcher to show."""
 
     episode: int
