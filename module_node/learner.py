@@ -11,6 +11,11 @@ doubles from its stream (the engine's order: one per decision, in time
 order), and step t's decision uses the t-th. Being asked again for the same
 step (the coordinator re-asks when the observation changed before the
 module's turn) uses the same uniform and replaces that step's record.
+A decision's policy row pi(o, .) depends only on theta and beta, which
+change between episodes: the learner keeps each row it computed until
+theta or beta changes (``begin``, ``apply``, a new theta), so an
+observation seen again in an episode costs a look-up, the same doubles.
+
 Episode e's doubles are always the stream's doubles e*T .. e*T + T - 1, as in
 the engine, which draws them for every module whether it takes part or not:
 a module that missed episodes (dead, hung, restarted from a checkpoint)
@@ -45,7 +50,6 @@ class Learner:
         if self.theta.shape != TABLE_SHAPE:
             raise ValueError(f"theta must be {TABLE_SHAPE}, got {self.theta.shape}")
         self._rng = rng
-        self._probs = np.empty(N_ACTIONS)
         self._scratch = np.empty(N_ACTIONS)
         self.episode = -1
         self.alpha = 0.0
@@ -54,6 +58,16 @@ class Learner:
         self._drawn = 0
         self.observations = np.empty(0, dtype=np.int64)
         self.actions = np.empty(0, dtype=np.int64)
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The 256 x 9 preferences (changed in place only by ``apply``; set anew, the kept policy rows go)."""
+        return self._theta
+
+    @theta.setter
+    def theta(self, value: np.ndarray) -> None:
+        self._theta = value
+        self._pi = {}  # observation -> pi(o, .) under this theta and beta
 
     def begin(self, episode: int, alpha: float, beta: float, steps: int) -> None:
         """Start an episode of `steps` steps with this alpha and beta (draws at position episode * steps)."""
@@ -65,6 +79,7 @@ class Learner:
         self.episode = episode
         self.alpha = float(alpha)
         self.beta = float(beta)
+        self._pi = {}
         self._u = self._rng.random(steps)
         self._drawn = start + steps
         self.observations = np.full(steps, -1, dtype=np.int64)
@@ -74,13 +89,16 @@ class Learner:
         """The action for this step's observation (and record it)."""
         if not 0 <= step < len(self._u):
             raise ValueError(f"step {step} outside 0..{len(self._u) - 1} of episode {self.episode}")
-        if _PLAIN:
-            probs = [0.0] * N_ACTIONS
-            policy_row(self.theta[observation].tolist(), self.beta, probs)
-            a = sample_row(probs, float(self._u[step]))
-        else:
-            policy_row(self.theta[observation], self.beta, self._probs)
-            a = int(sample_row(self._probs, self._u[step]))
+        probs = self._pi.get(observation)
+        if probs is None:
+            if _PLAIN:
+                probs = [0.0] * N_ACTIONS
+                policy_row(self._theta[observation].tolist(), self.beta, probs)
+            else:
+                probs = np.empty(N_ACTIONS)
+                policy_row(self._theta[observation], self.beta, probs)
+            self._pi[observation] = probs
+        a = sample_row(probs, float(self._u[step])) if _PLAIN else int(sample_row(probs, self._u[step]))
         self.observations[step] = observation
         self.actions[step] = a
         return a
@@ -106,6 +124,7 @@ class Learner:
         step = alpha * reward
         if step == 0.0:
             return
+        self._pi = {}
         c = np.asarray(counts, dtype=np.float64)
         for o in np.flatnonzero(c.sum(axis=1)):
             update_row(self.theta[o], c[o], step, beta, self._scratch)
