@@ -535,7 +535,7 @@ class MessageTransport(ZenohTransport):
 
     def __init__(self, options: ZenohOptions, subscribe: str, *, seal: Seal, watch: str | None = None,
                  token: str | None = None, queue_size: int = QUEUE_SIZE, impairment: Impairment | None = None):
-        self.wire = WireCount()
+        self.wire = WireCount(shared=impairment is not None and impairment.active)
         """Messages and bytes this session put and took off the wire (written by its process at exit)."""
         super().__init__(options, subscribe, watch=watch, token=token, queue_size=queue_size, seal=seal,
                          impairment=impairment)

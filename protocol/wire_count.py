@@ -64,12 +64,18 @@ class WireCount:
     LAG = 2
     """Episodes a tally stays in memory after a later one began (late messages of it are still usual)."""
 
-    def __init__(self):
-        self._lock = threading.Lock()  # the main thread and the impairment's sender both count
+    def __init__(self, shared: bool = True):
+        """shared: counted from more than one thread (a transport with an impairment's sender thread)."""
+        self._lock = threading.Lock()
         self._rows: dict[tuple[str, int, str], list[int]] = {}
         self._spool: Path | None = None
         self._spooled = NO_EPISODE  # every row of an episode up to this one is in the spool
         self._top = NO_EPISODE  # the latest episode counted
+        self._add = self._add_shared if shared else self._count  # a lock costs a third of a count
+
+    def _add_shared(self, key: tuple[str, int, str], payload: int, sealed: int) -> None:
+        with self._lock:
+            self._count(key, payload, sealed)
 
     def spool_to(self, path: Path) -> None:
         """Send the tallies of past episodes to the file at path (made afresh) from now on."""
@@ -79,22 +85,21 @@ class WireCount:
         with self._lock:
             self._spool = path
 
-    def _add(self, key: tuple[str, int, str], payload: int, sealed: int) -> None:
-        with self._lock:
-            row = self._rows.get(key)
-            if row is None:
-                row = self._rows[key] = [0, 0, 0]
-            row[0] += 1
-            row[1] += payload
-            row[2] += sealed
-            if key[1] > self._top:
-                self._top = key[1]
-                if self._spool is not None and self._top - self.LAG > self._spooled:
-                    self._spool_until(self._top - self.LAG)
+    def _count(self, key: tuple[str, int, str], payload: int, sealed: int) -> None:
+        row = self._rows.get(key)
+        if row is None:
+            row = self._rows[key] = [0, 0, 0]
+        row[0] += 1
+        row[1] += payload
+        row[2] += sealed
+        if key[1] > self._top:
+            self._top = key[1]
+            if self._spool is not None and self._top - self.LAG > self._spooled:
+                self._spool_until(self._top - self.LAG)
 
     def _spool_until(self, episode: int) -> None:
         """Append the rows of episodes (spooled, episode] to the spool, sorted by (episode, direction, kind), then
-        the late ones (of episodes spooled before); the rows of later episodes and episode-less ones stay (lock held)."""
+        the late ones (of episodes spooled before); the rows of later episodes and episode-less ones stay (under the lock, when shared)."""
         keys = [key for key in self._rows if key[1] != NO_EPISODE and key[1] <= episode]
         keys.sort(key=lambda key: (key[1] <= self._spooled, key[1], key[0], key[2]))
         lines = [json.dumps([*key, *self._rows.pop(key)]) + "\n" for key in keys]

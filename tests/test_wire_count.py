@@ -164,8 +164,9 @@ def test_tensorboard_logs_the_bytes_each_episode_put_on_the_wire(zenoh_run, tmp_
     assert set(df["tag"]) == {*tensorboard.TAGS, tensorboard.BYTES_TAG}
 
 
-def test_counts_are_keyed_by_the_kind_and_episode_in_hand():
-    count = wire_count.WireCount()
+@pytest.mark.parametrize("shared", [True, False])  # counted from two threads (a lock), or from one
+def test_counts_are_keyed_by_the_kind_and_episode_in_hand(shared):
+    count = wire_count.WireCount(shared=shared)
     msgs = [m.EpisodeStart(episode=7, alpha=0.1, beta=1.0, steps=5), m.Shutdown(reason="x"),
             m.Act(episode=2**33, step=1, module=0, action=4), m.Act(episode=2**33, step=2, module=0, action=1)]
     for msg in msgs:
@@ -197,8 +198,9 @@ def _count_episodes(count, episodes: int) -> None:
     count.sent("bye", wire_count.NO_EPISODE, 30, 71)
 
 
-def test_past_episodes_leave_memory_and_the_file_is_the_same_byte_for_byte(tmp_path):
-    memory, spooled = wire_count.WireCount(), wire_count.WireCount()
+@pytest.mark.parametrize("shared", [True, False])
+def test_past_episodes_leave_memory_and_the_file_is_the_same_byte_for_byte(tmp_path, shared):
+    memory, spooled = wire_count.WireCount(), wire_count.WireCount(shared=shared)
     spooled.spool_to(tmp_path / "module-1.rows")
     _count_episodes(memory, 60)
     _count_episodes(spooled, 60)
