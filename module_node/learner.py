@@ -11,6 +11,7 @@ doubles from its stream (the engine's order: one per decision, in time
 order), and step t's decision uses the t-th. Being asked again for the same
 step (the coordinator re-asks when the observation changed before the
 module's turn) uses the same uniform and replaces that step's record.
+
 A decision's policy row pi(o, .) depends only on theta and beta, which
 change between episodes: the learner keeps each row it computed until
 theta or beta changes (``begin``, ``apply``, a new theta), so an
@@ -91,14 +92,10 @@ class Learner:
             raise ValueError(f"step {step} outside 0..{len(self._u) - 1} of episode {self.episode}")
         probs = self._pi.get(observation)
         if probs is None:
-            if _PLAIN:
-                probs = [0.0] * N_ACTIONS
-                policy_row(self._theta[observation].tolist(), self.beta, probs)
-            else:
-                probs = np.empty(N_ACTIONS)
-                policy_row(self._theta[observation], self.beta, probs)
-            self._pi[observation] = probs
-        a = sample_row(probs, float(self._u[step])) if _PLAIN else int(sample_row(probs, self._u[step]))
+            row = self._theta[observation]
+            probs = self._pi[observation] = [0.0] * N_ACTIONS if _PLAIN else np.empty(N_ACTIONS)
+            policy_row(row.tolist() if _PLAIN else row, self.beta, probs)
+        a = int(sample_row(probs, float(self._u[step])))
         self.observations[step] = observation
         self.actions[step] = a
         return a

@@ -72,7 +72,8 @@ def _refuse(reason: str, text: str) -> ProtocolError:
     return ProtocolError(text, reason=reason)
 
 
-class Outgoing(msgspec.Struct, frozen=True, gc=False):  # one a message: a Struct is made in a sixth of a dataclass's time
+# One is made for every message sent: a Struct is made in a sixth of a dataclass's time.
+class Outgoing(msgspec.Struct, frozen=True, gc=False):
     """A message and its destination: COORDINATOR_ID or a module id."""
 
     to: int

@@ -99,7 +99,8 @@ class WireCount:
 
     def _spool_until(self, episode: int) -> None:
         """Append the rows of episodes (spooled, episode] to the spool, sorted by (episode, direction, kind), then
-        the late ones (of episodes spooled before); the rows of later episodes and episode-less ones stay (under the lock, when shared)."""
+        the late ones (of episodes spooled before); the rows of later episodes and episode-less ones stay (under
+        the lock, when shared)."""
         keys = [key for key in self._rows if key[1] != NO_EPISODE and key[1] <= episode]
         keys.sort(key=lambda key: (key[1] <= self._spooled, key[1], key[0], key[2]))
         lines = [json.dumps([*key, *self._rows.pop(key)]) + "\n" for key in keys]
